@@ -1,0 +1,1 @@
+"""Command-line tools: each parses its arguments, then calls plain library functions."""

@@ -1,0 +1,69 @@
+"""What every command shares: viewer flags, logging, progress bars, and error handling."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from typing import TypeVar
+
+from tqdm import tqdm
+
+from obik_vision.errors import ObikError
+
+T = TypeVar("T")
+log = logging.getLogger("obik_vision")
+
+
+def add_viewer_args(parser: argparse.ArgumentParser) -> None:
+    """The same rerun flags on every command."""
+    g = parser.add_argument_group("rerun viewer")
+    g.add_argument("--rrd", metavar="PATH", help="save the rerun recording to PATH (open with: rerun PATH)")
+    g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream to it")
+    g.add_argument(
+        "--connect", nargs="?", const="", metavar="URL", help="stream to a running rerun viewer (default URL if none)"
+    )
+
+
+def add_common_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--overwrite", action="store_true", help="replace existing output")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors, no progress bar")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug messages")
+    add_viewer_args(parser)
+
+
+def viz_from_args(args: argparse.Namespace, name: str):
+    from obik_vision.viz.rerun_viz import Viz
+
+    return Viz(rrd=args.rrd, spawn=args.spawn, connect=args.connect, name=name)
+
+
+_QUIET = False
+
+
+def progress(items: Iterable[T], total: int | None, desc: str) -> Iterable[T]:
+    """A progress bar on stderr (off with ``--quiet`` or when stderr is not a terminal)."""
+    return tqdm(items, total=total, desc=desc, unit="frame", disable=True if _QUIET else None, leave=False)
+
+
+def run(
+    prog: str,
+    build: Callable[[], argparse.ArgumentParser],
+    body: Callable[[argparse.Namespace], int | None],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse, set up logging, run ``body``; known errors become one line and exit code 1."""
+    global _QUIET
+    args = build().parse_args(argv)
+    _QUIET = bool(getattr(args, "quiet", False))
+    level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING if _QUIET else logging.INFO
+    logging.basicConfig(level=level, format=f"{prog}: %(message)s", stream=sys.stderr, force=True)
+    try:
+        return int(body(args) or 0)
+    except ObikError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; no output was written", file=sys.stderr)
+        return 130

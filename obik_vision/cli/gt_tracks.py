@@ -1,0 +1,104 @@
+"""``obik-gt-tracks``: tracks.npz from a simulated recording's ground-truth keypoints.
+
+The paper's own experimental setting: the vertex keypoints straight from the simulator, with
+their depth-buffer visibility, plus Gaussian noise of a chosen sigma on the 3D positions.
+
+    obik-gt-tracks runs/demo/frames --noise-mm 1 --seed 0 --out runs/demo/tracks.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pathlib
+import shlex
+import sys
+
+import numpy as np
+
+from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.errors import InputError
+from obik_vision.features import orb_descriptors_at
+from obik_vision.io.common import check_output_file
+from obik_vision.io.frames import FramesFolder
+from obik_vision.io.groundtruth import read_groundtruth
+from obik_vision.io.tracks import write_tracks
+from obik_vision.sim.groundtruth import GroundTruth, groundtruth_tracks
+from obik_vision.tracks import DESCRIPTOR_BYTES
+
+log = logging.getLogger("obik_vision.gt_tracks")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="obik-gt-tracks", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    p.add_argument("frames", help="a simulated recording (frames/ folder with groundtruth.npz)")
+    p.add_argument("--out", required=True, help="the tracks.npz to write")
+    p.add_argument("--noise-mm", type=float, default=0.0, help="sigma of the noise per axis, millimetres (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    add_common_args(p)
+    return p
+
+
+def keypoint_descriptors(frames: FramesFolder, gt: GroundTruth) -> tuple[np.ndarray, int]:
+    """ORB descriptor of each keypoint at its first visible frame; and how many have none."""
+    n = len(gt.keypoint_names)
+    desc = np.zeros((n, DESCRIPTOR_BYTES), np.uint8)
+    have = np.zeros(n, bool)
+    first = np.where(gt.keypoints_visible.any(axis=1), gt.keypoints_visible.argmax(axis=1), -1)
+    for k in progress(np.unique(first[first >= 0]), None, "descriptors"):
+        ids = np.flatnonzero(first == k)
+        pixels = frames.intrinsics.project(gt.keypoints_cam[ids, k])
+        desc[ids], have[ids] = orb_descriptors_at(frames.read(int(k)).rgb, pixels)
+    return desc, int((~have).sum())
+
+
+def gt_tracks(args: argparse.Namespace) -> int:
+    frames = FramesFolder(args.frames)
+    gt_path = pathlib.Path(args.frames) / "groundtruth.npz"
+    if not gt_path.is_file():
+        raise InputError(f"{gt_path}: not found: ground-truth tracks need a simulated recording (obik-record)")
+    gt = read_groundtruth(gt_path)
+    out = check_output_file(args.out, args.overwrite)
+    if gt.times.shape != frames.times.shape:
+        raise InputError(f"{gt_path}: {len(gt.times)} frames, but the recording has {frames.frame_count}")
+    desc, missing = keypoint_descriptors(frames, gt)
+    if missing:
+        log.info("%d keypoints have no ORB descriptor (never seen, or too near the image border)", missing)
+    tracks = groundtruth_tracks(
+        gt,
+        frames.intrinsics,
+        args.noise_mm / 1000.0,
+        np.random.default_rng(args.seed),
+        desc,
+        meta={
+            "recording": str(args.frames),
+            "seed": args.seed,
+            "keypoints_without_descriptor": missing,
+            "command": shlex.join(["obik-gt-tracks", *sys.argv[1:]]),
+        },
+    )
+    with viz_from_args(args, "obik-gt-tracks") as viz:
+        viz.camera(frames.intrinsics)
+        for k in range(tracks.n_frames):
+            viz.set_frame(k, float(tracks.times[k]))
+            viz.keypoints("tracks", tracks.positions[:, k], tracks.pixels[:, k], tracks.visible[:, k], gt.keypoint_body)
+        write_tracks(out, tracks)
+    log.info(
+        "wrote %s: %d keypoints x %d frames, %.0f%% visible, noise sigma %.3g mm",
+        out,
+        tracks.n_points,
+        tracks.n_frames,
+        100 * tracks.visible.mean(),
+        args.noise_mm,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run("obik-gt-tracks", build_parser, gt_tracks, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""File formats: one module per format, schema-checked on read. Only this package touches disk."""

@@ -1,0 +1,124 @@
+"""Simulator ground truth of a recording, and tracks made from it (the paper's own setting).
+
+Ground truth is written beside a recording and read by evaluation code only, never by a stage.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from obik_vision.camera import CameraIntrinsics
+from obik_vision.checks import check_array
+from obik_vision.errors import InputError
+from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the simulator knows of a recording of T frames.
+
+    Attributes
+    ----------
+    times : (T,) float64, seconds
+    joint_names : tuple of str, (J,)
+    joint_types : tuple of str, (J,): ``"revolute"`` or ``"prismatic"``
+    joint_values : (T, J) float64
+        Joint positions, radians or metres (the simulator's own zero).
+    body_names : tuple of str, (B,); index 0 is MuJoCo's world body
+    T_cam_from_body : (T, B, 4, 4) float64
+        Body poses in the camera frame, metres.
+    keypoint_names : tuple of str, (N,)
+    keypoint_body : (N,) int64, index into ``body_names``
+    keypoints_cam : (N, T, 3) float64
+        True keypoint positions in the camera frame, metres (also where hidden).
+    keypoints_visible : (N, T) bool
+        In the image and unoccluded, from the depth buffer.
+    T_world_from_cam : (4, 4) float64
+        The stationary camera's pose in the simulator's world.
+    """
+
+    times: np.ndarray
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    joint_values: np.ndarray
+    body_names: tuple[str, ...]
+    T_cam_from_body: np.ndarray
+    keypoint_names: tuple[str, ...]
+    keypoint_body: np.ndarray
+    keypoints_cam: np.ndarray
+    keypoints_visible: np.ndarray
+    T_world_from_cam: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = check_array("groundtruth: times", self.times, (None,)).shape[0]
+        j, b, n = len(self.joint_names), len(self.body_names), len(self.keypoint_names)
+        if len(self.joint_types) != j:
+            raise InputError(f"groundtruth: {j} joint names but {len(self.joint_types)} joint types")
+        check_array("groundtruth: joint_values", self.joint_values, (t, j))
+        check_array("groundtruth: T_cam_from_body", self.T_cam_from_body, (t, b, 4, 4))
+        check_array("groundtruth: keypoint_body", self.keypoint_body, (n,))
+        check_array("groundtruth: keypoints_cam", self.keypoints_cam, (n, t, 3))
+        check_array("groundtruth: keypoints_visible", self.keypoints_visible, (n, t))
+        check_array("groundtruth: T_world_from_cam", self.T_world_from_cam, (4, 4))
+
+    @classmethod
+    def from_samples(
+        cls,
+        samples: Sequence,
+        times: Sequence[float],
+        scene,
+        T_world_from_cam: np.ndarray,
+    ) -> GroundTruth:
+        """Stack per-frame :class:`~obik_vision.sim.simulator.TruthSample` of ``scene``."""
+        return cls(
+            times=np.asarray(times, float),
+            joint_names=tuple(jt.name for jt in scene.joints),
+            joint_types=tuple(jt.type for jt in scene.joints),
+            joint_values=np.stack([s.joint_values for s in samples]).reshape(len(samples), len(scene.joints)),
+            body_names=tuple(scene.body_names),
+            T_cam_from_body=np.stack([s.T_cam_from_body for s in samples]),
+            keypoint_names=tuple(scene.keypoint_names),
+            keypoint_body=np.asarray(scene.keypoint_body, np.int64),
+            keypoints_cam=np.stack([s.keypoints_cam for s in samples], axis=1),
+            keypoints_visible=np.stack([s.keypoints_visible for s in samples], axis=1),
+            T_world_from_cam=np.asarray(T_world_from_cam, float),
+        )
+
+
+def groundtruth_tracks(
+    gt: GroundTruth,
+    intrinsics: CameraIntrinsics,
+    sigma_m: float,
+    rng: np.random.Generator,
+    descriptors: np.ndarray | None = None,
+    meta: dict | None = None,
+) -> Tracks:
+    """Tracks of the ground-truth keypoints with Gaussian noise, as in the paper's experiments.
+
+    Parameters
+    ----------
+    gt : GroundTruth
+    intrinsics : CameraIntrinsics
+        To project the noisy positions to pixels (so pixels and positions agree).
+    sigma_m : float
+        Standard deviation of the noise per axis, metres (0 for none).
+    rng : numpy.random.Generator
+    descriptors : (N, 32) uint8, optional
+        ORB descriptors of the keypoints; zeros where not given.
+    meta : dict, optional
+        Extra entries for the tracks' ``meta``.
+    """
+    if not (sigma_m >= 0 and np.isfinite(sigma_m)):
+        raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
+    visible = gt.keypoints_visible.copy()
+    noise = rng.normal(0.0, sigma_m, gt.keypoints_cam.shape) if sigma_m > 0 else 0.0
+    positions = np.where(visible[..., None], gt.keypoints_cam + noise, np.nan)
+    pixels = intrinsics.project(positions).astype(np.float32)
+    n = len(gt.keypoint_names)
+    desc = np.zeros((n, DESCRIPTOR_BYTES), np.uint8) if descriptors is None else descriptors
+    info = {"source": "groundtruth", "noise_sigma_m": float(sigma_m), "keypoint_names": list(gt.keypoint_names)}
+    info.update(meta or {})
+    return Tracks(positions, visible, pixels, gt.times.copy(), desc, intrinsics, info)

@@ -1,0 +1,238 @@
+"""The simulated mechanism and camera: MuJoCo renders colour, depth and body ids.
+
+MuJoCo cameras look down their -z with y up; obik-vision's camera frame is OpenCV's (x right,
+y down, z forward). The conversion happens once, in :meth:`Simulator.T_world_from_cam`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.errors import InputError
+from obik_vision.sim.scene import Scene
+
+# OpenCV camera axes expressed in MuJoCo camera axes: flip y and z.
+R_MJCAM_FROM_CVCAM = np.diag([1.0, -1.0, -1.0])
+
+
+def intrinsics_from_fovy(fovy_deg: float, width: int, height: int) -> CameraIntrinsics:
+    """Intrinsics of a MuJoCo camera: square pixels, vertical field of view ``fovy_deg``.
+
+    OpenGL's window coordinates put pixel centres at half-integers; in OpenCV's convention
+    (integer centres) the principal point of a centred projection is ((W-1)/2, (H-1)/2).
+    """
+    f = float(0.5 * height / np.tan(np.radians(fovy_deg) / 2.0))
+    return CameraIntrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """Simulator ground truth at one frame (read by evaluation code only, never by a stage).
+
+    Attributes
+    ----------
+    joint_values : (J,) float64
+        qpos of every joint, radians or metres.
+    T_cam_from_body : (B, 4, 4) float64
+        Pose of every body in the (OpenCV) camera frame, metres.
+    keypoints_cam : (N, 3) float64
+        Keypoint positions in the camera frame, metres.
+    keypoints_visible : (N,) bool
+        In the image and not hidden behind any surface, decided from the depth buffer.
+    """
+
+    joint_values: np.ndarray
+    T_cam_from_body: np.ndarray
+    keypoints_cam: np.ndarray
+    keypoints_visible: np.ndarray
+
+
+class Simulator:
+    """A MuJoCo mechanism filmed by its stationary camera, stepped at the camera rate.
+
+    Parameters
+    ----------
+    scene : Scene
+    width, height : int
+        Image size in pixels.
+    fps : float
+        Camera rate; the physics timestep is set to a whole fraction of a frame.
+    visibility_tol_m : float
+        A keypoint is visible when the rendered depth at its pixel is no nearer than its own
+        depth minus this tolerance.
+    """
+
+    def __init__(
+        self, scene: Scene, width: int = 640, height: int = 480, fps: float = 30.0, visibility_tol_m: float = 0.005
+    ) -> None:
+        if width < 16 or height < 16:
+            raise InputError(f"image size {width}x{height} is too small (at least 16x16)")
+        if not fps > 0:
+            raise InputError(f"camera rate must be positive, got {fps}")
+        self.scene = scene
+        self.model = scene.model
+        self.fps = float(fps)
+        base_dt = float(self.model.opt.timestep)
+        self.substeps = max(1, int(round(1.0 / (self.fps * base_dt))))
+        self.model.opt.timestep = 1.0 / (self.fps * self.substeps)
+        self.model.vis.global_.offwidth = max(int(self.model.vis.global_.offwidth), width)
+        self.model.vis.global_.offheight = max(int(self.model.vis.global_.offheight), height)
+        self.data = mujoco.MjData(self.model)
+        self.intrinsics = intrinsics_from_fovy(float(self.model.cam_fovy[scene.camera_id]), width, height)
+        self.visibility_tol_m = visibility_tol_m
+        self._renderer = mujoco.Renderer(self.model, height, width)
+        self._far_m = float(self.model.vis.map.zfar * self.model.stat.extent)
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------------
+    def reset(self, joint_values: np.ndarray | None = None) -> None:
+        """Start from rest at the scene's home pose, or at ``joint_values`` (J,) rad/m."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self.scene.home_qpos
+        if joint_values is not None:
+            q = np.asarray(joint_values, float)
+            if q.shape != (len(self.scene.joints),):
+                raise InputError(f"expected {len(self.scene.joints)} joint values, got {q.shape}")
+            for joint, value in zip(self.scene.joints, q):
+                self.data.qpos[joint.qpos_adr] = value
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    def step_frame(self, inputs: np.ndarray) -> None:
+        """Hold actuator ``inputs`` (A,) for one camera frame (zero-order hold), clipped to ctrlrange."""
+        u = np.asarray(inputs, float)
+        if u.shape != (self.model.nu,):
+            raise InputError(f"expected {self.model.nu} actuator inputs, got shape {u.shape}")
+        limited = self.model.actuator_ctrllimited.astype(bool)
+        lo, hi = self.model.actuator_ctrlrange.T
+        self.data.ctrl[:] = np.where(limited, np.clip(u, lo, hi), u)
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+
+    def joint_values(self) -> np.ndarray:
+        """(J,) float64 current joint positions, radians or metres."""
+        return np.array([self.data.qpos[j.qpos_adr] for j in self.scene.joints])
+
+    # -- camera --------------------------------------------------------------------------------
+    def T_world_from_cam(self) -> np.ndarray:  # noqa: N802
+        """(4, 4) pose of the OpenCV camera frame in the world, metres."""
+        cid = self.scene.camera_id
+        T = np.eye(4)
+        T[:3, :3] = self.data.cam_xmat[cid].reshape(3, 3) @ R_MJCAM_FROM_CVCAM
+        T[:3, 3] = self.data.cam_xpos[cid]
+        return T
+
+    def render(self, segmentation: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Render the current state.
+
+        Returns
+        -------
+        rgb : (H, W, 3) uint8
+        depth_m : (H, W) float32, metres along the optical axis; NaN where nothing was hit
+        body_ids : (H, W) int32 body index per pixel, -1 where no body; ``None`` unless asked
+        """
+        r, cid = self._renderer, self.scene.camera_id
+        r.update_scene(self.data, camera=cid)
+        rgb = r.render().copy()
+        r.enable_depth_rendering()
+        r.update_scene(self.data, camera=cid)
+        depth = r.render().astype(np.float32, copy=True)
+        r.disable_depth_rendering()
+        depth[~(depth < 0.999 * self._far_m)] = np.nan
+        body_ids = None
+        if segmentation:
+            r.enable_segmentation_rendering()
+            r.update_scene(self.data, camera=cid)
+            seg = r.render()
+            r.disable_segmentation_rendering()
+            is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+            body_ids = np.where(is_geom, self.model.geom_bodyid[np.clip(seg[..., 0], 0, None)], -1).astype(np.int32)
+        return rgb, depth, body_ids
+
+    def truth(self, depth_m: np.ndarray) -> TruthSample:
+        """Ground truth of the current state; ``depth_m`` is this state's rendered depth."""
+        T_cam_from_world = np.linalg.inv(self.T_world_from_cam())
+        nb = self.model.nbody
+        T_world_from_body = np.tile(np.eye(4), (nb, 1, 1))
+        T_world_from_body[:, :3, :3] = self.data.xmat.reshape(nb, 3, 3)
+        T_world_from_body[:, :3, 3] = self.data.xpos
+        T_cam_from_body = T_cam_from_world @ T_world_from_body
+        sc = self.scene
+        R = T_cam_from_body[sc.keypoint_body, :3, :3]
+        kp_cam = np.einsum("nij,nj->ni", R, sc.keypoint_local) + T_cam_from_body[sc.keypoint_body, :3, 3]
+        visible = self._visible(kp_cam, depth_m)
+        return TruthSample(self.joint_values(), T_cam_from_body, kp_cam, visible)
+
+    def _visible(self, points_cam: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+        uv = self.intrinsics.project(points_cam)
+        h, w = self.intrinsics.image_size
+        with np.errstate(invalid="ignore"):
+            inside = (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
+        visible = np.zeros(len(points_cam), bool)
+        idx = np.flatnonzero(inside)
+        col = np.clip(np.rint(uv[idx, 0]).astype(int), 0, w - 1)
+        row = np.clip(np.rint(uv[idx, 1]).astype(int), 0, h - 1)
+        seen = depth_m[row, col]
+        # Nothing nearer than the point itself at its pixel (NaN: background beyond the far plane).
+        visible[idx] = ~(seen < points_cam[idx, 2] - self.visibility_tol_m)
+        return visible
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+Policy = Callable[[int, float], np.ndarray]
+"""An excitation policy: (frame index, time in s) -> actuator inputs (A,)."""
+
+
+@dataclass(frozen=True)
+class SimSample:
+    """What the simulator produced at one frame: the camera frame, its truth, and the command."""
+
+    frame: RGBDFrame
+    truth: TruthSample
+    body_ids: np.ndarray | None
+    command: np.ndarray
+
+
+class SimulatedSource:
+    """A :class:`~obik_vision.camera.FrameSource` of a simulated mechanism under a policy.
+
+    Iterating yields the camera's :class:`RGBDFrame` only; :meth:`samples` also yields the
+    simulator's ground truth and the command applied after each frame, for the recorder.
+    """
+
+    def __init__(self, sim: Simulator, policy: Policy, n_frames: int, segmentation: bool = False) -> None:
+        if n_frames < 1:
+            raise InputError(f"number of frames must be at least 1, got {n_frames}")
+        self.sim = sim
+        self.policy = policy
+        self.frame_count = int(n_frames)
+        self.segmentation = segmentation
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self.sim.intrinsics
+
+    def samples(self) -> Iterator[SimSample]:
+        """Frame k is rendered at t = k / fps, then command k is held until frame k + 1."""
+        self.sim.reset()
+        for k in range(self.frame_count):
+            t = k / self.sim.fps
+            rgb, depth, body_ids = self.sim.render(self.segmentation)
+            frame = RGBDFrame(k, t, rgb, depth, self.sim.intrinsics)
+            truth = self.sim.truth(depth)
+            command = np.asarray(self.policy(k, t), float)
+            yield SimSample(frame, truth, body_ids, command)
+            self.sim.step_frame(command)
+
+    def __iter__(self) -> Iterator[RGBDFrame]:
+        for sample in self.samples():
+            yield sample.frame

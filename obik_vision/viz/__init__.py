@@ -1,0 +1,1 @@
+"""rerun logging of every stage's results: the only package that imports rerun."""

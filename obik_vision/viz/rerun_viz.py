@@ -1,0 +1,182 @@
+"""rerun logging: one :class:`Viz` per command run, on shared timelines and entity paths.
+
+Entity layout (later stages extend it)::
+
+    world                         ViewCoordinates RDF (the camera frame is the world), static
+    world/camera                  Pinhole of the colour camera, static
+    world/camera/rgb              colour image (JPEG-compressed)
+    world/camera/depth            depth image, metres
+    world/camera/keypoints/<set>  2D keypoints on the image
+    world/keypoints/<set>         3D keypoints, coloured by body
+    world/bodies/<name>           body frames
+    plot/joints/<set>/<joint>     joint values over time
+
+Timelines: ``frame`` (sequence) and ``time`` (seconds of the recording).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+import uuid
+
+import numpy as np
+import rerun as rr
+
+from obik_vision.camera import CameraIntrinsics, RGBDFrame
+
+APP_ID = "obik-vision"
+
+
+def body_colours(n: int) -> np.ndarray:
+    """(n, 3) uint8 distinct colours, one per body index (golden-angle hues)."""
+    hues = (np.arange(n) * 0.381966) % 1.0
+    h6 = hues * 6.0
+    c = np.stack([np.abs(h6 - 3) - 1, 2 - np.abs(h6 - 2), 2 - np.abs(h6 - 4)], axis=1)
+    return (np.clip(c, 0, 1) * 200 + 40).astype(np.uint8)
+
+
+class Viz:
+    """A rerun recording, or a no-op when no viewer flag was given.
+
+    Parameters
+    ----------
+    rrd : path, optional
+        Save the recording there; it appears only when :meth:`close` is called on success.
+    spawn : bool
+        Start a viewer and stream to it.
+    connect : str, optional
+        Stream to a running viewer at this gRPC URL (``""`` for the default).
+    name : str
+        Recording name (the command).
+    """
+
+    def __init__(self, rrd: str | None = None, spawn: bool = False, connect: str | None = None, name: str = "") -> None:
+        self.enabled = bool(rrd or spawn or connect is not None)
+        self._rrd = pathlib.Path(rrd) if rrd else None
+        self._tmp: pathlib.Path | None = None
+        self.rec: rr.RecordingStream | None = None
+        if not self.enabled:
+            return
+        self.rec = rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()))
+        if name:
+            self.rec.send_recording_name(name)
+        sinks = []
+        if self._rrd is not None:
+            self._rrd.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = self._rrd.with_name(f".{self._rrd.name}.partial")
+            sinks.append(rr.FileSink(str(self._tmp)))
+        if spawn:
+            rr.spawn(connect=False)
+            sinks.append(rr.GrpcSink())
+        elif connect is not None:
+            sinks.append(rr.GrpcSink(connect) if connect else rr.GrpcSink())
+        self.rec.set_sinks(*sinks)
+        self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def close(self, success: bool = True) -> None:
+        """Flush; move the ``.rrd`` into place on success, delete it otherwise."""
+        if self.rec is None:
+            return
+        self.rec.flush()
+        self.rec.disconnect()
+        self.rec = None
+        if self._tmp is not None and self._rrd is not None:
+            if success and self._tmp.exists():
+                os.replace(self._tmp, self._rrd)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    self._tmp.unlink()
+
+    def __enter__(self) -> Viz:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(success=exc_type is None)
+
+    # -- logging ---------------------------------------------------------------------------------
+    def set_frame(self, index: int, time_s: float) -> None:
+        if self.rec is None:
+            return
+        self.rec.set_time("frame", sequence=int(index))
+        self.rec.set_time("time", duration=float(time_s))
+
+    def camera(self, intrinsics: CameraIntrinsics) -> None:
+        """The colour camera's pinhole model at ``world/camera`` (static)."""
+        if self.rec is None:
+            return
+        self.rec.log(
+            "world/camera",
+            rr.Pinhole(
+                image_from_camera=intrinsics.K,
+                resolution=[intrinsics.width, intrinsics.height],
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=0.3,
+            ),
+            static=True,
+        )
+
+    def frame(self, frame: RGBDFrame) -> None:
+        """Colour and depth of one frame, on its timelines."""
+        if self.rec is None:
+            return
+        self.set_frame(frame.index, frame.time_s)
+        self.rec.log("world/camera/rgb", rr.Image(frame.rgb).compress(jpeg_quality=90))
+        self.rec.log("world/camera/depth", rr.DepthImage(np.nan_to_num(frame.depth_m, nan=0.0), meter=1.0))
+
+    def keypoints(
+        self,
+        name: str,
+        points_cam: np.ndarray,
+        pixels: np.ndarray,
+        visible: np.ndarray,
+        body: np.ndarray | None = None,
+    ) -> None:
+        """Keypoints of one frame in 3D and on the image; ``body`` (N,) colours them.
+
+        Parameters
+        ----------
+        points_cam : (N, 3) float, metres, camera frame
+        pixels : (N, 2) float, pixels
+        visible : (N,) bool; only visible keypoints are drawn
+        body : (N,) int, optional
+        """
+        if self.rec is None:
+            return
+        ids = np.flatnonzero(visible)
+        colours = body_colours(int(body.max()) + 1)[body[ids]] if body is not None and len(body) else None
+        self.rec.log(
+            f"world/keypoints/{name}",
+            rr.Points3D(points_cam[ids], colors=colours, radii=0.006, keypoint_ids=ids),
+        )
+        self.rec.log(
+            f"world/camera/keypoints/{name}",
+            rr.Points2D(pixels[ids], colors=colours, radii=3.0, keypoint_ids=ids),
+        )
+
+    def body_poses(self, names: tuple[str, ...], T_cam_from_body: np.ndarray) -> None:
+        """Body frames of one frame; ``T_cam_from_body`` (B, 4, 4)."""
+        if self.rec is None:
+            return
+        for name, T in zip(names, T_cam_from_body):
+            self.rec.log(
+                f"world/bodies/{name}",
+                rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+                rr.TransformAxes3D(0.08),
+            )
+
+    def series(self, path: str, times_s: np.ndarray, values: np.ndarray, names: tuple[str, ...]) -> None:
+        """Whole time series at once: ``values`` (T, K), one entity ``path/<name>`` per column."""
+        if self.rec is None:
+            return
+        frames = np.arange(len(times_s))
+        for k, name in enumerate(names):
+            col = np.asarray(values[:, k], float)
+            ok = np.isfinite(col)
+            self.rec.send_columns(
+                f"{path}/{name}",
+                indexes=[rr.TimeColumn("frame", sequence=frames[ok]), rr.TimeColumn("time", duration=times_s[ok])],
+                columns=rr.Scalars.columns(scalars=col[ok]),
+            )

@@ -1,0 +1,61 @@
+"""Shared test helpers: tolerances from one table, tiny scenes built the same way everywhere."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+# Tolerances, from the issues' acceptance criteria or from the physics of the quantity.
+TOL = {
+    "projection_px": 0.5,  # a projected 3D point vs. where MuJoCo renders it
+    "plane_depth_m": 1e-3,  # back-projected depth of a rendered plane vs. the plane
+    "depth_png_m": 0.5 / 5000.0 + 1e-7,  # 16-bit depth at 5000 units/m: half a step
+    "noise_sigma_rel": 0.05,  # sample sigma of added noise vs. asked, with ~10^4 samples
+}
+
+SMALL = {"width": 160, "height": 120}
+
+# A tiny MJCF of a user's own: no obik camera, no keypoint sites, one box on a hinge.
+USER_MJCF = textwrap.dedent(
+    """
+    <mujoco model="user-arm">
+      <option gravity="0 0 0"/>
+      <worldbody>
+        <light pos="0 0 3"/>
+        <geom type="plane" size="1 1 0.01" rgba="0.6 0.6 0.5 1"/>
+        <body name="arm" pos="0 0 0.1">
+          <joint name="hinge" type="hinge" axis="0 0 1" damping="0.2"/>
+          <geom type="box" size="0.2 0.03 0.03" pos="0.15 0 0" rgba="0.8 0.2 0.2 1"/>
+        </body>
+      </worldbody>
+      <actuator><motor joint="hinge" ctrllimited="true" ctrlrange="-5 5"/></actuator>
+    </mujoco>
+    """
+)
+
+
+def write(path: pathlib.Path, text: str) -> pathlib.Path:
+    path.write_text(text)
+    return path
+
+
+def run_cli(*args: str, cwd: pathlib.Path | None = None) -> subprocess.CompletedProcess:
+    """Run a console script of the package as a user would (in a subprocess)."""
+    module = {
+        "obik-record": "obik_vision.cli.record",
+        "obik-gt-tracks": "obik_vision.cli.gt_tracks",
+    }[args[0]]
+    return subprocess.run(
+        [sys.executable, "-m", module, *args[1:]], capture_output=True, text=True, cwd=cwd, timeout=600
+    )
+
+
+def one_error_line(proc: subprocess.CompletedProcess, prog: str) -> str:
+    """The stderr of a failed command: exactly one line, ``PROG: error: ...``; returns it."""
+    assert proc.returncode == 1, (proc.returncode, proc.stderr)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"{prog}: error: "), lines[0]
+    return lines[0]
