@@ -57,3 +57,18 @@ def test_scene_errors(tmp_path):
         load_scene(model_file=write(tmp_path / "free.xml", free))
     with pytest.raises(SceneError, match="no such MJCF file"):
         load_scene(model_file=tmp_path / "absent.xml")
+
+
+def test_groundtruth_joint_axes_and_anchors(small_recording):
+    _, result = small_recording
+    gt = result.groundtruth
+    R_cam_from_world = gt.T_world_from_cam[:3, :3].T
+    t_cam_from_world = -R_cam_from_world @ gt.T_world_from_cam[:3, 3]
+    up = R_cam_from_world @ [0.0, 0.0, 1.0]
+    np.testing.assert_allclose(gt.joint_axes_cam[:, 0], np.tile(up, (len(gt.times), 1)), atol=1e-9)
+    np.testing.assert_allclose(
+        gt.joint_anchors_cam[0, 0], R_cam_from_world @ [0, 0, 0.101] + t_cam_from_world, atol=1e-9
+    )
+    # the elbow's anchor rides on link 1, 0.35 m from the shoulder
+    dist = np.linalg.norm(gt.joint_anchors_cam[:, 1] - gt.joint_anchors_cam[:, 0], axis=1)
+    np.testing.assert_allclose(dist, np.hypot(0.35, 0.051), atol=1e-9)

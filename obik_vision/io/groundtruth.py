@@ -17,6 +17,8 @@ _ARRAYS = (
     "keypoints_cam",
     "keypoints_visible",
     "T_world_from_cam",
+    "joint_axes_cam",
+    "joint_anchors_cam",
 )
 _NAMES = ("joint_names", "joint_types", "body_names", "keypoint_names")
 

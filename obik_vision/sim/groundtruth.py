@@ -38,6 +38,10 @@ class GroundTruth:
         In the image and unoccluded, from the depth buffer.
     T_world_from_cam : (4, 4) float64
         The stationary camera's pose in the simulator's world.
+    joint_axes_cam : (T, J, 3) float64
+        Each joint's unit axis (rotation axis or sliding direction) in the camera frame.
+    joint_anchors_cam : (T, J, 3) float64
+        A point on each joint's axis in the camera frame, metres.
     """
 
     times: np.ndarray
@@ -51,6 +55,8 @@ class GroundTruth:
     keypoints_cam: np.ndarray
     keypoints_visible: np.ndarray
     T_world_from_cam: np.ndarray
+    joint_axes_cam: np.ndarray
+    joint_anchors_cam: np.ndarray
 
     def __post_init__(self) -> None:
         t = check_array("groundtruth: times", self.times, (None,)).shape[0]
@@ -63,6 +69,8 @@ class GroundTruth:
         check_array("groundtruth: keypoints_cam", self.keypoints_cam, (n, t, 3))
         check_array("groundtruth: keypoints_visible", self.keypoints_visible, (n, t))
         check_array("groundtruth: T_world_from_cam", self.T_world_from_cam, (4, 4))
+        check_array("groundtruth: joint_axes_cam", self.joint_axes_cam, (t, j, 3))
+        check_array("groundtruth: joint_anchors_cam", self.joint_anchors_cam, (t, j, 3))
 
     @classmethod
     def from_samples(
@@ -85,6 +93,8 @@ class GroundTruth:
             keypoints_cam=np.stack([s.keypoints_cam for s in samples], axis=1),
             keypoints_visible=np.stack([s.keypoints_visible for s in samples], axis=1),
             T_world_from_cam=np.asarray(T_world_from_cam, float),
+            joint_axes_cam=np.stack([s.joint_axes_cam for s in samples]).reshape(len(samples), -1, 3),
+            joint_anchors_cam=np.stack([s.joint_anchors_cam for s in samples]).reshape(len(samples), -1, 3),
         )
 
 

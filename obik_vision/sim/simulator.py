@@ -44,12 +44,18 @@ class TruthSample:
         Keypoint positions in the camera frame, metres.
     keypoints_visible : (N,) bool
         In the image and not hidden behind any surface, decided from the depth buffer.
+    joint_axes_cam : (J, 3) float64
+        Unit axis of every joint (rotation axis or sliding direction) in the camera frame.
+    joint_anchors_cam : (J, 3) float64
+        A point on every joint's axis in the camera frame, metres.
     """
 
     joint_values: np.ndarray
     T_cam_from_body: np.ndarray
     keypoints_cam: np.ndarray
     keypoints_visible: np.ndarray
+    joint_axes_cam: np.ndarray
+    joint_anchors_cam: np.ndarray
 
 
 class Simulator:
@@ -168,7 +174,10 @@ class Simulator:
         R = T_cam_from_body[sc.keypoint_body, :3, :3]
         kp_cam = np.einsum("nij,nj->ni", R, sc.keypoint_local) + T_cam_from_body[sc.keypoint_body, :3, 3]
         visible = self._visible(kp_cam, depth_m)
-        return TruthSample(self.joint_values(), T_cam_from_body, kp_cam, visible)
+        jids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j.name) for j in sc.joints]
+        axes = self.data.xaxis[jids] @ T_cam_from_world[:3, :3].T
+        anchors = self.data.xanchor[jids] @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
+        return TruthSample(self.joint_values(), T_cam_from_body, kp_cam, visible, axes, anchors)
 
     def _visible(self, points_cam: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
         uv = self.intrinsics.project(points_cam)
