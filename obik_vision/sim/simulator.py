@@ -121,6 +121,10 @@ class Simulator:
         lo, hi = self.model.actuator_ctrlrange.T
         self.data.ctrl[:] = np.where(limited, np.clip(u, lo, hi), u)
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        # mj_step leaves body poses (and so renders and keypoints) at the start of its last
+        # substep while qpos has moved on: recompute them so that images, keypoints and joint
+        # values all describe the same instant (otherwise they differ by one physics step).
+        mujoco.mj_forward(self.model, self.data)
 
     def joint_values(self) -> np.ndarray:
         """(J,) float64 current joint positions, radians or metres."""
