@@ -180,3 +180,73 @@ class Viz:
                 indexes=[rr.TimeColumn("frame", sequence=frames[ok]), rr.TimeColumn("time", duration=times_s[ok])],
                 columns=rr.Scalars.columns(scalars=col[ok]),
             )
+
+    def identification(self, ident, tracks, names: list[str]) -> None:
+        """Identification results: keypoints coloured by body, body frames, joint axes per frame,
+        joint values as time series, and the report text."""
+        if self.rec is None:
+            return
+        labels = ident.clustering.labels
+        n_bodies = ident.clustering.n_bodies
+        colours = body_colours(n_bodies + 1)
+        T = ident.poses.T_cam_from_ref
+        joints = ident.structure.joints
+        for k in range(tracks.n_frames):
+            self.set_frame(k, float(tracks.times[k]))
+            vis = tracks.visible[:, k] & (labels >= 0)
+            ids = np.flatnonzero(vis)
+            self.rec.log(
+                "world/identified/keypoints",
+                rr.Points3D(tracks.positions[ids, k], colors=colours[labels[ids]], radii=0.006, keypoint_ids=ids),
+            )
+            self.rec.log(
+                "world/camera/keypoints/identified",
+                rr.Points2D(tracks.pixels[ids, k], colors=colours[labels[ids]], radii=3.0, keypoint_ids=ids),
+            )
+            for b in range(n_bodies):
+                if ident.poses.valid[k, b]:
+                    self.rec.log(
+                        f"world/identified/bodies/body{b}",
+                        rr.Transform3D(translation=T[k, b, :3, 3], mat3x3=T[k, b, :3, :3]),
+                        rr.TransformAxes3D(0.06),
+                    )
+            origins, vectors, labels_j = [], [], []
+            for jt, name in zip(joints, names):
+                M = np.eye(4) if jt.parent == 0 else T[k, jt.parent - 1]
+                if not np.isfinite(M).all():
+                    continue
+                axis = M[:3, :3] @ jt.axis
+                if jt.type == "revolute":
+                    origin = M[:3, :3] @ jt.pivot + M[:3, 3]
+                else:
+                    child = ident.poses.reference[jt.child - 1]
+                    centre = np.nanmean(child, axis=0)
+                    Mc = T[k, jt.child - 1]
+                    origin = Mc[:3, :3] @ centre + Mc[:3, 3] if np.isfinite(Mc).all() else M[:3, :3] @ centre + M[:3, 3]
+                origins.append(origin - 0.1 * axis)
+                vectors.append(0.2 * axis)
+                labels_j.append(f"{name} ({jt.type})")
+            if origins:
+                self.rec.log(
+                    "world/identified/joints",
+                    rr.Arrows3D(origins=origins, vectors=vectors, labels=labels_j, colors=[255, 200, 0], radii=0.004),
+                )
+        traj = ident.trajectory
+        shown = (
+            np.column_stack(
+                [
+                    np.degrees(traj.values[:, j]) if jt.type == "revolute" else 1000 * traj.values[:, j]
+                    for j, jt in enumerate(joints)
+                ]
+            )
+            if joints
+            else np.zeros((tracks.n_frames, 0))
+        )
+        units = [f"{n}_{'deg' if jt.type == 'revolute' else 'mm'}" for n, jt in zip(names, joints)]
+        self.series("plot/joints/identified", traj.times, shown, tuple(units))
+
+    def document(self, path: str, markdown: str) -> None:
+        """A static Markdown document (a report)."""
+        if self.rec is None:
+            return
+        self.rec.log(path, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)

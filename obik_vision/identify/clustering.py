@@ -1,0 +1,69 @@
+"""Agglomerative clustering of keypoints into rigid bodies (paper section 4.2).
+
+Complete linkage on the family-wise surprise (see :mod:`~obik_vision.identify.rigidity`): a
+cluster is kept together only if every pair in it passes the rigidity test, and the cut is one
+fixed threshold on a scale that does not depend on the scene, the bodies' sizes or the number
+of frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.spatial.distance import squareform
+
+from obik_vision.identify.types import Clustering, Dissimilarity, PairStats
+
+SURPRISE_THRESHOLD = 2.0  # family-wise: a same-body pair crosses it with probability 1%
+MIN_BODY_POINTS = 4  # fewer cannot give a reliable pose (the paper's rule)
+_SURPRISE_CAP = 1e6
+
+
+def cluster_points(
+    ps: PairStats,
+    dis: Dissimilarity,
+    threshold: float = SURPRISE_THRESHOLD,
+    min_points: int = MIN_BODY_POINTS,
+) -> Clustering:
+    """Cut the complete-linkage dendrogram at ``threshold``; drop clusters under ``min_points``.
+
+    Bodies are numbered by decreasing size (ties: lowest point index first).
+    """
+    used = np.flatnonzero(ps.used)
+    labels = np.full(len(ps.used), -1, np.int64)
+    if len(used) < 2:
+        return Clustering(labels, np.zeros((0, 4)), used, threshold, used.copy())
+    # linkage needs non-negative finite distances: shift the scale (order and cut are unchanged)
+    offset = float(np.diag(dis.surprise).min())
+    d = np.clip(dis.surprise - offset, 0.0, _SURPRISE_CAP)
+    d = np.where(np.isfinite(d), d, _SURPRISE_CAP)
+    np.fill_diagonal(d, 0.0)
+    z = linkage(squareform(d, checks=False), method="complete")
+    flat = fcluster(z, t=threshold - offset, criterion="distance")
+    z[:, 2] += offset
+    sizes = np.bincount(flat)
+    order = sorted(
+        (k for k in np.unique(flat) if sizes[k] >= min_points), key=lambda k: (-sizes[k], np.argmax(flat == k))
+    )
+    for body, k in enumerate(order):
+        labels[used[flat == k]] = body
+    discarded = used[labels[used] < 0]
+    return Clustering(labels, z, used, threshold, discarded)
+
+
+def adjusted_rand_index(a: np.ndarray, b: np.ndarray) -> float:
+    """Adjusted Rand index of two labelings of the same items (1.0 = identical partitions)."""
+    a, b = np.asarray(a), np.asarray(b)
+    _, ai = np.unique(a, return_inverse=True)
+    _, bi = np.unique(b, return_inverse=True)
+    table = np.zeros((ai.max() + 1, bi.max() + 1))
+    np.add.at(table, (ai, bi), 1)
+
+    def comb2(x):
+        return (x * (x - 1) / 2).sum()
+
+    index, rows, cols = comb2(table), comb2(table.sum(1)), comb2(table.sum(0))
+    n = comb2(np.array([len(a)]))
+    expected = rows * cols / n if n else 0.0
+    top = (rows + cols) / 2 - expected
+    return 1.0 if top == 0 else float((index - expected) / top)

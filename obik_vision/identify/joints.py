@@ -1,0 +1,124 @@
+"""Relative motion of every pair of bodies and the camera: how many DoF, which kind of joint.
+
+For nodes l (parent candidate; 0 is the camera) and m, the motion of m seen from l is
+``M_k = T_l,k^-1 T_m,k`` (both poses relative to the reference frame, so ``M_ref = I``). Three
+3 x K matrices are tested for rank by SVD, each column whitened by its own predicted noise so
+that pure noise has singular values near sqrt(K) + sqrt(3), whatever the scene:
+
+- axis-angle vectors ``log R_k`` (rank 0: no rotation, rank 1: a fixed axis);
+- displacements of m's own centroid ``u_k = M_k c_m - c_m``: about the body itself, not the
+  camera's origin 1-2 m away, where a small rotation error would be centimetres of false
+  translation (rank 0: fixed, rank 1: a line: prismatic);
+- for a fixed axis, the residuals of the best single pivot ``q``,
+  ``u_k - (R_k - I)(c_m - q)`` (rank 0: a revolute joint). This is the paper's
+  centre-of-rotation test solved over all frames at once, which stays well conditioned at the
+  small angles where per-frame centres (pseudo-inverse of R_k - I) blow up.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from obik_vision.identify.types import BodyPoses, PairMotion
+
+RANK_FACTOR = 2.0  # threshold = RANK_FACTOR * (sqrt(K) + sqrt(3)) on the whitened scale
+MIN_PAIR_FRAMES = 5
+
+
+def node_poses(poses: BodyPoses) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses of the nodes (0 = camera, b + 1 = body b): (T, n+1, 4, 4), valid, rotation std."""
+    n_frames, n_bodies = poses.valid.shape
+    T = np.concatenate([np.tile(np.eye(4), (n_frames, 1, 1, 1)), poses.T_cam_from_ref], axis=1)
+    valid = np.concatenate([np.ones((n_frames, 1), bool), poses.valid], axis=1)
+    rot_std = np.concatenate([np.zeros((n_frames, 1)), poses.rot_std_rad], axis=1)
+    return T, valid, rot_std
+
+
+def _canonical(axis: np.ndarray) -> np.ndarray:
+    """Unit axis with its largest-magnitude component positive (a fixed sign convention)."""
+    axis = axis / np.linalg.norm(axis)
+    return axis if axis[np.argmax(np.abs(axis))] > 0 else -axis
+
+
+def relative_motion(poses: BodyPoses, l: int, m: int):  # noqa: E741 - the paper's names
+    """(frames, R (K,3,3), u (K,3), rotation std (K,), centroid c_m, centroid c_l) of m seen from l."""
+    T, valid, rot_std = node_poses(poses)
+    frames = np.flatnonzero(valid[:, l] & valid[:, m])
+    M = np.linalg.inv(T[frames, l]) @ T[frames, m]
+    c_m = np.nanmean(poses.reference[m - 1], axis=0)
+    c_l = np.zeros(3) if l == 0 else np.nanmean(poses.reference[l - 1], axis=0)
+    u = M[:, :3, :3] @ c_m + M[:, :3, 3] - c_m
+    return frames, M[:, :3, :3], u, rot_std[frames, l], rot_std[frames, m], c_m, c_l
+
+
+def analyse_pair(poses: BodyPoses, sigma_m: float, l: int, m: int) -> PairMotion:  # noqa: E741
+    """Classify the relative motion of node m seen from node l."""
+    frames, R, u, rs_l, rs_m, c_m, c_l = relative_motion(poses, l, m)
+    K = len(frames)
+    nan3 = np.full(3, np.nan)
+    if K < MIN_PAIR_FRAMES:
+        return PairMotion(l, m, "more", 2, nan3, nan3, nan3, np.nan, nan3, nan3, K)
+    n_m = poses.n_visible[frames, m - 1]
+    n_l = np.full(K, np.inf) if l == 0 else poses.n_visible[frames, l - 1]
+    radius_m = np.sqrt(np.nanmean(((poses.reference[m - 1] - c_m) ** 2).sum(axis=1)))
+    sig_rot = np.sqrt(rs_l**2 + rs_m**2)
+    lever = np.linalg.norm(c_m - c_l) if l != 0 else 0.0
+    sig_u = np.sqrt(sigma_m**2 / n_m + sigma_m**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)
+    rotvec = Rotation.from_matrix(R).as_rotvec()
+    tau = RANK_FACTOR * (np.sqrt(K) + np.sqrt(3))
+    # Centred over frames: the reference shapes carry the reference frame's own pose error, a
+    # constant offset in every column that would otherwise read as one more rank. A line through
+    # the origin (a joint) stays a line when centred.
+    W_rot = (rotvec / sig_rot[:, None]).T
+    sv_rot = np.linalg.svd(W_rot - W_rot.mean(axis=1, keepdims=True), compute_uv=False)
+    U = (u / sig_u[:, None]).T
+    lsv, sv_tr, _ = np.linalg.svd(U - U.mean(axis=1, keepdims=True), full_matrices=False)
+    rot_rank = int((sv_rot > tau).sum())
+    tr_rank = int((sv_tr > tau).sum())
+    sv_piv = nan3
+    axis, pivot = nan3, nan3
+    if rot_rank == 0 and tr_rank == 0:
+        kind, dof = "rigid", 0
+    elif rot_rank == 0 and tr_rank == 1:
+        kind, dof = "prismatic", 1
+        axis = _canonical(lsv[:, 0])
+    elif rot_rank == 1:
+        w_axis = np.linalg.svd(W_rot - W_rot.mean(axis=1, keepdims=True))[0][:, 0]
+        q, resid, sig_e = _fit_pivot(R, u, c_m, w_axis, sig_u, sig_rot)
+        E = (resid / sig_e[:, None]).T
+        sv_piv = np.linalg.svd(E - E.mean(axis=1, keepdims=True), compute_uv=False)
+        if (sv_piv > tau).sum() == 0:
+            kind, dof = "revolute", 1
+            axis, pivot = _canonical(w_axis), q
+        else:
+            kind, dof = "more", 2
+    else:
+        kind, dof = "more", 2
+    return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K)
+
+
+def _fit_pivot(R, u, c_m, axis, sig_u, sig_rot):
+    """Least-squares pivot q of ``u_k = (R_k - I)(c_m - q)``, nearest to c_m along the axis."""
+    A = (np.eye(3) - R) / sig_u[:, None, None]  # (R - I)(c - q) = u  <=>  (I - R) q = u - (R - I) c
+    b = (u - np.einsum("kij,j->ki", R - np.eye(3), c_m)) / sig_u[:, None]
+    A_all = np.concatenate([A.reshape(-1, 3), axis[None]])
+    b_all = np.concatenate([b.reshape(-1), [axis @ c_m]])
+    q = np.linalg.lstsq(A_all, b_all, rcond=None)[0]
+    resid = u - np.einsum("kij,j->ki", R - np.eye(3), c_m - q)
+    sig_e = np.sqrt(sig_u**2 + (np.linalg.norm(c_m - q) * sig_rot) ** 2)
+    return q, resid, sig_e
+
+
+def analyse_all_pairs(poses: BodyPoses, sigma_m: float) -> tuple[PairMotion, ...]:
+    """Every ordered pair l < m of nodes (0 = camera)."""
+    n = poses.valid.shape[1] + 1
+    return tuple(analyse_pair(poses, sigma_m, l, m) for l in range(n) for m in range(l + 1, n))  # noqa: E741
+
+
+def dof_matrix(pairs: tuple[PairMotion, ...], n_nodes: int) -> np.ndarray:
+    """F: symmetric (n+1, n+1) relative DoF, 2 meaning two or more."""
+    F = np.zeros((n_nodes, n_nodes), np.int64)
+    for p in pairs:
+        F[p.parent, p.child] = F[p.child, p.parent] = p.dof
+    return F

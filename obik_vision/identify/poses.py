@@ -1,0 +1,125 @@
+"""Body poses (paper section 4.3): Kabsch-Umeyama per body per frame against a reference shape.
+
+Each body's reference shape holds every one of its points, also those hidden in the reference
+frame: the shape is refined by generalised Procrustes (align every frame to the shape, average
+the back-transformed points, repeat), then expressed in the camera frame at the reference frame,
+so that the reference frame's pose is the identity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from obik_vision.identify.types import BodyPoses, Clustering
+
+MIN_POSE_POINTS = 3
+_GPA_ROUNDS = 3
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid (R, t) minimising sum |R src_i + t - dst_i|^2 (Umeyama, no scale).
+
+    Parameters
+    ----------
+    src, dst : (n, 3) float64, n >= 3
+    """
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    h = (src - cs).T @ (dst - cd)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return r, cd - r @ cs
+
+
+def reference_frame(labels: np.ndarray, visible: np.ndarray) -> int:
+    """The frame where the bodies are best seen: most visible points of the least-seen body."""
+    n_bodies = int(labels.max()) + 1
+    counts = np.stack([visible[labels == b].sum(axis=0) for b in range(n_bodies)])  # (B, T)
+    score = counts.min(axis=0) * 10_000 + counts.sum(axis=0)
+    return int(np.argmax(score))
+
+
+def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, min_spread_m: float):
+    """Kabsch of ``shape`` (n, 3) to every frame of ``P`` (n, T, 3) at once, using points ``W`` (n, T).
+
+    Returns R (T, 3, 3), t (T, 3), ok (T,), n (T,), rms (T,), rotation std (T,).
+    """
+    w = W.astype(float)
+    x = np.nan_to_num(shape)
+    p = np.where(W[..., None], P, 0.0)
+    n = w.sum(axis=0)
+    nz = np.maximum(n, 1.0)
+    cs = (w.T @ x) / nz[:, None]  # (T, 3)
+    cd = np.einsum("nt,nti->ti", w, p) / nz[:, None]
+    sxx = np.einsum("nt,ni,nj->tij", w, x, x) / nz[:, None, None] - cs[:, :, None] * cs[:, None, :]
+    H = np.einsum("nt,ni,ntj->tij", w, x, p) - n[:, None, None] * cs[:, :, None] * cd[:, None, :]
+    ev = np.linalg.eigvalsh(sxx)  # ascending: second principal spread is ev[:, 1]
+    ok = (n >= MIN_POSE_POINTS) & (np.sqrt(np.maximum(ev[:, 1], 0.0)) > min_spread_m)
+    u, _, vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.transpose(vt, (0, 2, 1)) @ np.transpose(u, (0, 2, 1))))
+    d[d == 0] = 1.0
+    D = np.tile(np.eye(3), (len(n), 1, 1))
+    D[:, 2, 2] = d
+    R = np.transpose(vt, (0, 2, 1)) @ D @ np.transpose(u, (0, 2, 1))
+    t = cd - np.einsum("tij,tj->ti", R, cs)
+    res = np.einsum("tij,nj->nti", R, x) + t[None] - p
+    rms = np.sqrt((w * (res**2).sum(axis=2)).sum(axis=0) / nz)
+    # rotation covariance of a Kabsch fit ~ sigma^2 inertia^-1: worst axis
+    inertia = (np.trace(sxx, axis1=1, axis2=2)[:, None, None] * np.eye(3) - sxx) * n[:, None, None]
+    lam = np.linalg.eigvalsh(inertia)[:, 0]
+    rot_std = sigma_m / np.sqrt(np.maximum(lam, 1e-18))
+    return R, t, ok, n.astype(np.int64), rms, rot_std
+
+
+def body_poses(
+    positions: np.ndarray, visible: np.ndarray, clustering: Clustering, sigma_m: float, ref: int | None = None
+) -> BodyPoses:
+    """Per-frame pose of every body relative to its reference shape.
+
+    Parameters
+    ----------
+    positions : (N, T, 3) float64, metres, NaN where missing
+    visible : (N, T) bool
+    clustering : Clustering
+    sigma_m : float
+        Keypoint noise, for the degeneracy test and the predicted rotation uncertainty.
+    ref : int, optional
+        Reference frame; default :func:`reference_frame`.
+    """
+    labels = clustering.labels
+    n_bodies = clustering.n_bodies
+    n_frames = visible.shape[1]
+    ref = reference_frame(labels, visible) if ref is None else ref
+    min_spread = max(10 * sigma_m, 1e-3)
+    T = np.full((n_frames, n_bodies, 4, 4), np.nan)
+    valid = np.zeros((n_frames, n_bodies), bool)
+    n_vis = np.zeros((n_frames, n_bodies), np.int64)
+    rms = np.full((n_frames, n_bodies), np.nan)
+    rot_std = np.full((n_frames, n_bodies), np.nan)
+    shapes = []
+    for b in range(n_bodies):
+        pts = np.flatnonzero(labels == b)
+        P, V = positions[pts], visible[pts]
+        # start from the reference frame's points; generalised Procrustes rounds over all frames
+        # fill in the points hidden there and average out the noise
+        shape = np.where(V[:, ref, None], P[:, ref], np.nan)
+        for _ in range(_GPA_ROUNDS + 1):
+            known = np.isfinite(shape).all(axis=1)
+            R, t, ok, _, _, _ = _fit_frames(shape, P, V & known[:, None], sigma_m, min_spread)
+            W = V & ok[None]
+            back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P, 0.0) - t[None])  # R^T (p - t)
+            cnt = W.sum(axis=1)
+            new = np.where(cnt[:, None] > 0, (back * W[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None], np.nan)
+            if ok[ref]:  # keep the gauge: the reference frame's pose is the identity
+                new = new @ R[ref].T + t[ref]
+            shape = new
+        known = np.isfinite(shape).all(axis=1)
+        shapes.append(shape)
+        R, t, ok, n, r, rs = _fit_frames(shape, P, V & known[:, None], sigma_m, min_spread)
+        T[ok, b] = np.eye(4)
+        T[ok, b, :3, :3], T[ok, b, :3, 3] = R[ok], t[ok]
+        valid[:, b] = ok
+        n_vis[:, b] = n
+        rms[ok, b] = r[ok]
+        rot_std[ok, b] = rs[ok]
+    return BodyPoses(T, valid, shapes, n_vis, rms, rot_std, ref)

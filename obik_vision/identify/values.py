@@ -1,0 +1,347 @@
+"""Joint values: the closed-form estimate, then a maximum-likelihood refinement of the model.
+
+Closed form (the paper): per frame, the angle of the relative rotation about the fitted axis,
+or the displacement along the fitted direction, relative to the reference frame.
+
+Refinement (past the paper): one sparse nonlinear least-squares problem over all frames whose
+unknowns are every moving keypoint's position in its body (at the reference configuration, in
+the camera frame), every joint's axis and pivot (revolute) or direction (prismatic), and every
+frame's joint values; its residuals are the keypoint observations over sigma. Each child's
+motion is thereby constrained to its single identified DoF, about one axis fitted to all frames,
+and frames where a body shows only three or four points borrow strength from the rest: this is
+what approaches the Cramer-Rao bound. The gauge is fixed by zero joint values at the reference
+frame and pivots kept perpendicular to the initial axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.sparse import csr_matrix, diags
+from scipy.sparse.linalg import spsolve
+from scipy.spatial.transform import Rotation
+
+from obik_vision.identify.joints import node_poses
+from obik_vision.identify.types import BodyPoses, Clustering, JointTrajectory, Structure
+
+MAX_REFINE_POINTS = 32  # per body; the best-seen points carry the joints, the rest follow in closed form
+
+
+def closed_form_values(poses: BodyPoses, structure: Structure) -> np.ndarray:
+    """(T, J) joint values from the per-frame poses; NaN where either pose is missing."""
+    T, valid, _ = node_poses(poses)
+    n_frames = T.shape[0]
+    out = np.full((n_frames, len(structure.joints)), np.nan)
+    for j, jt in enumerate(structure.joints):
+        ok = valid[:, jt.parent] & valid[:, jt.child]
+        M = np.linalg.inv(T[ok, jt.parent]) @ T[ok, jt.child]
+        if jt.type == "revolute":
+            q = Rotation.from_matrix(M[:, :3, :3]).as_quat()  # (x, y, z, w)
+            angle = 2 * np.arctan2(q[:, :3] @ jt.axis, q[:, 3])
+            out[ok, j] = np.unwrap(angle)
+        else:
+            # the child's own centroid moves along the direction: a translation taken at the
+            # camera's origin would add the rotation noise times 1-2 m of lever arm
+            c = np.nanmean(poses.reference[jt.child - 1], axis=0)
+            out[ok, j] = (M[:, :3, :3] @ c + M[:, :3, 3] - c) @ jt.axis
+        # relative to the reference frame (where the model's zero is)
+        if ok[poses.reference_frame]:
+            out[:, j] -= out[poses.reference_frame, j]
+    return out
+
+
+def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(a, e1)
+
+
+def _rodrigues(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(K, 3, 3) rotations by angles ``theta`` (K,) about unit ``axis``."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+class _Model:
+    """Parameter layout and forward kinematics of the refinement problem."""
+
+    def __init__(self, structure, clustering, poses, positions, visible, values0, max_points):
+        self.joints = structure.joints
+        self.n_frames = visible.shape[1]
+        self.ref = poses.reference_frame
+        self.order = [jt.child for jt in self.joints]  # parents before children
+        self.parent_of = {jt.child: jt.parent for jt in self.joints}
+        self.joint_of = {jt.child: j for j, jt in enumerate(self.joints)}
+        self.basis = [_perp_basis(jt.axis) for jt in self.joints]
+        # points of attached (moving) bodies, with their reference positions as the start
+        self.pt_node, self.pt_index, x0 = [], [], []
+        for node in self.order:
+            b = node - 1
+            idx = np.flatnonzero(clustering.labels == b)
+            shape = poses.reference[b]
+            keep = np.flatnonzero(np.isfinite(shape).all(axis=1))
+            if len(keep) > max_points:  # the best-seen points carry the joints; the rest follow
+                keep = np.sort(keep[np.argsort(-visible[idx[keep]].sum(axis=1), kind="stable")[:max_points]])
+            self.pt_index.extend(idx[keep])
+            self.pt_node.extend([node] * len(keep))
+            x0.append(shape[keep])
+        self.pt_index = np.asarray(self.pt_index, int)
+        self.pt_node = np.asarray(self.pt_node, int)
+        x0 = np.concatenate(x0) if x0 else np.zeros((0, 3))
+        obs_mask = visible[self.pt_index]  # (P, T)
+        self.obs_p, self.obs_k = np.nonzero(obs_mask)
+        self.obs = positions[self.pt_index[self.obs_p], self.obs_k]
+        self.obs_node = self.pt_node[self.obs_p]
+        self.node_obs = {n: np.flatnonzero(self.obs_node == n) for n in self.order}
+        # which frames each joint's value is observable in: any point of its subtree visible
+        sub = {n: {n} for n in self.order}
+        for n in reversed(self.order):
+            if self.parent_of[n] in sub:
+                sub[self.parent_of[n]] |= sub[n]
+        self.subtree = sub
+        self.in_subtree = [np.isin(self.obs_node, list(sub[jt.child])) for jt in self.joints]
+        self.theta_frames = []
+        for jt in self.joints:
+            seen = obs_mask[np.isin(self.pt_node, list(sub[jt.child]))].any(axis=0)
+            seen[self.ref] = False  # the gauge: zero at the reference frame
+            self.theta_frames.append(np.flatnonzero(seen))
+        # parameter vector: [per joint: 2 axis + (2 pivot if revolute)] [joint values] [points]
+        self.n_geom = [4 if jt.type == "revolute" else 2 for jt in self.joints]
+        self.geom_off = np.concatenate([[0], np.cumsum(self.n_geom)]).astype(int)
+        self.theta_off = self.geom_off[-1] + np.concatenate([[0], np.cumsum([len(f) for f in self.theta_frames])])
+        self.pts_off = int(self.theta_off[-1])
+        theta0 = [np.nan_to_num(values0[f, j]) for j, f in enumerate(self.theta_frames)]
+        self.theta_cols = np.arange(self.geom_off[-1], self.pts_off)
+        self.theta_frame = np.concatenate(self.theta_frames).astype(int)
+        self.theta_joint = np.concatenate([np.full(len(f), j) for j, f in enumerate(self.theta_frames)]).astype(int)
+        self.other_cols = np.setdiff1d(np.arange(self.pts_off + 3 * len(self.pt_index)), self.theta_cols)
+        self.x0 = np.concatenate([np.zeros(self.geom_off[-1]), *theta0, x0.reshape(-1)])
+
+    def unpack(self, x):
+        axes, pivots, thetas = [], [], []
+        for j, jt in enumerate(self.joints):
+            g = x[self.geom_off[j] : self.geom_off[j + 1]]
+            e1, e2 = self.basis[j]
+            a = jt.axis + g[0] * e1 + g[1] * e2
+            axes.append(a / np.linalg.norm(a))
+            pivots.append(jt.pivot + g[2] * e1 + g[3] * e2 if jt.type == "revolute" else None)
+            th = np.zeros(self.n_frames)
+            th[self.theta_frames[j]] = x[self.theta_off[j] : self.theta_off[j + 1]]
+            thetas.append(th)
+        pts = x[self.pts_off :].reshape(-1, 3)
+        return axes, pivots, thetas, pts
+
+    def node_motion(self, x):
+        """{node: (T, 4, 4) motion from the reference configuration}."""
+        axes, pivots, thetas, _ = self.unpack(x)
+        motion = {0: np.tile(np.eye(4), (self.n_frames, 1, 1))}
+        for n in self.order:
+            j = self.joint_of[n]
+            J = np.tile(np.eye(4), (self.n_frames, 1, 1))
+            if self.joints[j].type == "revolute":
+                R = _rodrigues(axes[j], thetas[j])
+                J[:, :3, :3] = R
+                J[:, :3, 3] = pivots[j] - R @ pivots[j]
+            else:
+                J[:, :3, 3] = thetas[j][:, None] * axes[j]
+            motion[n] = motion[self.parent_of[n]] @ J
+        return motion
+
+    def schur_solve(self, A, b):
+        """Solve A x = b by eliminating the joint values, whose blocks are per frame (J x J).
+
+        Joint values of different frames never share an observation, so A restricted to them is
+        block diagonal: invert it frame by frame, solve the small dense system that remains for
+        the geometry and the points, then back-substitute.
+        """
+        th = self.theta_cols
+        g = self.other_cols
+        A = A.tocsr()
+        Att = A[th][:, th].tocoo()
+        n_j = len(self.joints)
+        B = np.zeros((self.n_frames, n_j, n_j))  # identity padding for absent (joint, frame) pairs
+        present = np.zeros((self.n_frames, n_j), bool)
+        present[self.theta_frame, self.theta_joint] = True
+        B[:, np.arange(n_j), np.arange(n_j)] = np.where(present, 0.0, 1.0)
+        np.add.at(B, (self.theta_frame[Att.row], self.theta_joint[Att.row], self.theta_joint[Att.col]), Att.data)
+        Binv = np.linalg.inv(B)
+        # the inverse as a sparse matrix over the theta columns
+        f, jr, jc = np.nonzero(present[:, :, None] & present[:, None, :])
+        pos = np.full((self.n_frames, n_j), -1)
+        pos[self.theta_frame, self.theta_joint] = np.arange(len(th))
+        Tinv = csr_matrix((Binv[f, jr, jc], (pos[f, jr], pos[f, jc])), shape=(len(th), len(th)))
+        Agt = A[g][:, th]
+        Agg = A[g][:, g].toarray()
+        AgtTinv = Agt @ Tinv
+        S = Agg - (AgtTinv @ Agt.T).toarray()
+        rhs = b[g] - AgtTinv @ b[th]
+        xg = np.linalg.solve(S, rhs)
+        xt = Tinv @ (b[th] - Agt.T @ xg)
+        out = np.empty_like(b)
+        out[g], out[th] = xg, xt
+        return out
+
+    def predict(self, x):
+        """(O, 3) predicted positions of the observations, and the motions used."""
+        motion = self.node_motion(x)
+        pts = x[self.pts_off :].reshape(-1, 3)
+        pred = np.empty_like(self.obs)
+        for n, sel in self.node_obs.items():
+            M = motion[n][self.obs_k[sel]]
+            pred[sel] = np.einsum("kij,kj->ki", M[:, :3, :3], pts[self.obs_p[sel]]) + M[:, :3, 3]
+        return pred, motion
+
+    def residuals(self, x, sigma):
+        return ((self.predict(x)[0] - self.obs) / sigma).reshape(-1)
+
+    def jacobian(self, x, sigma):
+        """Sparse Jacobian: analytic for points and joint values, finite differences for geometry."""
+        pred, motion = self.predict(x)
+        axes, pivots, _, _ = self.unpack(x)
+        n_obs = len(self.obs)
+        rows3 = np.arange(3 * n_obs).reshape(n_obs, 3)
+        data, rows, cols = [], [], []
+        # d pred / d point = R_body(k)
+        R_obs = np.empty((n_obs, 3, 3))
+        for n, sel in self.node_obs.items():
+            R_obs[sel] = motion[n][self.obs_k[sel], :3, :3]
+        for c in range(3):
+            data.append(R_obs[:, :, c].reshape(-1))
+            rows.append(rows3.reshape(-1))
+            cols.append(np.repeat(self.pts_off + 3 * self.obs_p + c, 3))
+        # d pred / d theta_j(k): the joint's axis in the current frame, crossed with the lever
+        for j, jt in enumerate(self.joints):
+            sel = np.flatnonzero(self.in_subtree[j])
+            col_of_frame = np.full(self.n_frames, -1)
+            col_of_frame[self.theta_frames[j]] = self.theta_off[j] + np.arange(len(self.theta_frames[j]))
+            col = col_of_frame[self.obs_k[sel]]
+            keep = col >= 0
+            sel, col = sel[keep], col[keep]
+            Mp = motion[jt.parent][self.obs_k[sel]]
+            a_w = Mp[:, :3, :3] @ axes[j]
+            if jt.type == "revolute":
+                q_w = Mp[:, :3, :3] @ pivots[j] + Mp[:, :3, 3]
+                d = np.cross(a_w, pred[sel] - q_w)
+            else:
+                d = a_w
+            data.append(d.reshape(-1))
+            rows.append(rows3[sel].reshape(-1))
+            cols.append(np.repeat(col, 3))
+        # axis and pivot parameters: few, dense columns; central differences
+        for j in range(len(self.joints)):
+            sel = np.flatnonzero(self.in_subtree[j])
+            for c in range(self.geom_off[j], self.geom_off[j + 1]):
+                h = 1e-6
+                xp, xm = x.copy(), x.copy()
+                xp[c] += h
+                xm[c] -= h
+                d = (self.predict(xp)[0][sel] - self.predict(xm)[0][sel]) / (2 * h)
+                data.append(d.reshape(-1))
+                rows.append(rows3[sel].reshape(-1))
+                cols.append(np.full(3 * len(sel), c))
+        J = csr_matrix(
+            (np.concatenate(data) / sigma, (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n_obs, len(x))
+        )
+        return J
+
+
+@dataclass(frozen=True)
+class _Fit:
+    x: np.ndarray
+    fun: np.ndarray
+    success: bool
+    iterations: int
+
+
+def levenberg_marquardt(fun, jac, x0: np.ndarray, solve=None, max_iter: int = 50, rtol: float = 1e-7) -> _Fit:
+    """Sparse Levenberg-Marquardt on the normal equations (J^T J + lambda diag(J^T J)).
+
+    ``solve(A, b)`` solves a damped system (default: sparse LU). The refinement passes a Schur
+    complement solver, as in bundle adjustment: from the closed-form start it converges in a
+    handful of steps, an order of magnitude faster than an iterative trust-region solver.
+    """
+    solve = solve or (lambda A, b: spsolve(A.tocsc(), b))
+    x = np.asarray(x0, float).copy()
+    r = fun(x)
+    cost = float(r @ r)
+    lam = 1e-3
+    for it in range(1, max_iter + 1):
+        J = jac(x)
+        A = (J.T @ J).tocsr()
+        g = J.T @ r
+        diag = A.diagonal()
+        diag = np.where(diag > 0, diag, 1.0)
+        while True:
+            step = solve(A + diags(lam * diag), -g)
+            x_new = x + step
+            r_new = fun(x_new)
+            cost_new = float(r_new @ r_new)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                return _Fit(x, r, True, it)
+        gain = (cost - cost_new) / max(cost, 1e-300)
+        x, r, cost = x_new, r_new, cost_new
+        lam = max(lam / 10.0, 1e-12)
+        if gain < rtol or np.linalg.norm(step) < rtol * (1 + np.linalg.norm(x)):
+            return _Fit(x, r, True, it)
+    return _Fit(x, r, False, max_iter)
+
+
+def refine(
+    structure: Structure,
+    clustering: Clustering,
+    poses: BodyPoses,
+    positions: np.ndarray,
+    visible: np.ndarray,
+    sigma_m: float,
+    values0: np.ndarray,
+    times: np.ndarray,
+    max_nfev: int = 50,
+    max_points: int = MAX_REFINE_POINTS,
+) -> tuple[Structure, JointTrajectory, BodyPoses]:
+    """Maximum-likelihood refinement of joints, joint values and keypoint positions.
+
+    Returns the structure with refined axes and pivots, the joint trajectory (NaN where a
+    joint's subtree shows no point), and poses whose reference shapes hold the refined points.
+    """
+    if not structure.joints:
+        return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
+    model = _Model(structure, clustering, poses, positions, visible, values0, max_points)
+    sigma = max(sigma_m, 1e-6)
+    fit = levenberg_marquardt(
+        lambda x: model.residuals(x, sigma),
+        lambda x: model.jacobian(x, sigma),
+        model.x0,
+        solve=model.schur_solve,
+        max_iter=max_nfev,
+    )
+    axes, pivots, thetas, _ = model.unpack(fit.x)
+    values = np.full_like(values0, np.nan)
+    for j, f in enumerate(model.theta_frames):
+        values[f, j] = thetas[j][f]
+        values[model.ref, j] = 0.0
+    joints = tuple(
+        replace(jt, axis=axes[j], pivot=(pivots[j] if pivots[j] is not None else np.full(3, np.nan)))
+        for j, jt in enumerate(structure.joints)
+    )
+    # every moving point's reference position under the refined motion (closed form: the mean of
+    # its back-transformed observations; the same as the fit for the points that were in it)
+    motion = model.node_motion(fit.x)
+    reference = [r.copy() for r in poses.reference]
+    for node in model.order:
+        b = node - 1
+        idx = np.flatnonzero(clustering.labels == b)
+        M = motion[node]
+        V = visible[idx]
+        back = np.einsum("tji,ntj->nti", M[:, :3, :3], np.where(V[..., None], positions[idx], 0.0) - M[None, :, :3, 3])
+        cnt = V.sum(axis=1)
+        reference[b] = np.where(
+            cnt[:, None] > 0, (back * V[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None], np.nan
+        )
+    rms = float(np.sqrt(np.mean((fit.fun * sigma) ** 2) * 3))  # per point, in 3D
+    traj = JointTrajectory(values, values0.copy(), times, bool(fit.success), rms)
+    return replace(structure, joints=joints), traj, replace(poses, reference=reference)

@@ -1,0 +1,176 @@
+"""``model.json`` (schema ``obik.model/1``), ``joints.npz`` (``obik.joints/1``) and noise
+calibrations (``obik.noise/1``).
+
+model.json holds everything the run-time observer needs to turn a new frame into joint values:
+the bodies with their keypoints (indices into the tracks, reference positions, ORB
+descriptors), the joints (parent, child, type, axis, pivot or direction, observed range, the
+singular values that decided them), the structure, the DoF matrix F, the noise and the camera.
+Node numbering: node 0 is the camera (the static ground), node b + 1 is body b.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from obik_vision import __version__
+from obik_vision.errors import InputError
+from obik_vision.identify.types import Identification
+from obik_vision.io.common import check_schema, read_json, read_npz, write_npz
+from obik_vision.tracks import Tracks
+
+MODEL_SCHEMA = "obik.model/1"
+JOINTS_SCHEMA = "obik.joints/1"
+NOISE_SCHEMA = "obik.noise/1"
+
+
+def _list(a) -> Any:
+    """JSON-ready list with NaN as null."""
+    arr = np.asarray(a, float)
+    return (
+        [None if not np.isfinite(v) else float(v) for v in arr.reshape(-1)]
+        if arr.ndim == 1
+        else [_list(r) for r in arr]
+    )
+
+
+def node_name(node: int) -> str:
+    return "camera" if node == 0 else f"body{node - 1}"
+
+
+def joint_names(ident: Identification) -> list[str]:
+    return [f"{node_name(j.parent)}-{node_name(j.child)}" for j in ident.structure.joints]
+
+
+def model_dict(ident: Identification, tracks: Tracks, tracks_path: str = "") -> dict[str, Any]:
+    """The model as a JSON-serialisable dict."""
+    st, cl, poses, traj = ident.structure, ident.clustering, ident.poses, ident.trajectory
+    pair = {(p.parent, p.child): p for p in ident.pairs}
+    bodies = []
+    for b in range(cl.n_bodies):
+        idx = np.flatnonzero(cl.labels == b)
+        bodies.append(
+            {
+                "id": b,
+                "node": b + 1,
+                "static": b in st.static_bodies,
+                "keypoints": idx.tolist(),
+                "reference_positions_m": _list(poses.reference[b]),
+                "descriptors": [bytes(d).hex() for d in tracks.descriptors[idx]],
+                "frames_with_pose": int(poses.valid[:, b].sum()),
+            }
+        )
+    joints = []
+    names = joint_names(ident)
+    for j, jt in enumerate(st.joints):
+        p = pair[(min(jt.parent, jt.child), max(jt.parent, jt.child))]
+        v = traj.values[:, j]
+        seen = np.isfinite(v)
+        joints.append(
+            {
+                "id": j,
+                "name": names[j],
+                "parent": jt.parent,
+                "child": jt.child,
+                "type": jt.type,
+                "unit": "rad" if jt.type == "revolute" else "m",
+                "axis": _list(jt.axis),
+                "pivot_m": _list(jt.pivot) if jt.type == "revolute" else None,
+                "observed_range": [float(v[seen].min()), float(v[seen].max())] if seen.any() else None,
+                "frames_observed": int(seen.sum()),
+                "alternative_parents": list(jt.alternatives),
+                "decided_by": {
+                    "frames": p.frames,
+                    "threshold": p.threshold,
+                    "singular_values_rotation": _list(p.sv_rotation),
+                    "singular_values_translation": _list(p.sv_translation),
+                    "singular_values_pivot": _list(p.sv_pivot),
+                },
+            }
+        )
+    intr = tracks.intrinsics
+    return {
+        "schema": MODEL_SCHEMA,
+        "obik_vision_version": __version__,
+        "tracks": tracks_path,
+        "noise": {"sigma_m": ident.sigma_m, "source": ident.sigma_source},
+        "camera": {"width": intr.width, "height": intr.height, "K": intr.K.tolist()},
+        "reference_frame": poses.reference_frame,
+        "reference_time_s": float(tracks.times[poses.reference_frame]),
+        "n_keypoints": tracks.n_points,
+        "keypoint_body": cl.labels.tolist(),
+        "bodies": bodies,
+        "joints": joints,
+        "structure": {
+            "kind": st.kind,
+            "root": "camera",
+            "static_bodies": list(st.static_bodies),
+            "unidentified_bodies": list(st.unidentified),
+            "chain_order": [j.child for j in st.joints],
+        },
+        "dof_matrix": {"nodes": [node_name(n) for n in range(cl.n_bodies + 1)], "F": st.dof_matrix.tolist()},
+        "identification": {
+            "threshold": cl.threshold,
+            "refined": traj.refined,
+            "rms_residual_m": traj.rms_residual_m if np.isfinite(traj.rms_residual_m) else None,
+            "points_used": int(ident.stats.used.sum()),
+            "points_discarded": len(cl.discarded),
+        },
+        "notes": list(ident.notes),
+    }
+
+
+def write_model(path: pathlib.Path, ident: Identification, tracks: Tracks, tracks_path: str = "") -> None:
+    path.write_text(json.dumps(model_dict(ident, tracks, tracks_path), indent=1) + "\n")
+
+
+def read_model(path: pathlib.Path | str) -> dict[str, Any]:
+    """A model.json, schema-checked, with its required sections."""
+    path = pathlib.Path(path)
+    doc = read_json(path)
+    check_schema(path, doc.get("schema"), MODEL_SCHEMA)
+    missing = [k for k in ("bodies", "joints", "structure", "noise", "camera", "reference_frame") if k not in doc]
+    if missing:
+        raise InputError(f"{path}: missing {', '.join(missing)}")
+    return doc
+
+
+def write_joints(path: pathlib.Path, ident: Identification) -> None:
+    """``joints.npz``: values (T, J) NaN where unobservable, closed_form (T, J), times (T,),
+    body poses T_cam_from_ref (T, B, 4, 4) with pose_valid (T, B), and per joint its
+    name, type, parent and child node."""
+    st, traj, poses = ident.structure, ident.trajectory, ident.poses
+    write_npz(
+        path,
+        JOINTS_SCHEMA,
+        values=traj.values,
+        closed_form=traj.closed_form,
+        times=traj.times,
+        T_cam_from_ref=poses.T_cam_from_ref,
+        pose_valid=poses.valid,
+        joint_names=np.array(joint_names(ident), dtype=str),
+        joint_types=np.array([j.type for j in st.joints], dtype=str),
+        joint_parent=np.array([j.parent for j in st.joints], np.int64),
+        joint_child=np.array([j.child for j in st.joints], np.int64),
+    )
+
+
+def read_joints(path: pathlib.Path | str) -> dict[str, np.ndarray]:
+    return read_npz(path, JOINTS_SCHEMA, ("values", "times", "joint_names", "joint_types"))
+
+
+def read_noise_calibration(path: pathlib.Path | str) -> float:
+    """Sigma per axis (metres) from a noise calibration file ``{"schema": "obik.noise/1", "sigma_m": ...}``."""
+    path = pathlib.Path(path)
+    doc = read_json(path)
+    check_schema(path, doc.get("schema"), NOISE_SCHEMA)
+    try:
+        sigma = float(doc["sigma_m"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: needs a number sigma_m (metres)") from exc
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise InputError(f"{path}: sigma_m must be a non-negative number of metres, got {sigma}")
+    return sigma

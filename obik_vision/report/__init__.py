@@ -1,0 +1,1 @@
+"""Human-readable reports of identification results: Markdown text and matplotlib figures."""
