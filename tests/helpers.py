@@ -46,6 +46,7 @@ def run_cli(*args: str, cwd: pathlib.Path | None = None) -> subprocess.Completed
     module = {
         "obik-record": "obik_vision.cli.record",
         "obik-gt-tracks": "obik_vision.cli.gt_tracks",
+        "obik-identify": "obik_vision.cli.identify",
     }[args[0]]
     return subprocess.run(
         [sys.executable, "-m", module, *args[1:]], capture_output=True, text=True, cwd=cwd, timeout=600
@@ -59,3 +60,19 @@ def one_error_line(proc: subprocess.CompletedProcess, prog: str) -> str:
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith(f"{prog}: error: "), lines[0]
     return lines[0]
+
+
+def chain_world(rng_seed=0, sigma_m=0.0005, missing=0.1, n_frames=60, points=10, types=("revolute", "revolute")):
+    """A seeded synthetic chain (base + one body per joint) with known answers."""
+    import numpy as np
+
+    from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
+
+    joints, x = [], 0.0
+    for k, t in enumerate(types):
+        axis = np.array([0.0, 1.0, 0.0]) if t == "revolute" else np.array([1.0, 0.0, 0.0])
+        joints.append(SyntheticJoint(k, t, axis, np.array([x, 0.0, 1.5])))
+        x += 0.3
+    return synthetic_world(
+        tuple(joints), points, n_frames, np.random.default_rng(rng_seed), sigma_m=sigma_m, missing=missing
+    )

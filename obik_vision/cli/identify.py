@@ -71,8 +71,8 @@ def identify_cmd(args: argparse.Namespace) -> int:
         1000 * ident.sigma_m,
         ident.sigma_source,
     )
-    for note in ident.notes:
-        log.warning("%s", note)
+    for note in ident.notes:  # what the data could not decide is a warning; bookkeeping is not
+        (log.warning if note in st.notes else log.info)("%s", note)
     return 0
 
 

@@ -16,6 +16,8 @@ from obik_vision.identify.types import Clustering, Dissimilarity, PairStats
 
 SURPRISE_THRESHOLD = 2.0  # family-wise: a same-body pair crosses it with probability 1%
 MIN_BODY_POINTS = 4  # fewer cannot give a reliable pose (the paper's rule)
+MIN_CORE_FRAMES = 10  # points seen in fewer frames join a body after clustering, not during it
+CORE_FRACTION = 0.2
 _SURPRISE_CAP = 1e6
 
 
@@ -27,28 +29,47 @@ def cluster_points(
 ) -> Clustering:
     """Cut the complete-linkage dendrogram at ``threshold``; drop clusters under ``min_points``.
 
-    Bodies are numbered by decreasing size (ties: lowest point index first).
+    Points seen in few frames carry little evidence: a pair seen together in five frames barely
+    moves, so it passes the rigidity test whichever bodies the points are on, and under complete
+    linkage such a point can join the wrong group and split its true body apart. So the
+    dendrogram is built over the well-seen points (at least a fifth of the frames, and 10), and
+    each other point then joins the one body it is consistent with, if exactly one; a point
+    consistent with several bodies is left out as ambiguous. Bodies are numbered by decreasing
+    size (ties: lowest point index first).
     """
     used = np.flatnonzero(ps.used)
     labels = np.full(len(ps.used), -1, np.int64)
     if len(used) < 2:
-        return Clustering(labels, np.zeros((0, 4)), used, threshold, used.copy())
+        return Clustering(labels, np.zeros((0, 4)), used, threshold, used.copy(), used.copy())
+    seen = np.diag(ps.counts)[used]
+    core = seen >= max(MIN_CORE_FRAMES, CORE_FRACTION * seen.max())
+    if core.sum() < min_points:
+        core[:] = True
     # linkage needs non-negative finite distances: shift the scale (order and cut are unchanged)
     offset = float(np.diag(dis.surprise).min())
     d = np.clip(dis.surprise - offset, 0.0, _SURPRISE_CAP)
     d = np.where(np.isfinite(d), d, _SURPRISE_CAP)
     np.fill_diagonal(d, 0.0)
-    z = linkage(squareform(d, checks=False), method="complete")
-    flat = fcluster(z, t=threshold - offset, criterion="distance")
+    ci = np.flatnonzero(core)
+    z = linkage(squareform(d[np.ix_(ci, ci)], checks=False), method="complete") if len(ci) > 1 else np.zeros((0, 4))
+    flat = fcluster(z, t=threshold - offset, criterion="distance") if len(ci) > 1 else np.ones(1, int)
     z[:, 2] += offset
     sizes = np.bincount(flat)
     order = sorted(
         (k for k in np.unique(flat) if sizes[k] >= min_points), key=lambda k: (-sizes[k], np.argmax(flat == k))
     )
+    core_label = np.full(len(used), -1)
     for body, k in enumerate(order):
-        labels[used[flat == k]] = body
-    discarded = used[labels[used] < 0]
-    return Clustering(labels, z, used, threshold, discarded)
+        core_label[ci[flat == k]] = body
+    # the other points: the one body whose every well-seen point they are rigid with
+    rigid = dis.surprise < threshold
+    for i in np.flatnonzero(~core):
+        fits = [b for b in range(len(order)) if rigid[i, core_label == b].all()]
+        if len(fits) == 1:
+            core_label[i] = fits[0]
+    labels[used] = core_label
+    discarded = used[core_label < 0]
+    return Clustering(labels, z, used, threshold, discarded, used[ci])
 
 
 def adjusted_rand_index(a: np.ndarray, b: np.ndarray) -> float:

@@ -41,13 +41,18 @@ def _canonical(axis: np.ndarray) -> np.ndarray:
     return axis if axis[np.argmax(np.abs(axis))] > 0 else -axis
 
 
+def _centroid(shape: np.ndarray) -> np.ndarray:
+    known = np.isfinite(shape).all(axis=1)
+    return shape[known].mean(axis=0) if known.any() else np.zeros(3)
+
+
 def relative_motion(poses: BodyPoses, l: int, m: int):  # noqa: E741 - the paper's names
     """(frames, R (K,3,3), u (K,3), rotation std (K,), centroid c_m, centroid c_l) of m seen from l."""
     T, valid, rot_std = node_poses(poses)
     frames = np.flatnonzero(valid[:, l] & valid[:, m])
     M = np.linalg.inv(T[frames, l]) @ T[frames, m]
-    c_m = np.nanmean(poses.reference[m - 1], axis=0)
-    c_l = np.zeros(3) if l == 0 else np.nanmean(poses.reference[l - 1], axis=0)
+    c_m = _centroid(poses.reference[m - 1])
+    c_l = np.zeros(3) if l == 0 else _centroid(poses.reference[l - 1])
     u = M[:, :3, :3] @ c_m + M[:, :3, 3] - c_m
     return frames, M[:, :3, :3], u, rot_std[frames, l], rot_std[frames, m], c_m, c_l
 
@@ -61,7 +66,9 @@ def analyse_pair(poses: BodyPoses, sigma_m: float, l: int, m: int) -> PairMotion
         return PairMotion(l, m, "more", 2, nan3, nan3, nan3, np.nan, nan3, nan3, K)
     n_m = poses.n_visible[frames, m - 1]
     n_l = np.full(K, np.inf) if l == 0 else poses.n_visible[frames, l - 1]
-    radius_m = np.sqrt(np.nanmean(((poses.reference[m - 1] - c_m) ** 2).sum(axis=1)))
+    shape_m = poses.reference[m - 1]
+    shape_m = shape_m[np.isfinite(shape_m).all(axis=1)]
+    radius_m = np.sqrt(((shape_m - c_m) ** 2).sum(axis=1).mean()) if len(shape_m) else 0.0
     sig_rot = np.sqrt(rs_l**2 + rs_m**2)
     lever = np.linalg.norm(c_m - c_l) if l != 0 else 0.0
     sig_u = np.sqrt(sigma_m**2 / n_m + sigma_m**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)

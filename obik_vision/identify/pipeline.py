@@ -96,7 +96,8 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
     clustering = cluster_points(stats, dis, settings.threshold, settings.min_body_points)
     if len(clustering.discarded):
         notes.append(
-            f"{len(clustering.discarded)} points discarded in clusters of fewer than {settings.min_body_points}"
+            f"{len(clustering.discarded)} points in no body: in groups of fewer than {settings.min_body_points}, "
+            "or seen too little to fit exactly one body"
         )
     if clustering.n_bodies == 0:
         raise InputError(f"no rigid group of {settings.min_body_points} or more points was found")

@@ -13,6 +13,8 @@ import numpy as np
 from obik_vision.identify.types import BodyPoses, Clustering
 
 MIN_POSE_POINTS = 3
+MIN_SPREAD_M = 1e-3  # second principal spread of the points: below it they are collinear
+MAX_ROT_STD_RAD = 0.3  # predicted rotation std (worst axis) beyond which a pose is not used
 _GPA_ROUNDS = 3
 
 
@@ -54,7 +56,6 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     sxx = np.einsum("nt,ni,nj->tij", w, x, x) / nz[:, None, None] - cs[:, :, None] * cs[:, None, :]
     H = np.einsum("nt,ni,ntj->tij", w, x, p) - n[:, None, None] * cs[:, :, None] * cd[:, None, :]
     ev = np.linalg.eigvalsh(sxx)  # ascending: second principal spread is ev[:, 1]
-    ok = (n >= MIN_POSE_POINTS) & (np.sqrt(np.maximum(ev[:, 1], 0.0)) > min_spread_m)
     u, _, vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.transpose(vt, (0, 2, 1)) @ np.transpose(u, (0, 2, 1))))
     d[d == 0] = 1.0
@@ -68,6 +69,9 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     inertia = (np.trace(sxx, axis1=1, axis2=2)[:, None, None] * np.eye(3) - sxx) * n[:, None, None]
     lam = np.linalg.eigvalsh(inertia)[:, 0]
     rot_std = sigma_m / np.sqrt(np.maximum(lam, 1e-18))
+    # a pose needs three points off a line (collinear: rotation about the line is free), and a
+    # rotation known to better than MAX_ROT_STD_RAD about every axis
+    ok = (n >= MIN_POSE_POINTS) & (np.sqrt(np.maximum(ev[:, 1], 0.0)) > min_spread_m) & (rot_std < MAX_ROT_STD_RAD)
     return R, t, ok, n.astype(np.int64), rms, rot_std
 
 
@@ -90,7 +94,7 @@ def body_poses(
     n_bodies = clustering.n_bodies
     n_frames = visible.shape[1]
     ref = reference_frame(labels, visible) if ref is None else ref
-    min_spread = max(10 * sigma_m, 1e-3)
+    min_spread = MIN_SPREAD_M
     T = np.full((n_frames, n_bodies, 4, 4), np.nan)
     valid = np.zeros((n_frames, n_bodies), bool)
     n_vis = np.zeros((n_frames, n_bodies), np.int64)

@@ -1,10 +1,13 @@
 """Kinematic structure from the pairwise motions: static ground, then a chain or a tree.
 
-Node 0 is the camera; bodies rigid to it are the static ground. Moving bodies are attached
-breadth-first: a body joins at depth d when it has a 1-DoF relation to a node placed at depth
-d - 1 (its parent). Where the data allow more than one parent (two candidates at the same
-depth, or a 1-DoF relation to a sibling as well), the model says so instead of choosing
-silently; a moving body with no 1-DoF relation to any placed node is reported unidentified.
+Node 0 is the camera; bodies rigid to it are the static ground. The moving bodies are joined by
+the spanning tree over the 1-DoF relations (ground included) that fits best: Kruskal's algorithm
+on each relation's residual (how far it is from an exact single-DoF motion, on the noise-whitened
+scale), then oriented away from the ground. Two links of a planar chain with little motion at
+the first joint can look 1-DoF to each other's parent too; the exact relation wins over the
+approximate one. Where a body also has a 1-DoF relation to a node other than its parent, the
+model says so instead of choosing silently; a moving body that no 1-DoF relation connects to the
+ground is reported unidentified.
 """
 
 from __future__ import annotations
@@ -15,54 +18,79 @@ from obik_vision.identify.joints import dof_matrix
 from obik_vision.identify.types import Joint, PairMotion, Structure
 
 
-def _pair(pairs: dict, a: int, b: int) -> PairMotion:
-    return pairs[(min(a, b), max(a, b))]
-
-
-def _fit_quality(p: PairMotion) -> float:
-    """How well a 1-DoF model fits (largest residual singular value over the threshold)."""
+def _fit_residual(p: PairMotion) -> float:
+    """How far a 1-DoF relation is from exact (largest residual singular value / threshold)."""
     sv = p.sv_pivot if p.kind == "revolute" else p.sv_translation[1:]
     return float(np.nanmax(sv) / p.threshold)
 
 
+def _node_name(n: int) -> str:
+    return "the ground" if n == 0 else f"body {n - 1}"
+
+
 def build_structure(pairs: tuple[PairMotion, ...], n_bodies: int) -> Structure:
     """Decide static bodies, joints (parents before children), and what stays undecided."""
-    by = {(p.parent, p.child): p for p in pairs}
     n_nodes = n_bodies + 1
     F = dof_matrix(pairs, n_nodes)
     static = tuple(b for b in range(n_bodies) if F[0, b + 1] == 0)
     moving = [b + 1 for b in range(n_bodies) if F[0, b + 1] != 0]
-    depth = {0: 0}
+    nodes = [0, *moving]
+    edges = sorted((_fit_residual(p), p) for p in pairs if p.dof == 1 and p.parent in nodes and p.child in nodes)
+    # Kruskal: the spanning forest of least residual
+    root = {n: n for n in nodes}
+
+    def find(n: int) -> int:
+        while root[n] != n:
+            root[n] = root[root[n]]
+            n = root[n]
+        return n
+
+    tree: dict[int, list[PairMotion]] = {n: [] for n in nodes}
+    for _, p in edges:
+        a, b = find(p.parent), find(p.child)
+        if a != b:
+            root[a] = b
+            tree[p.parent].append(p)
+            tree[p.child].append(p)
+    # orient away from the ground, breadth first (parents before children)
+    order: list[tuple[int, int, PairMotion]] = []
+    parent_of: dict[int, int] = {}
+    placed, frontier = {0}, [0]
+    while frontier:
+        nxt = []
+        for n in frontier:
+            for p in tree[n]:
+                m = p.child if p.parent == n else p.parent
+                if m not in placed:
+                    placed.add(m)
+                    parent_of[m] = n
+                    order.append((n, m, p))
+                    nxt.append(m)
+        frontier = nxt
+
+    def ancestors(n: int) -> set[int]:
+        out = set()
+        while n in parent_of:
+            n = parent_of[n]
+            out.add(n)
+        return out
+
     joints: list[Joint] = []
     notes: list[str] = []
-    d = 0
-    while True:
-        layer = [n for n, dd in depth.items() if dd == d]
-        new = {}
-        for m in moving:
-            if m in depth:
-                continue
-            cands = [l for l in layer if F[l, m] == 1]  # noqa: E741
-            if cands:
-                new[m] = sorted(cands, key=lambda l: _fit_quality(_pair(by, l, m)))  # noqa: E741
-        if not new:
-            break
-        for m in new:
-            depth[m] = d + 1
-        for m, cands in new.items():
-            siblings = [s for s in new if s != m and F[s, m] == 1]
-            parent = cands[0]
-            alts = tuple(cands[1:]) + tuple(siblings)
-            p = _pair(by, parent, m)
-            joints.append(Joint(parent, m, p.kind, p.axis.copy(), p.pivot.copy(), alts))
-            if alts:
-                names = ", ".join(_node_name(a) for a in alts)
-                notes.append(
-                    f"{_node_name(m)}: a 1-DoF {p.kind} joint to {_node_name(parent)}, but also 1-DoF to {names}; "
-                    f"the data cannot tell which is its parent ({_node_name(parent)} chosen, best fit)"
-                )
-        d += 1
-    unidentified = tuple(m - 1 for m in moving if m not in depth)
+    for n, m, p in order:
+        # another node the data allow as m's parent: a 1-DoF relation left out of the tree to a
+        # node that is not below m
+        others = {q.parent if q.child == m else q.child for _, q in edges if m in (q.parent, q.child)}
+        alts = tuple(sorted(x for x in others - {n} if x in placed and m not in ancestors(x) and x != m))
+        axis, pivot = _oriented(p, n, m)
+        joints.append(Joint(n, m, p.kind, axis, pivot, alts))
+        if alts:
+            notes.append(
+                f"{_node_name(m)}: a {p.kind} joint to {_node_name(n)} fits best, but a single-DoF relation to "
+                f"{', '.join(_node_name(a) for a in alts)} is also within the noise: the data do not rule out "
+                "that parent (excite the joints more to decide)"
+            )
+    unidentified = tuple(m - 1 for m in moving if m not in placed)
     for b in unidentified:
         notes.append(
             f"body {b}: moves, but has no single-DoF relation to the ground or to any attached body "
@@ -80,5 +108,11 @@ def build_structure(pairs: tuple[PairMotion, ...], n_bodies: int) -> Structure:
     return Structure(static, tuple(joints), unidentified, kind, tuple(notes), F)
 
 
-def _node_name(n: int) -> str:
-    return "the ground" if n == 0 else f"body {n - 1}"
+def _oriented(p: PairMotion, parent: int, child: int) -> tuple[np.ndarray, np.ndarray]:
+    """Axis and pivot of the relation, for the motion of ``child`` seen from ``parent``.
+
+    The pair analysis saw ``p.child`` from ``p.parent``; both are expressed in the camera frame
+    at the reference frame, where every relative pose is the identity, so the same axis line
+    serves either way round (the direction's sign is a convention).
+    """
+    return p.axis.copy(), p.pivot.copy()

@@ -65,14 +65,17 @@ class Clustering:
     ----------
     labels : (N,) int64
         Body index of every point, -1 for points excluded or in discarded clusters.
-    linkage : (n - 1, 4) float64
-        scipy linkage matrix over the used points (for dendrograms).
+    linkage : (m - 1, 4) float64
+        scipy linkage matrix over the well-seen points ``linkage_points`` (for dendrograms).
     used_points : (n,) int64
-        Point indices the linkage rows refer to.
+        Point indices of the rows of the dissimilarity matrices (every used point).
     threshold : float
         Where the dendrogram was cut (on the surprise scale).
     discarded : (K,) int64
-        Points in clusters of fewer than 4.
+        Used points in no body: in clusters of fewer than 4, or seen too little to join
+        exactly one body.
+    linkage_points : (m,) int64
+        The well-seen points the dendrogram was built over (the leaves of ``linkage``).
     """
 
     labels: np.ndarray
@@ -80,6 +83,7 @@ class Clustering:
     used_points: np.ndarray
     threshold: float
     discarded: np.ndarray
+    linkage_points: np.ndarray
 
     @property
     def n_bodies(self) -> int:

@@ -275,10 +275,11 @@ def _surprise_axis(ax: plt.Axes, low: float, high: float, threshold: float) -> N
 
 
 def plot_dendrogram_surprise(path: pathlib.Path, ident: Identification) -> pathlib.Path:
-    """The clustering's own dendrogram on the family-wise surprise, with its cut."""
+    """The clustering's own dendrogram on the family-wise surprise, with its cut (over the
+    well-seen points; the others joined a body afterwards)."""
     c = ident.clustering
-    fig, ax = _dendrogram_figure(len(c.used_points))
-    _draw_dendrogram(ax, c.linkage, c.used_points, c.labels[c.used_points], c.threshold)
+    fig, ax = _dendrogram_figure(len(c.linkage_points))
+    _draw_dendrogram(ax, c.linkage, c.linkage_points, c.labels[c.linkage_points], c.threshold)
     _surprise_axis(ax, float(c.linkage[:, 2].min()), float(c.linkage[:, 2].max()), c.threshold)
     ax.set_ylabel("family-wise surprise (symlog)")
     ax.set_title("Complete linkage on the family-wise surprise (the clustering's own)")

@@ -132,3 +132,16 @@ def groundtruth_tracks(
     info = {"source": "groundtruth", "noise_sigma_m": float(sigma_m), "keypoint_names": list(gt.keypoint_names)}
     info.update(meta or {})
     return Tracks(positions, visible, pixels, gt.times.copy(), desc, intrinsics, info)
+
+
+def simulate_groundtruth(sim, policy, n_frames: int) -> GroundTruth:
+    """Run ``policy`` on ``sim`` and collect the ground truth only (depth is rendered for the
+    keypoints' visibility, colour is not): the paper's setting, at a fraction of a recording's cost."""
+    sim.reset()
+    samples, times = [], []
+    for k in range(n_frames):
+        depth = sim.render_depth()
+        samples.append(sim.truth(depth))
+        times.append(k / sim.fps)
+        sim.step_frame(np.asarray(policy(k, k / sim.fps), float))
+    return GroundTruth.from_samples(samples, times, sim.scene, sim.T_world_from_cam())

@@ -151,11 +151,7 @@ class Simulator:
         r, cid = self._renderer, self.scene.camera_id
         r.update_scene(self.data, camera=cid)
         rgb = r.render().copy()
-        r.enable_depth_rendering()
-        r.update_scene(self.data, camera=cid)
-        depth = r.render().astype(np.float32, copy=True)
-        r.disable_depth_rendering()
-        depth[~(depth < 0.999 * self._far_m)] = np.nan
+        depth = self.render_depth()
         body_ids = None
         if segmentation:
             r.enable_segmentation_rendering()
@@ -165,6 +161,16 @@ class Simulator:
             is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
             body_ids = np.where(is_geom, self.model.geom_bodyid[np.clip(seg[..., 0], 0, None)], -1).astype(np.int32)
         return rgb, depth, body_ids
+
+    def render_depth(self) -> np.ndarray:
+        """(H, W) float32 depth only, metres along the optical axis; NaN where nothing was hit."""
+        r = self._renderer
+        r.enable_depth_rendering()
+        r.update_scene(self.data, camera=self.scene.camera_id)
+        depth = r.render().astype(np.float32, copy=True)
+        r.disable_depth_rendering()
+        depth[~(depth < 0.999 * self._far_m)] = np.nan
+        return depth
 
     def truth(self, depth_m: np.ndarray) -> TruthSample:
         """Ground truth of the current state; ``depth_m`` is this state's rendered depth."""

@@ -1,0 +1,142 @@
+"""Evaluation against the simulator's ground truth (never used by a stage).
+
+- :func:`evaluate_identification`: bodies, point assignment (adjusted Rand index), joint types
+  and topology against the MJCF, and each joint's RMSE against the simulator's joint values
+  (sign fixed by the true axis, values relative to the reference frame).
+- :func:`cramer_rao_std`: the physical limit. Per frame, the Fisher information of the joint
+  values from the visible keypoints, sum_i J_i^T J_i / sigma^2 with J_i = d p_i / d q from
+  MuJoCo's ``mj_jac``; its inverse's diagonal is the variance bound of an unbiased estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from obik_vision.identify.clustering import adjusted_rand_index
+from obik_vision.identify.types import Identification
+from obik_vision.sim.groundtruth import GroundTruth
+from obik_vision.sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class IdentificationScore:
+    """How an identification compares with the truth.
+
+    Attributes
+    ----------
+    n_bodies, n_bodies_true : int
+    ari : float, adjusted Rand index of the kept points' bodies
+    bodies_ok, structure_ok : bool
+        Right number of bodies; joint types and topology (parent and child bodies) all right.
+    joint_rmse : (J_true,) float64, per true joint, rad or m; NaN if the joint was not found
+    closed_form_rmse : (J_true,) float64, the same for the unrefined estimate
+    """
+
+    n_bodies: int
+    n_bodies_true: int
+    ari: float
+    bodies_ok: bool
+    structure_ok: bool
+    joint_rmse: np.ndarray
+    closed_form_rmse: np.ndarray
+
+
+def _ground_bodies(scene: Scene) -> set[int]:
+    """Bodies welded to the world (no joint between them and the world)."""
+    m = scene.model
+    ground = {0}
+    for b in range(1, m.nbody):
+        if m.body_jntnum[b] == 0 and int(m.body_parentid[b]) in ground:
+            ground.add(b)
+    return ground
+
+
+def true_joints(scene: Scene) -> list[tuple[int, int, str]]:
+    """(parent body or -1 for the ground, child body, type) of every joint, in model order."""
+    m = scene.model
+    ground = _ground_bodies(scene)
+    out = []
+    for jt in scene.joints:
+        child = int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, jt.name)])
+        parent = int(m.body_parentid[child])
+        out.append((-1 if parent in ground else parent, child, jt.type))
+    return out
+
+
+def evaluate_identification(ident: Identification, gt: GroundTruth, scene: Scene) -> IdentificationScore:
+    labels = ident.clustering.labels
+    kept = labels >= 0
+    true_body = gt.keypoint_body
+    ground = _ground_bodies(scene)
+    true_group = np.array([-1 if b in ground else b for b in true_body])
+    seen = gt.keypoints_visible.sum(axis=1) >= 2
+    n_true = len({int(g) for g in true_group[seen]})
+    ari = adjusted_rand_index(labels[kept], true_group[kept]) if kept.any() else 0.0
+    # each identified body is the true body most of its points sit on
+    node_true = {0: -1}
+    for b in range(ident.clustering.n_bodies):
+        vals, counts = np.unique(true_group[labels == b], return_counts=True)
+        node_true[b + 1] = int(vals[np.argmax(counts)])
+    for b in ident.structure.static_bodies:
+        node_true[b + 1] = -1 if node_true[b + 1] == -1 else node_true[b + 1]
+    found = {}
+    for j, jt in enumerate(ident.structure.joints):
+        found[(node_true[jt.parent], node_true[jt.child], jt.type)] = j
+    truth = true_joints(scene)
+    structure_ok = set(found) == set(truth) and len(found) == len(ident.structure.joints)
+    ref = ident.poses.reference_frame
+    rmse = np.full(len(truth), np.nan)
+    rmse0 = np.full(len(truth), np.nan)
+    for t_idx, key in enumerate(truth):
+        if key not in found:
+            continue
+        j = found[key]
+        jt = ident.structure.joints[j]
+        sign = np.sign(jt.axis @ gt.joint_axes_cam[ref, t_idx]) or 1.0
+        true_rel = gt.joint_values[:, t_idx] - gt.joint_values[ref, t_idx]
+        for est, out in ((ident.trajectory.values[:, j], rmse), (ident.trajectory.closed_form[:, j], rmse0)):
+            err = sign * est - true_rel
+            if jt.type == "revolute":
+                err = (err + np.pi) % (2 * np.pi) - np.pi
+            out[t_idx] = float(np.sqrt(np.nanmean(err**2)))
+    return IdentificationScore(
+        ident.clustering.n_bodies, n_true, float(ari), ident.clustering.n_bodies == n_true, structure_ok, rmse, rmse0
+    )
+
+
+def cramer_rao_std(scene: Scene, gt: GroundTruth, sigma_m: float) -> np.ndarray:
+    """(T, J) lower bound on the std of each joint value per frame (rad or m); NaN where unobservable.
+
+    The bound for an estimator that knows the kinematic model and the keypoints' positions on
+    their bodies: what any camera-only estimate of the joints from these keypoints, with
+    isotropic noise sigma per axis, cannot beat.
+    """
+    m = scene.model
+    d = mujoco.MjData(m)
+    dofs = np.array([jt.dof_adr for jt in scene.joints])
+    n_frames, n_j = gt.joint_values.shape
+    out = np.full((n_frames, n_j), np.nan)
+    jacp = np.zeros((3, m.nv))
+    for k in range(n_frames):
+        d.qpos[:] = scene.home_qpos
+        for jt, q in zip(scene.joints, gt.joint_values[k]):
+            d.qpos[jt.qpos_adr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        info = np.zeros((n_j, n_j))
+        for i in np.flatnonzero(gt.keypoints_visible[:, k]):
+            b = int(scene.keypoint_body[i])
+            point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ scene.keypoint_local[i]
+            mujoco.mj_jac(m, d, jacp, None, point, b)
+            J = jacp[:, dofs]
+            info += J.T @ J
+        info /= max(sigma_m, 1e-12) ** 2
+        observable = np.abs(info).sum(axis=1) > 0
+        if observable.any():
+            sub = np.ix_(observable, observable)
+            cov = np.linalg.pinv(info[sub])
+            out[k, observable] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return out

@@ -1,0 +1,308 @@
+"""Identification step by step on synthetic mechanisms with known answers, and end to end."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from obik_vision.errors import InputError
+from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
+from obik_vision.identify.noise import estimate_noise
+from obik_vision.identify.pipeline import identify
+from obik_vision.identify.poses import body_poses, kabsch
+from obik_vision.identify.rigidity import dissimilarities, exclude_points, pair_stats, shared_frame_counts
+from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
+from obik_vision.tracks import Tracks
+
+from .helpers import chain_world
+
+
+def _motion_at(world, body, k):
+    """True motion (4x4) of ``body`` at frame k, from the zero configuration (frame 0)."""
+    from obik_vision.sim.synthetic import _rot
+
+    M = np.eye(4)
+    chain = []
+    b = body
+    while b > 0:
+        chain.append(b - 1)
+        b = world.joints[b - 1].parent
+    for j in reversed(chain):
+        jt = world.joints[j]
+        J = np.eye(4)
+        if jt.type == "revolute":
+            R = _rot(jt.axis, world.values[k, j])
+            J[:3, :3], J[:3, 3] = R, jt.pivot - R @ jt.pivot
+        else:
+            J[:3, 3] = world.values[k, j] * jt.axis
+        M = M @ J
+    return M
+
+
+def test_pair_stats_match_a_direct_computation():
+    w = chain_world(sigma_m=0.001, missing=0.3)
+    P, V = w.tracks.positions, w.tracks.visible
+    ps = pair_stats(P, V)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        i, j = rng.choice(len(P), 2, replace=False)
+        both = V[i] & V[j]
+        d = np.linalg.norm(P[i, both] - P[j, both], axis=1)
+        assert ps.counts[i, j] == both.sum()
+        if w.body[i] == w.body[j]:  # the delta method is exact to first order in sigma / d
+            assert ps.std_m[i, j] == pytest.approx(d.std(ddof=1), rel=0.03)
+            assert ps.mean_m[i, j] == pytest.approx(d.mean(), abs=1e-5)
+        else:
+            assert ps.std_m[i, j] > 10 * 0.001
+
+
+def test_exclusion_is_greedy():
+    visible = np.ones((6, 10), bool)
+    visible[0] = False  # never seen: would exclude everyone if applied all at once
+    visible[1, 1:] = False  # seen once
+    keep = exclude_points(shared_frame_counts(visible))
+    np.testing.assert_array_equal(keep, [False, False, True, True, True, True])
+
+
+def test_clustering_is_exact_and_same_body_pairs_pass():
+    w = chain_world(sigma_m=0.001)
+    ps = pair_stats(w.tracks.positions, w.tracks.visible)
+    dis = dissimilarities(ps, 0.001)
+    same = w.body[:, None] == w.body[None]
+    off = ~np.eye(len(w.body), dtype=bool)
+    assert (dis.surprise[same & off] < 2.0).mean() > 0.99
+    assert (dis.surprise[~same] > 2.0).mean() > 0.99
+    # the paper's q centres near 0.5 for same-body pairs (with the 2 sigma^2 distance variance)
+    assert 0.35 < np.median(dis.q_paper[same & off]) < 0.65
+    c = cluster_points(ps, dis)
+    assert c.n_bodies == 3
+    assert adjusted_rand_index(c.labels, w.body) == 1.0
+
+
+def test_small_clusters_are_discarded():
+    w = chain_world(points=[10, 10, 3])
+    ps = pair_stats(w.tracks.positions, w.tracks.visible)
+    c = cluster_points(ps, dissimilarities(ps, 0.0005))
+    assert c.n_bodies == 2
+    assert set(c.discarded.tolist()) == set(np.flatnonzero(w.body == 2).tolist())
+
+
+def test_kabsch_recovers_a_known_transform():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(6, 3))
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec([0.3, -0.2, 1.1]).as_matrix()
+    t = np.array([0.1, -0.4, 2.0])
+    r, tt = kabsch(x, x @ R.T + t)
+    np.testing.assert_allclose(r, R, atol=1e-12)
+    np.testing.assert_allclose(tt, t, atol=1e-12)
+
+
+def test_poses_follow_the_true_motion():
+    w = chain_world(sigma_m=0.0, missing=0.2)
+    ps = pair_stats(w.tracks.positions, w.tracks.visible)
+    c = cluster_points(ps, dissimilarities(ps, 0.0))
+    poses = body_poses(w.tracks.positions, w.tracks.visible, c, 0.0, ref=0)
+    for b in range(c.n_bodies):
+        true_b = int(np.bincount(w.body[c.labels == b]).argmax())
+        for k in (5, 30, 59):
+            np.testing.assert_allclose(poses.T_cam_from_ref[k, b], _motion_at(w, true_b, k), atol=1e-9)
+
+
+def test_revolute_axis_and_pivot_are_found():
+    w = chain_world(sigma_m=0.0002, types=("revolute",))
+    ident = identify(w.tracks, 0.0002)
+    st = ident.structure
+    assert st.kind == "chain" and [j.type for j in st.joints] == ["revolute"]
+    jt = st.joints[0]
+    true = w.joints[0]  # its parent is the static base: the axis does not move with frames
+    assert abs(abs(jt.axis @ true.axis) - 1) < 1e-4
+    dist = np.linalg.norm(np.cross(jt.pivot - true.pivot, true.axis))
+    assert dist < 1e-3
+
+
+def test_prismatic_direction_is_found():
+    w = chain_world(sigma_m=0.0002, types=("prismatic",))
+    ident = identify(w.tracks, 0.0002)
+    assert [j.type for j in ident.structure.joints] == ["prismatic"]
+    assert abs(abs(ident.structure.joints[0].axis @ w.joints[0].axis) - 1) < 1e-4
+    # values are displacements along it, relative to the reference frame
+    ref = ident.poses.reference_frame
+    sign = np.sign(ident.structure.joints[0].axis @ w.joints[0].axis)
+    err = sign * ident.trajectory.values[:, 0] - (w.values[:, 0] - w.values[ref, 0])
+    assert np.sqrt(np.nanmean(err**2)) < 2e-4
+
+
+def test_a_tree_is_found():
+    joints = (
+        SyntheticJoint(0, "revolute", np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.5])),
+        SyntheticJoint(0, "revolute", np.array([0.0, 0.0, 1.0]), np.array([0.5, 0.0, 1.5])),
+        SyntheticJoint(1, "prismatic", np.array([1.0, 0.0, 0.0]), np.zeros(3)),
+    )
+    w = synthetic_world(joints, 10, 80, np.random.default_rng(3), sigma_m=0.0005, missing=0.1)
+    ident = identify(w.tracks, 0.0005)
+    st = ident.structure
+    assert st.kind == "tree"
+    assert adjusted_rand_index(ident.clustering.labels, w.body) == 1.0
+    node_of = {int(np.bincount(w.body[ident.clustering.labels == b]).argmax()): b + 1 for b in range(4)}
+    found = {(j.parent, j.child, j.type) for j in st.joints}
+    expect = {
+        (0, node_of[1], "revolute"),
+        (0, node_of[2], "revolute"),
+        (node_of[1], node_of[3], "prismatic"),
+    }
+    assert found == expect
+    assert node_of[0] - 1 in st.static_bodies
+
+
+def test_refinement_beats_the_closed_form():
+    w = chain_world(sigma_m=0.002, missing=0.3, n_frames=80)
+    ident = identify(w.tracks, 0.002)
+    ref = ident.poses.reference_frame
+    errs = []
+    for est in (ident.trajectory.closed_form, ident.trajectory.values):
+        e = []
+        for j, jt in enumerate(ident.structure.joints):
+            true_j = int(np.bincount(w.body[ident.clustering.labels == jt.child - 1]).argmax()) - 1
+            sign = np.sign(jt.axis @ w.joints[true_j].axis)
+            e.append(sign * est[:, j] - (w.values[:, true_j] - w.values[ref, true_j]))
+        errs.append(np.sqrt(np.nanmean(np.square(e))))
+    assert ident.trajectory.refined
+    assert errs[1] < 0.7 * errs[0]
+
+
+def test_noise_is_estimated_from_the_static_points():
+    w = chain_world(sigma_m=0.002, points=20, n_frames=80)
+    sigma, n_static = estimate_noise(w.tracks.positions, w.tracks.visible)
+    assert sigma == pytest.approx(0.002, rel=0.1)
+    assert n_static == 20
+    ident = identify(w.tracks)
+    assert ident.sigma_source == "estimated from 20 static points"
+
+
+def test_noise_free_identification_is_exact():
+    w = chain_world(sigma_m=0.0, missing=0.2)
+    ident = identify(w.tracks, 0.0)
+    ref = ident.poses.reference_frame
+    for j, jt in enumerate(ident.structure.joints):
+        true_j = int(np.bincount(w.body[ident.clustering.labels == jt.child - 1]).argmax()) - 1
+        sign = np.sign(jt.axis @ w.joints[true_j].axis)
+        err = sign * ident.trajectory.values[:, j] - (w.values[:, true_j] - w.values[ref, true_j])
+        assert np.nanmax(np.abs(err)) < 1e-8
+
+
+def test_a_joint_that_never_moved_merges_its_bodies_and_is_not_invented():
+    world = chain_world(sigma_m=0.0)
+    pos = world.tracks.positions.copy()
+    # hold joint 2: its body follows body 1 rigidly (rebuild its points from body 1's motion)
+    body2 = world.body == 2
+    for k in range(60):
+        M = _motion_at(world, 1, k)
+        pos[body2, k] = world.points_ref[body2] @ M[:3, :3].T + M[:3, 3]
+    pos = pos + np.random.default_rng(1).normal(0, 0.0005, pos.shape)
+    pos[~world.tracks.visible] = np.nan
+    tracks = replace(world.tracks, positions=pos)
+    ident = identify(tracks, 0.0005)
+    assert ident.clustering.n_bodies == 2
+    assert [j.type for j in ident.structure.joints] == ["revolute"]
+
+
+def _tracks(positions, visible):
+    n, t = visible.shape
+    from obik_vision.sim.synthetic import DEFAULT_INTRINSICS
+
+    return Tracks(
+        positions,
+        visible,
+        np.full((n, t, 2), np.nan, np.float32),
+        np.arange(t) / 30.0,
+        np.zeros((n, 32), np.uint8),
+        DEFAULT_INTRINSICS,
+    )
+
+
+def test_bad_inputs():
+    with pytest.raises(InputError, match="no keypoint is visible"):
+        identify(_tracks(np.full((5, 4, 3), np.nan), np.zeros((5, 4), bool)), 0.001)
+    vis = np.zeros((5, 4), bool)
+    vis[:3] = True
+    pos = np.where(vis[..., None], np.ones((5, 4, 3)), np.nan)
+    with pytest.raises(InputError, match="only 3 points are seen"):
+        identify(_tracks(pos, vis), 0.001)
+    with pytest.raises(InputError, match="positions must be finite exactly where visible"):
+        _tracks(np.full((5, 4, 3), np.nan), np.ones((5, 4), bool))
+    w = chain_world()
+    with pytest.raises(InputError, match="non-negative"):
+        identify(w.tracks, -1.0)
+
+
+def test_cli_end_to_end(tmp_path, small_recording):
+    from obik_vision.io.frames import FramesFolder
+    from obik_vision.io.model import read_joints, read_model
+    from obik_vision.io.tracks import write_tracks
+    from obik_vision.sim.groundtruth import groundtruth_tracks
+
+    from .helpers import one_error_line, run_cli
+
+    folder, result = small_recording
+    tracks = groundtruth_tracks(result.groundtruth, FramesFolder(folder).intrinsics, 0.001, np.random.default_rng(0))
+    write_tracks(tmp_path / "tracks.npz", tracks)
+    out = tmp_path / "identify"
+    proc = run_cli(
+        "obik-identify",
+        str(tmp_path / "tracks.npz"),
+        "--out",
+        str(out),
+        "--noise-mm",
+        "1",
+        "--rrd",
+        str(tmp_path / "id.rrd"),
+        "-q",
+    )
+    assert proc.returncode == 0, proc.stderr
+    model = read_model(out / "model.json")
+    assert model["structure"]["kind"] == "chain"
+    assert [j["type"] for j in model["joints"]] == ["revolute", "revolute"]
+    assert model["noise"] == {"sigma_m": 0.001, "source": "given"}
+    joints = read_joints(out / "joints.npz")
+    assert joints["values"].shape == (24, 2)
+    assert (out / "report.md").is_file() and (tmp_path / "id.rrd").is_file()
+    # a noise calibration file
+    (tmp_path / "noise.json").write_text(json.dumps({"schema": "obik.noise/1", "sigma_m": 0.001}))
+    proc = run_cli(
+        "obik-identify",
+        str(tmp_path / "tracks.npz"),
+        "--out",
+        str(tmp_path / "b"),
+        "--noise",
+        str(tmp_path / "noise.json"),
+        "--no-report",
+        "-q",
+    )
+    assert proc.returncode == 0, proc.stderr
+    # bad input: another schema, a malformed calibration, too few points; nothing written
+    proc = run_cli("obik-identify", str(folder / "groundtruth.npz"), "--out", str(tmp_path / "c"))
+    assert "expected 'obik.tracks/1'" in one_error_line(proc, "obik-identify")
+    (tmp_path / "bad.json").write_text(json.dumps({"schema": "obik.noise/1"}))
+    proc = run_cli(
+        "obik-identify",
+        str(tmp_path / "tracks.npz"),
+        "--out",
+        str(tmp_path / "c"),
+        "--noise",
+        str(tmp_path / "bad.json"),
+    )
+    assert "bad.json: needs a number sigma_m" in one_error_line(proc, "obik-identify")
+    few = replace(
+        tracks,
+        positions=tracks.positions[:3],
+        visible=tracks.visible[:3],
+        pixels=tracks.pixels[:3],
+        descriptors=tracks.descriptors[:3],
+    )
+    write_tracks(tmp_path / "few.npz", few)
+    proc = run_cli("obik-identify", str(tmp_path / "few.npz"), "--out", str(tmp_path / "c"), "--noise-mm", "1")
+    assert "few.npz: only 2 points are seen in 2 frames or more" in one_error_line(proc, "obik-identify")
+    assert not (tmp_path / "c").exists()
