@@ -434,7 +434,11 @@ def _md_undecided(ident: Identification) -> list[str]:
     unidentified = ident.structure.unidentified
     lines = [f"- unidentified bodies: {', '.join(f'body {b}' for b in unidentified)}"] if unidentified else []
     lines += [f"- {note}" for note in ident.notes]
-    return ["## What could not be decided", ""] + (lines or ["nothing"])
+    caveat = (
+        "Always: a joint that did not move during the recording leaves no trace in it; its two links "
+        "are one body here. If the mechanism has more joints than found, excite them and record again."
+    )
+    return ["## What could not be decided", ""] + (lines or ["nothing"]) + ["", caveat]
 
 
 def _md_refinement(ident: Identification) -> list[str]:
