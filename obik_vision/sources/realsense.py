@@ -1,0 +1,425 @@
+"""Intel RealSense cameras through Open3D: recorded ``.bag`` files and live devices.
+
+Both go through librealsense as Open3D ships it (``open3d.t.io.RSBagReader``,
+``open3d.t.io.RealSenseSensor``), which aligns depth to the colour image (``rs2::align``), so a
+frame's depth is registered to its colour image and shares the colour stream's intrinsics.
+
+What Open3D 0.20 does not say is checked here: a ``.bag`` it cannot open only makes it print a
+warning, return False and leave its metadata uninitialised (the width is then whatever was in
+memory), so the file's ROS-bag index is read first (:mod:`obik_vision.sources.rosbag_index`) to
+name the fault (not a bag, truncated, no colour stream) and to give every colour frame its
+recorded time; Open3D's own playback position is not a frame's time (it runs about one frame
+ahead and reads 0 at the end). Open3D's console messages are silenced around its calls: the
+errors raised here say what went wrong.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import pathlib
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.errors import InputError
+from obik_vision.sources.common import (
+    FrameGap,
+    depth_to_metres,
+    find_gaps,
+    log_gaps,
+    register_depth,
+    relative_times,
+)
+from obik_vision.sources.rosbag_index import read_bag_index
+
+log = logging.getLogger(__name__)
+
+# RealSense bag topics (librealsense's rosbag format 3): /device_<d>/sensor_<s>/<Stream>_<n>/image/data
+_COLOUR_TOPIC = re.compile(r"^/device_\d+/sensor_\d+/Color_\d+/image/data$")
+_DEPTH_TOPIC = re.compile(r"^/device_\d+/sensor_\d+/Depth_\d+/image/data$")
+_STREAM_OF_TOPIC = re.compile(r"^/device_\d+/sensor_\d+/([A-Za-z]+_\d+)/image/data$")
+
+# Colour formats Open3D reads, and the channels that make RGB out of each (a boundary conversion).
+_COLOUR_CHANNELS = {"RGB8": [0, 1, 2], "BGR8": [2, 1, 0], "RGBA8": [0, 1, 2], "BGRA8": [2, 1, 0]}
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_O3D_PREFIX = re.compile(r"^\[Open3D (Error|WARNING)\] (\(.*?\) )?(\S+:\d+: )?")
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Open3D's console output off ("File opened", "EOF reached", its warnings): we raise our own errors."""
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        yield
+
+
+def _o3d_message(exc: BaseException) -> str:
+    """Open3D's error text without colour codes, C++ signature and source location."""
+    text = _ANSI.sub("", str(exc)).strip()
+    return _O3D_PREFIX.sub("", text).strip().replace("\n", " ")
+
+
+@dataclass(frozen=True)
+class StreamInfo:
+    """What Open3D reports about a RealSense colour + depth stream.
+
+    Attributes
+    ----------
+    intrinsics : CameraIntrinsics
+        Of the colour stream (depth is aligned to it).
+    depth_units_per_m : float
+        Raw depth units per metre (1000 for the usual 1 mm Z16).
+    fps : float
+        Frame rate shared by colour and depth, Hz.
+    colour_format : str
+        ``RGB8``, ``BGR8``, ``RGBA8`` or ``BGRA8``.
+    device_name, serial : str
+        Of the camera that recorded or streams.
+    """
+
+    intrinsics: CameraIntrinsics
+    depth_units_per_m: float
+    fps: float
+    colour_format: str
+    device_name: str
+    serial: str
+
+
+def _stream_info(metadata: o3d.t.io.RGBDVideoMetadata, what: str) -> StreamInfo:
+    """Check Open3D's metadata and convert it; ``what`` names the file or device in messages."""
+    width, height, fps, scale = metadata.width, metadata.height, metadata.fps, metadata.depth_scale
+    if not (0 < width < 100_000 and 0 < height < 100_000):
+        raise InputError(f"{what}: Open3D reports a colour image of {width}x{height} (not a usable stream)")
+    if metadata.color_format not in _COLOUR_CHANNELS:
+        raise InputError(
+            f"{what}: colour stream format {metadata.color_format!r} is not supported "
+            f"(need one of {', '.join(_COLOUR_CHANNELS)})"
+        )
+    if metadata.depth_format != "Z16":
+        raise InputError(f"{what}: depth stream format {metadata.depth_format!r} is not supported (need Z16)")
+    if not (math.isfinite(scale) and scale > 0 and math.isfinite(fps) and fps > 0):
+        raise InputError(f"{what}: implausible stream metadata (depth scale {scale} units/m, {fps} fps)")
+    K = np.asarray(metadata.intrinsics.intrinsic_matrix, dtype=np.float64)
+    intrinsics = CameraIntrinsics.from_K(K, width, height)
+    return StreamInfo(
+        intrinsics, float(scale), float(fps), metadata.color_format, metadata.device_name, metadata.serial_number
+    )
+
+
+def _to_frame_arrays(rgbd: o3d.t.geometry.RGBDImage, info: StreamInfo, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """Open3D's aligned RGBD image as ((H, W, 3) uint8 RGB, (H, W) float32 depth in metres, NaN = none)."""
+    colour = rgbd.color.as_tensor().numpy()
+    raw = rgbd.depth.as_tensor().numpy()
+    h, w = info.intrinsics.image_size
+    if colour.ndim != 3 or colour.shape[:2] != (h, w) or colour.dtype != np.uint8:
+        raise InputError(f"{what}: colour frame of shape {colour.shape} ({colour.dtype}), expected ({h}, {w}, 3) uint8")
+    # RealSense colour formats to RGB (and an alpha channel dropped), once, here.
+    rgb = np.ascontiguousarray(colour[..., _COLOUR_CHANNELS[info.colour_format]])
+    raw = raw.reshape(raw.shape[:2]) if raw.ndim == 3 and raw.shape[2] == 1 else raw
+    if raw.ndim != 2 or raw.dtype != np.uint16:
+        raise InputError(f"{what}: depth frame of shape {raw.shape} ({raw.dtype}), expected 16-bit single-channel")
+    # librealsense aligned depth to colour, so a size mismatch can only be a resolution change.
+    raw = register_depth(raw, (h, w), aligned=True, what=what)
+    # Z16 units to metres with the device's own depth scale (e.g. 999.9999 units/m), 0 = no reading.
+    return rgb, depth_to_metres(raw, info.depth_units_per_m)
+
+
+def _bag_streams(path: pathlib.Path, topics: tuple[str, ...]) -> tuple[str, str]:
+    """The first colour and depth image topics of a RealSense bag, or an error naming what is there."""
+    colour = [t for t in topics if _COLOUR_TOPIC.match(t)]
+    depth = [t for t in topics if _DEPTH_TOPIC.match(t)]
+    if colour and depth:
+        return colour[0], depth[0]
+    streams = sorted({m.group(1) for t in topics if (m := _STREAM_OF_TOPIC.match(t))})
+    found = ", ".join(streams) if streams else "no image streams"
+    missing = " and ".join(name for name, have in (("colour", colour), ("depth", depth)) if not have)
+    raise InputError(f"{path}: the recording has no {missing} stream (it has: {found}); record colour and depth")
+
+
+def _open_bag(path: pathlib.Path) -> o3d.t.io.RSBagReader:
+    """An opened Open3D reader, or one clear error (Open3D itself only returns False)."""
+    reader = o3d.t.io.RSBagReader()
+    try:
+        with _quiet():
+            opened = reader.open(str(path))
+    except RuntimeError as exc:
+        raise InputError(f"{path}: Open3D could not play the recording: {_o3d_message(exc)}") from exc
+    if not opened:
+        raise InputError(
+            f"{path}: librealsense (through Open3D) could not play the recording: its data is corrupt, or its "
+            "streams are in a form librealsense does not read (the file's index itself is intact)"
+        )
+    return reader
+
+
+def _close(reader: o3d.t.io.RSBagReader) -> None:
+    with _quiet():
+        if reader.is_opened():
+            reader.close()
+
+
+class RSBagSource:
+    """A RealSense ``.bag`` recording as a :class:`~obik_vision.camera.FrameSource`.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A ``.bag`` written by the RealSense SDK (realsense-viewer, ``rs2::recorder``, Open3D).
+
+    Attributes
+    ----------
+    frame_count : int
+        Colour frames in the recording. Open3D yields one per colour frame that pairs with a
+        depth frame, so iteration may yield fewer (a warning says so).
+    times : (frame_count,) float64
+        Each colour frame's recording time, seconds from the first.
+    fps : float
+        The streams' nominal rate, Hz.
+    depth_units_per_m : float
+        The device's raw depth units per metre.
+    dropped_frames : tuple of FrameGap
+        Gaps longer than 1.5 frame periods between recorded colour frames.
+    colour_topic, depth_topic : str
+        The bag's streams Open3D plays (the first colour and the first depth stream).
+
+    Raises
+    ------
+    InputError
+        A missing file, not a bag, a truncated or corrupt bag, a bag without colour or depth.
+    """
+
+    def __init__(self, path: pathlib.Path | str) -> None:
+        self.path = pathlib.Path(path)
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: no such file (a RealSense .bag recording)")
+        index = read_bag_index(self.path)
+        self.colour_topic, self.depth_topic = _bag_streams(self.path, index.topics)
+        stamps_ns = index.message_times_ns[self.colour_topic]
+        if stamps_ns.size == 0 or index.message_times_ns[self.depth_topic].size == 0:
+            raise InputError(f"{self.path}: the recording has colour and depth streams but no frames in one of them")
+        self._reader: o3d.t.io.RSBagReader | None = _open_bag(self.path)
+        try:
+            self.info = _stream_info(self._reader.metadata, str(self.path))
+        except InputError:
+            _close(self._reader)
+            raise
+        self.fps = self.info.fps
+        self.depth_units_per_m = self.info.depth_units_per_m
+        self.frame_count = int(stamps_ns.size)
+        self.times = relative_times(stamps_ns * 1e-9, str(self.path))
+        self.dropped_frames: tuple[FrameGap, ...] = find_gaps(self.times, 1.0 / self.fps)
+        log_gaps(str(self.path), self.dropped_frames, 1.0 / self.fps)
+        self.real_timestamps = True
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The colour stream's intrinsics (depth is aligned to it)."""
+        return self.info.intrinsics
+
+    def __len__(self) -> int:
+        return self.frame_count
+
+    def close(self) -> None:
+        """Stop Open3D's playback thread (iteration does it at its end)."""
+        if self._reader is not None:
+            _close(self._reader)
+            self._reader = None
+
+    def __iter__(self) -> Iterator[RGBDFrame]:
+        reader = self._reader if self._reader is not None else _open_bag(self.path)
+        self._reader = None
+        try:
+            yield from self._frames(reader)
+        finally:
+            _close(reader)
+
+    def _frames(self, reader: o3d.t.io.RSBagReader) -> Iterator[RGBDFrame]:
+        k = 0
+        while k < self.frame_count:  # stop at the last frame: Open3D waits 10 frame periods for EOF
+            try:
+                with _quiet():
+                    rgbd = reader.next_frame()
+            except RuntimeError as exc:
+                raise InputError(f"{self.path}: frame {k}: Open3D could not read it: {_o3d_message(exc)}") from exc
+            if rgbd.is_empty():
+                break
+            rgb, depth_m = _to_frame_arrays(rgbd, self.info, f"{self.path}: frame {k}")
+            yield RGBDFrame(k, float(self.times[k]), rgb, depth_m, self.intrinsics)
+            k += 1
+        if k == 0:
+            raise InputError(f"{self.path}: Open3D played no frame (no colour frame paired with a depth frame)")
+        if k < self.frame_count:
+            log.warning(
+                "%s: Open3D yielded %d of %d colour frames (it drops those without a depth partner); "
+                "times were given in order, so those after the first one dropped may be too early",
+                self.path,
+                k,
+                self.frame_count,
+            )
+
+
+@dataclass(frozen=True)
+class RealSenseDevice:
+    """A connected camera: ``serial``, ``name``, and Open3D's ``valid_configs`` (option -> values)."""
+
+    serial: str
+    name: str
+    valid_configs: dict[str, list[str]]
+
+
+def connected_devices() -> list[RealSenseDevice]:
+    """The RealSense cameras librealsense sees now (about 0.1 s; never blocks on a missing device)."""
+    with _quiet():
+        found = o3d.t.io.RealSenseSensor.enumerate_devices()
+    return [RealSenseDevice(d.serial, d.name, {k: sorted(v) for k, v in d.valid_configs.items()}) for d in found]
+
+
+def _pick_device(serial: str | None) -> RealSenseDevice:
+    devices = connected_devices()
+    if not devices:
+        raise InputError(
+            "no RealSense device connected (librealsense sees none: plug the camera into a USB 3 port and "
+            "check its udev rules, or play a recording with a .bag file)"
+        )
+    if serial is None:
+        return devices[0]
+    for device in devices:
+        if device.serial == serial:
+            return device
+    listed = ", ".join(f"{d.name} {d.serial}" for d in devices)
+    raise InputError(f"no RealSense device with serial {serial} connected (connected: {listed})")
+
+
+def _sensor_config(device: RealSenseDevice, width: int, height: int, fps: int) -> o3d.t.io.RealSenseSensorConfig:
+    """Open3D's configuration: RGB8 colour at ``width`` x ``height``, Z16 depth, both at ``fps``."""
+    resolution = f"{width},{height}"
+    # Depth at the colour's resolution where the camera offers it, else librealsense's choice:
+    # depth is aligned to colour either way.
+    depth_resolution = resolution if resolution in device.valid_configs.get("depth_resolution", []) else "0,0"
+    return o3d.t.io.RealSenseSensorConfig(
+        {
+            "serial": device.serial,
+            "color_format": "RS2_FORMAT_RGB8",
+            "color_resolution": resolution,
+            "depth_format": "RS2_FORMAT_Z16",
+            "depth_resolution": depth_resolution,
+            "fps": str(fps),
+        }
+    )
+
+
+class RealSenseSource:
+    """A live RealSense camera as a :class:`~obik_vision.camera.FrameSource` (depth aligned to colour).
+
+    Parameters
+    ----------
+    serial : str, optional
+        The camera's serial number; default: the first one connected.
+    width, height : int
+        Colour resolution, pixels (one the camera offers, e.g. 640x480, 1280x720).
+    fps : int
+        Frame rate of colour and depth, Hz (6, 15, 30, 60, ... as the camera offers).
+    frames : int, optional
+        Stop after this many frames; default: stream until the consumer stops.
+
+    Attributes
+    ----------
+    frame_count : int or None
+        ``frames``.
+    dropped_frames : list of FrameGap
+        Gaps longer than 1.5 frame periods seen so far (filled while streaming).
+
+    Raises
+    ------
+    InputError
+        No device connected (checked first, in about 0.1 s), no device of that serial, a
+        configuration the camera does not offer.
+    """
+
+    def __init__(
+        self, serial: str | None = None, width: int = 640, height: int = 480, fps: int = 30, frames: int | None = None
+    ) -> None:
+        if width <= 0 or height <= 0 or fps <= 0 or (frames is not None and frames < 0):
+            raise InputError(f"RealSense: bad settings {width}x{height} at {fps} fps, frames={frames}")
+        self.device = _pick_device(serial)
+        self.serial = self.device.serial
+        self.fps = float(fps)
+        self.frame_count = frames
+        self.dropped_frames: list[FrameGap] = []
+        self.real_timestamps = True
+        self._sensor = o3d.t.io.RealSenseSensor()
+        self._init_sensor(_sensor_config(self.device, width, height, fps), f"{width}x{height} at {fps} fps")
+        self.info = _stream_info(self._sensor.get_metadata(), self._what)
+
+    @property
+    def _what(self) -> str:
+        return f"RealSense {self.device.name} {self.serial}"
+
+    def _init_sensor(self, config: o3d.t.io.RealSenseSensorConfig, asked: str) -> None:
+        try:
+            with _quiet():
+                ok = self._sensor.init_sensor(config, 0, "")
+        except RuntimeError as exc:
+            ok, reason = False, _o3d_message(exc)
+        else:
+            reason = "librealsense refused the configuration"
+        if not ok:
+            offered = self.device.valid_configs
+            raise InputError(
+                f"{self._what}: cannot stream colour {asked}: {reason} (colour resolutions offered: "
+                f"{', '.join(offered.get('color_resolution', []))}; rates: {', '.join(offered.get('color_fps', []))})"
+            )
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The colour stream's intrinsics (depth is aligned to it)."""
+        return self.info.intrinsics
+
+    def __iter__(self) -> Iterator[RGBDFrame]:
+        try:
+            with _quiet():
+                started = self._sensor.start_capture(False)
+        except RuntimeError as exc:
+            raise InputError(f"{self._what}: could not start streaming: {_o3d_message(exc)}") from exc
+        if not started:
+            raise InputError(f"{self._what}: could not start streaming")
+        try:
+            yield from self._frames()
+        finally:
+            with _quiet():
+                self._sensor.stop_capture()
+
+    def _capture(self, k: int) -> tuple[o3d.t.geometry.RGBDImage, float]:
+        """The next aligned frame and its device time, seconds."""
+        try:
+            with _quiet():
+                rgbd = self._sensor.capture_frame(True, True)
+        except RuntimeError as exc:
+            raise InputError(f"{self._what}: frame {k}: {_o3d_message(exc)}") from exc
+        if rgbd.is_empty():
+            raise InputError(f"{self._what}: no frame for 5 s (camera unplugged, or too little USB bandwidth?)")
+        return rgbd, self._sensor.get_timestamp() * 1e-6  # Open3D gives the frameset's time in microseconds
+
+    def _frames(self) -> Iterator[RGBDFrame]:
+        period = 1.0 / self.fps
+        t0 = previous = None
+        k = 0
+        while self.frame_count is None or k < self.frame_count:
+            rgbd, t_device = self._capture(k)
+            t0 = t_device if t0 is None else t0
+            t = t_device - t0
+            if previous is not None:
+                gaps = find_gaps([previous, t], period)
+                gaps = tuple(FrameGap(k, g.gap_s, g.missing) for g in gaps)
+                self.dropped_frames.extend(gaps)
+                log_gaps(self._what, gaps, period)
+            previous = t
+            rgb, depth_m = _to_frame_arrays(rgbd, self.info, f"{self._what}: frame {k}")
+            yield RGBDFrame(k, t, rgb, depth_m, self.intrinsics)
+            k += 1
