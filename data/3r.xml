@@ -16,7 +16,8 @@
     <motor ctrllimited="true" ctrlrange="-20 20"/>
   </default>
   <worldbody>
-    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6"/>
+    <!-- no hard shadows: a moving shadow edge drags KLT tracks across the table -->
+    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>
     <geom name="table" type="plane" size="1.5 1.5 0.01" material="table"/>
     <camera name="obik_camera" pos="0.1 -1.2 1.15" xyaxes="1 0 0 0 0.6402 0.7682" fovy="45"/>
     <body name="base" pos="0 0 0.05">

@@ -17,7 +17,8 @@
     <motor ctrllimited="true" ctrlrange="-50 50"/>
   </default>
   <worldbody>
-    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6"/>
+    <!-- no hard shadows: a moving shadow edge drags KLT tracks across the table -->
+    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>
     <geom name="table" type="plane" size="1.5 1.5 0.01" material="table"/>
     <camera name="obik_camera" pos="0 -1.05 1.3" xyaxes="1 0 0 0 0.7431 0.6691" fovy="42"/>
     <geom name="rail_left" type="box" size="0.03 0.4 0.04" pos="-0.35 0 0.04" material="base"/>

@@ -25,7 +25,8 @@
     <motor ctrllimited="true" ctrlrange="-20 20"/>
   </default>
   <worldbody>
-    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6"/>
+    <!-- no hard shadows: a moving shadow edge drags KLT tracks across the table -->
+    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>
     <geom name="table" type="plane" size="1.2 1.2 0.01" material="table"/>
     <!-- The camera: 1.5 m from the base, looking down at 45 degrees; the arm's reach fills the view. -->
     <camera name="obik_camera" pos="0 -1.15 1.15" xyaxes="1 0 0 0 0.7071 0.7071" fovy="41"/>

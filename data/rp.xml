@@ -15,7 +15,8 @@
     <motor ctrllimited="true" ctrlrange="-20 20"/>
   </default>
   <worldbody>
-    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6"/>
+    <!-- no hard shadows: a moving shadow edge drags KLT tracks across the table -->
+    <light pos="0.5 -0.5 2.5" dir="-0.2 0.2 -1" diffuse="0.6 0.6 0.6" castshadow="false"/>
     <geom name="table" type="plane" size="1.5 1.5 0.01" material="table"/>
     <camera name="obik_camera" pos="0 -1.1 1.25" xyaxes="1 0 0 0 0.7071 0.7071" fovy="42"/>
     <body name="mast" pos="0 0 0.1">

@@ -66,13 +66,22 @@ def true_joints(scene: Scene) -> list[tuple[int, int, str]]:
     return out
 
 
-def evaluate_identification(ident: Identification, gt: GroundTruth, scene: Scene) -> IdentificationScore:
+def evaluate_identification(
+    ident: Identification,
+    gt: GroundTruth,
+    scene: Scene,
+    true_body: np.ndarray | None = None,
+    seen: np.ndarray | None = None,
+) -> IdentificationScore:
+    """Score ``ident``; by default its points are the ground-truth keypoints, else give each
+    track's true body (``true_body`` (N,), -1 for none) and which tracks count (``seen`` (N,))."""
     labels = ident.clustering.labels
-    kept = labels >= 0
-    true_body = gt.keypoint_body
+    true_body = gt.keypoint_body if true_body is None else np.asarray(true_body)
     ground = _ground_bodies(scene)
     true_group = np.array([-1 if b in ground else b for b in true_body])
-    seen = gt.keypoints_visible.sum(axis=1) >= 2
+    if seen is None:
+        seen = gt.keypoints_visible.sum(axis=1) >= 2
+    kept = (labels >= 0) & seen
     n_true = len({int(g) for g in true_group[seen]})
     ari = adjusted_rand_index(labels[kept], true_group[kept]) if kept.any() else 0.0
     # each identified body is the true body most of its points sit on

@@ -1,8 +1,8 @@
 """Write the procedural textures of the mechanisms in ``data/`` (deterministic, seeded).
 
-Each texture is a random collage of rectangles, discs and triangles of many sizes and
-colours over a base hue, so that every face of every link carries distinct, non-repeating
-corners for ORB detection and KLT tracking. Run once; the PNGs are committed:
+Bodies get overlapping random rectangles in high-contrast tones of their base hue, so that every
+face of every link carries dense, distinct, non-repeating corners for ORB detection and KLT
+tracking; the table a calmer collage of shapes. Run once; the PNGs are committed:
 
     python tools/make_textures.py
 """
@@ -62,12 +62,32 @@ def collage(
     return img
 
 
+def random_blocks(base_rgb: tuple[int, int, int], rng: np.random.Generator, size: int = 512) -> np.ndarray:
+    """Overlapping rectangles of random sizes (6 to 30 texels) in high-contrast tones of ``base_rgb``.
+
+    At 1 mm a texel that is 2.5 to 13 px from 1.5 m at 640x480: corners everywhere, at random
+    places and scales, so no patch repeats (a regular grid lets KLT slip by one cell while a link
+    turns, and gives ORB look-alikes).
+    """
+    base = np.asarray(base_rgb, float)
+    palette = np.clip(np.stack([base * 0.3, base * 0.7, base * 1.2 + 40, [25, 25, 25], [230, 230, 230]]), 0, 255)
+    img = np.empty((size, size, 3), np.uint8)
+    img[:] = palette[1].astype(np.uint8)
+    for _ in range(2500):
+        w, h = rng.integers(6, 31, 2)
+        x, y = rng.integers(-10, size, 2)
+        colour = tuple(int(v) for v in palette[rng.integers(0, len(palette))])
+        cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), colour, -1)
+    return img
+
+
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     for k, (name, rgb) in enumerate(TEXTURES.items()):
         rng = np.random.default_rng(1000 + k)
-        # The table is background: calmer, so that link silhouettes stand out against it.
-        img = collage(rgb, rng, shapes=250, tones=(0.7, 1.3)) if name == "table" else collage(rgb, rng)
+        # The table is background: a calm collage, so that link silhouettes stand out against it;
+        # the bodies carry dense random grids.
+        img = collage(rgb, rng, shapes=250, tones=(0.7, 1.3)) if name == "table" else random_blocks(rgb, rng)
         cv2.imwrite(str(OUT / f"{name}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         print(OUT / f"{name}.png")
 

@@ -17,6 +17,7 @@ from obik_vision.identify.types import Clustering, Dissimilarity, PairStats
 SURPRISE_THRESHOLD = 2.0  # family-wise: a same-body pair crosses it with probability 1%
 MIN_BODY_POINTS = 4  # fewer cannot give a reliable pose (the paper's rule)
 MIN_CORE_FRAMES = 10  # points seen in fewer frames join a body after clustering, not during it
+MIN_ATTACH_PAIRS = 3  # tested pairs with a body's points that a late point needs to join it
 CORE_FRACTION = 0.2
 _SURPRISE_CAP = 1e6
 
@@ -45,10 +46,12 @@ def cluster_points(
     core = seen >= max(MIN_CORE_FRAMES, CORE_FRACTION * seen.max())
     if core.sum() < min_points:
         core[:] = True
-    # linkage needs non-negative finite distances: shift the scale (order and cut are unchanged)
+    # linkage needs non-negative finite distances: shift the scale (order and cut are unchanged);
+    # an untested pair (never seen together) is no evidence either way: it does not block a
+    # merge that every tested pair allows (tracks born after others died, on one background)
     offset = float(np.diag(dis.surprise).min())
     d = np.clip(dis.surprise - offset, 0.0, _SURPRISE_CAP)
-    d = np.where(np.isfinite(d), d, _SURPRISE_CAP)
+    d = np.where(np.isnan(d), 0.0, np.where(np.isfinite(d), d, _SURPRISE_CAP))
     np.fill_diagonal(d, 0.0)
     ci = np.flatnonzero(core)
     z = linkage(squareform(d[np.ix_(ci, ci)], checks=False), method="complete") if len(ci) > 1 else np.zeros((0, 4))
@@ -62,9 +65,14 @@ def cluster_points(
     for body, k in enumerate(order):
         core_label[ci[flat == k]] = body
     # the other points: the one body whose every well-seen point they are rigid with
-    rigid = dis.surprise < threshold
+    tested = np.isfinite(dis.surprise)
+    clash = tested & ~(dis.surprise < threshold)
     for i in np.flatnonzero(~core):
-        fits = [b for b in range(len(order)) if rigid[i, core_label == b].all()]
+        fits = [
+            b
+            for b in range(len(order))
+            if not clash[i, core_label == b].any() and tested[i, core_label == b].sum() >= MIN_ATTACH_PAIRS
+        ]
         if len(fits) == 1:
             core_label[i] = fits[0]
     labels[used] = core_label

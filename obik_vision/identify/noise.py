@@ -2,19 +2,19 @@
 
 The paper suggests measuring the noise on a static scene; a recording usually holds one, the
 static background. A static point's positions over time scatter by the noise alone, so its
-per-axis temporal variance estimates sigma^2; moving points scatter far more. The static set is
-found by iterating: start from the least-moving points, keep those whose variance is consistent
-with the current estimate (chi-square, 0.1% two-sided), re-estimate.
+per-axis temporal variance estimates sigma^2; moving points scatter by orders of magnitude more.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 from obik_vision.errors import InputError
 
 MIN_STATIC_POINTS = 4
+STATIC_SPREAD = 30.0  # variance ratio to the least-moving tenth within which a point is static
+NOISE_QUANTILE = 0.75
+PAIR_NOISE_QUANTILE = 0.9  # image tracks on moving links jitter more than on the static background
 
 
 def estimate_noise(positions: np.ndarray, visible: np.ndarray) -> tuple[float, int]:
@@ -41,20 +41,37 @@ def estimate_noise(positions: np.ndarray, visible: np.ndarray) -> tuple[float, i
     idx = np.flatnonzero(ok & np.isfinite(var))
     if len(idx) < MIN_STATIC_POINTS:
         raise InputError("cannot estimate the noise: fewer than 4 points seen in 3 frames or more")
-    order = idx[np.argsort(var[idx])]
-    static = order[: max(MIN_STATIC_POINTS, len(order) // 10)]
-    for _ in range(20):
-        dof = 3 * (n_obs[static] - 1)
-        sigma2 = float((var[static] * dof).sum() / dof.sum())
-        dof_all = 3 * (n_obs[idx] - 1)
-        hi = stats.chi2.ppf(0.999, dof_all) / dof_all
-        new = idx[var[idx] <= sigma2 * hi]
-        if set(new.tolist()) == set(static.tolist()):
-            break
-        static = new
+    # Static points scatter by the noise alone, moving ones by centimetres: the two groups are
+    # orders of magnitude apart. Static: within STATIC_SPREAD of the least-moving tenth.
+    low = np.quantile(var[idx], 0.1)
+    static = idx[var[idx] <= STATIC_SPREAD * max(low, 1e-16)]
     if len(static) < MIN_STATIC_POINTS:
         raise InputError(
             f"cannot estimate the noise: only {len(static)} static points (need {MIN_STATIC_POINTS}); "
             "give --noise-mm or --noise calib/FILE.json"
         )
+    # Image tracks are not equally noisy (depth, texture, distance): take a high quantile, so that
+    # the rigidity test does not call a noisier-than-typical point non-rigid.
+    sigma2 = float(np.quantile(var[static], NOISE_QUANTILE))
     return float(np.sqrt(sigma2)), int(len(static))
+
+
+def estimate_noise_from_pairs(std_m: np.ndarray, k: int = 3) -> float:
+    """Sigma per axis from the distances that hold: each point's k-th most rigid partner.
+
+    On a rigid body a distance varies by the two points' noise alone (variance 2 sigma^2), and
+    every point of a body of 4 or more has 3 such partners. This sees the noise of moving points
+    too (image tracks on a moving link jitter more than on the static background), and needs no
+    static points. A high quantile over points, as above.
+
+    Parameters
+    ----------
+    std_m : (n, n) float64, distance standard deviations over co-visible frames, NaN untested
+    """
+    s = np.where(np.eye(len(std_m), dtype=bool), np.nan, std_m)
+    s = np.where(np.isfinite(s), s, np.inf)
+    kth = np.sort(s, axis=1)[:, k - 1] if s.shape[1] >= k else np.full(len(s), np.inf)
+    kth = kth[np.isfinite(kth)]
+    if len(kth) < MIN_STATIC_POINTS:
+        raise InputError("cannot estimate the noise: too few points with rigid partners")
+    return float(np.sqrt(np.quantile(kth**2 / 2.0, PAIR_NOISE_QUANTILE)))

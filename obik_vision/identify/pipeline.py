@@ -9,7 +9,7 @@ import numpy as np
 from obik_vision.errors import InputError
 from obik_vision.identify.clustering import MIN_BODY_POINTS, SURPRISE_THRESHOLD, cluster_points
 from obik_vision.identify.joints import analyse_all_pairs
-from obik_vision.identify.noise import estimate_noise
+from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats
 from obik_vision.identify.structure import build_structure
@@ -43,6 +43,22 @@ class IdentifySettings:
     max_nfev: int = 50
 
 
+def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str]:
+    """The larger of the static points' scatter and the rigid distances' scatter (see noise)."""
+    used = np.flatnonzero(stats.used)
+    from_pairs = estimate_noise_from_pairs(stats.std_m[np.ix_(used, used)])
+    try:
+        from_static, n_static = estimate_noise(pos, vis)
+    except InputError:
+        return from_pairs, "estimated from the rigid distances (no static points)"
+    if from_static >= from_pairs:
+        return from_static, f"estimated from {n_static} static points"
+    return from_pairs, (
+        f"estimated from the rigid distances ({1000 * from_pairs:.3g} mm; the {n_static} static points "
+        f"alone give {1000 * from_static:.3g} mm)"
+    )
+
+
 def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySettings | None = None) -> Identification:
     """Bodies, joints, structure and joint values from keypoint tracks.
 
@@ -72,24 +88,23 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
             f"only {int(seen.sum())} points are seen in {settings.min_shared_frames} frames or more; "
             f"identification needs at least {settings.min_body_points}"
         )
-    if sigma_m is None:
-        sigma_m, n_static = estimate_noise(pos, vis)
-        source = f"estimated from {n_static} static points"
-    else:
-        if not (np.isfinite(sigma_m) and sigma_m >= 0):
-            raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
-        source = "given"
+    if sigma_m is not None and not (np.isfinite(sigma_m) and sigma_m >= 0):
+        raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
     stats = pair_stats(pos, vis, settings.min_shared_frames)
+    if sigma_m is None:
+        sigma_m, source = _estimate_sigma(pos, vis, stats)
+    else:
+        source = "given"
     excluded = int((~stats.used).sum())
     if excluded:
         notes.append(
-            f"{excluded} points excluded (never seen, or sharing fewer than {settings.min_shared_frames} frames "
-            "with another kept point)"
+            f"{excluded} points excluded: never seen, or sharing {settings.min_shared_frames} frames with fewer "
+            "than 3 other points (they cannot be tested)"
         )
     if stats.used.sum() < settings.min_body_points:
         raise InputError(
-            f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
-            f"{settings.min_shared_frames} frames with another; identification needs "
+            f"only {int(stats.used.sum())} points remain after excluding those that cannot be tested "
+            f"(sharing {settings.min_shared_frames} frames with fewer than 3 others); identification needs "
             f"at least {settings.min_body_points}"
         )
     dis = dissimilarities(stats, sigma_m)

@@ -16,7 +16,7 @@ class PairStats:
     Attributes
     ----------
     used : (N,) bool
-        Points kept after the greedy exclusion (every kept pair shares >= 2 frames).
+        Points kept after the greedy exclusion (each shares >= 2 frames with >= 3 kept points).
     counts : (N, N) int64
         T_ij, frames where both points are visible.
     mean_m : (N, N) float64
@@ -46,7 +46,8 @@ class Dissimilarity:
         What clustering uses: -log10 of the chi-square p-value of s^2 against the distance's
         noise variance 2 sigma^2, less log10 of the number of pairs (a family-wise, Bonferroni
         scale): a same-body pair exceeds 2 with probability 1% over the whole scene, whatever
-        the bodies' sizes and the number of frames.
+        the bodies' sizes and the number of frames. NaN for pairs seen together in fewer than
+        2 frames (untested).
     sigma_m : float
         The keypoint noise (per axis) the tests assumed.
     """

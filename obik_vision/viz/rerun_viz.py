@@ -37,6 +37,13 @@ def body_colours(n: int) -> np.ndarray:
     return (np.clip(c, 0, 1) * 200 + 40).astype(np.uint8)
 
 
+def track_colours(ids: np.ndarray) -> np.ndarray:
+    """(K, 3) uint8 a stable colour per track id."""
+    h6 = ((np.asarray(ids) * 0.618034) % 1.0) * 6.0
+    c = np.stack([np.abs(h6 - 3) - 1, 2 - np.abs(h6 - 2), 2 - np.abs(h6 - 4)], axis=-1)
+    return (np.clip(c, 0, 1) * 215 + 40).astype(np.uint8).reshape(-1, 3)
+
+
 class Viz:
     """A rerun recording, or a no-op when no viewer flag was given.
 
@@ -244,6 +251,28 @@ class Viz:
         )
         units = [f"{n}_{'deg' if jt.type == 'revolute' else 'mm'}" for n, jt in zip(names, joints)]
         self.series("plot/joints/identified", traj.times, shown, tuple(units))
+
+    def tracked(self, tf, trails: dict) -> None:
+        """Live tracks on the image (coloured by id, with recent trails), lost and re-identified
+        tracks marked, and the tracks' 3D points; ``trails`` maps id to (k, 2) recent pixels."""
+        if self.rec is None:
+            return
+        colours = track_colours(tf.ids)
+        self.rec.log("world/camera/tracks/live", rr.Points2D(tf.pixels, colors=colours, radii=2.0, keypoint_ids=tf.ids))
+        strips = [t for t in trails.values() if len(t) > 1]
+        if strips:
+            ids = np.array([i for i, t in trails.items() if len(t) > 1])
+            self.rec.log("world/camera/tracks/trails", rr.LineStrips2D(strips, colors=track_colours(ids), radii=0.7))
+        self.rec.log(
+            "world/camera/tracks/reidentified",
+            rr.Points2D(tf.pixels[tf.reidentified], colors=[0, 255, 0], radii=6.0),
+        )
+        self.rec.log("world/camera/tracks/born", rr.Points2D(tf.pixels[tf.born], colors=[255, 255, 255], radii=1.0))
+        ok = np.isfinite(tf.points_cam).all(axis=1)
+        self.rec.log("world/tracks", rr.Points3D(tf.points_cam[ok], colors=colours[ok], radii=0.003))
+        self.rec.log("plot/tracks/live", rr.Scalars(float(len(tf.ids))))
+        self.rec.log("plot/tracks/lost", rr.Scalars(float(len(tf.lost))))
+        self.rec.log("plot/tracks/reidentified", rr.Scalars(float(tf.reidentified.sum())))
 
     def document(self, path: str, markdown: str) -> None:
         """A static Markdown document (a report)."""

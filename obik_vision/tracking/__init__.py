@@ -1,0 +1,1 @@
+"""Keypoint tracking in RGB-D images: detection, KLT, re-identification, depth back-projection."""

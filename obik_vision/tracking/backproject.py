@@ -1,0 +1,109 @@
+"""Depth at tracked pixels, sampled robustly, and back-projection to the camera frame.
+
+A corner on a link's silhouette often lies on a depth edge: half its neighbourhood is the link,
+half the background behind it. Its depth is then neither, and one such point ruins a rigidity
+test. So a pixel's depth is taken only where its neighbourhood is one surface: a plane fitted to
+the valid depths of the window around it must explain them within a tolerance that grows with
+distance (the camera's depth noise does); the depth itself is the bilinear interpolation of the
+four nearest pixels at the sub-pixel position, which must all be valid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from obik_vision.camera import CameraIntrinsics
+
+
+@dataclass(frozen=True)
+class DepthSampling:
+    """Settings of the robust depth sampling.
+
+    Attributes
+    ----------
+    radius_px : int
+        Half-size of the window checked for depth edges.
+    edge_tol_m : float
+        Largest peak-to-peak deviation from the window's plane at 1 m (half each side); scaled
+        by depth^2 (the depth error of a stereo or ToF camera grows with the square of
+        distance), never below ``min_tol_m``.
+    min_tol_m : float
+    min_valid_fraction : float
+        Fewest valid depths in the window.
+    """
+
+    radius_px: int = 2
+    edge_tol_m: float = 0.01
+    min_tol_m: float = 0.004
+    min_valid_fraction: float = 0.6
+
+
+def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSampling = DepthSampling()) -> np.ndarray:
+    """Depth at sub-pixel positions, NaN where missing or on a depth edge.
+
+    Parameters
+    ----------
+    depth_m : (H, W) float32, metres, NaN where no reading
+    pixels : (K, 2) float, pixels (u, v)
+    settings : DepthSampling
+
+    Returns
+    -------
+    (K,) float64 depth in metres; NaN where rejected.
+    """
+    pixels = np.asarray(pixels, float).reshape(-1, 2)
+    h, w = depth_m.shape
+    out = np.full(len(pixels), np.nan)
+    if len(pixels) == 0:
+        return out
+    r = settings.radius_px
+    u, v = pixels[:, 0], pixels[:, 1]
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= r) & (v >= r) & (u <= w - 1 - r - 1) & (v <= h - 1 - r - 1)
+    idx = np.flatnonzero(ok)
+    if len(idx) == 0:
+        return out
+    u0 = np.floor(u[idx]).astype(int)
+    v0 = np.floor(v[idx]).astype(int)
+    offs = np.arange(-r, r + 2)  # window covering the 2x2 bilinear cell and r around it
+    rows = v0[:, None, None] + offs[None, :, None]
+    cols = u0[:, None, None] + offs[None, None, :]
+    win = depth_m[rows, cols].reshape(len(idx), -1).astype(np.float64)
+    valid = np.isfinite(win) & (win > 0)
+    frac = valid.mean(axis=1)
+    # one surface: a plane z = a + b du + c dv fits the window's valid depths (a sloped table is
+    # one surface; a link's edge over the background is not)
+    du = np.broadcast_to(offs[None, :], (len(offs), len(offs))).reshape(-1).astype(float)
+    dv = np.broadcast_to(offs[:, None], (len(offs), len(offs))).reshape(-1).astype(float)
+    X = np.stack([np.ones_like(du), du, dv], axis=1)  # (M, 3)
+    w = valid.astype(float)
+    z0 = np.where(valid, win, 0.0)
+    A = np.einsum("km,mi,mj->kij", w, X, X) + 1e-9 * np.eye(3)
+    b = np.einsum("km,mi,km->ki", w, X, z0)
+    coef = np.linalg.solve(A, b[..., None])[..., 0]
+    resid = np.where(valid, win - coef @ X.T, 0.0)
+    spread = np.abs(resid).max(axis=1)
+    mid = coef[:, 0]
+    tol = np.maximum(settings.edge_tol_m * mid**2, settings.min_tol_m) / 2
+    one_surface = (frac >= settings.min_valid_fraction) & (spread <= tol)
+    # bilinear at the sub-pixel position from the 2x2 cell
+    fu, fv = u[idx] - u0, v[idx] - v0
+    d00 = depth_m[v0, u0]
+    d01 = depth_m[v0, u0 + 1]
+    d10 = depth_m[v0 + 1, u0]
+    d11 = depth_m[v0 + 1, u0 + 1]
+    cell = np.stack([d00, d01, d10, d11], axis=1).astype(np.float64)
+    cell_ok = np.isfinite(cell).all(axis=1) & (cell > 0).all(axis=1)
+    z = (1 - fv) * ((1 - fu) * d00 + fu * d01) + fv * ((1 - fu) * d10 + fu * d11)
+    good = one_surface & cell_ok
+    out[idx[good]] = z[good]
+    return out
+
+
+def backproject_pixels(
+    intrinsics: CameraIntrinsics, depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSampling = DepthSampling()
+) -> np.ndarray:
+    """(K, 3) camera-frame points of ``pixels`` (K, 2), metres; NaN rows where depth was rejected."""
+    z = sample_depth(depth_m, pixels, settings)
+    return intrinsics.backproject(np.asarray(pixels, float).reshape(-1, 2), z)

@@ -1,0 +1,316 @@
+"""The keypoint tracker: a class that keeps state across frames, for recordings and live streams.
+
+Per frame: pyramidal KLT from the previous frame with a forward-backward check and a
+photometric check; depth sampled robustly at every surviving track (a track whose depth is
+rejected stays alive in the image but is not visible in 3D this frame); where the image holds
+too few tracks, new Shi-Tomasi corners at a minimum spacing with ORB descriptors; and a new
+corner that matches a lost track (ORB Hamming distance, unambiguous, within a 3D gate of where
+the track was last seen) takes that track's index back, as in the paper's data model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+
+import cv2
+import numpy as np
+
+from obik_vision.camera import CameraIntrinsics, FrameSource, RGBDFrame
+from obik_vision.features import ORB_PATCH_PX
+from obik_vision.tracking.backproject import DepthSampling, sample_depth
+from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
+
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """The tracker's knobs (written into ``tracks.npz``'s meta).
+
+    Attributes
+    ----------
+    max_tracks : int
+        Most live tracks.
+    min_distance_px : int
+        Least spacing between tracks (new corners keep it from live ones).
+    quality : float
+        Shi-Tomasi quality level, relative to the best corner of the frame.
+    redetect_fraction : float
+        Detect new corners when live tracks fall below this fraction of ``max_tracks``.
+    win_px, levels : int
+        KLT window and pyramid levels.
+    fb_max_px : float
+        Largest forward-backward error.
+    photometric_max : float
+        Largest mean absolute grey difference between a track's patches in two frames.
+    reid_max_hamming : int
+        Largest ORB distance (bits of 256) for re-identifying a lost track.
+    reid_ratio : float
+        Best over second-best distance must be below this.
+    reid_gate_m : float
+        A lost track comes back only within this 3D distance of where it was last seen.
+    reid_max_age : int
+        Frames a lost track stays eligible.
+    drop_on_depth_reject : bool
+        End a track whose depth is rejected (a depth edge or a hole) instead of carrying it on
+        in 2D: near a silhouette it is about to slide onto the body behind.
+    depth_jump_m, depth_jump_factor : float
+        A track ends when its depth changes between frames by more than ``depth_jump_m`` plus
+        this factor times its image motion (in metres at its depth): an occlusion, not motion.
+    depth : DepthSampling
+    """
+
+    max_tracks: int = 300
+    min_distance_px: int = 8
+    quality: float = 0.01
+    redetect_fraction: float = 0.9
+    win_px: int = 11
+    levels: int = 4
+    fb_max_px: float = 1.0
+    photometric_max: float = 20.0
+    reid_max_hamming: int = 40
+    reid_ratio: float = 0.75
+    reid_gate_m: float = 0.12
+    reid_max_age: int = 300
+    drop_on_depth_reject: bool = True
+    depth_jump_m: float = 0.015
+    depth_jump_factor: float = 2.0
+    depth: DepthSampling = field(default_factory=DepthSampling)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrackedFrame:
+    """The live tracks after one frame.
+
+    Attributes
+    ----------
+    index : int
+    time_s : float
+    ids : (K,) int64, track indices
+    pixels : (K, 2) float32, (u, v)
+    points_cam : (K, 3) float64, metres; NaN rows where the depth was rejected
+    born : (K,) bool, started this frame
+    reidentified : (K,) bool, came back this frame after being lost
+    lost : (L,) int64, tracks lost this frame
+    """
+
+    index: int
+    time_s: float
+    ids: np.ndarray
+    pixels: np.ndarray
+    points_cam: np.ndarray
+    born: np.ndarray
+    reidentified: np.ndarray
+    lost: np.ndarray
+
+
+def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n, m) bit distances between rows of ``a`` (n, 32) and ``b`` (m, 32) uint8."""
+    return _POPCOUNT[np.bitwise_xor(a[:, None, :], b[None, :, :])].sum(axis=2, dtype=np.int32)
+
+
+class KeypointTracker:
+    """Tracks keypoints through a stream of RGB-D frames.
+
+    Parameters
+    ----------
+    intrinsics : CameraIntrinsics
+    settings : TrackerSettings
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, settings: TrackerSettings | None = None) -> None:
+        self.intrinsics = intrinsics
+        self.settings = settings or TrackerSettings()
+        s = self.settings
+        self._win = (s.win_px, s.win_px)
+        self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
+        self._prev: np.ndarray | None = None
+        self.ids = np.zeros(0, np.int64)
+        self.pixels = np.zeros((0, 2), np.float32)
+        self.descriptors: dict[int, np.ndarray] = {}
+        self.last_point: dict[int, np.ndarray] = {}
+        self._lost: dict[int, int] = {}  # id -> frame lost
+        self._prev_z: dict[int, float] = {}
+        self._prev_uv: dict[int, tuple[float, float]] = {}
+        self._next_id = 0
+        self._frame = -1
+
+    # -- steps ---------------------------------------------------------------------------------
+    def step(self, frame: RGBDFrame) -> TrackedFrame:
+        """Advance to ``frame``; returns the live tracks."""
+        s = self.settings
+        self._frame = frame.index
+        gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        # (OpenCV 5's Python binding takes images here, not prebuilt pyramids)
+        lost = self._track(gray)
+        self._prev = gray
+        points = self._points(frame.depth_m, self.pixels)
+        jumped = self._depth_jumps(points)
+        if jumped.any():
+            for i in self.ids[jumped]:
+                self._lost[int(i)] = self._frame
+            lost = np.concatenate([lost, self.ids[jumped]])
+            self.ids, self.pixels, points = self.ids[~jumped], self.pixels[~jumped], points[~jumped]
+        if s.drop_on_depth_reject:
+            # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
+            # to slide onto the body behind; end it (it may come back through re-identification)
+            bad = ~np.isfinite(points).all(axis=1)
+            for i in self.ids[bad]:
+                self._lost[int(i)] = self._frame
+            lost = np.concatenate([lost, self.ids[bad]])
+            self.ids, self.pixels, points = self.ids[~bad], self.pixels[~bad], points[~bad]
+        born = np.zeros(len(self.ids), bool)
+        reid = np.zeros(len(self.ids), bool)
+        if len(self.ids) < s.redetect_fraction * s.max_tracks:
+            new_px, new_pts, new_desc = self._detect(gray, frame.depth_m)
+            if len(new_px):
+                new_ids, came_back = self._assign(new_pts, new_desc)
+                self.ids = np.concatenate([self.ids, new_ids])
+                self.pixels = np.concatenate([self.pixels, new_px.astype(np.float32)])
+                points = np.concatenate([points, new_pts])
+                born = np.concatenate([born, ~came_back])
+                reid = np.concatenate([reid, came_back])
+        seen = np.isfinite(points).all(axis=1)
+        for i in np.flatnonzero(seen):
+            self.last_point[int(self.ids[i])] = points[i]
+        self._prev_z = {int(i): float(p[2]) for i, p in zip(self.ids[seen], points[seen])}
+        self._prev_uv = {int(i): (float(u), float(v)) for i, (u, v) in zip(self.ids, self.pixels)}
+        self._forget_old()
+        return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
+
+    def _track(self, gray: np.ndarray) -> np.ndarray:
+        """KLT of the live tracks from the previous frame; returns the ids lost."""
+        s = self.settings
+        if self._prev is None or len(self.ids) == 0:
+            return np.zeros(0, np.int64)
+        p0 = self.pixels.reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        p1, st, err = cv2.calcOpticalFlowPyrLK(
+            self._prev, gray, p0, None, winSize=self._win, maxLevel=s.levels, criteria=crit
+        )
+        p0b, st_b, _ = cv2.calcOpticalFlowPyrLK(
+            gray, self._prev, p1, None, winSize=self._win, maxLevel=s.levels, criteria=crit
+        )
+        fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+        h, w = self.intrinsics.image_size
+        q = p1.reshape(-1, 2)
+        inside = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] <= h - 1)
+        keep = (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < s.fb_max_px) & (err.ravel() < s.photometric_max)
+        keep &= inside
+        lost = self.ids[~keep]
+        for i in lost:
+            self._lost[int(i)] = self._frame
+        self.ids, self.pixels = self.ids[keep], q[keep].astype(np.float32)
+        return lost
+
+    def _depth_jumps(self, points: np.ndarray) -> np.ndarray:
+        """(K,) bool: tracks whose depth jumped more than their image motion allows.
+
+        When a moving link passes over a background corner, KLT can stay put while the depth
+        under it leaps to the link's: the image moved by a pixel or two, the point by 10 cm. A
+        point on a surface moves in depth by about as much as across the image, so allow
+        ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth.
+        """
+        s = self.settings
+        out = np.zeros(len(self.ids), bool)
+        if not self._prev_z:
+            return out
+        z_prev = np.array([self._prev_z.get(int(i), np.nan) for i in self.ids])
+        uv_prev = np.array([self._prev_uv.get(int(i), (np.nan, np.nan)) for i in self.ids]).reshape(-1, 2)
+        z = points[:, 2]
+        moved_m = np.linalg.norm(self.pixels - uv_prev, axis=1) * z / self.intrinsics.fx
+        with np.errstate(invalid="ignore"):
+            out = np.abs(z - z_prev) > s.depth_jump_m + s.depth_jump_factor * moved_m
+        return out & np.isfinite(z) & np.isfinite(z_prev)
+
+    def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        z = sample_depth(depth_m, pixels, self.settings.depth)
+        return self.intrinsics.backproject(pixels.astype(np.float64), z)
+
+    def _detect(self, gray: np.ndarray, depth_m: np.ndarray):
+        """New corners away from live tracks, with valid depth and an ORB descriptor."""
+        s = self.settings
+        need = s.max_tracks - len(self.ids)
+        mask = np.full(gray.shape, 255, np.uint8)
+        for u, v in self.pixels:
+            cv2.circle(mask, (int(round(u)), int(round(v))), s.min_distance_px, 0, -1)
+        corners = cv2.goodFeaturesToTrack(gray, need, s.quality, s.min_distance_px, mask=mask, blockSize=5)
+        if corners is None:
+            return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+        px = corners.reshape(-1, 2).astype(np.float64)
+        kps = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, i) for i, (u, v) in enumerate(px)]
+        kept, desc = self._orb.compute(gray, kps)
+        if desc is None or not kept:
+            return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+        order = np.array([k.class_id for k in kept])
+        px = px[order]
+        pts = self._points(depth_m, px)
+        ok = np.isfinite(pts).all(axis=1)
+        return px[ok], pts[ok], desc[ok]
+
+    def _assign(self, pts: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ids for new corners: a lost track's, if it matches unambiguously, else a fresh one."""
+        s = self.settings
+        ids = np.full(len(pts), -1, np.int64)
+        lost = np.array(sorted(self._lost), np.int64)
+        if len(lost):
+            d = hamming(desc, np.stack([self.descriptors[int(i)] for i in lost]))
+            last = np.stack([self.last_point.get(int(i), np.full(3, np.nan)) for i in lost])
+            near = np.linalg.norm(pts[:, None, :] - last[None], axis=2) < s.reid_gate_m
+            d = np.where(near, d, 10_000)
+            best = np.argmin(d, axis=1)
+            d_sorted = np.sort(d, axis=1)
+            d1 = d_sorted[:, 0]
+            d2 = d_sorted[:, 1] if d.shape[1] > 1 else np.full(len(d), 10_000)
+            good = (d1 <= s.reid_max_hamming) & (d1 < s.reid_ratio * d2)
+            # one-to-one: a lost track claimed by two corners goes to neither
+            claims = np.bincount(best[good], minlength=len(lost))
+            good &= claims[best] == 1
+            ids[good] = lost[best[good]]
+            for i in ids[good]:
+                del self._lost[int(i)]
+        came_back = ids >= 0
+        for k in np.flatnonzero(~came_back):
+            ids[k] = self._next_id
+            self.descriptors[self._next_id] = desc[k]
+            self._next_id += 1
+        return ids, came_back
+
+    def _forget_old(self) -> None:
+        old = [i for i, f in self._lost.items() if self._frame - f > self.settings.reid_max_age]
+        for i in old:
+            del self._lost[i]
+
+
+def track_source(
+    source: FrameSource | Iterable[RGBDFrame],
+    intrinsics: CameraIntrinsics,
+    settings: TrackerSettings | None = None,
+    on_frame: Callable[[RGBDFrame, TrackedFrame], None] | None = None,
+) -> Tracks:
+    """Track every frame of ``source`` and gather the tracks (N tracks x T frames)."""
+    tracker = KeypointTracker(intrinsics, settings)
+    frames: list[TrackedFrame] = []
+    times = []
+    for frame in source:
+        tf = tracker.step(frame)
+        frames.append(tf)
+        times.append(frame.time_s)
+        if on_frame is not None:
+            on_frame(frame, tf)
+    n, t = tracker._next_id, len(frames)
+    positions = np.full((n, t, 3), np.nan)
+    pixels = np.full((n, t, 2), np.nan, np.float32)
+    for k, tf in enumerate(frames):
+        positions[tf.ids, k] = tf.points_cam
+        pixels[tf.ids, k] = tf.pixels
+    visible = np.isfinite(positions).all(axis=2)
+    positions[~visible] = np.nan
+    pixels[~visible] = np.nan
+    desc = np.stack([tracker.descriptors[i] for i in range(n)]) if n else np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+    meta = {"source": "klt", "tracker": tracker.settings.as_dict()}
+    return Tracks(positions, visible, pixels, np.asarray(times, float), desc, intrinsics, meta)

@@ -1,0 +1,130 @@
+"""Tracking: robust depth, back-projection, re-identification through occlusion, the command."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+
+from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.io.tracks import read_tracks
+from obik_vision.sim.simulator import Simulator
+from obik_vision.tracking.backproject import backproject_pixels, sample_depth
+from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
+
+from .helpers import TOL, one_error_line, run_cli
+from .test_sim import _marker_scene
+
+INTR = CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5)
+
+
+def _texture(rng, h=240, w=320):
+    img = np.full((h, w, 3), 128, np.uint8)
+    for _ in range(400):
+        x, y = rng.integers(0, w), rng.integers(0, h)
+        s = rng.integers(4, 14)
+        cv2.rectangle(
+            img, (int(x), int(y)), (int(x + s), int(y + s)), tuple(int(c) for c in rng.integers(0, 256, 3)), -1
+        )
+    return img
+
+
+def test_backprojection_of_a_rendered_plane(tmp_path):
+    sim = Simulator(_marker_scene(tmp_path), 160, 120)
+    _, depth, _ = sim.render()
+    rng = np.random.default_rng(0)
+    px = rng.uniform([10, 10], [150, 110], (200, 2))
+    pts = backproject_pixels(sim.intrinsics, depth, px)
+    ok = np.isfinite(pts).all(axis=1)
+    T = sim.T_world_from_cam()
+    world = pts[ok] @ T[:3, :3].T + T[:3, 3]
+    floor = world[:, 2] < 0.005
+    assert ok.mean() > 0.8 and floor.mean() > 0.8
+    assert np.abs(world[floor, 2]).max() < TOL["plane_depth_m"]
+    sim.close()
+
+
+def test_a_point_on_a_depth_edge_is_rejected():
+    depth = np.full((60, 80), 1.5, np.float32)
+    depth[:, :40] = 1.0  # a link in front of the background
+    z = sample_depth(depth, np.array([[39.6, 30.0], [20.0, 30.0], [60.3, 30.2]]))
+    assert np.isnan(z[0])
+    np.testing.assert_allclose(z[1:], [1.0, 1.5])
+    holes = depth.copy()
+    holes[28:33, 18:23] = np.nan
+    assert np.isnan(sample_depth(holes, np.array([[20.0, 30.0]]))[0])
+
+
+def test_a_track_through_an_occlusion_keeps_its_index():
+    rng = np.random.default_rng(0)
+    background = _texture(rng)
+    depth = np.full((240, 320), 1.0, np.float32)
+    tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=200))
+    region = (120, 80, 200, 160)  # x0, y0, x1, y1 of the occluder
+    before = None
+    for k in range(15):
+        img, d = background.copy(), depth.copy()
+        if 5 <= k < 10:  # a grey card in front of the region, 20 cm nearer
+            img[region[1] : region[3], region[0] : region[2]] = 90
+            d[region[1] : region[3], region[0] : region[2]] = 0.8
+        tf = tracker.step(RGBDFrame(k, k / 30.0, img, d, INTR))
+        inside = (
+            (tf.pixels[:, 0] > region[0] + 8)
+            & (tf.pixels[:, 0] < region[2] - 8)
+            & (tf.pixels[:, 1] > region[1] + 8)
+            & (tf.pixels[:, 1] < region[3] - 8)
+        )
+        if k == 4:
+            before = dict(zip(tf.ids[inside].tolist(), tf.pixels[inside]))
+        if k == 7:
+            assert not (set(tf.ids.tolist()) & set(before)), "occluded tracks must be lost"
+    after = dict(zip(tf.ids.tolist(), tf.pixels))
+    back = [i for i in before if i in after and np.linalg.norm(after[i] - before[i]) < 1.0]
+    assert len(before) >= 10
+    assert len(back) >= 0.7 * len(before), (len(back), len(before))
+
+
+def test_track_command_end_to_end(tmp_path, small_recording):
+    folder, _ = small_recording
+    out = tmp_path / "tracks.npz"
+    proc = run_cli("obik-track", str(folder), "--out", str(out), "--rrd", str(tmp_path / "t.rrd"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    tracks = read_tracks(out)
+    assert tracks.n_frames == 24 and tracks.n_points > 20
+    assert tracks.meta["source"] == "klt" and tracks.meta["tracker"]["max_tracks"] == 300
+    assert np.isnan(tracks.positions[~tracks.visible]).all()
+    assert (tmp_path / "t.rrd").is_file()
+
+
+def test_track_command_bad_inputs(tmp_path, small_recording):
+    folder, _ = small_recording
+    (tmp_path / "empty").mkdir()
+    proc = run_cli("obik-track", str(tmp_path / "empty"), "--out", str(tmp_path / "a.npz"))
+    assert "empty" in one_error_line(proc, "obik-track")
+    bad = tmp_path / "bad"
+    shutil.copytree(folder, bad)
+    (bad / "depth" / "000003.png").unlink()
+    proc = run_cli("obik-track", str(bad), "--out", str(tmp_path / "a.npz"))
+    assert "depth: 23 images, but meta.json says 24 frames" in one_error_line(proc, "obik-track")
+    shutil.rmtree(bad)
+    shutil.copytree(folder, bad)
+    cv2.imwrite(str(bad / "depth" / "000003.png"), np.zeros((60, 80), np.uint16))
+    proc = run_cli("obik-track", str(bad), "--out", str(tmp_path / "a.npz"))
+    assert "depth/000003.png: expected a 160x120" in one_error_line(proc, "obik-track")
+    (bad / "intrinsic.json").write_text(json.dumps({"width": "x"}))
+    proc = run_cli("obik-track", str(bad), "--out", str(tmp_path / "a.npz"))
+    assert "intrinsic.json: not in Open3D's intrinsic layout" in one_error_line(proc, "obik-track")
+    assert not (tmp_path / "a.npz").exists()
+
+
+def test_blank_images_give_zero_tracks_and_a_warning(tmp_path, small_recording):
+    folder, _ = small_recording
+    blank = tmp_path / "blank"
+    shutil.copytree(folder, blank)
+    for p in (blank / "color").glob("*.png"):
+        cv2.imwrite(str(p), np.full((120, 160, 3), 100, np.uint8))
+    out = tmp_path / "tracks.npz"
+    proc = run_cli("obik-track", str(blank), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "no trackable corners" in proc.stderr
+    assert read_tracks(out).n_points == 0
