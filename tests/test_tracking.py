@@ -60,7 +60,7 @@ def test_a_track_through_an_occlusion_keeps_its_index():
     background = _texture(rng)
     depth = np.full((240, 320), 1.0, np.float32)
     tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=200))
-    region = (120, 80, 200, 160)  # x0, y0, x1, y1 of the occluder
+    region = (90, 60, 230, 180)  # x0, y0, x1, y1 of the occluder
     before = None
     for k in range(15):
         img, d = background.copy(), depth.copy()

@@ -98,13 +98,13 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
     excluded = int((~stats.used).sum())
     if excluded:
         notes.append(
-            f"{excluded} points excluded: never seen, or sharing {settings.min_shared_frames} frames with fewer "
-            "than 3 other points (they cannot be tested)"
+            f"{excluded} points excluded: never seen, or sharing fewer than {settings.min_shared_frames} frames "
+            "with some other point (the paper's rule, applied greedily)"
         )
     if stats.used.sum() < settings.min_body_points:
         raise InputError(
-            f"only {int(stats.used.sum())} points remain after excluding those that cannot be tested "
-            f"(sharing {settings.min_shared_frames} frames with fewer than 3 others); identification needs "
+            f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
+            f"{settings.min_shared_frames} frames with another; identification needs "
             f"at least {settings.min_body_points}"
         )
     dis = dissimilarities(stats, sigma_m)

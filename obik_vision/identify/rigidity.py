@@ -17,7 +17,6 @@ from scipy import stats
 from obik_vision.identify.types import Dissimilarity, PairStats
 
 MIN_SHARED_FRAMES = 2  # a distance's variance needs two observations (the paper's rule)
-MIN_PARTNERS = 3  # testable partners a point needs to be placed in a body
 SIGMA_FLOOR_M = 1e-6  # below this, noise-free data: only rounding remains
 _BLOCK_BYTES = 64 * 2**20
 
@@ -61,26 +60,21 @@ def shared_frame_counts(visible: np.ndarray) -> np.ndarray:
     return np.rint(o @ o.T).astype(np.int64)
 
 
-def exclude_points(
-    counts: np.ndarray, min_shared: int = MIN_SHARED_FRAMES, min_partners: int = MIN_PARTNERS
-) -> np.ndarray:
-    """(N,) bool: points kept after greedily dropping those that cannot be tested.
+def exclude_points(counts: np.ndarray, min_shared: int = MIN_SHARED_FRAMES) -> np.ndarray:
+    """(N,) bool: points kept after greedily dropping those short of shared frames.
 
-    A pair seen together in fewer than ``min_shared`` frames has no distance variance: it is
-    left untested (it neither joins nor separates its points). A point with fewer than
-    ``min_partners`` testable partners cannot be placed at all: repeatedly drop the point with
-    the fewest, recount, until every kept point qualifies. (The paper drops every point that
-    has a single untestable pair; on image tracks, where most tracks never meet most others,
-    that drops nearly everything, and applied all at once one never-seen point drops all.)
+    Repeatedly drop the point that shares fewer than ``min_shared`` frames with the most other
+    kept points, until every kept pair qualifies. (Dropping all offenders at once would let one
+    never-seen point exclude everything.)
     """
-    testable = counts >= min_shared
-    np.fill_diagonal(testable, False)
+    short = counts < min_shared
+    np.fill_diagonal(short, False)
     keep = np.ones(len(counts), bool)
-    partners = testable.sum(axis=1)
-    while keep.any() and partners[keep].min() < min_partners:
-        worst = np.flatnonzero(keep)[np.argmin(partners[keep])]
+    bad = short.sum(axis=1)
+    while bad[keep].max(initial=0) > 0:
+        worst = np.flatnonzero(keep)[np.argmax(bad[keep])]
         keep[worst] = False
-        partners -= testable[:, worst]
+        bad -= short[:, worst]
     return keep
 
 

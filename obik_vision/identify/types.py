@@ -16,7 +16,7 @@ class PairStats:
     Attributes
     ----------
     used : (N,) bool
-        Points kept after the greedy exclusion (each shares >= 2 frames with >= 3 kept points).
+        Points kept after the greedy exclusion (every kept pair shares >= 2 frames).
     counts : (N, N) int64
         T_ij, frames where both points are visible.
     mean_m : (N, N) float64

@@ -26,6 +26,7 @@ class TrackScore:
     n_tracks : int
     purity : float, fraction of tracks (seen in 2+ frames) whose body never changes
     median_drift_m : float, median over tracks of |x_body(last) - x_body(first)|
+    moving_drift_m : float, the same over the tracks on moving bodies only
     median_length : float, frames
     covered_fraction : (B,) float, per body (ground-truth index): fraction of frames with >= 8 tracks
     moving_bodies : (M,) int, ground-truth indices of the moving bodies with keypoints
@@ -36,6 +37,7 @@ class TrackScore:
     n_tracks: int
     purity: float
     median_drift_m: float
+    moving_drift_m: float
     median_length: float
     covered_fraction: np.ndarray
     moving_bodies: np.ndarray
@@ -72,7 +74,9 @@ def evaluate_tracks(
     body = track_bodies(tracks, segmentation)
     n, t = body.shape
     seen2 = tracks.visible.sum(axis=1) >= 2
-    pure, drift = [], []
+    # the world and the bodies welded to it (no joint on the way) stand still
+    ground = {0} | {b for b in range(1, len(gt.body_names)) if np.ptp(gt.T_cam_from_body[:, b], axis=0).max() < 1e-9}
+    pure, drift, drift_moving = [], [], []
     inv = np.linalg.inv(gt.T_cam_from_body)  # (T, B, 4, 4)
     for i in np.flatnonzero(seen2):
         ks = np.flatnonzero(tracks.visible[i])
@@ -83,8 +87,9 @@ def evaluate_tracks(
             p = tracks.positions[i, ks]
             x = np.einsum("kij,kj->ki", inv[ks, b, :3, :3], p) + inv[ks, b, :3, 3]
             drift.append(float(np.linalg.norm(x[-1] - x[0])))
+            if b not in ground:
+                drift_moving.append(drift[-1])
     lengths = tracks.visible.sum(axis=1)
-    ground = {0}
     moving = np.array(sorted({int(b) for b in np.unique(gt.keypoint_body)} - ground))
     counts = np.stack([(body == b).sum(axis=0) for b in range(len(gt.body_names))])  # (B, T)
     covered = (counts >= min_tracks).mean(axis=1)
@@ -92,6 +97,7 @@ def evaluate_tracks(
         n_tracks=n,
         purity=float(np.mean(pure)) if pure else float("nan"),
         median_drift_m=float(np.median(drift)) if drift else float("nan"),
+        moving_drift_m=float(np.median(drift_moving)) if drift_moving else float("nan"),
         median_length=float(np.median(lengths)) if n else 0.0,
         covered_fraction=covered,
         moving_bodies=moving,

@@ -2,14 +2,15 @@
 
 Per frame: pyramidal KLT from the previous frame with a forward-backward check and a
 photometric check; depth sampled robustly at every surviving track (a track whose depth is
-rejected stays alive in the image but is not visible in 3D this frame); where the image holds
-too few tracks, new Shi-Tomasi corners at a minimum spacing with ORB descriptors; and a new
+rejected, or jumps, ends); where the image holds too few tracks, new FAST corners at a minimum
+spacing with ORB descriptors; and a new
 corner that matches a lost track (ORB Hamming distance, unambiguous, within a 3D gate of where
 the track was last seen) takes that track's index back, as in the paper's data model.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 
@@ -34,10 +35,12 @@ class TrackerSettings:
         Most live tracks.
     min_distance_px : int
         Least spacing between tracks (new corners keep it from live ones).
-    quality : float
-        Shi-Tomasi quality level, relative to the best corner of the frame.
+    fast_threshold : int
+        FAST corner threshold (grey levels).
     redetect_fraction : float
-        Detect new corners when live tracks fall below this fraction of ``max_tracks``.
+        Detect new corners when live tracks fall below this fraction of ``max_tracks`` ...
+    detect_every : int
+        ... at most every this many frames (at once when fewer than half are left).
     win_px, levels : int
         KLT window and pyramid levels.
     fb_max_px : float
@@ -63,8 +66,9 @@ class TrackerSettings:
 
     max_tracks: int = 300
     min_distance_px: int = 8
-    quality: float = 0.01
+    fast_threshold: int = 20
     redetect_fraction: float = 0.9
+    detect_every: int = 3
     win_px: int = 11
     levels: int = 4
     fb_max_px: float = 1.0
@@ -128,23 +132,29 @@ class KeypointTracker:
         s = self.settings
         self._win = (s.win_px, s.win_px)
         self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
+        self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
         self.descriptors: dict[int, np.ndarray] = {}
         self.last_point: dict[int, np.ndarray] = {}
         self._lost: dict[int, int] = {}  # id -> frame lost
-        self._prev_z: dict[int, float] = {}
-        self._prev_uv: dict[int, tuple[float, float]] = {}
+        self._z = np.zeros(0)  # last depth of each live track (NaN: none)
+        self._z_prev = np.zeros(0)
+        self._uv_prev = np.zeros((0, 2), np.float32)
         self._next_id = 0
         self._frame = -1
+        self._last_detect = -(10**9)
+        self.opencv_s = 0.0  # time spent inside OpenCV calls (the speed benchmark's floor)
 
     # -- steps ---------------------------------------------------------------------------------
     def step(self, frame: RGBDFrame) -> TrackedFrame:
         """Advance to ``frame``; returns the live tracks."""
         s = self.settings
         self._frame = frame.index
+        t0 = time.perf_counter()
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        self.opencv_s += time.perf_counter() - t0
         # (OpenCV 5's Python binding takes images here, not prebuilt pyramids)
         lost = self._track(gray)
         self._prev = gray
@@ -155,6 +165,7 @@ class KeypointTracker:
                 self._lost[int(i)] = self._frame
             lost = np.concatenate([lost, self.ids[jumped]])
             self.ids, self.pixels, points = self.ids[~jumped], self.pixels[~jumped], points[~jumped]
+            self._uv_prev, self._z_prev = self._uv_prev[~jumped], self._z_prev[~jumped]
         if s.drop_on_depth_reject:
             # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
             # to slide onto the body behind; end it (it may come back through re-identification)
@@ -165,7 +176,9 @@ class KeypointTracker:
             self.ids, self.pixels, points = self.ids[~bad], self.pixels[~bad], points[~bad]
         born = np.zeros(len(self.ids), bool)
         reid = np.zeros(len(self.ids), bool)
-        if len(self.ids) < s.redetect_fraction * s.max_tracks:
+        due = self._frame - self._last_detect >= s.detect_every
+        if len(self.ids) < s.redetect_fraction * s.max_tracks and (due or len(self.ids) < 0.5 * s.max_tracks):
+            self._last_detect = self._frame
             new_px, new_pts, new_desc = self._detect(gray, frame.depth_m)
             if len(new_px):
                 new_ids, came_back = self._assign(new_pts, new_desc)
@@ -177,8 +190,7 @@ class KeypointTracker:
         seen = np.isfinite(points).all(axis=1)
         for i in np.flatnonzero(seen):
             self.last_point[int(self.ids[i])] = points[i]
-        self._prev_z = {int(i): float(p[2]) for i, p in zip(self.ids[seen], points[seen])}
-        self._prev_uv = {int(i): (float(u), float(v)) for i, (u, v) in zip(self.ids, self.pixels)}
+        self._z = points[:, 2].copy()  # aligned with self.ids, for the next frame's jump test
         self._forget_old()
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
 
@@ -186,15 +198,18 @@ class KeypointTracker:
         """KLT of the live tracks from the previous frame; returns the ids lost."""
         s = self.settings
         if self._prev is None or len(self.ids) == 0:
+            self._uv_prev, self._z_prev = self.pixels.copy(), np.full(len(self.ids), np.nan)
             return np.zeros(0, np.int64)
         p0 = self.pixels.reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        t0 = time.perf_counter()
         p1, st, err = cv2.calcOpticalFlowPyrLK(
             self._prev, gray, p0, None, winSize=self._win, maxLevel=s.levels, criteria=crit
         )
         p0b, st_b, _ = cv2.calcOpticalFlowPyrLK(
             gray, self._prev, p1, None, winSize=self._win, maxLevel=s.levels, criteria=crit
         )
+        self.opencv_s += time.perf_counter() - t0
         fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
         h, w = self.intrinsics.image_size
         q = p1.reshape(-1, 2)
@@ -204,6 +219,7 @@ class KeypointTracker:
         lost = self.ids[~keep]
         for i in lost:
             self._lost[int(i)] = self._frame
+        self._uv_prev, self._z_prev = self.pixels[keep], self._z[keep]
         self.ids, self.pixels = self.ids[keep], q[keep].astype(np.float32)
         return lost
 
@@ -216,38 +232,57 @@ class KeypointTracker:
         ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth.
         """
         s = self.settings
-        out = np.zeros(len(self.ids), bool)
-        if not self._prev_z:
-            return out
-        z_prev = np.array([self._prev_z.get(int(i), np.nan) for i in self.ids])
-        uv_prev = np.array([self._prev_uv.get(int(i), (np.nan, np.nan)) for i in self.ids]).reshape(-1, 2)
         z = points[:, 2]
-        moved_m = np.linalg.norm(self.pixels - uv_prev, axis=1) * z / self.intrinsics.fx
+        moved_m = np.linalg.norm(self.pixels - self._uv_prev, axis=1) * z / self.intrinsics.fx
         with np.errstate(invalid="ignore"):
-            out = np.abs(z - z_prev) > s.depth_jump_m + s.depth_jump_factor * moved_m
-        return out & np.isfinite(z) & np.isfinite(z_prev)
+            jump = np.abs(z - self._z_prev) > s.depth_jump_m + s.depth_jump_factor * moved_m
+        return jump & np.isfinite(z) & np.isfinite(self._z_prev)
 
     def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         z = sample_depth(depth_m, pixels, self.settings.depth)
         return self.intrinsics.backproject(pixels.astype(np.float64), z)
 
     def _detect(self, gray: np.ndarray, depth_m: np.ndarray):
-        """New corners away from live tracks, with valid depth and an ORB descriptor."""
+        """New corners away from live tracks, with valid depth and an ORB descriptor.
+
+        FAST corners, strongest first, at most one per free cell of a grid of the minimum
+        spacing (cells next to a live track are taken): a spread-out set in about a millisecond,
+        where Shi-Tomasi over the whole image costs several.
+        """
         s = self.settings
+        empty = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         need = s.max_tracks - len(self.ids)
-        mask = np.full(gray.shape, 255, np.uint8)
-        for u, v in self.pixels:
-            cv2.circle(mask, (int(round(u)), int(round(v))), s.min_distance_px, 0, -1)
-        corners = cv2.goodFeaturesToTrack(gray, need, s.quality, s.min_distance_px, mask=mask, blockSize=5)
-        if corners is None:
-            return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
-        px = corners.reshape(-1, 2).astype(np.float64)
-        kps = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, i) for i, (u, v) in enumerate(px)]
-        kept, desc = self._orb.compute(gray, kps)
+        t0 = time.perf_counter()
+        kps = self._fast.detect(gray, None)
+        self.opencv_s += time.perf_counter() - t0
+        if not kps:
+            return empty
+        px = np.array([k.pt for k in kps], np.float64)
+        resp = np.array([k.response for k in kps])
+        cell = max(1, s.min_distance_px)
+        h, w = gray.shape
+        gw = w // cell + 2
+        taken = np.zeros((h // cell + 2) * gw, bool)
+        if len(self.pixels):
+            c = (self.pixels // cell).astype(int)
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    taken[np.clip(c[:, 1] + dy, 0, None) * gw + np.clip(c[:, 0] + dx, 0, None)] = True
+        order = np.argsort(-resp)
+        cells = (px[order, 1] // cell).astype(int) * gw + (px[order, 0] // cell).astype(int)
+        free = ~taken[cells]
+        order, cells = order[free], cells[free]
+        _, first = np.unique(cells, return_index=True)  # strongest corner of each free cell
+        pick = order[np.sort(first)][: 2 * need]
+        pick = pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
+        chosen = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, int(i)) for i, (u, v) in zip(pick, px[pick])]
+        t0 = time.perf_counter()
+        kept, desc = self._orb.compute(gray, chosen)
+        self.opencv_s += time.perf_counter() - t0
         if desc is None or not kept:
-            return np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
-        order = np.array([k.class_id for k in kept])
-        px = px[order]
+            return empty
+        idx = np.array([k.class_id for k in kept])
+        px = px[idx]
         pts = self._points(depth_m, px)
         ok = np.isfinite(pts).all(axis=1)
         return px[ok], pts[ok], desc[ok]
