@@ -128,3 +128,27 @@ def test_blank_images_give_zero_tracks_and_a_warning(tmp_path, small_recording):
     assert proc.returncode == 0, proc.stderr
     assert "no trackable corners" in proc.stderr
     assert read_tracks(out).n_points == 0
+
+
+def test_record_and_track_a_real_bag(tmp_path):
+    import pytest
+
+    from .test_sources import BAG
+
+    if not BAG.is_file():
+        pytest.skip(f"real recording not found: {BAG} (../shared/realdata is absent)")
+    proc = run_cli("obik-track", str(BAG), "--out", str(tmp_path / "bag.npz"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    tracks = read_tracks(tmp_path / "bag.npz")
+    assert tracks.n_frames == 1 and tracks.n_points > 10
+    assert tracks.intrinsics.fx == pytest.approx(613.2, abs=0.5)
+    proc = run_cli("obik-record", "--source", str(BAG), "--out", str(tmp_path / "frames"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    meta = json.loads((tmp_path / "frames" / "meta.json").read_text())
+    assert meta["frame_count"] == 1 and meta["source"]["kind"] == "camera"
+
+
+def test_record_from_a_live_camera_without_one(tmp_path):
+    proc = run_cli("obik-record", "--source", "realsense", "--frames", "5", "--out", str(tmp_path / "live"))
+    assert not (tmp_path / "live").exists()
+    assert "no RealSense device connected" in one_error_line(proc, "obik-record")

@@ -7,6 +7,7 @@ obik-record --model my_arm.xml --excitation multisine --frames 300 --out frames/
 from __future__ import annotations
 
 import argparse
+import itertools
 import logging
 import shlex
 import sys
@@ -14,12 +15,14 @@ import sys
 import numpy as np
 
 from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
-from obik_vision.io.common import check_output_dir
-from obik_vision.io.frames import DEFAULT_DEPTH_SCALE
+from obik_vision.errors import InputError
+from obik_vision.io.common import check_output_dir, staged_dir
+from obik_vision.io.frames import DEFAULT_DEPTH_SCALE, FramesWriter
 from obik_vision.io.recorder import record_simulation
 from obik_vision.sim.excitation import POLICIES, make_policy
 from obik_vision.sim.scene import load_scene, scene_names
 from obik_vision.sim.simulator import SimSample, SimulatedSource, Simulator
+from obik_vision.sources.open import open_source
 
 log = logging.getLogger("obik_vision.record")
 
@@ -29,8 +32,13 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--scene", help=f"a mechanism in data/: {', '.join(scene_names())}")
     src.add_argument("--model", metavar="FILE.xml", help="any MJCF with actuators and hinge/slide joints")
+    src.add_argument(
+        "--source",
+        metavar="SPEC",
+        help="a real camera or recording instead: realsense[:SERIAL], a .bag, a TUM or Open3D-recorder folder",
+    )
     p.add_argument("--out", required=True, help="the recording folder to write")
-    p.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
+    p.add_argument("--frames", type=int, default=100, help="number of frames (default 100; with --source, at most)")
     p.add_argument("--fps", type=float, default=30.0, help="camera rate in Hz (default 30)")
     p.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
     p.add_argument("--height", type=int, default=480, help="image height in pixels (default 480)")
@@ -50,7 +58,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def record_real(args: argparse.Namespace) -> int:
+    """A real camera's (or another format's) frames into a ``frames/`` recording."""
+    check_output_dir(args.out, args.overwrite)
+    source = open_source(args.source)
+    total = args.frames if args.frames else getattr(source, "frame_count", None)
+    info = {"kind": "camera", "spec": args.source, "command": shlex.join(["obik-record", *sys.argv[1:]])}
+    n = 0
+    with viz_from_args(args, "obik-record") as viz, staged_dir(args.out, args.overwrite) as stage:
+        viz.camera(source.intrinsics)
+        writer = FramesWriter(
+            stage, source.intrinsics, float(getattr(source, "fps", 0.0) or args.fps), info, args.depth_scale
+        )
+        for frame in progress(itertools.islice(iter(source), args.frames), total, "recording"):
+            writer.write(frame)
+            viz.frame(frame)
+            n += 1
+        if n == 0:
+            raise InputError(f"{args.source}: no frames")
+        writer.finish()
+    log.info("wrote %s: %d frames from %s", args.out, n, args.source)
+    return 0
+
+
 def record(args: argparse.Namespace) -> int:
+    if args.source:
+        return record_real(args)
     scene = load_scene(args.scene, args.model, args.camera)
     check_output_dir(args.out, args.overwrite)  # fail before any work
     sim = Simulator(scene, args.width, args.height, args.fps)
