@@ -55,6 +55,10 @@ class TrackerSettings:
         A lost track comes back only within this 3D distance of where it was last seen.
     reid_max_age : int
         Frames a lost track stays eligible.
+    max_age : int
+        End every track after this many frames (0: never). KLT's translation model drifts on
+        a turning surface (about 0.1 px a frame on paper-2r's second link); bounding a track's
+        life bounds its drift, and a new track starts where it was.
     drop_on_depth_reject : bool
         End a track whose depth is rejected (a depth edge or a hole) instead of carrying it on
         in 2D: near a silhouette it is about to slide onto the body behind.
@@ -77,6 +81,7 @@ class TrackerSettings:
     reid_ratio: float = 0.75
     reid_gate_m: float = 0.12
     reid_max_age: int = 300
+    max_age: int = 0
     drop_on_depth_reject: bool = True
     depth_jump_m: float = 0.015
     depth_jump_factor: float = 2.0
@@ -142,6 +147,7 @@ class KeypointTracker:
         self._z = np.zeros(0)  # last depth of each live track (NaN: none)
         self._z_prev = np.zeros(0)
         self._uv_prev = np.zeros((0, 2), np.float32)
+        self._born: dict[int, int] = {}
         self._next_id = 0
         self._frame = -1
         self._last_detect = -(10**9)
@@ -158,6 +164,12 @@ class KeypointTracker:
         # (OpenCV 5's Python binding takes images here, not prebuilt pyramids)
         lost = self._track(gray)
         self._prev = gray
+        if s.max_age > 0 and len(self.ids):
+            old = np.array([self._frame - self._born.get(int(i), self._frame) >= s.max_age for i in self.ids])
+            if old.any():  # retired, not lost: no re-identification for these
+                lost = np.concatenate([lost, self.ids[old]])
+                self.ids, self.pixels = self.ids[~old], self.pixels[~old]
+                self._uv_prev, self._z_prev = self._uv_prev[~old], self._z_prev[~old]
         points = self._points(frame.depth_m, self.pixels)
         jumped = self._depth_jumps(points)
         if jumped.any():
@@ -312,6 +324,7 @@ class KeypointTracker:
         for k in np.flatnonzero(~came_back):
             ids[k] = self._next_id
             self.descriptors[self._next_id] = desc[k]
+            self._born[self._next_id] = self._frame
             self._next_id += 1
         return ids, came_back
 
