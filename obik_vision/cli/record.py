@@ -18,6 +18,7 @@ from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir
 from obik_vision.io.frames import DEFAULT_DEPTH_SCALE, FramesWriter
+from obik_vision.io.model import read_depth_noise
 from obik_vision.io.recorder import record_simulation
 from obik_vision.sim.excitation import POLICIES, make_policy
 from obik_vision.sim.scene import load_scene, scene_names
@@ -48,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the excitation (default 0)")
     p.add_argument("--segmentation", action="store_true", help="also write per-pixel body ids")
+    p.add_argument("--depth-noise", metavar="FILE.json", help="a real camera's depth noise, e.g. calib/d435.json")
+    p.add_argument("--noise-seed", type=int, default=0, help="seed of the depth noise (default 0)")
     p.add_argument(
         "--depth-scale",
         type=float,
@@ -86,10 +89,13 @@ def record(args: argparse.Namespace) -> int:
         return record_real(args)
     scene = load_scene(args.scene, args.model, args.camera)
     check_output_dir(args.out, args.overwrite)  # fail before any work
+    noise = read_depth_noise(args.depth_noise) if args.depth_noise else None
     sim = Simulator(scene, args.width, args.height, args.fps)
     excitation = args.excitation or scene.default_excitation
     policy = make_policy(excitation, sim, args.frames, np.random.default_rng(args.seed))
-    source = SimulatedSource(sim, policy, args.frames, segmentation=args.segmentation)
+    source = SimulatedSource(
+        sim, policy, args.frames, args.segmentation, depth_noise=noise, noise_rng=np.random.default_rng(args.noise_seed)
+    )
     info = {
         "kind": "mujoco",
         "scene": scene.name,
@@ -97,6 +103,8 @@ def record(args: argparse.Namespace) -> int:
         "camera": scene.camera_name,
         "excitation": excitation,
         "seed": args.seed,
+        "depth_noise": noise.as_dict() if noise else None,
+        "noise_seed": args.noise_seed if noise else None,
         "command": shlex.join(["obik-record", *sys.argv[1:]]),
     }
     with viz_from_args(args, "obik-record") as viz:

@@ -174,3 +174,31 @@ def read_noise_calibration(path: pathlib.Path | str) -> float:
     if not (np.isfinite(sigma) and sigma >= 0):
         raise InputError(f"{path}: sigma_m must be a non-negative number of metres, got {sigma}")
     return sigma
+
+
+DEPTH_NOISE_SCHEMA = "obik.depthnoise/1"
+
+
+def read_depth_noise(path: pathlib.Path | str):
+    """A depth noise model (``obik.depthnoise/1``, e.g. ``calib/d435.json``) for the simulated camera."""
+    from obik_vision.sim.depth_noise import DepthNoiseModel
+
+    path = pathlib.Path(path)
+    doc = read_json(path)
+    check_schema(path, doc.get("schema"), DEPTH_NOISE_SCHEMA)
+    fields = set(DepthNoiseModel.__dataclass_fields__)
+    unknown = set(doc) - fields - {"schema", "comment"}
+    if unknown:
+        raise InputError(f"{path}: unknown entries {', '.join(sorted(unknown))}")
+    try:
+        model = DepthNoiseModel(**{k: v for k, v in doc.items() if k in fields})
+        if not (model.coefficient_per_m >= 0 and np.isfinite(model.coefficient_per_m)):
+            raise ValueError("subpixel, focal_px and baseline_m must give a finite non-negative coefficient")
+    except (TypeError, ValueError, ZeroDivisionError) as exc:
+        raise InputError(f"{path}: {exc}") from exc
+    return model
+
+
+def write_noise_calibration(path: pathlib.Path, doc: dict) -> None:
+    """A noise calibration (``obik.noise/1``): ``sigma_m`` and what it was measured from."""
+    path.write_text(json.dumps({"schema": NOISE_SCHEMA, **doc}, indent=1) + "\n")

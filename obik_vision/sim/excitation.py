@@ -8,6 +8,7 @@ moves well.
 - ``paper``: constant inputs for the whole recording (the paper's T = 100 frames at 30 Hz),
   each revolute joint turning about once; a limited joint travels most of the way from its start
   to the limit in the chosen direction.
+- ``still``: no input at all: a static scene (for noise calibration).
 - ``multisine``: per actuator, a sum of sinusoids (harmonics of the recording's length, random
   amplitudes and phases, disjoint frequency sets across actuators) shaped so that the joint
   oscillates about its start without drifting, within its limits; prismatic joints included.
@@ -24,7 +25,7 @@ from scipy.optimize import least_squares
 from obik_vision.errors import InputError, SceneError
 from obik_vision.sim.simulator import Simulator
 
-POLICIES = ("paper", "multisine")
+POLICIES = ("paper", "multisine", "still")
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,8 @@ def make_policy(name: str, sim: Simulator, n_frames: int, rng: np.random.Generat
     """Build and calibrate the policy ``name`` (one of :data:`POLICIES`) for ``sim``'s mechanism."""
     if name not in POLICIES:
         raise InputError(f"unknown excitation {name!r}: choose one of {', '.join(POLICIES)}")
+    if name == "still":  # a static scene, for noise calibration
+        return ConstantInputs(np.zeros(sim.model.nu))
     targets = _targets(sim, name)
     if name == "paper":
         sign = rng.choice([-1.0, 1.0], size=sim.model.nu)

@@ -228,13 +228,23 @@ class SimulatedSource:
     simulator's ground truth and the command applied after each frame, for the recorder.
     """
 
-    def __init__(self, sim: Simulator, policy: Policy, n_frames: int, segmentation: bool = False) -> None:
+    def __init__(
+        self,
+        sim: Simulator,
+        policy: Policy,
+        n_frames: int,
+        segmentation: bool = False,
+        depth_noise=None,
+        noise_rng: np.random.Generator | None = None,
+    ) -> None:
         if n_frames < 1:
             raise InputError(f"number of frames must be at least 1, got {n_frames}")
         self.sim = sim
         self.policy = policy
         self.frame_count = int(n_frames)
         self.segmentation = segmentation
+        self.depth_noise = depth_noise  # a DepthNoiseModel: the camera's depth as a real one's
+        self.noise_rng = noise_rng or np.random.default_rng(0)
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -246,8 +256,9 @@ class SimulatedSource:
         for k in range(self.frame_count):
             t = k / self.sim.fps
             rgb, depth, body_ids = self.sim.render(self.segmentation)
-            frame = RGBDFrame(k, t, rgb, depth, self.sim.intrinsics)
-            truth = self.sim.truth(depth)
+            seen = depth if self.depth_noise is None else self.depth_noise.apply(depth, rgb, self.noise_rng)
+            frame = RGBDFrame(k, t, rgb, seen, self.sim.intrinsics)
+            truth = self.sim.truth(depth)  # visibility from the ideal depth buffer
             command = np.asarray(self.policy(k, t), float)
             yield SimSample(frame, truth, body_ids, command)
             self.sim.step_frame(command)

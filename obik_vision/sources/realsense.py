@@ -20,6 +20,7 @@ import logging
 import math
 import pathlib
 import re
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -39,6 +40,7 @@ from obik_vision.sources.common import (
 from obik_vision.sources.rosbag_index import read_bag_index
 
 log = logging.getLogger(__name__)
+_EMPTY_RETRIES = 10
 
 # RealSense bag topics (librealsense's rosbag format 3): /device_<d>/sensor_<s>/<Stream>_<n>/image/data
 _COLOUR_TOPIC = re.compile(r"^/device_\d+/sensor_\d+/Color_\d+/image/data$")
@@ -247,6 +249,14 @@ class RSBagSource:
                     rgbd = reader.next_frame()
             except RuntimeError as exc:
                 raise InputError(f"{self.path}: frame {k}: Open3D could not read it: {_o3d_message(exc)}") from exc
+            retries = 0
+            while rgbd.is_empty() and retries < _EMPTY_RETRIES:
+                # Open3D's reader thread can hand back an empty frame before it has decoded the
+                # last ones (seen on a second pass over a bag, about one run in five): ask again
+                time.sleep(0.02)
+                with _quiet():
+                    rgbd = reader.next_frame()
+                retries += 1
             if rgbd.is_empty():
                 break
             rgb, depth_m = _to_frame_arrays(rgbd, self.info, f"{self.path}: frame {k}")

@@ -1,0 +1,89 @@
+"""The simulated camera's depth noise model and the noise calibration that measures it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from obik_vision.errors import InputError
+from obik_vision.io.model import read_depth_noise
+from obik_vision.sim.depth_noise import DepthNoiseModel
+
+from .helpers import one_error_line, run_cli
+
+D435 = "calib/d435.json"
+
+
+def test_depth_noise_grows_with_the_square_of_distance():
+    model = DepthNoiseModel(correlation_px=0.0, depth_unit_m=0.0, edge_hole_px=0, dark_hole_prob=0.0)
+    rng = np.random.default_rng(0)
+    rgb = np.full((200, 200, 3), 128, np.uint8)
+    for z in (0.8, 1.5, 3.0):
+        depth = np.full((200, 200), z, np.float32)
+        noisy = model.apply(depth, rgb, rng)
+        assert np.nanstd(noisy - depth) == pytest.approx(model.sigma_z(z), rel=0.05)
+
+
+def test_quantisation_holes_and_correlation():
+    model = DepthNoiseModel()
+    rng = np.random.default_rng(1)
+    depth = np.full((120, 160), 1.5, np.float32)
+    depth[:, 80:] = 2.5  # a depth edge
+    rgb = np.full((120, 160, 3), 128, np.uint8)
+    rgb[:20, :20] = 5  # a dark patch
+    noisy = model.apply(depth, rgb, rng)
+    ok = np.isfinite(noisy)
+    np.testing.assert_allclose(noisy[ok] / 0.001, np.round(noisy[ok] / 0.001), atol=1e-3)  # 1 mm steps
+    assert not ok[:, 79:81].any()  # holes on the edge
+    assert 0.3 < (~ok[:20, :20]).mean() < 0.7  # about half the dark patch
+    assert ok[50:70, 30:50].all()
+    # the field is smooth: neighbours correlate
+    e = (noisy - depth)[30:90, 10:70]
+    assert np.corrcoef(e[:, :-1].ravel(), e[:, 1:].ravel())[0, 1] > 0.5
+
+
+def test_calibration_recovers_the_model(tmp_path):
+    out = tmp_path / "still"
+    proc = run_cli(
+        "obik-record",
+        "--scene",
+        "paper-2r",
+        "--excitation",
+        "still",
+        "--frames",
+        "30",
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--depth-noise",
+        D435,
+        "--out",
+        str(out),
+        "-q",
+    )
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("obik-calibrate-noise", str(out), "--out", str(tmp_path / "cal.json"), "-q")
+    assert proc.returncode == 0, proc.stderr
+    cal = json.loads((tmp_path / "cal.json").read_text())
+    model = read_depth_noise(D435)
+    assert cal["schema"] == "obik.noise/1"
+    assert cal["depth_coefficient_per_m"] == pytest.approx(model.coefficient_per_m, rel=0.2)
+    assert cal["sigma_m"] > 0
+
+
+def test_calibration_of_a_moving_scene_is_refused(tmp_path, small_recording):
+    folder, _ = small_recording
+    proc = run_cli("obik-calibrate-noise", str(folder), "--out", str(tmp_path / "cal.json"))
+    line = one_error_line(proc, "obik-calibrate-noise")
+    assert "static" in line or "tracks are seen" in line
+    assert not (tmp_path / "cal.json").exists()
+
+
+def test_bad_noise_model_files(tmp_path):
+    (tmp_path / "a.json").write_text(json.dumps({"schema": "obik.depthnoise/1", "subpixell": 0.1}))
+    with pytest.raises(InputError, match="unknown entries subpixell"):
+        read_depth_noise(tmp_path / "a.json")
+    (tmp_path / "b.json").write_text(json.dumps({"schema": "obik.noise/1"}))
+    with pytest.raises(InputError, match="expected 'obik.depthnoise/1'"):
+        read_depth_noise(tmp_path / "b.json")
