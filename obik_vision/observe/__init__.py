@@ -1,0 +1,1 @@
+"""The run-time observer: a new frame's keypoints to a joint vector, with the identified model."""

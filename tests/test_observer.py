@@ -1,0 +1,93 @@
+"""The run-time observer and the joint-space controller."""
+
+import numpy as np
+import pytest
+
+from obik_vision.control.pid import PID
+from obik_vision.errors import InputError
+from obik_vision.identify.pipeline import identify
+from obik_vision.io.frames import FramesFolder
+from obik_vision.io.model import model_dict
+from obik_vision.observe.observer import JointKalman, Observer
+from obik_vision.sim.groundtruth import groundtruth_tracks
+
+
+@pytest.fixture(scope="module")
+def identified(small_recording):
+    folder, result = small_recording
+    tracks = groundtruth_tracks(result.groundtruth, FramesFolder(folder).intrinsics, 0.001, np.random.default_rng(0))
+    ident = identify(tracks, 0.001)
+    return tracks, ident, model_dict(ident, tracks)
+
+
+def _observe_all(model, positions, times, seed=0):
+    obs = Observer(model, np.random.default_rng(seed))
+    return np.stack([obs.observe(positions[:, k], times[k]).joint_values for k in range(positions.shape[1])])
+
+
+def test_observer_reproduces_the_identified_joint_values(identified):
+    tracks, ident, model = identified
+    values = _observe_all(model, tracks.positions, tracks.times)
+    diff = (values - ident.trajectory.values + np.pi) % (2 * np.pi) - np.pi
+    assert np.isfinite(values).mean() > 0.95
+    assert np.sqrt(np.nanmean(diff**2)) < np.radians(0.3)
+    assert np.nanmax(np.abs(diff)) < np.radians(1.0)
+
+
+def test_wrong_matches_do_not_move_the_answer(identified):
+    """With 20% of the keypoints replaced by wrong positions, RANSAC answers as if they were
+    simply missing (what is left is the fewer correct points' own noise)."""
+    tracks, ident, model = identified
+    rng = np.random.default_rng(5)
+    wrong = rng.random(tracks.visible.shape) < 0.2
+    bad = tracks.positions.copy()
+    bad[wrong] += rng.uniform(-0.3, 0.3, (int(wrong.sum()), 3))
+    missing = np.where(wrong[..., None], np.nan, tracks.positions)
+    with_wrong = _observe_all(model, bad, tracks.times)
+    without = _observe_all(model, missing, tracks.times)
+    both = np.isfinite(with_wrong) & np.isfinite(without)
+    assert both.mean() > 0.8
+    diff = (with_wrong - without + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(diff[both]).max() < np.radians(0.05)
+
+
+def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
+    tracks, ident, model = identified
+    obs = Observer(model)
+    first = obs.observe(tracks.positions[:, 0], 0.0)
+    assert first.observed.all()
+    hidden = tracks.positions[:, 1].copy()
+    child = ident.structure.joints[-1].child - 1
+    hidden[ident.clustering.labels == child] = np.nan
+    second = obs.observe(hidden, 1 / 30)
+    assert not second.observed[-1] and np.isnan(second.joint_values[-1])
+    assert second.observed[0]
+    with pytest.raises(InputError, match="expected"):
+        obs.observe(np.zeros((3, 3)), 0.1)
+
+
+def test_kalman_velocity_of_a_steady_joint():
+    kf = JointKalman(1, np.array([0.001]), np.array([1.0]))
+    rng = np.random.default_rng(0)
+    for k in range(60):
+        v = kf.update(k / 30, np.array([0.5 * k / 30 + rng.normal(0, 0.001)]))
+    assert v[0] == pytest.approx(0.5, abs=0.02)
+
+
+def test_pid_step_response_and_anti_windup():
+    # a unit inertia driven by the controller's torque, at 30 Hz
+    pid = PID(kp=[4.0], ki=[1.0], kd=[4.0], limit=[1.0])
+    q, qd, dt = np.zeros(1), np.zeros(1), 1 / 30
+    peak = 0.0
+    for _ in range(30 * 20):
+        u = pid.command(1.0 - q, qd, dt)
+        assert abs(u[0]) <= 1.0 + 1e-12
+        qd = qd + u * dt
+        q = q + qd * dt
+        peak = max(peak, q[0])
+    assert q[0] == pytest.approx(1.0, abs=1e-3)
+    assert peak < 1.15  # saturated for a while, yet the integrator did not wind up into a big overshoot
+    # an unobserved joint: zero command, integrator held
+    held = pid.integral.copy()
+    assert pid.command(np.array([np.nan]), np.array([np.nan]), dt)[0] == 0.0
+    np.testing.assert_array_equal(pid.integral, held)
