@@ -20,6 +20,7 @@ from obik_vision.errors import InputError
 from obik_vision.identify.poses import kabsch
 
 RANSAC_ROUNDS = 32
+ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
 INLIER_SIGMAS = 4.0
 MIN_POINTS = 3
 
@@ -108,10 +109,14 @@ class Observer:
         A ``model.json`` as read by :func:`obik_vision.io.model.read_model`.
     rng : numpy.random.Generator, optional
         For RANSAC's samples (seeded: a run is reproducible).
+    sigma_m : float, optional
+        Keypoint noise at run time, metres, when it differs from the model's (another camera, a
+        calibration): it sets RANSAC's inlier tolerance and the filter's measurement noise.
     """
 
-    def __init__(self, model: dict, rng: np.random.Generator | None = None) -> None:
-        self.sigma_m = max(float(model["noise"]["sigma_m"]), 1e-4)
+    def __init__(self, model: dict, rng: np.random.Generator | None = None, sigma_m: float | None = None) -> None:
+        sigma = float(model["noise"]["sigma_m"]) if sigma_m is None else float(sigma_m)
+        self.sigma_m = max(sigma, 1e-4)
         self.n_keypoints = int(model["n_keypoints"])
         self.bodies = [
             (np.asarray(b["keypoints"], int), np.asarray(b["reference_positions_m"], float)) for b in model["bodies"]
@@ -128,18 +133,38 @@ class Observer:
         ]
         self.names = [j["name"] for j in model["joints"]]
         self.rng = rng or np.random.default_rng(0)
-        std = np.array([1e-3 if j.type == "revolute" else 1e-4 for j in self.joints])
         self._last = np.full(len(self.joints), np.nan)
-        self.filter = JointKalman(len(self.joints), std * max(self.sigma_m / 1e-3, 0.1), std * 1e3)
+        self._moving = {jt.child for jt in self.joints}
+        kinds = np.array([int(j.type == "prismatic") for j in self.joints], int)
+        self.filter = JointKalman(len(self.joints), self.measurement_std(), ACCEL_STD[kinds])
 
-    def body_pose(self, b: int, points_cam: np.ndarray) -> tuple[np.ndarray | None, int, float]:
-        """RANSAC Kabsch of body ``b``'s reference shape to ``points_cam`` (N, 3); (T or None, inliers, rms)."""
+    def measurement_std(self) -> np.ndarray:
+        """(J,) expected per-frame std of each joint value: sigma over the root of the summed
+        squared lever arms of the child's points about the axis (revolute), sigma / sqrt(n)
+        (prismatic)."""
+        out = np.empty(len(self.joints))
+        for j, jt in enumerate(self.joints):
+            ref = self.bodies[jt.child - 1][1]
+            ref = ref[np.isfinite(ref).all(axis=1)]
+            if jt.type == "revolute":
+                lever = np.cross(ref - jt.pivot, jt.axis)
+                out[j] = self.sigma_m / np.sqrt(max((lever**2).sum(), 1e-12))
+            else:
+                out[j] = self.sigma_m / np.sqrt(max(len(ref), 1))
+        return out
+
+    def body_pose(self, b: int, points_cam: np.ndarray) -> tuple[np.ndarray | None, int, float, np.ndarray]:
+        """RANSAC Kabsch of body ``b``'s reference shape to ``points_cam`` (N, 3).
+
+        Returns (T or None, inliers used, RMS residual, inlier keypoint indices).
+        """
         idx, ref = self.bodies[b]
         ok = np.isfinite(points_cam[idx]).all(axis=1) & np.isfinite(ref).all(axis=1)
         src, dst = ref[ok], points_cam[idx][ok]
         n = len(src)
+        none = np.zeros(0, int)
         if n < MIN_POINTS:
-            return None, n, np.nan
+            return None, n, np.nan, none
         tol = INLIER_SIGMAS * np.sqrt(3) * self.sigma_m  # a 3D residual of sqrt(3) sigma is typical
         best = np.ones(n, bool)
         if n >= 4:  # with four points one wrong match can already be outvoted
@@ -151,7 +176,7 @@ class Observer:
                 if inl.sum() > best_count:
                     best, best_count = inl, int(inl.sum())
             if best.sum() < MIN_POINTS:
-                return None, int(best.sum()), np.nan
+                return None, int(best.sum()), np.nan, none
             for _ in range(2):  # refit on the inliers, take the inliers of the refit
                 R, t = kabsch(src[best], dst[best])
                 inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
@@ -162,7 +187,64 @@ class Observer:
         res = np.linalg.norm(src[best] @ R.T + t - dst[best], axis=1)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
-        return T, int(best.sum()), float(np.sqrt(np.mean(res**2)))
+        return T, int(best.sum()), float(np.sqrt(np.mean(res**2))), idx[ok][best]
+
+    def _motion(self, theta: np.ndarray) -> dict[int, np.ndarray]:
+        """{node: 4x4 motion from the reference configuration} at joint values ``theta``."""
+        motion = {0: np.eye(4)}
+        for j, jt in enumerate(self.joints):
+            J = np.eye(4)
+            if jt.type == "revolute":
+                R = Rotation.from_rotvec(theta[j] * jt.axis).as_matrix()
+                J[:3, :3], J[:3, 3] = R, jt.pivot - R @ jt.pivot
+            else:
+                J[:3, 3] = theta[j] * jt.axis
+            motion[jt.child] = motion[jt.parent] @ J
+        return motion
+
+    def _refine(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
+        """Joint values fitted to every inlier point of the moving bodies at once (Gauss-Newton).
+
+        Two independent 6-DoF poses per joint, each from a handful of points, waste what the
+        model knows: the child turns about one fixed axis of its parent. Fitting the joint
+        values of the whole chain to all inlier points, with each point's position in its body
+        known from identification, is the per-frame maximum-likelihood estimate; the closed
+        form starts it. Joints whose child has no inlier stay missing.
+        """
+        seen = np.isfinite(values)
+        if not seen.any():
+            return values
+        x, p, node = [], [], []
+        for b, inl in inliers.items():
+            if b + 1 in self._moving:
+                ref_of = dict(zip(self.bodies[b][0].tolist(), self.bodies[b][1]))
+                x.extend(ref_of[i] for i in inl)
+                p.extend(points_cam[inl])
+                node.extend([b + 1] * len(inl))
+        if not x:
+            return values
+        x, p, node = np.asarray(x), np.asarray(p), np.asarray(node)
+        theta = np.where(seen, values, 0.0)
+        free = np.flatnonzero(seen)
+
+        def residual(th: np.ndarray) -> np.ndarray:
+            m = self._motion(th)
+            return np.concatenate(
+                [(x[node == n] @ m[n][:3, :3].T + m[n][:3, 3] - p[node == n]).ravel() for n in np.unique(node)]
+            )
+
+        for _ in range(5):
+            r0 = residual(theta)
+            J = np.empty((len(r0), len(free)))
+            for c, j in enumerate(free):
+                step = np.zeros_like(theta)
+                step[j] = 1e-6
+                J[:, c] = (residual(theta + step) - r0) / 1e-6
+            delta = np.linalg.lstsq(J, -r0, rcond=None)[0]
+            theta[free] += delta
+            if np.abs(delta).max() < 1e-9:
+                break
+        return np.where(seen, theta, np.nan)
 
     def observe(self, points_cam: np.ndarray, time_s: float) -> Observation:
         """Joint values of one frame.
@@ -179,10 +261,12 @@ class Observer:
         T = np.full((nb, 4, 4), np.nan)
         used = np.zeros(nb, np.int64)
         rms = np.full(nb, np.nan)
+        inliers: dict[int, np.ndarray] = {}
         for b in range(nb):
-            pose, used[b], rms[b] = self.body_pose(b, points_cam)
+            pose, used[b], rms[b], inl = self.body_pose(b, points_cam)
             if pose is not None:
                 T[b] = pose
+                inliers[b] = inl
         nodes = np.concatenate([np.eye(4)[None], T])
         values = np.full(len(self.joints), np.nan)
         for j, jt in enumerate(self.joints):
@@ -201,6 +285,7 @@ class Observer:
                 ref = self.bodies[jt.child - 1][1]
                 c = ref[np.isfinite(ref).all(axis=1)].mean(axis=0)
                 values[j] = (M[:3, :3] @ c + M[:3, 3] - c) @ jt.axis
+        values = self._refine(values, points_cam, inliers)
         self._last = np.where(np.isfinite(values), values, self._last)
         velocities = self.filter.update(time_s, values)
         return Observation(values, velocities, np.isfinite(values), used, rms, T)
