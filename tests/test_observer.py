@@ -91,3 +91,56 @@ def test_pid_step_response_and_anti_windup():
     held = pid.integral.copy()
     assert pid.command(np.array([np.nan]), np.array([np.nan]), dt)[0] == 0.0
     np.testing.assert_array_equal(pid.integral, held)
+
+
+def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
+    import json
+
+    from .helpers import one_error_line, run_cli
+
+    _, _, model = identified
+    (tmp_path / "model.json").write_text(json.dumps(model))
+    out = tmp_path / "servo"
+    proc = run_cli(
+        "obik-servo",
+        str(tmp_path / "model.json"),
+        "--scene",
+        "paper-2r",
+        "--start=0.5,0.5",
+        "--goal=0.2,0.3",
+        "--seconds",
+        "6",
+        "--out",
+        str(out),
+        "-q",
+    )
+    assert proc.returncode == 0, proc.stderr
+    with np.load(out / "servo.npz") as z:
+        err = np.degrees(z["true_joints"][-1] - z["goal_sim"])
+        assert np.abs(err).max() < 1.0
+        assert list(z["actuator_of_joint"]) == [0, 1]
+    assert (out / "servo.png").is_file()
+    (tmp_path / "bad.json").write_text(json.dumps({**model, "schema": "obik.tracks/1"}))
+    proc = run_cli(
+        "obik-servo",
+        str(tmp_path / "bad.json"),
+        "--scene",
+        "paper-2r",
+        "--start=0,0",
+        "--goal=0,0",
+        "--out",
+        str(tmp_path / "x"),
+    )
+    assert "expected 'obik.model/1'" in one_error_line(proc, "obik-servo")
+    proc = run_cli(
+        "obik-servo",
+        str(tmp_path / "model.json"),
+        "--scene",
+        "3r",
+        "--start=0,0,0",
+        "--goal=0,0,0",
+        "--out",
+        str(tmp_path / "x"),
+    )
+    assert "identify this scene's recording first" in one_error_line(proc, "obik-servo")
+    assert not (tmp_path / "x").exists()

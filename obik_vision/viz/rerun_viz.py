@@ -274,6 +274,17 @@ class Viz:
         self.rec.log("plot/tracks/lost", rr.Scalars(float(len(tf.lost))))
         self.rec.log("plot/tracks/reidentified", rr.Scalars(float(tf.reidentified.sum())))
 
+    def servo_step(self, names, estimate: np.ndarray, goal: np.ndarray, command: np.ndarray) -> None:
+        """One control step: estimated and goal joint values, the error, the actuator inputs."""
+        if self.rec is None:
+            return
+        for name, e, g in zip(names, estimate, goal):
+            self.rec.log(f"plot/servo/estimate/{name}", rr.Scalars(float(e)))
+            self.rec.log(f"plot/servo/goal/{name}", rr.Scalars(float(g)))
+            self.rec.log(f"plot/servo/error/{name}", rr.Scalars(float(g - e)))
+        for a, u in enumerate(command):
+            self.rec.log(f"plot/servo/command/actuator{a}", rr.Scalars(float(u)))
+
     def document(self, path: str, markdown: str) -> None:
         """A static Markdown document (a report)."""
         if self.rec is None:

@@ -1,0 +1,158 @@
+"""``obik-servo``: pose-based visual servoing in MuJoCo with the identified model (paper Fig. 7).
+
+    obik-servo runs/demo/identify/model.json --scene paper-2r --start 0.785,0.785 --goal -0.785,-0.785 \\
+        --noise-mm 5 --out runs/servo
+
+The goal is given as the simulator's joint values: the mechanism is shown in that pose, and the
+observer turns what it sees into the goal joint vector (as the paper used the goal's keypoints).
+Each frame the simulated camera's keypoints (with Gaussian noise of --noise-mm on their 3D
+positions) go to the observer, a PD/PID per joint computes torques in the estimated joint space,
+and the actuators, mapped by a short probing phase, apply them. Writes servo.npz and a plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pathlib
+
+import numpy as np
+
+from obik_vision.cli.common import add_common_args, run, viz_from_args
+from obik_vision.control.pid import PID
+from obik_vision.control.servo import keypoints_seen, probe, servo
+from obik_vision.errors import InputError
+from obik_vision.io.common import staged_dir, write_npz
+from obik_vision.io.model import read_model
+from obik_vision.observe.observer import Observer
+from obik_vision.sim.scene import load_scene, scene_names
+from obik_vision.sim.simulator import Simulator
+
+log = logging.getLogger("obik_vision.servo")
+
+
+def _floats(text: str, n: int, what: str) -> np.ndarray:
+    try:
+        v = np.array([float(x) for x in text.split(",")])
+    except ValueError as exc:
+        raise InputError(f"--{what}: expected {n} comma-separated numbers, got {text!r}") from exc
+    if len(v) == 1:
+        v = np.repeat(v, n)
+    if len(v) != n:
+        raise InputError(f"--{what}: expected {n} values, got {len(v)}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="obik-servo", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("model_file", help="model.json from obik-identify")
+    p.add_argument("--scene", required=True, help=f"the simulated mechanism: {', '.join(scene_names())}")
+    p.add_argument("--start", required=True, help="start joint values of the simulator, comma-separated (rad, m)")
+    p.add_argument("--goal", required=True, help="goal joint values of the simulator, comma-separated")
+    p.add_argument("--noise-mm", type=float, default=0.0, help="keypoint noise sigma per axis, mm (default 0)")
+    p.add_argument("--seconds", type=float, default=15.0, help="length of the run (default 15)")
+    p.add_argument("--kp", default="1", help="proportional gains per estimated joint (default 1)")
+    p.add_argument("--kd", default="1,0.5", help="derivative gains (default 1,0.5: the paper's)")
+    p.add_argument("--ki", default="0", help="integral gains (default 0: PD)")
+    p.add_argument("--limit", default="inf", help="torque limits per joint (default none beyond the actuators')")
+    p.add_argument("--seed", type=int, default=0, help="seed of the keypoint noise")
+    p.add_argument("--out", required=True, help="folder for servo.npz and servo.png")
+    add_common_args(p)
+    return p
+
+
+def servo_cmd(args: argparse.Namespace) -> int:
+    model = read_model(args.model_file)
+    scene = load_scene(args.scene)
+    if model["n_keypoints"] != len(scene.keypoint_names):
+        raise InputError(
+            f"{args.model_file}: the model has {model['n_keypoints']} keypoints, scene {args.scene} "
+            f"{len(scene.keypoint_names)}: identify this scene's recording first"
+        )
+    n_sim, n_j = len(scene.joints), len(model["joints"])
+    start, goal_q = _floats(args.start, n_sim, "start"), _floats(args.goal, n_sim, "goal")
+    gains = [_floats(getattr(args, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]
+    sigma = args.noise_mm / 1000.0
+    sim = Simulator(scene, 320, 240)
+    sim.reset(goal_q)
+    goal = Observer(model).observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), 0.0).joint_values
+    if not np.isfinite(goal).all():
+        raise InputError(f"goal {args.goal}: the camera cannot see every body in that pose ({goal})")
+    sim.reset(start)
+    mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1)
+    for j in np.flatnonzero(~mapping.decided):
+        log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
+    sim.reset(start)
+    observer = Observer(model, np.random.default_rng(args.seed), sigma_m=max(sigma, model["noise"]["sigma_m"]))
+    pid = PID(*gains)
+    frames = int(round(args.seconds * sim.fps))
+    with viz_from_args(args, "obik-servo") as viz, staged_dir(args.out, args.overwrite) as stage:
+        names = [j["name"] for j in model["joints"]]
+
+        def show(k, obs, u):
+            viz.set_frame(k, k / sim.fps)
+            viz.servo_step(names, obs.joint_values, goal, u)
+
+        result = servo(
+            sim,
+            observer,
+            pid,
+            mapping,
+            goal,
+            frames,
+            sigma,
+            np.random.default_rng(args.seed + 1),
+            on_step=show if viz.enabled else None,
+        )
+        write_npz(
+            stage / "servo.npz",
+            "obik.servo/1",
+            times=result.times,
+            true_joints=result.true_joints,
+            estimated=result.estimated,
+            goal=result.goal,
+            goal_sim=goal_q,
+            start_sim=start,
+            commands=result.commands,
+            actuator_of_joint=mapping.actuator_of_joint,
+            sign=mapping.sign,
+            clarity=mapping.clarity,
+        )
+        _plot(stage / "servo.png", result, goal_q, scene, args.noise_mm)
+    err = np.degrees(result.true_joints[-1] - goal_q)
+    log.info(
+        "wrote %s: final error %s (sim joints, deg); mapping %s",
+        args.out,
+        np.round(err, 3),
+        mapping.actuator_of_joint.tolist(),
+    )
+    return 0
+
+
+def _plot(path: pathlib.Path, result, goal_q: np.ndarray, scene, noise_mm: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    for j, jt in enumerate(scene.joints):
+        scale = np.degrees if jt.type == "revolute" else (lambda v: 1000 * v)
+        ax.plot(result.times, scale(result.true_joints[:, j]), label=f"{jt.name} (true)")
+        ax.axhline(scale(goal_q[j]), ls=":", color="grey")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("joint [deg or mm]")
+    ax.set_title(f"PBVS with OBIK, keypoint noise {noise_mm:g} mm (paper Fig. 7)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run("obik-servo", build_parser, servo_cmd, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
