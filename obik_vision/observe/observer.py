@@ -175,6 +175,8 @@ class Observer:
                 inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
                 if inl.sum() > best_count:
                     best, best_count = inl, int(inl.sum())
+                    if best_count == n:  # everything agrees: no outlier to find
+                        break
             if best.sum() < MIN_POINTS:
                 return None, int(best.sum()), np.nan, none
             for _ in range(2):  # refit on the inliers, take the inliers of the refit
@@ -242,7 +244,7 @@ class Observer:
                 J[:, c] = (residual(theta + step) - r0) / 1e-6
             delta = np.linalg.lstsq(J, -r0, rcond=None)[0]
             theta[free] += delta
-            if np.abs(delta).max() < 1e-9:
+            if np.abs(delta).max() < 1e-7:
                 break
         return np.where(seen, theta, np.nan)
 
