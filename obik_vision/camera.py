@@ -171,3 +171,36 @@ class FrameSource(Protocol):
     def __iter__(self) -> Iterator[RGBDFrame]:
         """Frames in capture order."""
         ...
+
+
+class IndexedSource:
+    """Base of the sources that read frame ``k`` of a stored recording on demand.
+
+    Subclasses set ``folder``, ``frame_count`` and ``_intrinsics`` and implement ``_read(k)``;
+    this gives the ``intrinsics`` property, ``len()``, a range-checked ``read(k)`` and iteration.
+    """
+
+    folder: object
+    frame_count: int
+    _intrinsics: CameraIntrinsics
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The colour camera's intrinsics (depth is registered to it)."""
+        return self._intrinsics
+
+    def __len__(self) -> int:
+        return self.frame_count
+
+    def read(self, k: int) -> RGBDFrame:
+        """Frame ``k`` (0-based)."""
+        if not 0 <= k < self.frame_count:
+            raise InputError(f"{self.folder}: frame {k} out of range (0..{self.frame_count - 1})")
+        return self._read(k)
+
+    def _read(self, k: int) -> RGBDFrame:
+        raise NotImplementedError
+
+    def __iter__(self) -> Iterator[RGBDFrame]:
+        for k in range(self.frame_count):
+            yield self.read(k)

@@ -15,14 +15,13 @@
 from __future__ import annotations
 
 import pathlib
-from collections.abc import Iterator
 from typing import Any
 
 import cv2
 import numpy as np
 
 from obik_vision import __version__
-from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.camera import CameraIntrinsics, IndexedSource, RGBDFrame
 from obik_vision.errors import InputError
 from obik_vision.io.common import (
     COMMANDS_SCHEMA,
@@ -116,7 +115,7 @@ def read_commands(folder: pathlib.Path | str) -> tuple[tuple[str, ...], np.ndarr
     return tuple(str(s) for s in data["actuator_names"]), data["times"], data["inputs"]
 
 
-class FramesFolder:
+class FramesFolder(IndexedSource):
     """A recorded ``frames/`` folder as a :class:`~obik_vision.camera.FrameSource`.
 
     Opening checks the folder's layout, schema, intrinsics and frame count; each frame's images
@@ -153,17 +152,8 @@ class FramesFolder:
                     f"{self.folder / sub}: {len(found)} images, but meta.json says {self.frame_count} frames"
                 )
 
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        return self._intrinsics
-
-    def __len__(self) -> int:
-        return self.frame_count
-
-    def read(self, k: int) -> RGBDFrame:
+    def _read(self, k: int) -> RGBDFrame:
         """Frame ``k`` (0-based)."""
-        if not 0 <= k < self.frame_count:
-            raise InputError(f"{self.folder}: frame {k} out of range (0..{self.frame_count - 1})")
         name = _NAME.format(k)
         h, w = self._intrinsics.image_size
         color_path, depth_path = self.folder / "color" / name, self.folder / "depth" / name
@@ -191,7 +181,3 @@ class FramesFolder:
         if seg is None:
             raise InputError(f"{path}: missing (record with obik-record --segmentation)")
         return seg.astype(np.int32) - 1
-
-    def __iter__(self) -> Iterator[RGBDFrame]:
-        for k in range(self.frame_count):
-            yield self.read(k)

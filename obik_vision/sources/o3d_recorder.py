@@ -18,11 +18,10 @@ from __future__ import annotations
 import logging
 import math
 import pathlib
-from collections.abc import Iterator
 
 import numpy as np
 
-from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.camera import IndexedSource, RGBDFrame
 from obik_vision.errors import InputError
 from obik_vision.io.common import read_json
 from obik_vision.io.intrinsics import read_intrinsics
@@ -83,7 +82,7 @@ def _positive(doc: dict, key: str, default: float, path: pathlib.Path) -> tuple[
     return value, True
 
 
-class Open3DRecorderFolder:
+class Open3DRecorderFolder(IndexedSource):
     """A folder of Open3D's RealSense recorder as a :class:`~obik_vision.camera.FrameSource`.
 
     Parameters
@@ -134,25 +133,11 @@ class Open3DRecorderFolder:
             self.fps,
         )
 
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        """The colour camera's intrinsics (depth is aligned to it)."""
-        return self._intrinsics
-
-    def __len__(self) -> int:
-        return self.frame_count
-
-    def read(self, k: int) -> RGBDFrame:
+    def _read(self, k: int) -> RGBDFrame:
         """Frame ``k`` (0-based, in file-name order)."""
-        if not 0 <= k < self.frame_count:
-            raise InputError(f"{self.folder}: frame {k} out of range (0..{self.frame_count - 1})")
         colour_path, depth_path = self.files[k]
         rgb = read_colour(colour_path)
         check_colour_size(rgb, self._intrinsics.image_size, str(colour_path))
         # Open3D's recorders align depth to colour before writing.
         raw = register_depth(read_depth_png(depth_path), rgb.shape[:2], True, str(depth_path))
         return RGBDFrame(k, float(self.times[k]), rgb, depth_to_metres(raw, self.depth_units_per_m), self._intrinsics)
-
-    def __iter__(self) -> Iterator[RGBDFrame]:
-        for k in range(self.frame_count):
-            yield self.read(k)

@@ -17,11 +17,10 @@ from __future__ import annotations
 import logging
 import pathlib
 import re
-from collections.abc import Iterator
 
 import numpy as np
 
-from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.camera import CameraIntrinsics, IndexedSource, RGBDFrame
 from obik_vision.errors import InputError
 from obik_vision.io.intrinsics import read_intrinsics
 from obik_vision.sources.common import (
@@ -136,7 +135,7 @@ def default_tum_intrinsics(folder: pathlib.Path) -> CameraIntrinsics:
     return TUM_CAMERAS[camera]
 
 
-class TUMSource:
+class TUMSource(IndexedSource):
     """A TUM RGB-D benchmark sequence as a :class:`~obik_vision.camera.FrameSource`.
 
     Parameters
@@ -205,24 +204,10 @@ class TUMSource:
             more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
             raise InputError(f"{self.folder}: rgb.txt/depth.txt name files that do not exist: {shown}{more}")
 
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        """The colour camera's intrinsics (depth is registered to it)."""
-        return self._intrinsics
-
-    def __len__(self) -> int:
-        return self.frame_count
-
-    def read(self, k: int) -> RGBDFrame:
+    def _read(self, k: int) -> RGBDFrame:
         """Pair ``k`` (0-based) as a frame."""
-        if not 0 <= k < self.frame_count:
-            raise InputError(f"{self.folder}: frame {k} out of range (0..{self.frame_count - 1})")
         rgb = read_colour(self.colour_files[k])
         check_colour_size(rgb, self._intrinsics.image_size, str(self.colour_files[k]))
         # The benchmark's depth is registered to colour by the Kinect driver.
         raw = register_depth(read_depth_png(self.depth_files[k]), rgb.shape[:2], True, str(self.depth_files[k]))
         return RGBDFrame(k, float(self.times[k]), rgb, depth_to_metres(raw, TUM_DEPTH_SCALE), self._intrinsics)
-
-    def __iter__(self) -> Iterator[RGBDFrame]:
-        for k in range(self.frame_count):
-            yield self.read(k)
