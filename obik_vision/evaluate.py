@@ -89,8 +89,6 @@ def evaluate_identification(
     for b in range(ident.clustering.n_bodies):
         vals, counts = np.unique(true_group[labels == b], return_counts=True)
         node_true[b + 1] = int(vals[np.argmax(counts)])
-    for b in ident.structure.static_bodies:
-        node_true[b + 1] = -1 if node_true[b + 1] == -1 else node_true[b + 1]
     found = {}
     for j, jt in enumerate(ident.structure.joints):
         found[(node_true[jt.parent], node_true[jt.child], jt.type)] = j

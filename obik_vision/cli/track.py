@@ -25,7 +25,7 @@ from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
 from obik_vision.io.tracks import write_tracks
-from obik_vision.sources.open import SOURCE_KINDS, open_source
+from obik_vision.sources.open import SOURCE_KINDS, detect_kind, open_source
 from obik_vision.tracking.tracker import TrackerSettings, track_source
 
 log = logging.getLogger("obik_vision.track")
@@ -46,10 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def track_cmd(args: argparse.Namespace) -> int:
     out = check_output_file(args.out, args.overwrite)  # fail before any work
+    if (args.kind or detect_kind(args.source)) == "realsense" and not args.frames:
+        raise InputError("a live camera needs --frames N (how many frames to track)")
     source = open_source(args.source, args.kind)
-    if args.kind == "realsense" or str(args.source).startswith("realsense"):
-        if not args.frames:
-            raise InputError("a live camera needs --frames N (how many frames to track)")
     settings = TrackerSettings(max_tracks=args.max_tracks, min_distance_px=args.min_distance)
     total = args.frames or getattr(source, "frame_count", None)
     frames = itertools.islice(iter(source), args.frames) if args.frames else iter(source)

@@ -67,10 +67,9 @@ def evaluate_tracks(
     tracks: Tracks,
     segmentation: np.ndarray,
     gt: GroundTruth,
-    reid_events: np.ndarray | None = None,
     min_tracks: int = 8,
 ) -> TrackScore:
-    """Score ``tracks`` against ground truth; ``reid_events`` (N, T) bool marks re-identifications."""
+    """Score ``tracks`` against ground truth (``segmentation`` (T, H, W): body index per pixel)."""
     body = track_bodies(tracks, segmentation)
     n, t = body.shape
     seen2 = tracks.visible.sum(axis=1) >= 2
@@ -101,12 +100,12 @@ def evaluate_tracks(
         median_length=float(np.median(lengths)) if n else 0.0,
         covered_fraction=covered,
         moving_bodies=moving,
-        reid_fraction=_reid_fraction(tracks, body, inv, reid_events),
+        reid_fraction=_reid_fraction(tracks, body, inv),
         tracks_per_frame=float(tracks.visible.sum(axis=0).mean()),
     )
 
 
-def _reid_fraction(tracks, body, inv, reid_events, tol_m: float = 0.004) -> float:
+def _reid_fraction(tracks, body, inv, tol_m: float = 0.004) -> float:
     """Share of keypoints coming back after a gap that kept their index.
 
     A track that reappears after a gap, on the body it was on, is a success; a new track born on
