@@ -77,12 +77,21 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
     du = np.broadcast_to(offs[None, :], (len(offs), len(offs))).reshape(-1).astype(float)
     dv = np.broadcast_to(offs[:, None], (len(offs), len(offs))).reshape(-1).astype(float)
     X = np.stack([np.ones_like(du), du, dv], axis=1)  # (M, 3)
-    w = valid.astype(float)
-    z0 = np.where(valid, win, 0.0)
-    A = np.einsum("km,mi,mj->kij", w, X, X) + 1e-9 * np.eye(3)
-    b = np.einsum("km,mi,km->ki", w, X, z0)
-    coef = np.linalg.solve(A, b[..., None])[..., 0]
-    resid = np.where(valid, win - coef @ X.T, 0.0)
+    coef = np.empty((len(idx), 3))
+    resid = np.zeros_like(win)
+    full = valid.all(axis=1)
+    # windows with every depth valid (most): the plane fit is one fixed linear map
+    pinv = np.linalg.pinv(X)  # (3, M)
+    coef[full] = win[full] @ pinv.T
+    resid[full] = win[full] - coef[full] @ X.T
+    part = np.flatnonzero(~full)
+    if len(part):  # the others: least squares over their valid depths only
+        w = valid[part].astype(float)
+        z0 = np.where(valid[part], win[part], 0.0)
+        A = np.einsum("km,mi,mj->kij", w, X, X) + 1e-9 * np.eye(3)
+        b = np.einsum("km,mi,km->ki", w, X, z0)
+        coef[part] = np.linalg.solve(A, b[..., None])[..., 0]
+        resid[part] = np.where(valid[part], win[part] - coef[part] @ X.T, 0.0)
     spread = np.abs(resid).max(axis=1)
     mid = coef[:, 0]
     tol = np.maximum(settings.edge_tol_m * mid**2, settings.min_tol_m) / 2

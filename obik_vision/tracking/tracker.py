@@ -200,8 +200,7 @@ class KeypointTracker:
                 born = np.concatenate([born, ~came_back])
                 reid = np.concatenate([reid, came_back])
         seen = np.isfinite(points).all(axis=1)
-        for i in np.flatnonzero(seen):
-            self.last_point[int(self.ids[i])] = points[i]
+        self.last_point.update(zip(self.ids[seen].tolist(), points[seen]))
         self._z = points[:, 2].copy()  # aligned with self.ids, for the next frame's jump test
         self._forget_old()
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
