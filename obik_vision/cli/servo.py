@@ -18,7 +18,7 @@ import pathlib
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, run, viz_from_args
+from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
 from obik_vision.control.pid import PID
 from obik_vision.control.servo import keypoints_seen, probe, servo
 from obik_vision.errors import InputError
@@ -88,8 +88,11 @@ def servo_cmd(args: argparse.Namespace) -> int:
     frames = int(round(args.seconds * sim.fps))
     with viz_from_args(args, "obik-servo") as viz, staged_dir(args.out, args.overwrite) as stage:
         names = [j["name"] for j in model["joints"]]
+        bar = progress(iter(range(frames)), frames, "servoing")
+        ticks = iter(bar)
 
         def show(k, obs, u):
+            next(ticks, None)
             viz.set_frame(k, k / sim.fps)
             viz.servo_step(names, obs.joint_values, goal, u)
 
@@ -102,8 +105,9 @@ def servo_cmd(args: argparse.Namespace) -> int:
             frames,
             sigma,
             np.random.default_rng(args.seed + 1),
-            on_step=show if viz.enabled else None,
+            on_step=show,
         )
+        bar.close()
         write_npz(
             stage / "servo.npz",
             "obik.servo/1",
