@@ -28,6 +28,19 @@ from obik_vision.identify.types import BodyPoses, Clustering, JointTrajectory, S
 MAX_REFINE_POINTS = 32  # per body; the best-seen points carry the joints, the rest follow in closed form
 
 
+def relative_joint_value(M: np.ndarray, joint_type: str, axis: np.ndarray, child_centroid: np.ndarray) -> np.ndarray:
+    """Joint values from relative motions ``M`` (..., 4, 4) of the child seen from its parent.
+
+    Revolute: the angle of the rotation about ``axis``, in (-pi, pi]. Prismatic: the displacement
+    of the child's own centroid along ``axis``; a translation taken at the camera's origin would
+    add the rotation noise times 1-2 m of lever arm.
+    """
+    if joint_type == "revolute":
+        q = Rotation.from_matrix(M[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(*M.shape[:-2], 4)  # x y z w
+        return 2 * np.arctan2(q[..., :3] @ axis, q[..., 3])
+    return (M[..., :3, :3] @ child_centroid + M[..., :3, 3] - child_centroid) @ axis
+
+
 def closed_form_values(poses: BodyPoses, structure: Structure) -> np.ndarray:
     """(T, J) joint values from the per-frame poses; NaN where either pose is missing."""
     T, valid, _ = node_poses(poses)
@@ -36,15 +49,9 @@ def closed_form_values(poses: BodyPoses, structure: Structure) -> np.ndarray:
     for j, jt in enumerate(structure.joints):
         ok = valid[:, jt.parent] & valid[:, jt.child]
         M = np.linalg.inv(T[ok, jt.parent]) @ T[ok, jt.child]
-        if jt.type == "revolute":
-            q = Rotation.from_matrix(M[:, :3, :3]).as_quat()  # (x, y, z, w)
-            angle = 2 * np.arctan2(q[:, :3] @ jt.axis, q[:, 3])
-            out[ok, j] = np.unwrap(angle)
-        else:
-            # the child's own centroid moves along the direction: a translation taken at the
-            # camera's origin would add the rotation noise times 1-2 m of lever arm
-            c = np.nanmean(poses.reference[jt.child - 1], axis=0)
-            out[ok, j] = (M[:, :3, :3] @ c + M[:, :3, 3] - c) @ jt.axis
+        c = np.nanmean(poses.reference[jt.child - 1], axis=0)
+        v = relative_joint_value(M, jt.type, jt.axis, c)
+        out[ok, j] = np.unwrap(v) if jt.type == "revolute" else v
         # relative to the reference frame (where the model's zero is)
         if ok[poses.reference_frame]:
             out[:, j] -= out[poses.reference_frame, j]

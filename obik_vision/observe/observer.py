@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from obik_vision.errors import InputError
 from obik_vision.identify.poses import kabsch
+from obik_vision.identify.values import relative_joint_value
 
 RANSAC_ROUNDS = 32
 ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
@@ -275,18 +276,18 @@ class Observer:
             Tp, Tc = nodes[jt.parent], nodes[jt.child]
             if not (np.isfinite(Tp).all() and np.isfinite(Tc).all()):
                 continue
-            M = np.linalg.inv(Tp) @ Tc
-            if jt.type == "revolute":
-                q = Rotation.from_matrix(M[:3, :3]).as_quat()
-                angle = 2 * np.arctan2(q[:3] @ jt.axis, q[3])
+            ref = self.bodies[jt.child - 1][1]
+            value = float(
+                relative_joint_value(
+                    np.linalg.inv(Tp) @ Tc, jt.type, jt.axis, ref[np.isfinite(ref).all(axis=1)].mean(0)
+                )
+            )
+            last = self._last[j]
+            if jt.type == "revolute" and np.isfinite(last):
                 # continuous over frames: the turn nearest the last value seen (a joint that turns
                 # past pi keeps counting, as in identification)
-                last = self._last[j]
-                values[j] = angle + 2 * np.pi * np.round((last - angle) / (2 * np.pi)) if np.isfinite(last) else angle
-            else:
-                ref = self.bodies[jt.child - 1][1]
-                c = ref[np.isfinite(ref).all(axis=1)].mean(axis=0)
-                values[j] = (M[:3, :3] @ c + M[:3, 3] - c) @ jt.axis
+                value += 2 * np.pi * np.round((last - value) / (2 * np.pi))
+            values[j] = value
         values = self._refine(values, points_cam, inliers)
         self._last = np.where(np.isfinite(values), values, self._last)
         velocities = self.filter.update(time_s, values)
