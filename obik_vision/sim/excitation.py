@@ -72,7 +72,7 @@ def make_policy(name: str, sim: Simulator, n_frames: int, rng: np.random.Generat
     if name == "paper":
         sign = rng.choice([-1.0, 1.0], size=sim.model.nu)
         base = ConstantInputs(sign * _ctrl_scale(sim.model))
-        gains = _calibrate(sim, n_frames, base.inputs, ConstantInputs, targets, signed=True)
+        gains = _calibrate(sim, n_frames, base.inputs, ConstantInputs, targets)
         return ConstantInputs(gains)
     A = sim.model.nu
     n_harm = 4
@@ -193,14 +193,11 @@ def _calibrate_each(sim: Simulator, n_frames: int, gains0: np.ndarray, build, ta
     return gains
 
 
-def _calibrate(
-    sim: Simulator, n_frames: int, gains0: np.ndarray, build, targets: np.ndarray, signed: bool
-) -> np.ndarray:
-    """Solve for the gains that give each actuator's joint its target excursion.
+def _calibrate(sim: Simulator, n_frames: int, gains0: np.ndarray, build, targets: np.ndarray) -> np.ndarray:
+    """Solve for the gains that give each actuator's joint its target final displacement.
 
     The joints are dynamically coupled (a link's reaction turns its neighbour), so all gains are
-    solved together by least squares on simulated runs. ``signed``: the target is the final
-    displacement (sign of ``gains0``); otherwise the largest absolute excursion.
+    solved together by least squares on simulated runs; the direction is the sign of ``gains0``.
     """
     lo, hi = sim.model.actuator_ctrlrange.T
     limit = np.where(sim.model.actuator_ctrllimited.astype(bool), np.maximum(np.abs(lo), np.abs(hi)), np.inf)
@@ -214,9 +211,8 @@ def _calibrate(
         return sign * g
 
     def residual(x: np.ndarray) -> np.ndarray:
-        final, worst = _excursion(sim, build(gains_of(x)), n_frames)
-        moved = sign * final if signed else worst
-        return (moved[free] - targets[free]) / np.maximum(targets[free], 1e-6)
+        final, _ = _excursion(sim, build(gains_of(x)), n_frames)
+        return (sign * final - targets)[free] / np.maximum(targets[free], 1e-6)
 
     if free.any():
         fit = least_squares(
