@@ -20,6 +20,7 @@ import numpy as np
 from obik_vision.camera import CameraIntrinsics, FrameSource, RGBDFrame
 from obik_vision.features import ORB_PATCH_PX
 from obik_vision.tracking.backproject import DepthSampling, sample_depth
+from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
 
 _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
@@ -66,6 +67,9 @@ class TrackerSettings:
         A track ends when its depth changes between frames by more than ``depth_jump_m`` plus
         this factor times its image motion (in metres at its depth): an occlusion, not motion.
     depth : DepthSampling
+    refine : RefineSettings
+        Each track's position aligned, each frame, to the patch where it was born (affine warp):
+        no drift accumulates (``obik_vision.tracking.refine``).
     """
 
     max_tracks: int = 300
@@ -86,6 +90,7 @@ class TrackerSettings:
     depth_jump_m: float = 0.015
     depth_jump_factor: float = 2.0
     depth: DepthSampling = field(default_factory=DepthSampling)
+    refine: RefineSettings = field(default_factory=RefineSettings)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -138,6 +143,7 @@ class KeypointTracker:
         self._win = (s.win_px, s.win_px)
         self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
         self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
+        self._templates = AffineTemplates(s.refine) if s.refine.enabled else None
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
@@ -199,6 +205,9 @@ class KeypointTracker:
                 points = np.concatenate([points, new_pts])
                 born = np.concatenate([born, ~came_back])
                 reid = np.concatenate([reid, came_back])
+                if self._templates is not None:
+                    # a track that comes back starts from the patch where it is found again
+                    self._templates.add(new_ids, gray, frame.depth_m, new_px)
         seen = np.isfinite(points).all(axis=1)
         self.last_point.update(zip(self.ids[seen].tolist(), points[seen]))
         self._z = points[:, 2].copy()  # aligned with self.ids, for the next frame's jump test
@@ -213,19 +222,43 @@ class KeypointTracker:
             return np.zeros(0, np.int64)
         p0 = self.pixels.reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        pred = self._templates.predict(self.ids, self.pixels) if self._templates is not None else self.pixels
+        pred = pred.reshape(-1, 1, 2).copy()
         t0 = time.perf_counter()
         p1, st, err = cv2.calcOpticalFlowPyrLK(
-            self._prev, gray, p0, None, winSize=self._win, maxLevel=s.levels, criteria=crit
+            self._prev,
+            gray,
+            p0,
+            pred,
+            winSize=self._win,
+            maxLevel=s.levels,
+            criteria=crit,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         p0b, st_b, _ = cv2.calcOpticalFlowPyrLK(
-            gray, self._prev, p1, None, winSize=self._win, maxLevel=s.levels, criteria=crit
+            gray,
+            self._prev,
+            p1,
+            p0.copy(),
+            winSize=self._win,
+            maxLevel=s.levels,
+            criteria=crit,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         self.opencv_s += time.perf_counter() - t0
         fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
         h, w = self.intrinsics.image_size
         q = p1.reshape(-1, 2)
-        inside = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] <= h - 1)
         keep = (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < s.fb_max_px) & (err.ravel() < s.photometric_max)
+        if self._templates is not None:
+            # a track with a template is judged by its alignment (a stricter photometric check
+            # than KLT's, against the first sighting); where KLT failed, from the prediction
+            start = np.where(keep[:, None], q, pred.reshape(-1, 2))
+            q, aligned = self._templates.align(self.ids, gray, start, self.pixels)
+            self.opencv_s += self._templates.last_opencv_s
+            templated = self._templates.has(self.ids)
+            keep = np.where(templated, aligned, keep)
+        inside = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] <= h - 1)
         keep &= inside
         lost = self.ids[~keep]
         for i in lost:
