@@ -19,9 +19,8 @@ shading changes as they turn). A track whose aligned patch no longer looks like 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
