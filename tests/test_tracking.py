@@ -84,6 +84,64 @@ def test_a_track_through_an_occlusion_keeps_its_index():
     assert len(back) >= 0.7 * len(before), (len(back), len(before))
 
 
+def _turning_card(n_frames: int, deg_per_frame: float, refine: bool):
+    """A textured card turning about the image centre by ``deg_per_frame``; returns, for the
+    tracks alive through every frame, their final pixel error against where their first pixel
+    went (px)."""
+    from obik_vision.tracking.refine import RefineSettings
+
+    rng = np.random.default_rng(3)
+    card = cv2.GaussianBlur(_texture(rng), (3, 3), 0.8)
+    depth = np.full((240, 320), 1.0, np.float32)
+    tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=150, refine=RefineSettings(enabled=refine)))
+    c = (159.5, 119.5)
+    first = {}
+    for k in range(n_frames):
+        M = cv2.getRotationMatrix2D(c, k * deg_per_frame, 1.0)
+        img = cv2.warpAffine(card, M, (320, 240), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+        tf = tracker.step(RGBDFrame(k, k / 30.0, img, depth, INTR))
+        if k == 0:
+            first = dict(zip(tf.ids.tolist(), tf.pixels.astype(float)))
+    M = cv2.getRotationMatrix2D(c, (n_frames - 1) * deg_per_frame, 1.0)
+    err = []
+    for i, px in zip(tf.ids.tolist(), tf.pixels):
+        if i in first and np.hypot(*(first[i] - c)) < 90:  # well inside the card
+            err.append(np.linalg.norm(px - (M[:, :2] @ first[i] + M[:, 2])))
+    return np.array(err)
+
+
+def test_alignment_to_the_first_patch_does_not_drift_on_a_turning_surface():
+    """KLT's translation model drifts on a patch that turns 6 degrees a frame; each track's
+    affine alignment to the patch where it was born does not."""
+    aligned = _turning_card(30, 6.0, refine=True)
+    klt = _turning_card(30, 6.0, refine=False)
+    assert len(aligned) >= 20, len(aligned)
+    # (measured: 0.06 px aligned, 6.7 px KLT alone; the images' own resampling is worth ~0.05 px)
+    assert np.median(aligned) < 0.1, np.median(aligned)
+    assert np.median(aligned) < 0.05 * np.median(klt), (np.median(aligned), np.median(klt))
+
+
+def test_a_track_ends_when_something_passes_in_front_before_it_covers_the_point():
+    rng = np.random.default_rng(1)
+    background = _texture(rng)
+    depth = np.full((240, 320), 1.0, np.float32)
+    tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=200))
+    tf = tracker.step(RGBDFrame(0, 0.0, background, depth, INTR))
+    target = int(np.argmin(np.abs(tf.pixels[:, 0] - 160) + np.abs(tf.pixels[:, 1] - 120)))
+    tid, (u, v) = int(tf.ids[target]), tf.pixels[target]
+    # a card 10 cm nearer slides in from the left; its edge stops 4 px short of the point
+    img, d = background.copy(), depth.copy()
+    x1 = int(u) - 4
+    img[:, :x1] = 60
+    d[:, :x1] = 0.9
+    tf = tracker.step(RGBDFrame(1, 1 / 30.0, img, d, INTR))
+    assert tid not in tf.ids.tolist()
+    # the same frame without the card keeps it
+    tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=200))
+    tracker.step(RGBDFrame(0, 0.0, background, depth, INTR))
+    assert tid in tracker.step(RGBDFrame(1, 1 / 30.0, background, depth, INTR)).ids.tolist()
+
+
 def test_track_command_end_to_end(tmp_path, small_recording):
     folder, _ = small_recording
     out = tmp_path / "tracks.npz"

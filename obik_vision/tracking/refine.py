@@ -48,6 +48,9 @@ class RefineSettings:
         about its mean): above it the track has lost its point.
     max_shift_px : float
         Largest correction of KLT's position.
+    max_off_plane : float
+        Largest fraction of the template's pixels in front of its plane in the current frame
+        (something passing in front of the track).
     min_area : float
         A track ends when its warp's area ratio (determinant) falls below this, or rises above
         its inverse: its surface is turning edge-on, and alignment drifts on the squeezed patch.
@@ -63,6 +66,7 @@ class RefineSettings:
     max_residual: float = 0.5
     max_shift_px: float = 3.0
     min_area: float = 0.5
+    max_off_plane: float = 0.1
     update_residual: float = 0.35
 
 
@@ -88,7 +92,7 @@ class AffineTemplates:
         self._dA = np.zeros((cap, 2, 2))  # its change over the last frame (constant-rate prediction)
         self._v = np.zeros((cap, 2))  # the last frame's image motion, px
         self._has = np.zeros(cap, bool)
-        self.last_opencv_s = 0.0  # time inside OpenCV in the last align (the benchmark's floor)
+        self.opencv_s = 0.0  # time inside OpenCV calls, cumulative (the speed benchmark's floor)
 
     def _grow(self, n: int) -> None:
         cap = len(self._has)
@@ -118,20 +122,8 @@ class AffineTemplates:
         c = np.asarray(pixels, np.float32).reshape(-1, 1, 2)
         # mask: the template's pixels on the centre's plane (fitted to the depths within two
         # pixels of it); a patch over a box's edge spans two faces, which no affine warp follows
-        dmaps = c + self._x[None].astype(np.float32)
-        dz = cv2.remap(depth_m, dmaps, None, cv2.INTER_NEAREST, borderValue=np.nan).astype(np.float64)
-        x, y = self._x[:, 0], self._x[:, 1]
-        near = (np.abs(x) <= 2) & (np.abs(y) <= 2)
-        X = np.stack([np.ones_like(x), x, y], axis=1)
-        zc = dz[:, near]
-        okc = np.isfinite(zc).all(axis=1)
-        coef = np.zeros((len(ids), 3))
-        if okc.any():
-            coef[okc] = zc[okc] @ np.linalg.pinv(X[near]).T
-        plane = coef @ X.T
-        tol = np.maximum(s.plane_tol_m, s.plane_tol_m * coef[:, :1] ** 2)
-        with np.errstate(invalid="ignore"):
-            w = ((np.abs(dz - plane) <= tol) & okc[:, None]).astype(np.float32)
+        w = self._on_plane(depth_m, np.broadcast_to(np.eye(2), (len(ids), 2, 2)), c[:, 0].astype(np.float64))
+        w = w.astype(np.float32)
         if not np.isfinite(depth_m).any():
             w[:] = 1.0
         eye = np.broadcast_to(np.eye(2), (len(ids), 2, 2))
@@ -142,6 +134,30 @@ class AffineTemplates:
         self._has[ids] = ok
         return ok
 
+    def _on_plane(self, depth_m: np.ndarray, A: np.ndarray, t: np.ndarray, in_front: bool = False) -> np.ndarray:
+        """(K, P) bool: the template pixels, warped by (A, t), whose depth lies on the plane
+        fitted to the depths within two pixels of the centre (False everywhere when the centre's
+        depth is missing). With ``in_front``, True where a pixel is NOT in front of the plane
+        (beyond the tolerance) instead: an occluder is always nearer the camera; a pixel that
+        slipped over the surface's own edge onto the background behind it is not one."""
+        s = self.settings
+        maps = self._warp_grid(A, t, self._x)
+        dz = self._remap(depth_m, maps, cv2.INTER_NEAREST, borderValue=np.nan).astype(np.float64)
+        x, y = self._x[:, 0], self._x[:, 1]
+        near = (np.abs(x) <= 2) & (np.abs(y) <= 2)
+        X = np.stack([np.ones_like(x), x, y], axis=1)
+        zc = dz[:, near]
+        okc = np.isfinite(zc).all(axis=1)
+        coef = np.zeros((len(t), 3))
+        if okc.any():
+            coef[okc] = zc[okc] @ np.linalg.pinv(X[near]).T
+        plane = coef @ X.T
+        tol = np.maximum(s.plane_tol_m, s.plane_tol_m * coef[:, :1] ** 2)
+        with np.errstate(invalid="ignore"):
+            if in_front:
+                return ~(dz < plane - tol) & okc[:, None]
+            return (np.abs(dz - plane) <= tol) & okc[:, None]
+
     def _take(self, ids: np.ndarray, gray: np.ndarray, A: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Sample the templates of ``ids`` from ``gray`` through the warps (A, t); (K,) bool usable.
 
@@ -151,10 +167,8 @@ class AffineTemplates:
         """
         s = self.settings
         n = 2 * s.radius_px + 3
-        maps = (np.matmul(self._xb[None].astype(np.float64), np.transpose(A, (0, 2, 1))) + t[:, None, :]).astype(
-            np.float32
-        )
-        patch = cv2.remap(gray, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        maps = self._warp_grid(A, t, self._xb.astype(np.float64))
+        patch = self._remap(gray, maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         patch = patch.astype(np.float32).reshape(-1, n, n)
         gx = 0.5 * (patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2])
         gy = 0.5 * (patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1])
@@ -172,8 +186,9 @@ class AffineTemplates:
         sdw = sd * w[..., None]
         H = np.matmul(sdw.transpose(0, 2, 1), sd).astype(np.float64)
         ok = (wsum[:, 0] >= s.min_weight * len(self._x)) & (rms[:, 0] > 2.0)
-        cond = np.linalg.cond(H[ok]) if ok.any() else np.zeros(0)
-        ok[np.flatnonzero(ok)[cond > 1e7]] = False
+        if ok.any():  # a patch that cannot pin all six warp parameters (an edge, flat texture)
+            ev = np.linalg.eigvalsh(H[ok])
+            ok[np.flatnonzero(ok)[ev[:, 0] < 1e-7 * ev[:, -1]]] = False
         hinv = np.zeros_like(H)
         if ok.any():
             hinv[ok] = np.linalg.inv(H[ok])
@@ -195,76 +210,115 @@ class AffineTemplates:
         v[has] = self._v[ids[has]]
         return (np.asarray(pixels, np.float64).reshape(-1, 2) + v).astype(np.float32)
 
+    def _remap(self, image: np.ndarray, maps: np.ndarray, interpolation: int, **kw) -> np.ndarray:
+        if maps.size == 0:
+            return np.zeros(maps.shape[:2], image.dtype)
+        t0 = time.perf_counter()
+        out = cv2.remap(image, maps, None, interpolation, **kw)
+        self.opencv_s += time.perf_counter() - t0
+        return out
+
+    def _warp_grid(self, A: np.ndarray, t: np.ndarray, grid: np.ndarray) -> np.ndarray:
+        """(K, P, 2) float32 image positions of template ``grid`` (P, 2) under warps (A, t)."""
+        k = len(t)
+        pts = grid @ np.transpose(A, (2, 0, 1)).reshape(2, 2 * k)  # one GEMM: (P, K * 2)
+        return (pts.reshape(len(grid), k, 2).transpose(1, 0, 2) + t[:, None, :]).astype(np.float32)
+
     def align(
-        self, ids: np.ndarray, gray: np.ndarray, pixels: np.ndarray, previous: np.ndarray | None = None
+        self,
+        ids: np.ndarray,
+        gray: np.ndarray,
+        pixels: np.ndarray,
+        previous: np.ndarray,
+        klt_ok: np.ndarray,
+        depth_m: np.ndarray | None = None,
+        unchanged: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Refine the positions of tracks ``ids`` from first guesses ``pixels`` (K, 2).
 
-        ``previous`` (K, 2) are the tracks' positions in the last frame (for the motion model).
-        Returns the refined pixels (K, 2) float32 and (K,) bool: the alignment holds (tracks
-        without a template keep their guess and count as holding).
+        ``previous`` (K, 2) are the tracks' positions in the last frame (for the motion model)
+        and ``klt_ok`` (K,) whether KLT's checks passed. A track that KLT found where it was,
+        and that did not move the frame before, stands still: its alignment is the last one and
+        is not redone. With ``depth_m``, a track also fails when its patch has something in front
+        of its plane (an occluder enters the patch a frame or two before it covers the centre,
+        and KLT would follow it); ``unchanged`` (K,) marks tracks that stand still over depth
+        that did not change, which need no such check.
+
+        Returns the refined pixels (K, 2) float32 and (K,) bool: the track holds (tracks without
+        a template keep their guess and KLT's verdict).
         """
         s = self.settings
         ids = np.asarray(ids, np.int64)
         pixels = np.asarray(pixels, np.float32).reshape(-1, 2)
-        out, ok = pixels.copy(), np.ones(len(ids), bool)
+        previous = np.asarray(previous, np.float64).reshape(-1, 2)
+        out, ok = pixels.copy(), np.asarray(klt_ok, bool).copy()
         sel = np.flatnonzero(self.has(ids))
         if len(sel) == 0:
             return out, ok
         tid = ids[sel]
-        tpl, w, sd, hinv = self._tpl[tid], self._w[tid], self._sd[tid], self._hinv[tid]
         A0 = self._A[tid]
         A = np.matmul(self._dA[tid], A0)
         t = pixels[sel].astype(np.float64)
-        x = self._x
+        still = ok[sel] & (np.abs(t - previous[sel]).max(axis=1) < 0.02) & (np.abs(self._v[tid]).max(axis=1) < 0.02)
+        t[still], A[still] = previous[sel][still], A0[still]
+        good = still.copy()
+        resid = np.zeros(len(sel))
+        w = self._w[tid]
         wsum = w.sum(axis=1)
-        active = np.ones(len(sel), bool)
-        self.last_opencv_s = 0.0
+        act = np.flatnonzero(~still)
         for _ in range(s.iterations):
-            pts = (np.matmul(x[None], A.transpose(0, 2, 1)) + t[:, None, :]).astype(np.float32)
-            t0 = time.perf_counter()
-            cur = cv2.remap(gray, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            self.last_opencv_s += time.perf_counter() - t0
-            cur = cur.astype(np.float32)
-            mean = (w * cur).sum(axis=1, keepdims=True) / wsum[:, None]
-            cur = cur - mean
-            rms = np.sqrt((w * cur**2).sum(axis=1, keepdims=True) / wsum[:, None])
-            err = cur / np.maximum(rms, 1e-6) - tpl  # gain and bias removed
-            g = np.matmul(err[:, None, :], sd)[:, 0].astype(np.float64)  # (K, 6) SD^T e
-            dp = np.matmul(hinv, g[..., None])[..., 0]
-            dp[~active] = 0.0
-            # inverse compositional update: W <- W o W(dp)^-1
-            D = np.empty((len(sel), 3, 3))
-            D[:, 0, 0], D[:, 1, 0], D[:, 0, 1], D[:, 1, 1] = 1 + dp[:, 0], dp[:, 1], dp[:, 2], 1 + dp[:, 3]
-            D[:, 0, 2], D[:, 1, 2] = dp[:, 4], dp[:, 5]
-            D[:, 2] = (0, 0, 1)
-            M = np.zeros((len(sel), 3, 3))
-            M[:, :2, :2], M[:, :2, 2], M[:, 2, 2] = A, t, 1.0
-            M = M @ np.linalg.inv(D)
-            A, t = M[:, :2, :2], M[:, :2, 2]
-            active &= np.abs(dp[:, 4:]).max(axis=1) > 0.005
-            if not active.any():
+            if len(act) == 0:
                 break
-        resid = np.sqrt((w * err**2).sum(axis=1) / wsum)
-        det = np.linalg.det(A)
+            wa = w[act]
+            cur = self._remap(
+                gray, self._warp_grid(A[act], t[act], self._x), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            ).astype(np.float32)
+            cur -= np.einsum("kp,kp->k", wa, cur)[:, None] / wsum[act, None]
+            rms = np.sqrt(np.einsum("kp,kp->k", wa, cur * cur) / wsum[act])
+            err = cur / np.maximum(rms, 1e-6)[:, None] - self._tpl[tid[act]]  # gain and bias removed
+            resid[act] = np.sqrt(np.einsum("kp,kp->k", wa, err * err) / wsum[act])
+            g = np.matmul(err[:, None, :], self._sd[tid[act]])[:, 0].astype(np.float64)  # SD^T e
+            dp = np.matmul(self._hinv[tid[act]], g[..., None])[..., 0]
+            # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps
+            b00, b10, b01, b11 = 1 + dp[:, 0], dp[:, 1], dp[:, 2], 1 + dp[:, 3]
+            det = b00 * b11 - b01 * b10
+            Binv = np.empty((len(act), 2, 2))
+            Binv[:, 0, 0], Binv[:, 0, 1], Binv[:, 1, 0], Binv[:, 1, 1] = b11 / det, -b01 / det, -b10 / det, b00 / det
+            AB = np.matmul(A[act], Binv)
+            t[act] = t[act] - np.matmul(AB, dp[:, 4:, None])[..., 0]
+            A[act] = AB
+            act = act[np.abs(dp[:, 4:]).max(axis=1) > 0.005]
+        moved = ~still
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
         shift = np.linalg.norm(t - pixels[sel], axis=1)
-        good = (resid <= s.max_residual) & (det > s.min_area) & (det < 1 / s.min_area) & (shift <= s.max_shift_px)
-        good &= np.isfinite(t).all(axis=1)
+        good[moved] = (
+            (resid <= s.max_residual)
+            & (det > s.min_area)
+            & (det < 1 / s.min_area)
+            & (shift <= s.max_shift_px)
+            & np.isfinite(t).all(axis=1)
+        )[moved]
+        if depth_m is not None and np.isfinite(depth_m).any() and good.any():
+            check = good if unchanged is None else good & ~(np.asarray(unchanged, bool)[sel] & still)
+            gi = np.flatnonzero(check)
+            on = self._on_plane(depth_m, A[gi], t[gi], in_front=True)
+            m = w[gi] > 0
+            off = (m & ~on).sum(axis=1) / np.maximum(m.sum(axis=1), 1)
+            good[gi[off > s.max_off_plane]] = False
         # appearance has drifted from the template (shading, foreshortening beyond affine): take
         # it again through the current warp; one small alignment error is copied each time, every
         # ten to twenty frames on a turning link, instead of KLT's bias every frame
-        retake = np.flatnonzero(good & (resid > s.update_residual))
+        retake = np.flatnonzero(good & moved & (resid > s.update_residual))
         if len(retake):
-            t0 = time.perf_counter()
             fine = self._take(tid[retake], gray, A[retake], t[retake], w[retake])
-            self.last_opencv_s += time.perf_counter() - t0
             good[retake[~fine]] = False
             self._has[tid[retake[~fine]]] = False
         out[sel[good]] = t[good].astype(np.float32)
         ok[sel] = good
-        g = tid[good]
-        self._dA[g] = np.matmul(A[good], np.linalg.inv(A0[good]))
-        self._A[g] = A[good]
-        if previous is not None:
-            self._v[g] = t[good] - np.asarray(previous, np.float64).reshape(-1, 2)[sel[good]]
+        gm = np.flatnonzero(good & moved)
+        self._dA[tid[gm]] = np.matmul(A[gm], np.linalg.inv(A0[gm]))
+        self._A[tid[gm]] = A[gm]
+        self._v[tid[gm]] = t[gm] - previous[sel[gm]]
+        self._v[tid[good & still]] = 0.0
+        self._dA[tid[good & still]] = np.eye(2)
         return out, ok

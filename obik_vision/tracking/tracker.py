@@ -150,14 +150,21 @@ class KeypointTracker:
         self.descriptors: dict[int, np.ndarray] = {}
         self.last_point: dict[int, np.ndarray] = {}
         self._lost: dict[int, int] = {}  # id -> frame lost
-        self._z = np.zeros(0)  # last depth of each live track (NaN: none)
-        self._z_prev = np.zeros(0)
+        self._pts = np.zeros((0, 3))  # last 3D point of each live track (NaN: none)
+        self._depth_prev: np.ndarray | None = None  # last depth image, NaN as 0
+        self._changed: np.ndarray | None = None  # pixels near a depth change since the last frame
+        self._pts_prev = np.zeros((0, 3))
         self._uv_prev = np.zeros((0, 2), np.float32)
         self._born: dict[int, int] = {}
         self._next_id = 0
         self._frame = -1
         self._last_detect = -(10**9)
-        self.opencv_s = 0.0  # time spent inside OpenCV calls (the speed benchmark's floor)
+        self._opencv_s = 0.0
+
+    @property
+    def opencv_s(self) -> float:
+        """Time spent inside OpenCV calls so far (the speed benchmark's floor)."""
+        return self._opencv_s + (self._templates.opencv_s if self._templates is not None else 0.0)
 
     # -- steps ---------------------------------------------------------------------------------
     def step(self, frame: RGBDFrame) -> TrackedFrame:
@@ -166,24 +173,29 @@ class KeypointTracker:
         self._frame = frame.index
         t0 = time.perf_counter()
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
-        self.opencv_s += time.perf_counter() - t0
+        self._opencv_s += time.perf_counter() - t0
         # (OpenCV 5's Python binding takes images here, not prebuilt pyramids)
-        lost = self._track(gray)
+        self._changed = self._depth_change(frame.depth_m)
+        lost = self._track(gray, frame.depth_m)
         self._prev = gray
         if s.max_age > 0 and len(self.ids):
             old = np.array([self._frame - self._born.get(int(i), self._frame) >= s.max_age for i in self.ids])
             if old.any():  # retired, not lost: no re-identification for these
                 lost = np.concatenate([lost, self.ids[old]])
                 self.ids, self.pixels = self.ids[~old], self.pixels[~old]
-                self._uv_prev, self._z_prev = self._uv_prev[~old], self._z_prev[~old]
-        points = self._points(frame.depth_m, self.pixels)
+                self._uv_prev, self._pts_prev = self._uv_prev[~old], self._pts_prev[~old]
+        # a track that stands still over depth that did not change has last frame's point
+        same = self._standing(self.pixels, self._uv_prev) & np.isfinite(self._pts_prev).all(axis=1)
+        points = np.empty((len(self.ids), 3))
+        points[same] = self._pts_prev[same]
+        points[~same] = self._points(frame.depth_m, self.pixels[~same])
         jumped = self._depth_jumps(points)
         if jumped.any():
             for i in self.ids[jumped]:
                 self._lost[int(i)] = self._frame
             lost = np.concatenate([lost, self.ids[jumped]])
             self.ids, self.pixels, points = self.ids[~jumped], self.pixels[~jumped], points[~jumped]
-            self._uv_prev, self._z_prev = self._uv_prev[~jumped], self._z_prev[~jumped]
+            self._uv_prev, self._pts_prev = self._uv_prev[~jumped], self._pts_prev[~jumped]
         if s.drop_on_depth_reject:
             # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
             # to slide onto the body behind; end it (it may come back through re-identification)
@@ -210,15 +222,15 @@ class KeypointTracker:
                     self._templates.add(new_ids, gray, frame.depth_m, new_px)
         seen = np.isfinite(points).all(axis=1)
         self.last_point.update(zip(self.ids[seen].tolist(), points[seen]))
-        self._z = points[:, 2].copy()  # aligned with self.ids, for the next frame's jump test
+        self._pts = points.copy()  # aligned with self.ids, for the next frame's jump test
         self._forget_old()
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
 
-    def _track(self, gray: np.ndarray) -> np.ndarray:
+    def _track(self, gray: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
         """KLT of the live tracks from the previous frame; returns the ids lost."""
         s = self.settings
         if self._prev is None or len(self.ids) == 0:
-            self._uv_prev, self._z_prev = self.pixels.copy(), np.full(len(self.ids), np.nan)
+            self._uv_prev, self._pts_prev = self.pixels.copy(), np.full((len(self.ids), 3), np.nan)
             return np.zeros(0, np.int64)
         p0 = self.pixels.reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
@@ -245,7 +257,7 @@ class KeypointTracker:
             criteria=crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
-        self.opencv_s += time.perf_counter() - t0
+        self._opencv_s += time.perf_counter() - t0
         fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
         h, w = self.intrinsics.image_size
         q = p1.reshape(-1, 2)
@@ -254,18 +266,44 @@ class KeypointTracker:
             # a track with a template is judged by its alignment (a stricter photometric check
             # than KLT's, against the first sighting); where KLT failed, from the prediction
             start = np.where(keep[:, None], q, pred.reshape(-1, 2))
-            q, aligned = self._templates.align(self.ids, gray, start, self.pixels)
-            self.opencv_s += self._templates.last_opencv_s
-            templated = self._templates.has(self.ids)
-            keep = np.where(templated, aligned, keep)
+            q, keep = self._templates.align(
+                self.ids, gray, start, self.pixels, keep, depth_m, self._standing(start, self.pixels)
+            )
         inside = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] <= h - 1)
         keep &= inside
         lost = self.ids[~keep]
         for i in lost:
             self._lost[int(i)] = self._frame
-        self._uv_prev, self._z_prev = self.pixels[keep], self._z[keep]
+        self._uv_prev, self._pts_prev = self.pixels[keep], self._pts[keep]
         self.ids, self.pixels = self.ids[keep], q[keep].astype(np.float32)
         return lost
+
+    def _depth_change(self, depth_m: np.ndarray) -> np.ndarray | None:
+        """(H, W) uint8, non-zero within a template's reach of a depth that changed since the
+        last frame (None on the first frame). The static background's tracks skip their depth
+        and occlusion checks where nothing changed: the same pixel over the same depth is the
+        same point."""
+        d = depth_m.astype(np.float32, copy=True)
+        t0 = time.perf_counter()
+        cv2.patchNaNs(d, 0.0)
+        prev, self._depth_prev = self._depth_prev, d
+        if prev is None or prev.shape != d.shape:
+            self._opencv_s += time.perf_counter() - t0
+            return None
+        changed = cv2.compare(cv2.absdiff(d, prev), 1e-6, cv2.CMP_GT)
+        r = self.settings.refine.radius_px + 3
+        changed = cv2.dilate(changed, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1)))
+        self._opencv_s += time.perf_counter() - t0
+        return changed
+
+    def _standing(self, pixels: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """(K,) bool: tracks that did not move since the last frame, over unchanged depth."""
+        if self._changed is None or len(pixels) == 0:
+            return np.zeros(len(pixels), bool)
+        h, w = self._changed.shape
+        u = np.clip(np.rint(pixels[:, 0]).astype(int), 0, w - 1)
+        v = np.clip(np.rint(pixels[:, 1]).astype(int), 0, h - 1)
+        return (np.abs(pixels - previous).max(axis=1) < 0.02) & (self._changed[v, u] == 0)
 
     def _depth_jumps(self, points: np.ndarray) -> np.ndarray:
         """(K,) bool: tracks whose depth jumped more than their image motion allows.
@@ -279,8 +317,8 @@ class KeypointTracker:
         z = points[:, 2]
         moved_m = np.linalg.norm(self.pixels - self._uv_prev, axis=1) * z / self.intrinsics.fx
         with np.errstate(invalid="ignore"):
-            jump = np.abs(z - self._z_prev) > s.depth_jump_m + s.depth_jump_factor * moved_m
-        return jump & np.isfinite(z) & np.isfinite(self._z_prev)
+            jump = np.abs(z - self._pts_prev[:, 2]) > s.depth_jump_m + s.depth_jump_factor * moved_m
+        return jump & np.isfinite(z) & np.isfinite(self._pts_prev[:, 2])
 
     def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         z = sample_depth(depth_m, pixels, self.settings.depth)
@@ -298,7 +336,7 @@ class KeypointTracker:
         need = s.max_tracks - len(self.ids)
         t0 = time.perf_counter()
         kps = self._fast.detect(gray, None)
-        self.opencv_s += time.perf_counter() - t0
+        self._opencv_s += time.perf_counter() - t0
         if not kps:
             return empty
         px = np.array([k.pt for k in kps], np.float64)
@@ -322,7 +360,7 @@ class KeypointTracker:
         chosen = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, int(i)) for i, (u, v) in zip(pick, px[pick])]
         t0 = time.perf_counter()
         kept, desc = self._orb.compute(gray, chosen)
-        self.opencv_s += time.perf_counter() - t0
+        self._opencv_s += time.perf_counter() - t0
         if desc is None or not kept:
             return empty
         idx = np.array([k.class_id for k in kept])
