@@ -128,7 +128,7 @@ def test_a_track_ends_when_something_passes_in_front_before_it_covers_the_point(
     tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=200))
     tf = tracker.step(RGBDFrame(0, 0.0, background, depth, INTR))
     target = int(np.argmin(np.abs(tf.pixels[:, 0] - 160) + np.abs(tf.pixels[:, 1] - 120)))
-    tid, (u, v) = int(tf.ids[target]), tf.pixels[target]
+    tid, (u, _v) = int(tf.ids[target]), tf.pixels[target]
     # a card 10 cm nearer slides in from the left; its edge stops 4 px short of the point
     img, d = background.copy(), depth.copy()
     x1 = int(u) - 4

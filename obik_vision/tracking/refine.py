@@ -118,7 +118,6 @@ class AffineTemplates:
         if len(ids) == 0:
             return np.zeros(0, bool)
         self._grow(int(ids.max()) + 1)
-        s = self.settings
         c = np.asarray(pixels, np.float32).reshape(-1, 1, 2)
         # mask: the template's pixels on the centre's plane (fitted to the depths within two
         # pixels of it); a patch over a box's edge spans two faces, which no affine warp follows
