@@ -1,0 +1,271 @@
+"""Pipeline files (TOML): one run of the whole product, declared stage by stage.
+
+A pipeline has the sections ``[record]``, ``[tracks]`` (with the settings of each method in
+``[tracks.groundtruth]`` and ``[tracks.image]``, so that ``method`` alone switches), ``[identify]``
+and optionally ``[servo]``, and the top-level keys ``name`` and ``description``. :data:`SECTIONS`
+lists every key with its type and default; anything else (an unknown section or key, a wrong
+type, a missing required key) is one :class:`InputError` naming the file and the key. Paths in
+a pipeline are relative to the pipeline file's folder.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import tomllib
+from dataclasses import dataclass
+from typing import Any
+
+from obik_vision.errors import InputError
+
+REQUIRED = object()
+PIPELINE_KEYS = {"name": "str", "description": "str"}
+
+
+@dataclass(frozen=True)
+class Key:
+    """One pipeline key: its type, default, allowed values, and where it applies.
+
+    ``kind``: ``"int"``, ``"float"``, ``"bool"``, ``"str"``, ``"path"`` (a string, resolved
+    against the pipeline's folder) or ``"floats"`` (a number or a list of numbers).
+    """
+
+    kind: str
+    default: Any = None
+    choices: tuple[str, ...] | None = None
+    minimum: float | None = None
+    help: str = ""
+
+
+SECTIONS: dict[str, dict[str, Key]] = {
+    "record": {
+        "scene": Key("str", help="a mechanism in data/ (or give model)"),
+        "model": Key("path", help="any MJCF with actuators and hinge/slide joints (or give scene)"),
+        "frames": Key("int", 100, minimum=2),
+        "fps": Key("float", 30.0, minimum=1e-6),
+        "width": Key("int", 640, minimum=16),
+        "height": Key("int", 480, minimum=16),
+        "camera": Key("str", help="MJCF camera (default obik_camera, else the first, else one is placed)"),
+        "excitation": Key("str", choices=("paper", "multisine", "still"), help="default: the scene's own"),
+        "seed": Key("int", 0),
+        "depth_noise": Key("path", help="a depth noise model, e.g. calib/d435.json"),
+        "noise_seed": Key("int", 0),
+        "segmentation": Key("bool", False, help="per-pixel body ids (scores image tracks against the truth)"),
+    },
+    "tracks": {
+        "method": Key("str", REQUIRED, choices=("groundtruth", "image"), help="obik-gt-tracks or obik-track"),
+    },
+    "tracks.groundtruth": {
+        "noise_mm": Key("float", 0.0, minimum=0.0, help="Gaussian noise per axis on the simulator's keypoints"),
+        "seed": Key("int", 0),
+    },
+    "tracks.image": {
+        "max_tracks": Key("int", 300, minimum=1),
+        "min_distance": Key("int", 8, minimum=1, help="track spacing, pixels"),
+    },
+    "identify": {
+        "noise_mm": Key("float", minimum=0.0, help="keypoint noise sigma (else noise, else estimated)"),
+        "noise": Key("path", help="a noise calibration (obik.noise/1)"),
+        "refine": Key("bool", True),
+        "report": Key("bool", True),
+    },
+    "servo": {
+        "start": Key("floats", REQUIRED, help="the simulator's start joint values (rad, m)"),
+        "goal": Key("floats", REQUIRED, help="the simulator's goal joint values"),
+        "noise_mm": Key("float", 0.0, minimum=0.0),
+        "seconds": Key("float", 15.0, minimum=1e-6),
+        "kp": Key("floats", [1.0]),
+        "kd": Key("floats", [1.0, 0.5]),
+        "ki": Key("floats", [0.0]),
+        "limit": Key("floats", [math.inf]),
+        "seed": Key("int", 0),
+    },
+}
+TOP_SECTIONS = tuple(s for s in SECTIONS if "." not in s)
+REQUIRED_SECTIONS = ("record", "tracks", "identify")
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """A checked pipeline: every key of every given section, defaults filled in, paths absolute.
+
+    ``tracks`` holds ``method`` and the settings of both methods as ``tracks["groundtruth"]`` and
+    ``tracks["image"]``; ``servo`` is ``None`` when the pipeline has no ``[servo]`` section.
+    """
+
+    path: pathlib.Path
+    name: str
+    description: str
+    record: dict[str, Any]
+    tracks: dict[str, Any]
+    identify: dict[str, Any]
+    servo: dict[str, Any] | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The resolved settings (JSON-ready; paths as strings, infinities as "inf")."""
+
+        def plain(v: Any) -> Any:
+            if isinstance(v, pathlib.Path):
+                return str(v)
+            if isinstance(v, list):
+                return [plain(x) for x in v]
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            if isinstance(v, float) and not math.isfinite(v):
+                return str(v)
+            return v
+
+        out: dict[str, Any] = {"name": self.name, "description": self.description, "file": str(self.path)}
+        for s in TOP_SECTIONS:
+            sec = getattr(self, s)
+            if sec is not None:
+                out[s] = plain(sec)
+        return out
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """``section.key=value`` from the command line (``tracks.image.max_tracks=200`` for a
+    subsection); the value is read as TOML (``40``, ``true``, ``[0.1, 0.2]``, ``"x"``), or taken
+    as a plain string when it is not TOML (``image``)."""
+    head, eq, value = text.partition("=")
+    section, dot, key = head.strip().rpartition(".")
+    if not eq or not dot or not section or not key:
+        raise InputError(f"--set {text}: expected SECTION.KEY=VALUE, e.g. record.frames=40")
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return section, key.strip(), parsed
+
+
+def read_pipeline(path: pathlib.Path | str, overrides: tuple[str, ...] = ()) -> Pipeline:
+    """Read and check a pipeline file; ``overrides`` are ``section.key=value`` strings applied on top.
+
+    Raises
+    ------
+    InputError
+        One line naming the file (or the ``--set`` override) and the key at fault.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: not found" if not path.exists() else f"{path}: not a file")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot be read ({exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML: {exc}") from exc
+    overridden: set[str] = set()
+    for text in overrides:
+        section, key, value = parse_override(text)
+        if section not in SECTIONS:
+            raise InputError(f"--set {text}: unknown section [{section}] (known: {', '.join(SECTIONS)})")
+        sec = doc
+        for part in section.split("."):
+            sec = sec.setdefault(part, {})
+            if not isinstance(sec, dict):
+                raise InputError(f"{path}: {section} must be a section [{section}], got a {_type_name(sec)}")
+        sec[key] = value
+        overridden.add(f"{section}.{key}")
+
+    def where(name: str) -> str:
+        return f"--set {name}" if name in overridden else f"{path}: {name}"
+
+    for key, value in doc.items():
+        if key in TOP_SECTIONS:
+            if not isinstance(value, dict):
+                raise InputError(f"{path}: {key} must be a section [{key}], got a {_type_name(value)}")
+        elif key in PIPELINE_KEYS:
+            if not isinstance(value, str):
+                raise InputError(f"{path}: {key}: expected a string, got {_describe(value)}")
+        else:
+            what = f"section [{key}]" if isinstance(value, dict) else f"key {key}"
+            known = ", ".join([*PIPELINE_KEYS, *(f"[{s}]" for s in TOP_SECTIONS)])
+            raise InputError(f"{path}: unknown {what} (known: {known})")
+    for s in REQUIRED_SECTIONS:
+        if s not in doc:
+            raise InputError(f"{path}: missing section [{s}]")
+    base = path.resolve().parent
+    sections = {s: _section(s, doc[s], base, where) if s in doc else None for s in TOP_SECTIONS}
+
+    rec = sections["record"]
+    if (rec["scene"] is None) == (rec["model"] is None):
+        raise InputError(f"{path}: [record] needs exactly one of scene (a mechanism in data/) or model (an MJCF file)")
+    ident = sections["identify"]
+    if ident["noise_mm"] is not None and ident["noise"] is not None:
+        raise InputError(f"{path}: [identify] takes noise_mm or noise, not both")
+    if sections["servo"] is not None and rec["scene"] is None:
+        raise InputError(f"{path}: [servo] needs record.scene: obik-servo runs the mechanisms in data/ only")
+    return Pipeline(path, doc.get("name", path.stem), doc.get("description", ""), **sections)
+
+
+def _section(name: str, values: dict, base: pathlib.Path, where) -> dict[str, Any]:
+    """One section's settings, defaults filled in; its subsections (``[tracks.image]``) nested."""
+    keys = SECTIONS[name]
+    subs = {s.rpartition(".")[2]: s for s in SECTIONS if s.rpartition(".")[0] == name}
+    for k, v in values.items():
+        if k in subs:
+            if not isinstance(v, dict):
+                raise InputError(f"{where(f'{name}.{k}')}: must be a section [{subs[k]}], got {_describe(v)}")
+        elif k not in keys:
+            known = ", ".join([*keys, *(f"[{s}]" for s in subs.values())])
+            raise InputError(f"{where(f'{name}.{k}')}: unknown key in [{name}] (known: {known})")
+    out: dict[str, Any] = {}
+    for k, spec in keys.items():
+        if k not in values:
+            if spec.default is REQUIRED:
+                raise InputError(f"{where(f'{name}.{k}')}: missing (required in [{name}])")
+            out[k] = spec.default
+            continue
+        out[k] = _value(where(f"{name}.{k}"), values[k], spec, base)
+    for k, sub in subs.items():
+        out[k] = _section(sub, values.get(k, {}), base, where)
+    return out
+
+
+def _value(where: str, v: Any, spec: Key, base: pathlib.Path) -> Any:
+    kind = spec.kind
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise InputError(f"{where}: expected true or false, got {_describe(v)}")
+        return v
+    if kind in ("str", "path"):
+        if not isinstance(v, str) or not v:
+            raise InputError(f"{where}: expected a non-empty string, got {_describe(v)}")
+        if spec.choices and v not in spec.choices:
+            raise InputError(f"{where}: {v!r} is not one of {', '.join(spec.choices)}")
+        if kind == "path":
+            p = base / pathlib.Path(v).expanduser()
+            if not p.exists():
+                raise InputError(f"{where}: {p} not found (paths are relative to the pipeline's folder)")
+            return p
+        return v
+    if kind == "floats":
+        items = v if isinstance(v, list) else [v]
+        if not items or not all(_is_number(x) for x in items):
+            raise InputError(f"{where}: expected a number or a list of numbers, got {_describe(v)}")
+        return [float(x) for x in items]
+    if kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise InputError(f"{where}: expected an integer, got {_describe(v)}")
+    elif kind == "float":
+        if not _is_number(v):
+            raise InputError(f"{where}: expected a number, got {_describe(v)}")
+        v = float(v)
+    if spec.minimum is not None and v < spec.minimum:
+        raise InputError(f"{where}: {v} is below the minimum {spec.minimum:g}")
+    return v
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _type_name(v: Any) -> str:
+    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "list", dict: "table"}.get(
+        type(v), type(v).__name__
+    )
+
+
+def _describe(v: Any) -> str:
+    return f"{_type_name(v)} {v!r}" if not isinstance(v, dict) else "a table"
