@@ -34,6 +34,11 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
 
 
 def viz_from_args(args: argparse.Namespace, name: str):
+    """The command's rerun recording from its viewer flags; or, when ``args.viz`` is set (a
+    command run as a stage of obik-run), that shared recording, which the stage leaves open."""
+    shared = getattr(args, "viz", None)
+    if shared is not None:
+        return shared
     from obik_vision.viz.rerun_viz import Viz
 
     return Viz(rrd=args.rrd, spawn=args.spawn, connect=args.connect, name=name)

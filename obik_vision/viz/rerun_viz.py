@@ -10,19 +10,25 @@ Entity layout (later stages extend it)::
     world/keypoints/<set>         3D keypoints, coloured by body
     world/bodies/<name>           body frames
     plot/joints/<set>/<joint>     joint values over time
+    plot/servo/...                a servo run: estimate, goal, error per joint, actuator inputs
+    report                        the identification report (Markdown)
+    run                           obik-run's summary (Markdown)
 
-Timelines: ``frame`` (sequence) and ``time`` (seconds of the recording).
+Timelines: ``frame`` (sequence) and ``time`` (seconds of the recording); obik-run logs its
+servo stage on ``servo_frame`` and ``servo_time``, a run of its own after the recording.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import os
 import pathlib
 import uuid
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 
@@ -57,16 +63,28 @@ class Viz:
         Stream to a running viewer at this gRPC URL (``""`` for the default).
     name : str
         Recording name (the command).
+    app_id : str
+        rerun application id: the viewer keeps one blueprint per application.
     """
 
-    def __init__(self, rrd: str | None = None, spawn: bool = False, connect: str | None = None, name: str = "") -> None:
+    def __init__(
+        self,
+        rrd: str | None = None,
+        spawn: bool = False,
+        connect: str | None = None,
+        name: str = "",
+        app_id: str = APP_ID,
+    ) -> None:
         self.enabled = bool(rrd or spawn or connect is not None)
         self._rrd = pathlib.Path(rrd) if rrd else None
         self._tmp: pathlib.Path | None = None
+        self._owner = True
+        self._timelines = ("frame", "time")
+        self._images = True
         self.rec: rr.RecordingStream | None = None
         if not self.enabled:
             return
-        self.rec = rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()))
+        self.rec = rr.RecordingStream(app_id, recording_id=str(uuid.uuid4()))
         if name:
             self.rec.send_recording_name(name)
         sinks = []
@@ -83,9 +101,24 @@ class Viz:
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
 
     # -- lifecycle -------------------------------------------------------------------------------
+    def part(self, frame_timeline: str = "frame", time_timeline: str = "time", images: bool = True) -> Viz:
+        """The same recording for one stage of a larger run, on the given timelines.
+
+        Closing the part (a stage's ``with`` block ending) leaves the recording open; the
+        timeline cursors are reset so that a stage does not inherit the previous one's frame.
+        ``images=False``: :meth:`frame` only sets the time (an earlier stage logged the images).
+        """
+        part = copy.copy(self)
+        part._owner = False
+        part._timelines = (frame_timeline, time_timeline)
+        part._images = images
+        if self.rec is not None:
+            self.rec.reset_time()
+        return part
+
     def close(self, success: bool = True) -> None:
         """Flush; move the ``.rrd`` into place on success, delete it otherwise."""
-        if self.rec is None:
+        if self.rec is None or not self._owner:
             return
         self.rec.flush()
         self.rec.disconnect()
@@ -107,8 +140,8 @@ class Viz:
     def set_frame(self, index: int, time_s: float) -> None:
         if self.rec is None:
             return
-        self.rec.set_time("frame", sequence=int(index))
-        self.rec.set_time("time", duration=float(time_s))
+        self.rec.set_time(self._timelines[0], sequence=int(index))
+        self.rec.set_time(self._timelines[1], duration=float(time_s))
 
     def camera(self, intrinsics: CameraIntrinsics) -> None:
         """The colour camera's pinhole model at ``world/camera`` (static)."""
@@ -130,6 +163,8 @@ class Viz:
         if self.rec is None:
             return
         self.set_frame(frame.index, frame.time_s)
+        if not self._images:
+            return
         self.rec.log("world/camera/rgb", rr.Image(frame.rgb).compress(jpeg_quality=90))
         self.rec.log("world/camera/depth", rr.DepthImage(np.nan_to_num(frame.depth_m, nan=0.0), meter=1.0))
 
@@ -184,7 +219,10 @@ class Viz:
             ok = np.isfinite(col)
             self.rec.send_columns(
                 f"{path}/{name}",
-                indexes=[rr.TimeColumn("frame", sequence=frames[ok]), rr.TimeColumn("time", duration=times_s[ok])],
+                indexes=[
+                    rr.TimeColumn(self._timelines[0], sequence=frames[ok]),
+                    rr.TimeColumn(self._timelines[1], duration=times_s[ok]),
+                ],
                 columns=rr.Scalars.columns(scalars=col[ok]),
             )
 
@@ -290,3 +328,41 @@ class Viz:
         if self.rec is None:
             return
         self.rec.log(path, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def run_layout(self, servo: bool) -> None:
+        """obik-run's blueprint: the image with tracks and the 3D scene with the identified
+        bodies and joint axes on the left; joint plots, the servo run, the report and the run's
+        summary on the right."""
+        if self.rec is None:
+            return
+        plots = [
+            rrb.TimeSeriesView(origin="plot/joints", name="joint values (frame timeline)"),
+            rrb.TimeSeriesView(origin="plot/commands", name="excitation inputs"),
+        ]
+        if servo:
+            plots.append(rrb.TimeSeriesView(origin="plot/servo", name="servo (servo_time timeline)"))
+        blueprint = rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(
+                    rrb.Spatial2DView(
+                        origin="world/camera",
+                        contents=["+ $origin/**", "- $origin/depth"],
+                        name="image and tracks",
+                    ),
+                    rrb.Spatial3DView(origin="world", name="3D: keypoints by body, bodies, joint axes"),
+                ),
+                rrb.Vertical(
+                    rrb.Tabs(*plots, name="plots"),
+                    rrb.Tabs(
+                        rrb.TextDocumentView(origin="report", name="identification report"),
+                        rrb.TextDocumentView(origin="run", name="run summary"),
+                        rrb.Spatial2DView(origin="world/camera/depth", name="depth"),
+                        name="documents",
+                    ),
+                ),
+                column_shares=[3, 2],
+            ),
+            rrb.TimePanel(timeline="frame"),
+            collapse_panels=False,
+        )
+        self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
