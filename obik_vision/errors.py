@@ -27,5 +27,9 @@ class SceneError(InputError):
     """A mechanism (MJCF) that cannot be loaded or lacks what a command needs."""
 
 
+class StageError(ObikError):
+    """A stage of a pipeline run (obik-run) failed; the message names the stage."""
+
+
 class OutputExistsError(ObikError):
     """The output already exists and ``--overwrite`` was not given."""

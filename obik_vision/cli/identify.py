@@ -14,6 +14,7 @@ import logging
 from obik_vision.cli.common import add_common_args, run, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import IdentifySettings, identify
+from obik_vision.identify.types import Identification
 from obik_vision.io.common import staged_dir
 from obik_vision.io.model import joint_names, read_noise_calibration, write_joints, write_model
 from obik_vision.io.tracks import read_tracks
@@ -37,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def identify_cmd(args: argparse.Namespace) -> int:
+    identify_and_write(args)
+    return 0
+
+
+def identify_and_write(args: argparse.Namespace) -> Identification:
+    """The command's work (parsed arguments in), returning the identification it wrote."""
     tracks = read_tracks(args.tracks)
     if args.noise_mm is not None:
         sigma = args.noise_mm / 1000.0
@@ -73,7 +80,7 @@ def identify_cmd(args: argparse.Namespace) -> int:
     )
     for note in ident.notes:  # what the data could not decide is a warning; bookkeeping is not
         (log.warning if note in st.notes else log.info)("%s", note)
-    return 0
+    return ident
 
 
 def main(argv: list[str] | None = None) -> int:
