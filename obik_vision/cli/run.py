@@ -1,0 +1,377 @@
+"""``obik-run``: the whole product in one command, from a pipeline file.
+
+    obik-run pipelines/paper-2r.toml [--out runs/paper-2r] [--set record.frames=40] [--overwrite]
+
+Records the mechanism under excitation, makes keypoint tracks (ground truth with noise, or the
+image tracker), identifies bodies and joints, and servoes the mechanism to a goal, each stage
+through its own command (obik-record, obik-gt-tracks or obik-track, obik-identify, obik-servo),
+all into one run folder with one rerun recording (OUT/run.rrd unless --rrd PATH or --no-rrd):
+
+    OUT/pipeline.toml    the pipeline as given      OUT/resolved.json  every setting, defaults filled in
+    OUT/frames/          the recording              OUT/tracks.npz     keypoint tracks
+    OUT/identify/        model.json, joints.npz, report.md
+    OUT/servo/           servo.npz, servo.png
+    OUT/run.json         per stage: status, seconds, the equivalent command, key figures
+    OUT/run.rrd          every stage on one recording, with a blueprint
+
+A stage that fails ends the run: the folder keeps the stages done, run.json says which stage
+failed and why, and the exit code is 1. An identification that cannot decide the structure
+(partial, static, an undecided parent) is reported and the servo stage is skipped, not forced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import pathlib
+import shlex
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from obik_vision.cli import gt_tracks as gt_tracks_cli
+from obik_vision.cli import identify as identify_cli
+from obik_vision.cli import record as record_cli
+from obik_vision.cli import servo as servo_cli
+from obik_vision.cli import track as track_cli
+from obik_vision.cli.common import add_common_args, run
+from obik_vision.errors import InputError, ObikError, StageError
+from obik_vision.io.common import check_output_dir, read_npz, staged_dir, write_json
+from obik_vision.io.model import joint_names
+from obik_vision.io.pipeline import Pipeline, read_pipeline
+from obik_vision.sim.scene import Scene, load_scene
+
+log = logging.getLogger("obik_vision.run")
+RUN_SCHEMA = "obik.run/1"
+STAGES = ("record", "tracks", "identify", "servo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="obik-run", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("pipeline", help="a pipeline file (TOML), e.g. pipelines/paper-2r.toml")
+    p.add_argument("--out", help="the run folder (default runs/<pipeline name>)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a pipeline setting, e.g. --set record.frames=40 --set tracks.method=image (repeatable)",
+    )
+    p.add_argument("--no-rrd", action="store_true", help="no rerun recording (default: OUT/run.rrd)")
+    add_common_args(p)
+    return p
+
+
+def _ns(parser: argparse.ArgumentParser, argv: list[str], viz) -> argparse.Namespace:
+    """A stage command's parsed arguments, with the run's shared recording."""
+    ns = parser.parse_args(argv)
+    ns.viz = viz
+    return ns
+
+
+@contextlib.contextmanager
+def _as_command(prog: str, argv: list[str], folder: pathlib.Path) -> Iterator[None]:
+    """Run a stage as if its command had been typed in the run folder: the commands record
+    ``sys.argv`` as provenance and their paths are relative to the run folder."""
+    saved_argv, saved_cwd = sys.argv, os.getcwd()
+    sys.argv = [prog, *argv]
+    os.chdir(folder)
+    try:
+        yield
+    finally:
+        sys.argv = saved_argv
+        os.chdir(saved_cwd)
+
+
+def _in_units(values: np.ndarray, types: list[str]) -> list[float]:
+    """Radians to degrees, metres to millimetres, per joint type."""
+    return [round(float(np.degrees(v) if t == "revolute" else 1000 * v), 4) for v, t in zip(values, types)]
+
+
+def _unit(joint_type: str) -> str:
+    return "deg" if joint_type == "revolute" else "mm"
+
+
+class Run:
+    """One pipeline run in ``folder`` (the staging folder), logging into ``viz``."""
+
+    def __init__(self, pipe: Pipeline, scene: Scene, folder: pathlib.Path, viz) -> None:
+        self.pipe, self.scene, self.folder, self.viz = pipe, scene, folder, viz
+        self.stages: dict[str, dict[str, Any]] = {s: {"status": "not run"} for s in STAGES}
+        if pipe.servo is None:
+            self.stages["servo"] = {"status": "not in pipeline"}
+        self.ident = None
+
+    def stage(self, name: str, prog: str, argv: list[str], body: Callable[[], dict | None]) -> None:
+        """Run one stage's command; its figures, timing and command line go into run.json."""
+        entry = self.stages[name]
+        entry.update(command=shlex.join([prog, *argv]))
+        log.info("stage %s: %s", name, entry["command"])
+        t0 = time.perf_counter()
+        try:
+            with _as_command(prog, argv, self.folder):
+                figures = body() or {}
+        except ObikError as exc:
+            entry.update(status="failed", seconds=round(time.perf_counter() - t0, 2), error=str(exc))
+            raise StageError(f"stage {name} failed: {exc}") from exc
+        entry.update(status=figures.pop("status", "done"), seconds=round(time.perf_counter() - t0, 2), **figures)
+
+    # -- the stages ------------------------------------------------------------------------------
+    def record(self) -> None:
+        r = self.pipe.record
+        argv = ["--scene", r["scene"]] if r["scene"] else ["--model", str(r["model"])]
+        argv += ["--out", "frames", "--frames", str(r["frames"]), "--fps", f"{r['fps']:g}"]
+        argv += ["--width", str(r["width"]), "--height", str(r["height"]), "--seed", str(r["seed"])]
+        if r["camera"]:
+            argv += ["--camera", r["camera"]]
+        if r["excitation"]:
+            argv += ["--excitation", r["excitation"]]
+        if r["depth_noise"]:
+            argv += ["--depth-noise", str(r["depth_noise"]), "--noise-seed", str(r["noise_seed"])]
+        if r["segmentation"]:
+            argv += ["--segmentation"]
+
+        def body() -> dict:
+            record_cli.record(_ns(record_cli.build_parser(), argv, self.viz.part()))
+            meta = json.loads((self.folder / "frames" / "meta.json").read_text())
+            return {
+                "frames": meta["frame_count"],
+                "image": f"{r['width']}x{r['height']}",
+                "fps": meta["fps"],
+                "scene": meta["source"]["scene"],
+                "excitation": meta["source"]["excitation"],
+            }
+
+        self.stage("record", "obik-record", argv, body)
+
+    def tracks(self) -> None:
+        t = self.pipe.tracks
+        argv = ["frames", "--out", "tracks.npz"]
+        if t["method"] == "groundtruth":
+            g = t["groundtruth"]
+            prog, cli, fn = "obik-gt-tracks", gt_tracks_cli, gt_tracks_cli.gt_tracks
+            argv += ["--noise-mm", f"{g['noise_mm']:g}", "--seed", str(g["seed"])]
+        else:
+            i = t["image"]
+            prog, cli, fn = "obik-track", track_cli, track_cli.track_cmd
+            argv += ["--max-tracks", str(i["max_tracks"]), "--min-distance", str(i["min_distance"])]
+
+        def body() -> dict:
+            # the recording stage has logged the images of these frames already
+            fn(_ns(cli.build_parser(), argv, self.viz.part(images=False)))
+            from obik_vision.io.tracks import read_tracks
+
+            tracks = read_tracks(self.folder / "tracks.npz")
+            return {
+                "method": t["method"],
+                "tracks": tracks.n_points,
+                "visible_per_frame": round(float(tracks.visible.sum(axis=0).mean()), 1),
+            }
+
+        self.stage("tracks", prog, argv, body)
+
+    def identify(self) -> None:
+        i = self.pipe.identify
+        argv = ["tracks.npz", "--out", "identify"]
+        if i["noise_mm"] is not None:
+            argv += ["--noise-mm", f"{i['noise_mm']:g}"]
+        elif i["noise"] is not None:
+            argv += ["--noise", str(i["noise"])]
+        if not i["refine"]:
+            argv += ["--no-refine"]
+        if not i["report"]:
+            argv += ["--no-report"]
+
+        def body() -> dict:
+            ident = identify_cli.identify_and_write(_ns(identify_cli.build_parser(), argv, self.viz.part()))
+            self.ident = ident
+            st = ident.structure
+            names = joint_names(ident)
+            figures: dict[str, Any] = {
+                "bodies": ident.clustering.n_bodies,
+                "static_bodies": len(st.static_bodies),
+                "structure": st.kind,
+                "joints": [{"name": n, "type": j.type} for n, j in zip(names, st.joints)],
+                "noise_sigma_mm": round(1000 * ident.sigma_m, 4),
+                "noise_source": ident.sigma_source,
+            }
+            undecided = list(st.notes)
+            if st.kind not in ("chain", "tree"):
+                undecided.insert(0, f"the structure is {st.kind}: no joint chain or tree to servo")
+            if undecided:
+                figures.update(status="undecided", undecided=undecided)
+            score = self._score(ident)
+            if score:
+                figures["vs_simulator"] = score
+            return figures
+
+        self.stage("identify", "obik-identify", argv, body)
+
+    def _score(self, ident) -> dict | None:
+        """The identification against the simulator's ground truth, when the recording has one."""
+        gt_path = self.folder / "frames" / "groundtruth.npz"
+        if not gt_path.is_file():
+            return None
+        from obik_vision.evaluate import evaluate_identification
+        from obik_vision.io.groundtruth import read_groundtruth
+
+        gt = read_groundtruth(gt_path)
+        if self.pipe.tracks["method"] == "groundtruth":
+            score = evaluate_identification(ident, gt, self.scene)
+        elif self.pipe.record["segmentation"]:
+            from obik_vision.io.frames import FramesFolder
+            from obik_vision.io.tracks import read_tracks
+            from obik_vision.tracking.evaluate import majority_body, track_bodies
+
+            frames = FramesFolder(self.folder / "frames")
+            tracks = read_tracks(self.folder / "tracks.npz")
+            seg = np.stack([frames.read_segmentation(k) for k in range(len(frames))])
+            true_body = majority_body(track_bodies(tracks, seg))
+            score = evaluate_identification(ident, gt, self.scene, true_body, tracks.visible.sum(axis=1) >= 2)
+        else:
+            return {"note": "image tracks are scored only with record.segmentation = true (each track's body)"}
+        types = [j.type for j in self.scene.joints]
+        return {
+            "bodies_ok": score.bodies_ok,
+            "structure_ok": score.structure_ok,
+            "bodies_true": score.n_bodies_true,
+            "adjusted_rand_index": round(score.ari, 4),
+            "joint_rmse": {
+                f"{j.name}_{_unit(j.type)}": (v if np.isfinite(v) else None)
+                for j, v in zip(self.scene.joints, _in_units(score.joint_rmse, types))
+            },
+        }
+
+    def servo(self) -> None:
+        s = self.pipe.servo
+        if s is None:
+            return
+        if self.stages["identify"]["status"] != "done":
+            reason = "identification could not decide the structure: " + "; ".join(self.stages["identify"]["undecided"])
+            self.stages["servo"] = {"status": "skipped", "reason": reason}
+            log.warning("stage servo skipped: %s", reason)
+            return
+        n_model, n_sim = len(self.ident.structure.joints), len(self.scene.joints)
+        if n_model != n_sim:
+            reason = f"identified {n_model} joints, the scene has {n_sim}: not every joint can be servoed"
+            self.stages["servo"] = {"status": "skipped", "reason": reason}
+            log.warning("stage servo skipped: %s", reason)
+            return
+
+        def vec(v: list[float]) -> str:
+            return ",".join(f"{x:g}" for x in v)
+
+        argv = ["identify/model.json", "--scene", self.pipe.record["scene"], "--out", "servo"]
+        argv += [f"--{k}={vec(s[k])}" for k in ("start", "goal", "kp", "kd", "ki", "limit")]
+        argv += ["--noise-mm", f"{s['noise_mm']:g}", "--seconds", f"{s['seconds']:g}", "--seed", str(s["seed"])]
+
+        def body() -> dict:
+            servo_cli.servo_cmd(_ns(servo_cli.build_parser(), argv, self.viz.part("servo_frame", "servo_time")))
+            data = read_npz(self.folder / "servo" / "servo.npz", "obik.servo/1", ("times", "true_joints", "goal_sim"))
+            times, q, goal = data["times"], data["true_joints"], data["goal_sim"]
+            types = [j.type for j in self.scene.joints]
+            err = q - goal
+            last = times >= times[-1] - 1.0
+            names = [f"{j.name}_{_unit(j.type)}" for j in self.scene.joints]
+            return {
+                "seconds_simulated": round(float(times[-1] - times[0]), 3),
+                "final_error": dict(zip(names, _in_units(err[-1], types))),
+                "largest_error_last_1s": dict(zip(names, _in_units(np.abs(err[last]).max(axis=0), types))),
+            }
+
+        self.stage("servo", "obik-servo", argv, body)
+
+
+def _preflight(pipe: Pipeline) -> Scene:
+    """Load the mechanism and check the servo vectors against it, before any work."""
+    r = pipe.record
+    try:
+        scene = load_scene(r["scene"], r["model"], r["camera"])
+    except ObikError as exc:
+        raise InputError(f"{pipe.path}: [record]: {exc}") from exc
+    if pipe.servo is not None:
+        n = len(scene.joints)
+        for k in ("start", "goal", "kp", "kd", "ki", "limit"):
+            if len(pipe.servo[k]) not in (1, n):
+                raise InputError(
+                    f"{pipe.path}: servo.{k}: {len(pipe.servo[k])} values, scene {scene.name} has {n} joints"
+                )
+    return scene
+
+
+def summary_markdown(summary: dict) -> str:
+    """run.json in words: a table of the stages and their key figures."""
+    lines = [
+        f"# obik-run {summary['pipeline']}: {summary['status']}",
+        "",
+        "| stage | status | s | figures |",
+        "|---|---|---|---|",
+    ]
+    skip = {"status", "seconds", "command"}
+    for name, st in summary["stages"].items():
+        figures = "; ".join(f"{k}: {json.dumps(v)}" for k, v in st.items() if k not in skip)
+        lines.append(f"| {name} | {st['status']} | {st.get('seconds', '')} | {figures} |")
+    lines += ["", f"total {summary['seconds']} s"]
+    return "\n".join(lines) + "\n"
+
+
+def run_cmd(args: argparse.Namespace) -> int:
+    pipe = read_pipeline(args.pipeline, tuple(args.overrides))
+    scene = _preflight(pipe)
+    out = pathlib.Path(args.out or pathlib.Path("runs") / pipe.name).absolute()
+    check_output_dir(out, args.overwrite)  # fail before any work
+    from obik_vision.viz.rerun_viz import Viz
+
+    t0 = time.perf_counter()
+    summary: dict[str, Any] = {
+        "schema": RUN_SCHEMA,
+        "pipeline": pipe.name,
+        "pipeline_file": str(pipe.path),
+        "command": shlex.join(["obik-run", *sys.argv[1:]]),
+        "status": "running",
+    }
+    failure: StageError | None = None
+    with staged_dir(out, args.overwrite) as stage:
+        shutil.copyfile(pipe.path, stage / "pipeline.toml")
+        write_json(stage / "resolved.json", pipe.as_dict())
+        rrd = None if args.no_rrd else str(pathlib.Path(args.rrd).absolute() if args.rrd else stage / "run.rrd")
+        with Viz(
+            rrd=rrd, spawn=args.spawn, connect=args.connect, name=f"obik-run {pipe.name}", app_id="obik-run"
+        ) as viz:
+            viz.run_layout(servo=pipe.servo is not None)
+            job = Run(pipe, scene, stage, viz)
+            try:
+                job.record()
+                job.tracks()
+                job.identify()
+                job.servo()
+            except StageError as exc:
+                failure = exc
+            statuses = [st["status"] for st in job.stages.values()]
+            summary["status"] = "failed" if failure else "undecided" if "undecided" in statuses else "complete"
+            summary["stages"] = job.stages
+            summary["seconds"] = round(time.perf_counter() - t0, 2)
+            viz.document("run", summary_markdown(summary))
+        write_json(stage / "run.json", summary)
+    if failure is not None:
+        raise StageError(f"{failure}; the stages before it are in {out} (see run.json)")
+    log.info("wrote %s: %s in %.1f s", out, summary["status"], summary["seconds"])
+    for name, st in summary["stages"].items():
+        log.info("  %-8s %-15s %s", name, st["status"], f"{st['seconds']:.1f} s" if "seconds" in st else "")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run("obik-run", build_parser, run_cmd, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
