@@ -66,6 +66,73 @@ def true_joints(scene: Scene) -> list[tuple[int, int, str]]:
     return out
 
 
+def _true_nodes(labels: np.ndarray, true_group: np.ndarray, n_bodies: int) -> dict[int, int]:
+    """{node: true body} for the camera (-1, the ground) and each identified body: the true body
+    most of its points sit on."""
+    node_true = {0: -1}
+    for b in range(n_bodies):
+        vals, counts = np.unique(true_group[labels == b], return_counts=True)
+        node_true[b + 1] = int(vals[np.argmax(counts)]) if len(vals) else -2
+    return node_true
+
+
+def model_joints_truth(model: dict, gt: GroundTruth, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Which simulator joint each joint of an identified ``model`` (a ``model.json`` dict) is.
+
+    Each model joint is the simulator joint with the same parent and child bodies (each model
+    body being the true body most of its points sit on) and type; its sign is that of its axis
+    on the true one at the model's reference frame, so that sign * (q_sim - q_sim at the
+    reference frame) is the model's joint value.
+
+    Returns
+    -------
+    sim_joint : (J,) int, index into ``scene.joints``; -1 where the model joint is none of them
+    sign : (J,) float, +1 or -1 (0 where none)
+    """
+    ground = _ground_bodies(scene)
+    true_group = np.array([-1 if b in ground else b for b in gt.keypoint_body])
+    labels = np.asarray(model["keypoint_body"], int)
+    node_true = _true_nodes(labels, true_group, len(model["bodies"]))
+    truth = true_joints(scene)
+    ref = int(model["reference_frame"])
+    sim_joint = np.full(len(model["joints"]), -1)
+    sign = np.zeros(len(model["joints"]))
+    for j, jt in enumerate(model["joints"]):
+        key = (node_true[jt["parent"]], node_true[jt["child"]], jt["type"])
+        if key in truth:
+            sim_joint[j] = truth.index(key)
+            sign[j] = np.sign(np.asarray(jt["axis"], float) @ gt.joint_axes_cam[ref, sim_joint[j]]) or 1.0
+    return sim_joint, sign
+
+
+def true_actuator_mapping(model: dict, gt: GroundTruth, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """What the actuator mapping of an identified ``model`` (a ``model.json`` dict) should be.
+
+    Actuator a drives the joint it is attached to (MuJoCo's transmission) in the sense of its
+    gear; a positive torque on model joint j is then sign = axis sign (see
+    :func:`model_joints_truth`) * gear sign on that actuator.
+
+    Returns
+    -------
+    actuator_of_joint : (J,) int, -1 where the model joint is no simulator joint or no actuator drives it
+    sign : (J,) float, +1 or -1 (0 where undecided)
+    """
+    m = scene.model
+    sim_joint, axis_sign = model_joints_truth(model, gt, scene)
+    jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j.name) for j in scene.joints]
+    actuator_of_joint = np.full(len(sim_joint), -1)
+    sign = np.zeros(len(sim_joint))
+    for j, t_idx in enumerate(sim_joint):
+        for a in range(m.nu):
+            if (
+                t_idx >= 0
+                and m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
+                and m.actuator_trnid[a, 0] == jids[t_idx]
+            ):
+                actuator_of_joint[j], sign[j] = a, axis_sign[j] * np.sign(m.actuator_gear[a, 0])
+    return actuator_of_joint, sign
+
+
 def evaluate_identification(
     ident: Identification,
     gt: GroundTruth,
@@ -84,11 +151,7 @@ def evaluate_identification(
     kept = (labels >= 0) & seen
     n_true = len({int(g) for g in true_group[seen]})
     ari = adjusted_rand_index(labels[kept], true_group[kept]) if kept.any() else 0.0
-    # each identified body is the true body most of its points sit on
-    node_true = {0: -1}
-    for b in range(ident.clustering.n_bodies):
-        vals, counts = np.unique(true_group[labels == b], return_counts=True)
-        node_true[b + 1] = int(vals[np.argmax(counts)])
+    node_true = _true_nodes(labels, true_group, ident.clustering.n_bodies)
     found = {}
     for j, jt in enumerate(ident.structure.joints):
         found[(node_true[jt.parent], node_true[jt.child], jt.type)] = j

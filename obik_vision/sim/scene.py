@@ -142,10 +142,20 @@ def load_scene(
         Unknown scene, an MJCF that fails to load, no actuators, an unsupported joint or camera.
     """
     path = resolve_scene_path(scene, model_file)
+    return _scene_from_spec(_read_spec(path), path, path.stem, camera)
+
+
+def _read_spec(path: pathlib.Path) -> mujoco.MjSpec:
     try:
-        spec = mujoco.MjSpec.from_file(str(path))
-        model = spec.compile()
+        return mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # MuJoCo raises ValueError with its parser's message
+        raise SceneError(f"{path}: MuJoCo could not load it: {str(exc).strip().splitlines()[0]}") from exc
+
+
+def _scene_from_spec(spec: mujoco.MjSpec, path: pathlib.Path, name: str, camera: str | None) -> Scene:
+    try:
+        model = spec.compile()
+    except Exception as exc:
         raise SceneError(f"{path}: MuJoCo could not load it: {str(exc).strip().splitlines()[0]}") from exc
     if model.ncam == 0:
         _add_overview_camera(spec, model)
@@ -159,7 +169,55 @@ def load_scene(
     kp_names, kp_body, kp_local = _keypoints(model)
     if len(kp_names) == 0:
         raise SceneError(f"{path}: no keypoints: add sites named {KEYPOINT_SITE_PREFIX}* or box geoms to the bodies")
-    return Scene(path.stem, path, model, cam_id, joints, acts, names, kp_names, kp_body, kp_local)
+    return Scene(name, path, model, cam_id, joints, acts, names, kp_names, kp_body, kp_local)
+
+
+# What a joint motor is made of (MjSpec's actuator attributes); the rest stay at their defaults.
+_ACTUATOR_FIELDS = (
+    "name",
+    "target",
+    "trntype",
+    "gear",
+    "ctrllimited",
+    "ctrlrange",
+    "forcelimited",
+    "forcerange",
+    "dyntype",
+    "gaintype",
+    "biastype",
+    "dynprm",
+    "gainprm",
+    "biasprm",
+)
+
+
+def permuted_actuators(scene: Scene, order: list[int], gear_sign: list[float]) -> Scene:
+    """A copy of ``scene`` whose actuator k is the original actuator ``order[k]``, its gear times
+    ``gear_sign[k]`` (+1 or -1): the same mechanism wired differently, named ``<scene>-permuted``.
+
+    Built from the scene's own MJCF (so it stays in step with it), for checking that nothing
+    assumes actuator k drives joint k in the positive sense.
+    """
+    spec = _read_spec(scene.path)
+    acts = list(spec.actuators)
+    if sorted(order) != list(range(len(acts))) or len(gear_sign) != len(acts):
+        raise SceneError(f"{scene.path}: {len(acts)} actuators, got order {order} and signs {gear_sign}")
+    if any(a.trntype != mujoco.mjtTrn.mjTRN_JOINT for a in acts):
+        raise SceneError(f"{scene.path}: only joint actuators can be permuted")
+    old = [
+        {
+            f: np.copy(getattr(a, f)) if isinstance(getattr(a, f), np.ndarray) else getattr(a, f)
+            for f in _ACTUATOR_FIELDS
+        }
+        for a in acts
+    ]
+    for i, a in enumerate(acts):  # names are unique at every step: clear them first
+        a.name = f"_obik_tmp_{i}"
+    for a, k, s in zip(acts, order, gear_sign):
+        for f, v in old[k].items():
+            setattr(a, f, v)
+        a.gear = np.asarray(old[k]["gear"], float) * float(s)
+    return _scene_from_spec(spec, scene.path, f"{scene.name}-permuted", None)
 
 
 def _add_overview_camera(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
