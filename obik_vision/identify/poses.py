@@ -23,14 +23,17 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Parameters
     ----------
-    src, dst : (n, 3) float64, n >= 3
+    src, dst : (n, 3) float64, n >= 3; or (..., n, 3) for a batch of fits at once (R (..., 3, 3),
+        t (..., 3))
     """
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    h = (src - cs).T @ (dst - cd)
+    cs, cd = src.mean(axis=-2), dst.mean(axis=-2)
+    h = np.swapaxes(src - cs[..., None, :], -1, -2) @ (dst - cd[..., None, :])
     u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return r, cd - r @ cs
+    v, ut = np.swapaxes(vt, -1, -2), np.swapaxes(u, -1, -2)
+    d = np.sign(np.linalg.det(v @ ut))
+    v[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]  # a reflection flips the least axis
+    r = v @ ut
+    return r, cd - (r @ cs[..., None])[..., 0]
 
 
 def reference_frame(labels: np.ndarray, visible: np.ndarray) -> int:

@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from obik_vision.errors import InputError
 from obik_vision.identify.poses import kabsch
@@ -22,8 +21,14 @@ from obik_vision.identify.values import relative_joint_value
 
 RANSAC_ROUNDS = 32
 ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
-INLIER_SIGMAS = 4.0
+INLIER_SIGMAS = 4.6  # a point is an inlier within 4.6 sigma in 3D: chi-square (3 dof) at 99.99%
 MIN_POINTS = 3
+
+
+def _rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_rad`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle_rad) * k + (1.0 - np.cos(angle_rad)) * (k @ k)
 
 
 @dataclass(frozen=True)
@@ -118,6 +123,7 @@ class Observer:
     def __init__(self, model: dict, rng: np.random.Generator | None = None, sigma_m: float | None = None) -> None:
         sigma = float(model["noise"]["sigma_m"]) if sigma_m is None else float(sigma_m)
         self.sigma_m = max(sigma, 1e-4)
+        self.tol_m = INLIER_SIGMAS * self.sigma_m
         self.n_keypoints = int(model["n_keypoints"])
         self.bodies = [
             (np.asarray(b["keypoints"], int), np.asarray(b["reference_positions_m"], float)) for b in model["bodies"]
@@ -136,6 +142,19 @@ class Observer:
         self.rng = rng or np.random.default_rng(0)
         self._last = np.full(len(self.joints), np.nan)
         self._moving = {jt.child for jt in self.joints}
+        # per keypoint: its position on its body (reference frame) and its node, for the joint fit
+        self._kp_ref = np.full((self.n_keypoints, 3), np.nan)
+        self._kp_node = np.zeros(self.n_keypoints, np.int64)
+        for b, (idx, ref) in enumerate(self.bodies):
+            self._kp_ref[idx], self._kp_node[idx] = ref, b + 1
+        # which nodes each joint moves: its child and everything below it
+        n_nodes = len(self.bodies) + 1
+        self._moves = np.zeros((len(self.joints), n_nodes), bool)
+        for j, jt in enumerate(self.joints):
+            self._moves[j, jt.child] = True
+            for k in range(j + 1, len(self.joints)):  # chain order: parents come first
+                if self._moves[j, self.joints[k].parent]:
+                    self._moves[j, self.joints[k].child] = True
         kinds = np.array([int(j.type == "prismatic") for j in self.joints], int)
         self.filter = JointKalman(len(self.joints), self.measurement_std(), ACCEL_STD[kinds])
 
@@ -166,18 +185,17 @@ class Observer:
         none = np.zeros(0, int)
         if n < MIN_POINTS:
             return None, n, np.nan, none
-        tol = INLIER_SIGMAS * np.sqrt(3) * self.sigma_m  # a 3D residual of sqrt(3) sigma is typical
-        best = np.ones(n, bool)
-        if n >= 4:  # with four points one wrong match can already be outvoted
-            best_count = -1
-            for _ in range(RANSAC_ROUNDS):
-                pick = self.rng.choice(n, 3, replace=False)
-                R, t = kabsch(src[pick], dst[pick])
-                inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
-                if inl.sum() > best_count:
-                    best, best_count = inl, int(inl.sum())
-                    if best_count == n:  # everything agrees: no outlier to find
-                        break
+        tol = self.tol_m
+        R, t = kabsch(src, dst)
+        best = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
+        if n >= 4 and not best.all():  # with four points one wrong match can already be outvoted
+            # every round's minimal sample at once: 3 of the n points, without replacement
+            pick = np.argpartition(self.rng.random((RANSAC_ROUNDS, n)), 3, axis=1)[:, :3]
+            Rs, ts = kabsch(src[pick], dst[pick])
+            r2 = ((src @ np.swapaxes(Rs, 1, 2) + ts[:, None] - dst) ** 2).sum(axis=2)
+            # MSAC: the sample whose truncated squared residuals sum least (a tie in inlier
+            # counts between the true pose and one that fits a wrong match goes to the closer fit)
+            best = r2[np.argmin(np.minimum(r2, tol**2).sum(axis=1))] < tol**2
             if best.sum() < MIN_POINTS:
                 return None, int(best.sum()), np.nan, none
             for _ in range(2):  # refit on the inliers, take the inliers of the refit
@@ -186,67 +204,103 @@ class Observer:
                 if inl.sum() < MIN_POINTS:
                     break
                 best = inl
-        R, t = kabsch(src[best], dst[best])
+            R, t = kabsch(src[best], dst[best])
+        elif not best.all():
+            best[:] = True  # three points: nothing to outvote
         res = np.linalg.norm(src[best] @ R.T + t - dst[best], axis=1)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
         return T, int(best.sum()), float(np.sqrt(np.mean(res**2))), idx[ok][best]
 
-    def _motion(self, theta: np.ndarray) -> dict[int, np.ndarray]:
-        """{node: 4x4 motion from the reference configuration} at joint values ``theta``."""
-        motion = {0: np.eye(4)}
+    def _motion(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every node's motion from the reference configuration at joint values ``theta`` (J,):
+        rotations (n_nodes, 3, 3) and translations (n_nodes, 3); and every joint's axis (J, 3)
+        and a point on it (J, 3) where its parent is now."""
+        n_nodes = len(self.bodies) + 1
+        R = np.tile(np.eye(3), (n_nodes, 1, 1))
+        t = np.zeros((n_nodes, 3))
+        axes, pivots = np.empty((len(self.joints), 3)), np.zeros((len(self.joints), 3))
         for j, jt in enumerate(self.joints):
-            J = np.eye(4)
+            Rp, tp = R[jt.parent], t[jt.parent]
+            axes[j] = Rp @ jt.axis
             if jt.type == "revolute":
-                R = Rotation.from_rotvec(theta[j] * jt.axis).as_matrix()
-                J[:3, :3], J[:3, 3] = R, jt.pivot - R @ jt.pivot
+                Rj = _rotation_about(jt.axis, theta[j])
+                pivots[j] = Rp @ jt.pivot + tp
+                R[jt.child], t[jt.child] = Rp @ Rj, Rp @ (jt.pivot - Rj @ jt.pivot) + tp
             else:
-                J[:3, 3] = theta[j] * jt.axis
-            motion[jt.child] = motion[jt.parent] @ J
-        return motion
+                R[jt.child], t[jt.child] = Rp, tp + theta[j] * axes[j]
+        return R, t, axes, pivots
+
+    def _points(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Where points at ``x`` (n, 3) on nodes ``node`` (n,) are at joint values ``theta``:
+        (n, 3), and each joint's axis and pivot there."""
+        R, t, axes, pivots = self._motion(theta)
+        return np.einsum("nij,nj->ni", R[node], x) + t[node], axes, pivots
+
+    def _fit(self, theta: np.ndarray, free: np.ndarray, x: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """Gauss-Newton on joints ``free`` from ``theta``: points ``x`` on nodes ``node`` to ``p``."""
+        theta = theta.copy()
+        revolute = np.array([self.joints[j].type == "revolute" for j in free])
+        on = self._moves[free][:, node]  # (F, n): the joint moves the point
+        for _ in range(5):
+            y, axes, pivots = self._points(theta, x, node)
+            ax, pv = axes[free][:, None], pivots[free][:, None]
+            jac = np.where(revolute[:, None, None], np.cross(ax, y - pv), ax) * on[..., None]  # (F, n, 3)
+            A = jac.reshape(len(free), -1)
+            delta = np.linalg.lstsq(A.T, (p - y).ravel(), rcond=None)[0]  # no point moved: no step
+            theta[free] += delta
+            if np.abs(delta).max() < 1e-7:
+                break
+        return theta
 
     def _refine(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
-        """Joint values fitted to every inlier point of the moving bodies at once (Gauss-Newton).
+        """Joint values fitted to the points of the moving bodies at once (robust Gauss-Newton).
 
         Two independent 6-DoF poses per joint, each from a handful of points, waste what the
         model knows: the child turns about one fixed axis of its parent. Fitting the joint
         values of the whole chain to all inlier points, with each point's position in its body
         known from identification, is the per-frame maximum-likelihood estimate; the closed
-        form starts it. Joints whose child has no inlier stay missing.
+        form starts it. The Jacobian is exact: a point y moves by axis x (y - pivot) per radian
+        of a revolute joint above it, by the axis per metre of a prismatic one.
+
+        The chain has far fewer degrees of freedom than the bodies' poses, so it tells wrong
+        matches better: after the fit on the bodies' RANSAC inliers, the inliers are chosen
+        again among all seen points of the moving bodies and the fit repeated. A body pose that
+        RANSAC got wrong (a small body, few right points) starts the fit in the wrong place: the
+        last frame's values start a second fit, kept when it explains the points better (MSAC
+        cost); they are a starting point only, never the answer. Joints whose child has no
+        inlier stay missing.
         """
         seen = np.isfinite(values)
-        if not seen.any():
+        if not seen.any() or not inliers:
             return values
-        x, p, node = [], [], []
-        for b, inl in inliers.items():
-            if b + 1 in self._moving:
-                ref_of = dict(zip(self.bodies[b][0].tolist(), self.bodies[b][1]))
-                x.extend(ref_of[i] for i in inl)
-                p.extend(points_cam[inl])
-                node.extend([b + 1] * len(inl))
-        if not x:
-            return values
-        x, p, node = np.asarray(x), np.asarray(p), np.asarray(node)
-        theta = np.where(seen, values, 0.0)
+        cand = np.flatnonzero(np.isin(self._kp_node, list(self._moving)) & np.isfinite(points_cam).all(axis=1))
+        x, p, node = self._kp_ref[cand], points_cam[cand], self._kp_node[cand]
+        first = np.isin(cand, np.concatenate(list(inliers.values())))
         free = np.flatnonzero(seen)
+        tol2 = self.tol_m**2
 
-        def residual(th: np.ndarray) -> np.ndarray:
-            m = self._motion(th)
-            return np.concatenate(
-                [(x[node == n] @ m[n][:3, :3].T + m[n][:3, 3] - p[node == n]).ravel() for n in np.unique(node)]
-            )
+        def robust_fit(theta: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+            theta = self._fit(theta, free, x[use], p[use], node[use])
+            r2 = ((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1)
+            again = r2 < tol2
+            if (again != use).any() and again.sum() >= MIN_POINTS:
+                theta = self._fit(theta, free, x[again], p[again], node[again])
+                r2 = ((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1)
+                use = r2 < tol2
+            return theta, float(np.minimum(r2, tol2).sum()), use
 
-        for _ in range(5):
-            r0 = residual(theta)
-            J = np.empty((len(r0), len(free)))
-            for c, j in enumerate(free):
-                step = np.zeros_like(theta)
-                step[j] = 1e-6
-                J[:, c] = (residual(theta + step) - r0) / 1e-6
-            delta = np.linalg.lstsq(J, -r0, rcond=None)[0]
-            theta[free] += delta
-            if np.abs(delta).max() < 1e-7:
-                break
+        theta, cost, use = robust_fit(np.where(seen, values, 0.0), first)
+        last = self._last
+        if np.isfinite(last[free]).all():
+            start = np.where(seen, last, 0.0)
+            r2 = ((self._points(start, x, node)[0] - p) ** 2).sum(axis=1)
+            if np.minimum(r2, tol2).sum() < cost and (r2 < tol2).sum() >= MIN_POINTS:
+                other = robust_fit(start, r2 < tol2)
+                if other[1] < cost:
+                    theta, cost, use = other
+        # a joint that moves no inlier point is not observed in this frame
+        seen &= self._moves[:, node[use]].any(axis=1)
         return np.where(seen, theta, np.nan)
 
     def observe(self, points_cam: np.ndarray, time_s: float) -> Observation:

@@ -145,3 +145,40 @@ def simulate_groundtruth(sim, policy, n_frames: int) -> GroundTruth:
         times.append(k / sim.fps)
         sim.step_frame(np.asarray(policy(k, k / sim.fps), float))
     return GroundTruth.from_samples(samples, times, sim.scene, sim.T_world_from_cam())
+
+
+def with_wrong_matches(
+    positions: np.ndarray, keypoint_body: np.ndarray, fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replace ``fraction`` of the seen keypoints in every frame by wrong matches, as a matcher
+    that confuses keypoints would: half of them take the position of a point of another body
+    seen in that frame, half a random position within the box of that frame's seen points.
+
+    Parameters
+    ----------
+    positions : (N, T, 3) float64, metres, NaN where not seen
+    keypoint_body : (N,) int, body of each keypoint
+    fraction : float in [0, 1]
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    positions : (N, T, 3) float64, a new array with the wrong matches in
+    wrong : (N, T) bool, which entries were replaced
+    """
+    out = np.array(positions, float, copy=True)
+    wrong = np.zeros(out.shape[:2], bool)
+    for k in range(out.shape[1]):
+        seen = np.flatnonzero(np.isfinite(out[:, k]).all(axis=1))
+        if len(seen) == 0:
+            continue
+        pick = rng.choice(seen, int(round(fraction * len(seen))), replace=False)
+        lo, hi = positions[seen, k].min(axis=0), positions[seen, k].max(axis=0)
+        for m, i in enumerate(pick):
+            others = seen[keypoint_body[seen] != keypoint_body[i]]
+            if m % 2 == 0 and len(others):
+                out[i, k] = positions[rng.choice(others), k]
+            else:
+                out[i, k] = rng.uniform(lo, hi)
+        wrong[pick, k] = True
+    return out, wrong
