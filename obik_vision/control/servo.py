@@ -15,8 +15,28 @@ import numpy as np
 
 from obik_vision.control.mapping import ActuatorMapping, mapping_from_response
 from obik_vision.control.pid import PID
+from obik_vision.errors import InputError
 from obik_vision.observe.observer import Observation, Observer
 from obik_vision.sim.simulator import Simulator
+
+
+@dataclass(frozen=True)
+class Occlusion:
+    """A simulator body hidden from the camera (all its keypoints dropped) for a while.
+
+    Attributes
+    ----------
+    body : int, simulator body index (``Scene.body_names``)
+    start_s : float, from the start of the servo run
+    seconds : float
+    """
+
+    body: int
+    start_s: float
+    seconds: float
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.seconds
 
 
 @dataclass(frozen=True)
@@ -26,24 +46,62 @@ class ServoResult:
     times : (T,) s
     true_joints : (T, J_sim) simulator joint values
     estimated : (T, J) observer joint values (NaN where unseen)
+    observed : (T, J) bool, the observer saw the joint
     goal : (J,) goal in the estimated joint space
     commands : (T, A) actuator inputs
+    joint_commands : (T, J) the controller's output per estimated joint (0 where unseen)
+    integral : (T, J) the controller's integrator after each frame
     mapping : ActuatorMapping
     """
 
     times: np.ndarray
     true_joints: np.ndarray
     estimated: np.ndarray
+    observed: np.ndarray
     goal: np.ndarray
     commands: np.ndarray
+    joint_commands: np.ndarray
+    integral: np.ndarray
     mapping: ActuatorMapping
 
 
-def keypoints_seen(sim: Simulator, sigma_m: float, rng: np.random.Generator) -> np.ndarray:
-    """(N, 3) the keypoints the camera sees now (NaN where hidden), with noise sigma per axis."""
+def keypoints_seen(
+    sim: Simulator, sigma_m: float, rng: np.random.Generator, hidden_bodies: tuple[int, ...] = ()
+) -> np.ndarray:
+    """(N, 3) the keypoints the camera sees now (NaN where hidden), with noise sigma per axis;
+    the keypoints of ``hidden_bodies`` (simulator body indices) are not seen at all."""
     truth = sim.truth(sim.render_depth())
-    p = np.where(truth.keypoints_visible[:, None], truth.keypoints_cam, np.nan)
+    seen = truth.keypoints_visible & ~np.isin(sim.scene.keypoint_body, hidden_bodies)
+    p = np.where(seen[:, None], truth.keypoints_cam, np.nan)
     return p + rng.normal(0.0, sigma_m, p.shape) if sigma_m > 0 else p
+
+
+def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray) -> np.ndarray:
+    """(J,) the goal in the estimated joint space: the mechanism shown at simulator joint values
+    ``goal_q`` (J_sim,), observed without noise; the simulator is left in that pose.
+
+    Raises
+    ------
+    InputError
+        When a body in the goal pose cannot be found (too few of its keypoints seen): the goal
+        of its joints is unknown, and the servo must not start.
+    """
+    sim.reset(goal_q)
+    obs = observer.observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), 0.0)
+    if obs.observed.all():
+        return obs.joint_values
+    lost = sorted(
+        {n - 1 for j, jt in enumerate(observer.joints) if not obs.observed[j] for n in (jt.parent, jt.child) if n > 0}
+    )
+    lost = [b for b in lost if not np.isfinite(obs.T_cam_from_ref[b]).all()]
+    bodies = ", ".join(
+        f"body{b} ({obs.body_points[b]} of its {len(observer.bodies[b][0])} keypoints usable)" for b in lost
+    )
+    joints = ", ".join(observer.names[j] for j in np.flatnonzero(~obs.observed))
+    raise InputError(
+        f"goal {np.round(goal_q, 4).tolist()}: the camera cannot find {bodies} in that pose, "
+        f"so joints {joints} have no goal"
+    )
 
 
 def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6) -> ActuatorMapping:
@@ -75,23 +133,41 @@ def servo(
     sigma_m: float,
     rng: np.random.Generator,
     on_step: Callable[[int, Observation, np.ndarray], None] | None = None,
+    occlusions: tuple[Occlusion, ...] = (),
 ) -> ServoResult:
-    """Drive the estimated joints to ``goal`` for ``n_frames`` camera frames."""
+    """Drive the estimated joints to ``goal`` for ``n_frames`` camera frames.
+
+    ``occlusions`` hide bodies from the camera for a while: their joints come back missing from
+    the observer, and the controller gives them no command and holds their integrators.
+    """
     dt = 1.0 / sim.fps
+    t0 = sim.time_s
     revolute = np.array([j.type == "revolute" for j in observer.joints])
-    times, true_q, est, cmds = [], [], [], []
+    rows: dict[str, list] = {k: [] for k in ("times", "true", "est", "cmd", "torque", "integral")}
     for k in range(n_frames):
-        obs = observer.observe(keypoints_seen(sim, sigma_m, rng), sim.time_s)
+        hidden = tuple(o.body for o in occlusions if o.active(sim.time_s - t0))
+        obs = observer.observe(keypoints_seen(sim, sigma_m, rng, hidden), sim.time_s)
         error = np.where(mapping.decided, goal - obs.joint_values, np.nan)
         # revolute joints: the goal the shortest way round (the estimated angles count turns)
         error = np.where(revolute, (error + np.pi) % (2 * np.pi) - np.pi, error)
         torque = controller.command(error, obs.joint_velocities, dt)
         u = mapping.inputs(torque, sim.model.nu)
-        times.append(sim.time_s)
-        true_q.append(sim.joint_values())
-        est.append(obs.joint_values)
-        cmds.append(u)
+        for key, value in zip(
+            rows, (sim.time_s, sim.joint_values(), obs.joint_values, u, torque, controller.integral.copy())
+        ):
+            rows[key].append(value)
         if on_step is not None:
             on_step(k, obs, u)
         sim.step_frame(u)
-    return ServoResult(np.array(times), np.array(true_q), np.array(est), np.asarray(goal), np.array(cmds), mapping)
+    est = np.array(rows["est"])
+    return ServoResult(
+        np.array(rows["times"]),
+        np.array(rows["true"]),
+        est,
+        np.isfinite(est),
+        np.asarray(goal),
+        np.array(rows["cmd"]),
+        np.array(rows["torque"]),
+        np.array(rows["integral"]),
+        mapping,
+    )
