@@ -120,6 +120,8 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
         assert np.abs(err).max() < 1.0
         assert list(z["actuator_of_joint"]) == [0, 1]
     assert (out / "servo.png").is_file()
+    stored = json.loads((out / "model.json").read_text())  # the model, now with its actuator mapping
+    assert stored["actuation"]["actuator_of_joint"] == [0, 1] and stored["joints"] == model["joints"]
     (tmp_path / "bad.json").write_text(json.dumps({**model, "schema": "obik.tracks/1"}))
     proc = run_cli(
         "obik-servo",

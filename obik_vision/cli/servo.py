@@ -20,10 +20,10 @@ import numpy as np
 
 from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
 from obik_vision.control.pid import PID
-from obik_vision.control.servo import keypoints_seen, probe, servo
+from obik_vision.control.servo import Occlusion, goal_from_pose, probe, servo
 from obik_vision.errors import InputError
-from obik_vision.io.common import staged_dir, write_npz
-from obik_vision.io.model import read_model
+from obik_vision.io.common import check_output_dir, staged_dir, write_json, write_npz
+from obik_vision.io.model import read_actuation, read_model, with_actuation
 from obik_vision.observe.observer import Observer
 from obik_vision.sim.scene import load_scene, scene_names
 from obik_vision.sim.simulator import Simulator
@@ -56,6 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ki", default="0", help="integral gains (default 0: PD)")
     p.add_argument("--limit", default="inf", help="torque limits per joint (default none beyond the actuators')")
     p.add_argument("--seed", type=int, default=0, help="seed of the keypoint noise")
+    p.add_argument(
+        "--occlude",
+        action="append",
+        default=[],
+        metavar="BODY:START:SECONDS",
+        help="hide a simulator body from the camera (all its keypoints) from START s for SECONDS s; repeatable",
+    )
     p.add_argument("--out", required=True, help="folder for servo.npz and servo.png")
     add_common_args(p)
     return p
@@ -72,14 +79,17 @@ def servo_cmd(args: argparse.Namespace) -> int:
     n_sim, n_j = len(scene.joints), len(model["joints"])
     start, goal_q = _floats(args.start, n_sim, "start"), _floats(args.goal, n_sim, "goal")
     gains = [_floats(getattr(args, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]
+    occlusions = tuple(_occlusion(text, scene) for text in args.occlude)
+    check_output_dir(args.out, args.overwrite)  # before anything moves
     sigma = args.noise_mm / 1000.0
     sim = Simulator(scene, 320, 240)
-    sim.reset(goal_q)
-    goal = Observer(model).observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), 0.0).joint_values
-    if not np.isfinite(goal).all():
-        raise InputError(f"goal {args.goal}: the camera cannot see every body in that pose ({goal})")
+    goal = goal_from_pose(sim, Observer(model), goal_q)
     sim.reset(start)
-    mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1)
+    mapping = read_actuation(args.model_file, model, list(scene.actuator_names))
+    if mapping is None:
+        mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1)
+    else:
+        log.info("actuator mapping from %s (no probing): %s", args.model_file, mapping.actuator_of_joint.tolist())
     for j in np.flatnonzero(~mapping.decided):
         log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
     sim.reset(start)
@@ -106,6 +116,7 @@ def servo_cmd(args: argparse.Namespace) -> int:
             sigma,
             np.random.default_rng(args.seed + 1),
             on_step=show,
+            occlusions=occlusions,
         )
         bar.close()
         write_npz(
@@ -118,11 +129,15 @@ def servo_cmd(args: argparse.Namespace) -> int:
             goal_sim=goal_q,
             start_sim=start,
             commands=result.commands,
+            joint_commands=result.joint_commands,
+            observed=result.observed,
             actuator_of_joint=mapping.actuator_of_joint,
             sign=mapping.sign,
             clarity=mapping.clarity,
         )
         _plot(stage / "servo.png", result, goal_q, scene, args.noise_mm)
+        source = model.get("actuation", {}).get("source", "probing")
+        write_json(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
     err = np.degrees(result.true_joints[-1] - goal_q)
     log.info(
         "wrote %s: final error %s (sim joints, deg); mapping %s",
@@ -131,6 +146,24 @@ def servo_cmd(args: argparse.Namespace) -> int:
         mapping.actuator_of_joint.tolist(),
     )
     return 0
+
+
+def _occlusion(text: str, scene) -> Occlusion:
+    """``BODY:START:SECONDS`` of --occlude, BODY a simulator body name."""
+    parts = text.split(":")
+    try:
+        body, start_s, seconds = parts[0], float(parts[1]), float(parts[2])
+        if len(parts) != 3:
+            raise ValueError
+    except (IndexError, ValueError) as exc:
+        raise InputError(f"--occlude: expected BODY:START:SECONDS (e.g. link2:1:1), got {text!r}") from exc
+    if body not in scene.body_names[1:]:
+        raise InputError(
+            f"--occlude: scene {scene.name} has no body {body!r}: one of {', '.join(scene.body_names[1:])}"
+        )
+    if not (start_s >= 0 and seconds > 0):
+        raise InputError(f"--occlude {text}: START must be >= 0 and SECONDS > 0")
+    return Occlusion(scene.body_names.index(body), start_s, seconds)
 
 
 def _plot(path: pathlib.Path, result, goal_q: np.ndarray, scene, noise_mm: float) -> None:

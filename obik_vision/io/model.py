@@ -202,3 +202,48 @@ def read_depth_noise(path: pathlib.Path | str):
 def write_noise_calibration(path: pathlib.Path, doc: dict) -> None:
     """A noise calibration (``obik.noise/1``): ``sigma_m`` and what it was measured from."""
     path.write_text(json.dumps({"schema": NOISE_SCHEMA, **doc}, indent=1) + "\n")
+
+
+def with_actuation(model: dict[str, Any], mapping, actuator_names: list[str], source: str) -> dict[str, Any]:
+    """``model`` with an ``actuation`` section: which actuator drives each joint and its sign.
+
+    An optional section of ``obik.model/1`` (readers that do not know it ignore it):
+    ``actuator_names`` (A,), per model joint ``actuator_of_joint`` (-1: undecided, not servoed),
+    ``sign`` (+1/-1, 0 undecided) and ``clarity`` (the best assignment's score over the best one
+    that gives the joint another actuator), ``response`` (A, J) joint motion per unit input, and
+    ``source`` (how it was found: probing).
+    """
+    return {
+        **model,
+        "actuation": {
+            "source": source,
+            "actuator_names": list(actuator_names),
+            "actuator_of_joint": [int(a) for a in mapping.actuator_of_joint],
+            "sign": [float(s) for s in mapping.sign],
+            "clarity": [min(float(c), 1e300) for c in mapping.clarity],
+            "response": _list(mapping.response),
+        },
+    }
+
+
+def read_actuation(path: pathlib.Path | str, model: dict[str, Any], actuator_names: list[str]):
+    """The model's stored actuator mapping, or None when it has none or it names other actuators."""
+    from obik_vision.control.mapping import ActuatorMapping
+
+    doc = model.get("actuation")
+    if doc is None or list(doc.get("actuator_names", [])) != list(actuator_names):
+        return None
+    try:
+        act = np.asarray(doc["actuator_of_joint"], int)
+        mapping = ActuatorMapping(
+            act,
+            np.asarray(doc["sign"], float),
+            np.asarray(doc["clarity"], float),
+            np.asarray([[np.nan if v is None else v for v in row] for row in doc["response"]], float),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: actuation: {exc}") from exc
+    n_j = len(model["joints"])
+    if act.shape != (n_j,) or mapping.sign.shape != (n_j,) or act.max(initial=-1) >= len(actuator_names):
+        raise InputError(f"{path}: actuation: expected one actuator (or -1) per joint ({n_j}), got {act.tolist()}")
+    return mapping

@@ -1,0 +1,166 @@
+"""The servo loop on other wirings and under occlusion, robustness to wrong matches, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from obik_vision.control.pid import PID
+from obik_vision.control.servo import Occlusion, goal_from_pose, probe, servo
+from obik_vision.errors import InputError
+from obik_vision.evaluate import model_joints_truth, true_actuator_mapping
+from obik_vision.identify.pipeline import identify
+from obik_vision.io.frames import FramesFolder
+from obik_vision.io.model import model_dict, read_actuation, with_actuation
+from obik_vision.observe.observer import Observer
+from obik_vision.sim.groundtruth import groundtruth_tracks, with_wrong_matches
+from obik_vision.sim.scene import load_scene, permuted_actuators
+from obik_vision.sim.simulator import Simulator
+
+from .helpers import SMALL, one_error_line, run_cli
+
+
+@pytest.fixture(scope="module")
+def model_2r(small_recording):
+    folder, result = small_recording
+    tracks = groundtruth_tracks(result.groundtruth, FramesFolder(folder).intrinsics, 0.001, np.random.default_rng(0))
+    return model_dict(identify(tracks, 0.001), tracks), result.groundtruth
+
+
+def test_mapping_and_servo_on_a_reversed_paper_2r(model_2r):
+    """Actuators listed in reverse order, the new second one's gear negated: the probed mapping
+    is the simulator's, and the servo still converges."""
+    model, gt = model_2r
+    base = load_scene("paper-2r")
+    scene = permuted_actuators(base, [1, 0], [1.0, -1.0])
+    assert scene.actuator_names == ("elbow", "shoulder")
+    np.testing.assert_array_equal(scene.model.actuator_gear[:, 0], [1.0, -1.0])
+    act0, sign0 = true_actuator_mapping(model, gt, base)
+    act, sign = true_actuator_mapping(model, gt, scene)
+    np.testing.assert_array_equal(act, 1 - act0)  # the same joints, the other actuator
+    np.testing.assert_array_equal(sign, sign0 * np.where(act == 1, -1.0, 1.0))
+    sim = Simulator(scene, **SMALL)
+    goal = goal_from_pose(sim, Observer(model), np.array([0.2, 0.3]))
+    sim.reset(np.array([0.5, 0.5]))
+    mapping = probe(sim, Observer(model), np.array([2.0, 2.0]))
+    np.testing.assert_array_equal(mapping.actuator_of_joint, act)
+    np.testing.assert_array_equal(mapping.sign, sign)
+    sim.reset(np.array([0.5, 0.5]))
+    pid = PID([1.0, 1.0], [0.0, 0.0], [1.0, 0.5], [np.inf, np.inf])
+    res = servo(sim, Observer(model), pid, mapping, goal, 150, 0.0, np.random.default_rng(0))
+    sim.close()
+    assert np.abs(np.degrees(res.true_joints[-1] - [0.2, 0.3])).max() < 1.0
+    # the mapping goes into the model and comes back out
+    stored = read_actuation(
+        "m.json", with_actuation(model, mapping, list(scene.actuator_names), "probing"), list(scene.actuator_names)
+    )
+    np.testing.assert_array_equal(stored.actuator_of_joint, act)
+    assert read_actuation("m.json", model, list(scene.actuator_names)) is None
+
+
+def test_wrong_matches_at_most_double_the_joint_error(model_2r):
+    """20% of the seen keypoints replaced by wrong matches (another body's point, or anywhere in
+    the scene): the RMS joint error against the truth at most doubles."""
+    model, gt = model_2r
+    sim_joint, sign = model_joints_truth(model, gt, load_scene("paper-2r"))
+    truth = sign * (gt.joint_values[:, sim_joint] - gt.joint_values[model["reference_frame"], sim_joint])
+    for mm in (1.0, 5.0):
+        err = {0.0: [], 0.2: []}
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            clean = np.where(gt.keypoints_visible[..., None], gt.keypoints_cam, np.nan)
+            clean = clean + rng.normal(0, mm / 1000, clean.shape)
+            bad, wrong = with_wrong_matches(clean, gt.keypoint_body, 0.2, rng)
+            assert wrong.sum() == pytest.approx(0.2 * np.isfinite(clean[..., 0]).sum(), rel=0.05)
+            for frac, pts in ((0.0, clean), (0.2, bad)):
+                obs = Observer(model, np.random.default_rng(seed), sigma_m=mm / 1000)
+                est = np.stack([obs.observe(pts[:, k], gt.times[k]).joint_values for k in range(pts.shape[1])])
+                err[frac].append((est - truth + np.pi) % (2 * np.pi) - np.pi)
+        rms = {f: np.sqrt(np.nanmean(np.concatenate(e) ** 2, axis=0)) for f, e in err.items()}
+        assert (rms[0.2] <= 2.0 * rms[0.0]).all(), (mm, np.degrees(rms[0.0]), np.degrees(rms[0.2]))
+
+
+def test_an_occluded_body_is_missing_gets_no_command_and_the_servo_recovers(model_2r):
+    model, _ = model_2r
+    scene = load_scene("paper-2r")
+    sim = Simulator(scene, **SMALL)
+    start, goal_q = np.array([0.5, 0.5]), np.array([0.2, 0.3])
+    goal = goal_from_pose(sim, Observer(model), goal_q)
+    sim.reset(start)
+    mapping = probe(sim, Observer(model), np.array([2.0, 2.0]))
+    sim.reset(start)
+    pid = PID([1.0, 1.0], [0.5, 0.5], [1.0, 0.5], [5.0, 5.0])
+    occ = Occlusion(scene.body_names.index("link2"), 0.5, 1.0)
+    res = servo(sim, Observer(model), pid, mapping, goal, 300, 0.001, np.random.default_rng(0), occlusions=(occ,))
+    sim.close()
+    hidden = (res.times >= 0.5) & (res.times < 1.5)
+    elbow = [
+        j
+        for j, jt in enumerate(model["joints"])
+        if jt["child"] - 1 == model["keypoint_body"][scene.keypoint_names.index("kp_link2_0")]
+    ]
+    assert len(elbow) == 1
+    e = elbow[0]
+    assert hidden.sum() == 30
+    assert not res.observed[hidden, e].any() and res.observed[~hidden, e].all()
+    assert res.observed[:, 1 - e].all()  # the other joint is still seen
+    assert (res.joint_commands[hidden, e] == 0).all()
+    assert (res.commands[hidden, mapping.actuator_of_joint[e]] == 0).all()
+    first = np.flatnonzero(hidden)[0]
+    np.testing.assert_array_equal(res.integral[hidden, e], res.integral[first - 1, e])  # held, no windup
+    assert np.abs(np.degrees(res.true_joints[-1] - goal_q)).max() < 1.0  # recovered
+
+
+@pytest.fixture(scope="module")
+def rp_model(tmp_path_factory):
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.groundtruth import simulate_groundtruth
+
+    sim = Simulator(load_scene("rp"), **SMALL)
+    gt = simulate_groundtruth(sim, make_policy("multisine", sim, 60, np.random.default_rng(0)), 60)
+    tracks = groundtruth_tracks(gt, sim.intrinsics, 0.001, np.random.default_rng(0))
+    sim.close()
+    path = tmp_path_factory.mktemp("rp") / "model.json"
+    path.write_text(json.dumps(model_dict(identify(tracks, 0.001), tracks)))
+    return path
+
+
+def test_servo_refuses_a_goal_that_hides_a_body_before_any_motion(tmp_path, rp_model):
+    model = json.loads(rp_model.read_text())
+    sim = Simulator(load_scene("rp"), 320, 240)
+    with pytest.raises(InputError, match="cannot find body"):
+        goal_from_pose(sim, Observer(model), np.array([-1.7, 0.3]))  # the jib behind the boom
+    sim.close()
+    out = tmp_path / "servo"
+    proc = run_cli("obik-servo", str(rp_model), "--scene", "rp", "--start=0,0.15", "--goal=-1.7,0.3", "--out", str(out))
+    line = one_error_line(proc, "obik-servo")
+    assert "goal [-1.7, 0.3]: the camera cannot find body" in line and "have no goal" in line
+    assert not out.exists() and not list(tmp_path.iterdir())
+    for bad, why in (("link9:1:1", "has no body 'link9'"), ("boom:1", "expected BODY:START:SECONDS")):
+        proc = run_cli(
+            "obik-servo",
+            str(rp_model),
+            "--scene",
+            "rp",
+            "--start=0,0.15",
+            "--goal=0,0.15",
+            "--occlude",
+            bad,
+            "--out",
+            str(out),
+        )
+        assert why in one_error_line(proc, "obik-servo")
+    (tmp_path / "other.json").write_text(json.dumps({**model, "schema": "obik.joints/1"}))
+    proc = run_cli(
+        "obik-servo",
+        str(tmp_path / "other.json"),
+        "--scene",
+        "rp",
+        "--start=0,0.15",
+        "--goal=0,0.15",
+        "--out",
+        str(out),
+    )
+    line = one_error_line(proc, "obik-servo")
+    assert "other.json" in line and "expected 'obik.model/1'" in line
+    assert not out.exists()
