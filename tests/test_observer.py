@@ -133,7 +133,8 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
         "--out",
         str(tmp_path / "x"),
     )
-    assert "expected 'obik.model/1'" in one_error_line(proc, "obik-servo")
+    line = one_error_line(proc, "obik-servo")
+    assert "bad.json" in line and "expected 'obik.model/1'" in line
     proc = run_cli(
         "obik-servo",
         str(tmp_path / "model.json"),

@@ -150,17 +150,4 @@ def test_servo_refuses_a_goal_that_hides_a_body_before_any_motion(tmp_path, rp_m
             str(out),
         )
         assert why in one_error_line(proc, "obik-servo")
-    (tmp_path / "other.json").write_text(json.dumps({**model, "schema": "obik.joints/1"}))
-    proc = run_cli(
-        "obik-servo",
-        str(tmp_path / "other.json"),
-        "--scene",
-        "rp",
-        "--start=0,0.15",
-        "--goal=0,0.15",
-        "--out",
-        str(out),
-    )
-    line = one_error_line(proc, "obik-servo")
-    assert "other.json" in line and "expected 'obik.model/1'" in line
     assert not out.exists()
