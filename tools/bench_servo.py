@@ -1,17 +1,26 @@
-"""Benchmark of the run-time observer and the servo: the paper's Fig. 7 experiment, and latency.
+"""Benchmark of the run-time observer and the servo: Fig. 7, every mechanism, robustness, latency.
 
-    .venv/bin/python tools/bench_servo.py                # about 2 minutes
+    .venv/bin/python tools/bench_servo.py                    # everything (about 5 minutes)
+    .venv/bin/python tools/bench_servo.py --only latency     # one section: fig7, mechanisms, wrong, occlusion, latency
 
-paper-2r is recorded under the paper's excitation (100 frames), identified from ground-truth
+fig7: paper-2r recorded under the paper's excitation (100 frames), identified from ground-truth
 keypoints with 1 mm noise, then servoed from (pi/4, pi/4) to (-pi/4, -pi/4) for 15 s with the
 paper's PD gains (Kp 1, Kd 1 and 0.5), the goal shown to the observer, at keypoint noise 0, 1, 5,
-10 and 20 mm. Reported per joint: the final error and the largest over the last 2 s (settling),
-the overshoot past the goal, the settling time to 1 degree. Latency: the observer's time per
-frame on the same keypoints (one core). Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
+10 and 20 mm: per joint the final error and the largest over the last 2 s, the overshoot past
+the goal, the settling time to 1 degree.
+mechanisms: every scene in data/ and paper-2r with its actuators reversed and one gear negated,
+each identified from its own ground-truth keypoints (1 mm; multisine, 150 frames, except
+paper-2r's 100 of the paper's excitation), probed, compared with the simulator's actuator
+mapping, and servoed 15 s at 1 mm between two poses within the joint limits (GAINS per type).
+wrong: RMS joint error against the truth with 0% and 20% wrong matches, at 1 to 10 mm.
+occlusion: a link hidden for 1 s mid-motion under PID: missing joints, their commands and integrators.
+latency: the observer's time per frame with ~100 keypoints (one core), against the floor of its
+own numpy linear algebra replayed bare. Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import pathlib
 import time
@@ -22,7 +31,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 NOISE_MM = (0.0, 1.0, 5.0, 10.0, 20.0)
 
 
-def identified_model() -> dict:
+def identified_model(scene_name: str = "paper-2r", scene=None, frames: int | None = None, seed: int = 0):
+    """(model dict, ground truth, scene): ``scene_name`` (or a given Scene) recorded under its own
+    excitation at 640x480 (the paper's 100 frames for paper-2r, else 150 of multisine), identified
+    from its ground-truth keypoints with 1 mm noise."""
     from obik_vision.identify.pipeline import identify
     from obik_vision.io.model import model_dict
     from obik_vision.sim.excitation import make_policy
@@ -30,102 +42,391 @@ def identified_model() -> dict:
     from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import Simulator
 
-    scene = load_scene("paper-2r")
+    scene = scene or load_scene(scene_name)
+    excitation = scene.default_excitation
+    frames = frames or (100 if excitation == "paper" else 150)
     sim = Simulator(scene, 640, 480)
-    gt = simulate_groundtruth(sim, make_policy("paper", sim, 100, np.random.default_rng(0)), 100)
-    tracks = groundtruth_tracks(gt, sim.intrinsics, 0.001, np.random.default_rng(0))
+    gt = simulate_groundtruth(sim, make_policy(excitation, sim, frames, np.random.default_rng(seed)), frames)
+    tracks = groundtruth_tracks(gt, sim.intrinsics, 0.001, np.random.default_rng(seed))
     sim.close()
-    return model_dict(identify(tracks, 0.001), tracks)
+    return model_dict(identify(tracks, 0.001), tracks), gt, scene
 
 
-def run(model: dict, noise_mm: float):
+def servo_case(model, scene, start, goal_q, gains, noise_mm, seconds=15.0, occlusions=(), seed=1):
+    """Probe and servo ``scene`` from ``start`` to ``goal_q`` (simulator joints); the run and its mapping."""
     from obik_vision.control.pid import PID
-    from obik_vision.control.servo import keypoints_seen, probe, servo
+    from obik_vision.control.servo import goal_from_pose, probe, servo
     from obik_vision.observe.observer import Observer
-    from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import Simulator
 
-    scene = load_scene("paper-2r")
     sim = Simulator(scene, 320, 240)
-    start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
-    sim.reset(goal_q)
-    goal = Observer(model).observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), 0.0).joint_values
+    goal = goal_from_pose(sim, Observer(model), goal_q)
     sim.reset(start)
-    mapping = probe(sim, Observer(model), np.array([2.0, 2.0]))
+    mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1)
     sim.reset(start)
     sigma = noise_mm / 1000.0
-    obs = Observer(model, np.random.default_rng(1), sigma_m=max(sigma, 1e-3))
+    obs = Observer(model, np.random.default_rng(seed), sigma_m=max(sigma, 1e-3))
     res = servo(
-        sim, obs, PID([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf]), mapping, goal, 450, sigma, np.random.default_rng(2)
+        sim,
+        obs,
+        PID(*gains),
+        mapping,
+        goal,
+        int(round(seconds * sim.fps)),
+        sigma,
+        np.random.default_rng(seed + 1),
+        occlusions=occlusions,
     )
     sim.close()
+    return res, goal
+
+
+def scores(scene, res, start, goal_q) -> dict:
+    """Per simulator joint: final error, largest in the last 2 s, overshoot past the goal and the
+    settling time to 1 degree (revolute) or 5 mm (prismatic), in degrees or millimetres."""
+    revolute = np.array([j.type == "revolute" for j in scene.joints])
+    err = res.true_joints - goal_q
     # unlimited revolute joints: a full turn away is the same pose
-    wrapped = (res.true_joints - goal_q + np.pi) % (2 * np.pi) - np.pi
-    err = np.degrees(wrapped)
-    over = np.degrees(np.maximum(0, -wrapped * np.sign(start - goal_q))).max(axis=0)
-    out = {
-        "final_deg": err[-1].tolist(),
-        "last2s_max_deg": np.abs(err[-60:]).max(axis=0).tolist(),
-        "overshoot_deg": over.tolist(),
-        "mapping": mapping.actuator_of_joint.tolist(),
-    }
+    err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
+    scale = np.where(revolute, 180 / np.pi, 1000.0)
+    over = (np.maximum(0, -err * np.sign(start - goal_q)) * scale).max(axis=0)
+    tol = np.where(revolute, np.radians(1.0), 0.005)
     settle = []
-    for j in range(2):
-        bad = np.flatnonzero(np.abs(err[:, j]) >= 1.0)
+    for j in range(len(goal_q)):
+        bad = np.flatnonzero(np.abs(err[:, j]) >= tol[j])
         settle.append(
-            float(res.times[bad[-1] + 1])
+            float(res.times[bad[-1] + 1] - res.times[0])
             if len(bad) and bad[-1] + 1 < len(res.times)
             else (float("inf") if len(bad) else 0.0)
         )
-    out["settle_1deg_s"] = settle
+    return {
+        "units": ["deg" if r else "mm" for r in revolute],
+        "final": (err[-1] * scale).tolist(),
+        "last2s_max": (np.abs(err[-60:]) * scale).max(axis=0).tolist(),
+        "overshoot": over.tolist(),
+        "settle_s": settle,
+        "converged": bool((np.abs(err[-1]) < tol).all()),
+    }
+
+
+def run(model: dict, noise_mm: float):
+    from obik_vision.sim.scene import load_scene
+
+    scene = load_scene("paper-2r")
+    start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
+    res, _ = servo_case(model, scene, start, goal_q, ([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf]), noise_mm)
+    s = scores(scene, res, start, goal_q)
+    out = {
+        "final_deg": s["final"],
+        "last2s_max_deg": s["last2s_max"],
+        "overshoot_deg": s["overshoot"],
+        "settle_1deg_s": s["settle_s"],
+        "mapping": res.mapping.actuator_of_joint.tolist(),
+    }
     return out, res
 
 
-def latency(model: dict) -> dict:
+# PD/PID gains (kp, ki, kd, limit) per joint type and mechanism: revolute N m per rad, prismatic N
+# per m; rp's jib is held out by a spring (150 N/m about 0.15 m), which only an integrator cancels.
+GAINS = {
+    "paper-2r": {"revolute": (1.0, 0.0, 1.0, np.inf)},
+    "3r": {"revolute": (1.0, 0.0, 1.0, np.inf)},
+    "rp": {"revolute": (1.0, 0.0, 1.0, np.inf), "prismatic": (300.0, 600.0, 20.0, 50.0)},
+    "gantry": {"revolute": (1.0, 0.0, 1.0, np.inf), "prismatic": (60.0, 0.0, 40.0, 50.0)},
+    "tree": {"revolute": (1.0, 0.0, 1.0, np.inf)},
+}
+PERMUTED = ("paper-2r", [1, 0], [1.0, -1.0])  # actuators in reverse order, the (new) second's gear negated
+
+
+def start_goal(scene) -> tuple[np.ndarray, np.ndarray]:
+    """A reachable start and goal: 30% of the way from home to each limit (an eighth of a turn
+    either side of home for an unlimited joint), every other joint the other way."""
+    home = np.array([scene.home_qpos[j.qpos_adr] for j in scene.joints])
+    start, goal = home.copy(), home.copy()
+    for k, j in enumerate(scene.joints):
+        lo, hi = j.range if j.range is not None else (home[k] - 2.62, home[k] + 2.62)
+        a, b = home[k] + 0.3 * (lo - home[k]), home[k] + 0.3 * (hi - home[k])
+        start[k], goal[k] = (b, a) if k % 2 == 0 else (a, b)
+    return start, goal
+
+
+def section_mechanisms(noise_mm: float = 1.0) -> dict:
+    from obik_vision.evaluate import true_actuator_mapping
+    from obik_vision.sim.scene import load_scene, permuted_actuators, scene_names
+
+    cases = [(name, load_scene(name)) for name in scene_names()]
+    base = load_scene(PERMUTED[0])
+    cases.append((PERMUTED[0], permuted_actuators(base, PERMUTED[1], PERMUTED[2])))
+    print(f"\n## every mechanism (and {cases[-1][1].name}: actuators {PERMUTED[1]}, gear signs {PERMUTED[2]}):")
+    print(f"identified from ground-truth keypoints (1 mm), probed, servoed 15 s at {noise_mm:g} mm keypoint noise")
+    print(
+        "scene | mapping (actuator:sign per model joint) | truth | right | clarity | final error | overshoot "
+        "| settling (1 deg / 5 mm) | converged"
+    )
+    out = {}
+    for gains_of, scene in cases:
+        model, gt, scene = identified_model(scene=scene)
+        truth_act, truth_sign = true_actuator_mapping(model, gt, scene)
+        start, goal_q = start_goal(scene)
+        types = [j["type"] for j in model["joints"]]
+        gains = [np.array([GAINS[gains_of][t][g] for t in types]) for g in range(4)]
+        res, _ = servo_case(model, scene, start, goal_q, gains, noise_mm)
+        m = res.mapping
+        right = bool((m.actuator_of_joint == truth_act).all() and (m.sign == truth_sign).all())
+        s = scores(scene, res, start, goal_q)
+        s.update(
+            mapping=m.actuator_of_joint.tolist(),
+            sign=m.sign.tolist(),
+            truth=truth_act.tolist(),
+            truth_sign=truth_sign.tolist(),
+            clarity=m.clarity.tolist(),
+            mapping_right=right,
+            start=start.tolist(),
+            goal=goal_q.tolist(),
+        )
+        out[scene.name] = s
+
+        def fmt(v, u):
+            return " / ".join(f"{x:+.2f} {y}" for x, y in zip(v, u))
+
+        print(
+            f"{scene.name} | {_mapping_str(m.actuator_of_joint, m.sign)} | {_mapping_str(truth_act, truth_sign)} | "
+            f"{'yes' if right else 'NO'} | {_join(m.clarity, '.3g')} | {fmt(s['final'], s['units'])} | "
+            f"{_join(s['overshoot'], '.2f')} | {_join(s['settle_s'], '.1f')} s | {'yes' if s['converged'] else 'NO'}"
+        )
+    return out
+
+
+def _join(values, spec: str) -> str:
+    return " / ".join(format(v, spec) for v in values)
+
+
+def _mapping_str(act, sign) -> str:
+    return ", ".join(f"{a}:{'+' if s > 0 else '-' if s < 0 else '?'}" for a, s in zip(act, sign))
+
+
+def section_wrong_matches(model, gt_ident, scene, noise_mm=(1.0, 2.0, 5.0, 10.0), seeds=5) -> dict:
+    """RMS joint error of the observer against the truth, without and with 20% wrong matches, on a
+    recording it was not identified from (the paper's excitation, seed 1)."""
+    from obik_vision.evaluate import model_joints_truth
     from obik_vision.observe.observer import Observer
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.groundtruth import simulate_groundtruth, with_wrong_matches
+    from obik_vision.sim.simulator import Simulator
+
+    sim = Simulator(scene, 640, 480)
+    gt = simulate_groundtruth(sim, make_policy(scene.default_excitation, sim, 100, np.random.default_rng(1)), 100)
+    sim.close()
+    sim_joint, sign = model_joints_truth(model, gt_ident, scene)
+    ref = int(model["reference_frame"])
+    truth = sign * (gt.joint_values[:, sim_joint] - gt_ident.joint_values[ref, sim_joint])
+    revolute = np.array([j["type"] == "revolute" for j in model["joints"]])
+    scale = np.where(revolute, 180 / np.pi, 1000.0)
+    print(f"\n## wrong matches: {scene.name}, 20% of the seen keypoints per frame replaced (half by another body's")
+    print(f"point, half at random in the frame's box), RMS joint error over 100 frames x {seeds} seeds")
+    print("noise | RMS error, no wrong matches | with 20% | ratio | frames observed (with)")
+    out = {}
+    for mm in noise_mm:
+        sq = {0.0: [], 0.2: []}
+        seen_with = []
+        for seed in range(seeds):
+            rng = np.random.default_rng(100 + seed)
+            clean = np.where(gt.keypoints_visible[..., None], gt.keypoints_cam, np.nan)
+            clean = clean + rng.normal(0, mm / 1000, clean.shape)
+            bad, _ = with_wrong_matches(clean, gt.keypoint_body, 0.2, rng)
+            for frac, pts in ((0.0, clean), (0.2, bad)):
+                obs = Observer(model, np.random.default_rng(seed), sigma_m=max(mm / 1000, model["noise"]["sigma_m"]))
+                est = np.stack([obs.observe(pts[:, k], gt.times[k]).joint_values for k in range(pts.shape[1])])
+                err = est - truth
+                err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
+                sq[frac].append(err)
+                if frac:
+                    seen_with.append(np.isfinite(est).mean())
+        rms = {f: np.sqrt(np.nanmean(np.concatenate(v) ** 2, axis=0)) * scale for f, v in sq.items()}
+        ratio = rms[0.2] / rms[0.0]
+        out[str(mm)] = {"rms_clean": rms[0.0].tolist(), "rms_wrong": rms[0.2].tolist(), "ratio": ratio.tolist()}
+        units = ["deg" if r else "mm" for r in revolute]
+        print(
+            f"{mm:g} mm | {' / '.join(f'{v:.3f} {u}' for v, u in zip(rms[0.0], units))} | "
+            f"{' / '.join(f'{v:.3f}' for v in rms[0.2])} | {_join(ratio, '.2f')} | {np.mean(seen_with):.1%}"
+        )
+    return out
+
+
+def section_occlusion(model, scene) -> dict:
+    """A body hidden for one second in the middle of the motion: its joints are missing, their
+    commands zero and integrators held, and the servo recovers."""
+    from obik_vision.control.servo import Occlusion
+
+    start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
+    gains = ([1.0, 1.0], [0.3, 0.3], [1.0, 0.5], [5.0, 5.0])  # PID, so that windup would show
+    print("\n## occlusion: paper-2r, PID Kp 1, Ki 0.3, Kd 1 / 0.5, limit 5; a body hidden from 1.0 s to 2.0 s, 1 mm")
+    print(
+        "hidden | joints missing while hidden | largest |command| on them while hidden | integrator change "
+        "while hidden | final error (deg) | settling to 1 deg (s)"
+    )
+    out = {}
+    for body in ("link2", "link1"):
+        occ = Occlusion(scene.body_names.index(body), 1.0, 1.0)
+        res, _ = servo_case(model, scene, start, goal_q, gains, 1.0, occlusions=(occ,))
+        during = (res.times >= 1.0) & (res.times < 2.0)
+        lost = ~res.observed[during].any(axis=0)  # the joints not seen once while hidden
+        acts = res.mapping.actuator_of_joint[lost]
+        s = scores(scene, res, start, goal_q)
+        first, last = np.flatnonzero(during)[[0, -1]]
+        drift = np.abs(res.integral[last, lost] - res.integral[first - 1, lost])
+        row = {
+            "joints_missing": [model["joints"][j]["name"] for j in np.flatnonzero(lost)],
+            "frames_hidden": int(during.sum()),
+            "missing_frames": (~res.observed[during]).sum(axis=0).tolist(),
+            "max_command_hidden": float(np.abs(res.commands[during][:, acts]).max()) if len(acts) else 0.0,
+            "integrator_change_hidden": drift.tolist(),
+            **s,
+        }
+        out[body] = row
+        print(
+            f"{body} | {', '.join(row['joints_missing'])} ({row['missing_frames']} of {row['frames_hidden']} frames) | "
+            f"{row['max_command_hidden']:.3g} | {_join(drift, '.3g')} | {_join(s['final'], '+.2f')} | "
+            f"{_join(s['settle_s'], '.1f')}"
+        )
+    return out
+
+
+def hundred_point_model(points_per_body: int = 34):
+    """An identified 3-body chain (two revolute joints) with about 100 keypoints, and its tracks."""
+    from obik_vision.identify.pipeline import identify
+    from obik_vision.io.model import model_dict
+    from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
+
+    y = np.array([0.0, 1.0, 0.0])
+    joints = (
+        SyntheticJoint(0, "revolute", y, np.array([0.0, 0.0, 1.5])),
+        SyntheticJoint(1, "revolute", y, np.array([0.3, 0.0, 1.5])),
+    )
+    world = synthetic_world(joints, points_per_body, 200, np.random.default_rng(0), sigma_m=0.001, missing=0.1)
+    return model_dict(identify(world.tracks, 0.001), world.tracks), world
+
+
+def _time_observer(model, pts, rounds=3) -> float:
+    """Best of ``rounds`` passes over the frames of ``pts`` (N, T, 3): seconds per frame."""
+    from obik_vision.observe.observer import Observer
+
+    best = np.inf
+    for _ in range(rounds):
+        obs = Observer(model, np.random.default_rng(0))
+        t0 = time.perf_counter()
+        for k in range(pts.shape[1]):
+            obs.observe(pts[:, k], k / 30)
+        best = min(best, (time.perf_counter() - t0) / pts.shape[1])
+    return best
+
+
+def _linalg_floor(model, pts, rounds=3) -> tuple[float, dict]:
+    """The floor: the numpy linear algebra the observer calls on these frames (every SVD, det,
+    inverse, least-squares solve and norm, recorded with its arguments on one pass), replayed bare."""
+    from obik_vision.observe.observer import Observer
+
+    names = ("svd", "det", "inv", "lstsq", "norm")
+    real = {n: getattr(np.linalg, n) for n in names}
+    calls = []
+
+    def recorder(name):
+        def call(*args, **kwargs):
+            calls.append((real[name], [np.array(a) if isinstance(a, np.ndarray) else a for a in args], kwargs))
+            return real[name](*args, **kwargs)
+
+        return call
+
+    for n in names:
+        setattr(np.linalg, n, recorder(n))
+    try:
+        obs = Observer(model, np.random.default_rng(0))
+        calls.clear()
+        for k in range(pts.shape[1]):
+            obs.observe(pts[:, k], k / 30)
+    finally:
+        for n in names:
+            setattr(np.linalg, n, real[n])
+    counts = {n: sum(1 for f, _, _ in calls if f is real[n]) / pts.shape[1] for n in names}
+    best = np.inf
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for f, args, kwargs in calls:
+            f(*args, **kwargs)
+        best = min(best, (time.perf_counter() - t0) / pts.shape[1])
+    return best, counts
+
+
+def section_latency(model_2r) -> dict:
+    """The observer's time per frame (one core, no rendering) and its ratio to the floor."""
+    from obik_vision.sim.groundtruth import with_wrong_matches
+
+    model, world = hundred_point_model()
+    clean = world.tracks.positions
+    bad, _ = with_wrong_matches(clean, world.body, 0.2, np.random.default_rng(1))
+    print(f"\n## observer latency, one core: a {model['n_keypoints']}-keypoint 3-body chain (two revolute joints),")
+    print("200 frames, 10% of the points hidden, 1 mm; best of three passes")
+    print("input | ms per frame | floor (its numpy linear algebra, replayed) | ratio | linear-algebra calls per frame")
+    out = {"keypoints": int(model["n_keypoints"])}
+    for name, pts in (("no wrong matches", clean), ("20% wrong matches", bad)):
+        t = _time_observer(model, pts)
+        floor, counts = _linalg_floor(model, pts)
+        out[name] = {"ms_per_frame": 1000 * t, "floor_ms": 1000 * floor, "ratio": t / floor, "calls": counts}
+        print(
+            f"{name} | {1000 * t:.2f} | {1000 * floor:.2f} | {t / floor:.2f} | "
+            + ", ".join(f"{k} {v:.1f}" for k, v in counts.items())
+        )
     from obik_vision.sim.excitation import make_policy
     from obik_vision.sim.groundtruth import simulate_groundtruth
     from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import Simulator
 
-    scene = load_scene("paper-2r")
-    sim = Simulator(scene, 320, 240)
+    sim = Simulator(load_scene("paper-2r"), 320, 240)
     gt = simulate_groundtruth(sim, make_policy("paper", sim, 100, np.random.default_rng(0)), 100)
     sim.close()
     pts = np.where(gt.keypoints_visible[..., None], gt.keypoints_cam, np.nan)
     pts = pts + np.random.default_rng(0).normal(0, 0.001, pts.shape)
-    obs = Observer(model)
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for k in range(pts.shape[1]):
-            obs.observe(pts[:, k], k / 30)
-        best = min(best, (time.perf_counter() - t0) / pts.shape[1])
-    return {"ms_per_frame": 1000 * best, "keypoints": int(pts.shape[0])}
+    out["paper-2r_ms_per_frame"] = 1000 * _time_observer(model_2r, pts)
+    print(f"paper-2r ({pts.shape[0]} keypoints, 1 mm) | {out['paper-2r_ms_per_frame']:.2f} | | |")
+    return out
 
 
 def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--only", choices=("fig7", "mechanisms", "wrong", "occlusion", "latency"))
+    args = p.parse_args()
     t0 = time.time()
-    model = identified_model()
-    rows, trajectories = {}, {}
-    print("## paper-2r PBVS from (pi/4, pi/4) to (-pi/4, -pi/4), PD Kp 1, Kd 1 / 0.5, 15 s")
-    print("noise | final error (deg) | max |error| in the last 2 s | overshoot | settling to 1 deg (s)")
-    for mm in NOISE_MM:
-        r, res = run(model, mm)
-        rows[str(mm)] = r
-        trajectories[mm] = res
-        print(
-            f"{mm:4.0f} mm | {r['final_deg'][0]:+.2f} {r['final_deg'][1]:+.2f} | "
-            f"{r['last2s_max_deg'][0]:.2f} {r['last2s_max_deg'][1]:.2f} | "
-            f"{r['overshoot_deg'][0]:.2f} {r['overshoot_deg'][1]:.2f} | "
-            f"{r['settle_1deg_s'][0]:.1f} {r['settle_1deg_s'][1]:.1f}"
-        )
-    lat = latency(model)
-    print(f"\nobserver latency: {lat['ms_per_frame']:.2f} ms per frame with {lat['keypoints']} keypoints (one process)")
-    _plot(trajectories)
+    results = {}
+    needs_2r = args.only in (None, "fig7", "wrong", "occlusion", "latency")
+    if needs_2r:
+        model, gt, scene = identified_model()
+    if args.only in (None, "fig7"):
+        rows, trajectories = {}, {}
+        print("## paper-2r PBVS from (pi/4, pi/4) to (-pi/4, -pi/4), PD Kp 1, Kd 1 / 0.5, 15 s")
+        print("noise | final error (deg) | max |error| in the last 2 s | overshoot | settling to 1 deg (s)")
+        for mm in NOISE_MM:
+            r, res = run(model, mm)
+            rows[str(mm)] = r
+            trajectories[mm] = res
+            print(
+                f"{mm:4.0f} mm | {r['final_deg'][0]:+.2f} {r['final_deg'][1]:+.2f} | "
+                f"{r['last2s_max_deg'][0]:.2f} {r['last2s_max_deg'][1]:.2f} | "
+                f"{r['overshoot_deg'][0]:.2f} {r['overshoot_deg'][1]:.2f} | "
+                f"{r['settle_1deg_s'][0]:.1f} {r['settle_1deg_s'][1]:.1f}"
+            )
+        _plot(trajectories)
+        results["servo"] = rows
+    if args.only in (None, "mechanisms"):
+        results["mechanisms"] = section_mechanisms()
+    if args.only in (None, "wrong"):
+        results["wrong_matches"] = section_wrong_matches(model, gt, scene)
+    if args.only in (None, "occlusion"):
+        results["occlusion"] = section_occlusion(model, scene)
+    if args.only in (None, "latency"):
+        results["latency"] = section_latency(model)
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "servo.json").write_text(json.dumps({"servo": rows, "latency": lat}, indent=1))
+    (out / f"servo{'-' + args.only if args.only else ''}.json").write_text(json.dumps(results, indent=1))
     print(f"\n(benchmark took {time.time() - t0:.0f} s)")
 
 
