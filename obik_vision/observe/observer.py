@@ -198,13 +198,16 @@ class Observer:
             best = r2[np.argmin(np.minimum(r2, tol**2).sum(axis=1))] < tol**2
             if best.sum() < MIN_POINTS:
                 return None, int(best.sum()), np.nan, none
+            fitted = False  # (R, t) is the fit to the points in best
             for _ in range(2):  # refit on the inliers, take the inliers of the refit
                 R, t = kabsch(src[best], dst[best])
                 inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
-                if inl.sum() < MIN_POINTS:
+                fitted = bool((inl == best).all())
+                if fitted or inl.sum() < MIN_POINTS:
                     break
                 best = inl
-            R, t = kabsch(src[best], dst[best])
+            if not fitted:
+                R, t = kabsch(src[best], dst[best])
         elif not best.all():
             best[:] = True  # three points: nothing to outvote
         res = np.linalg.norm(src[best] @ R.T + t - dst[best], axis=1)
