@@ -120,6 +120,8 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
         assert np.abs(err).max() < 1.0
         assert list(z["actuator_of_joint"]) == [0, 1]
     assert (out / "servo.png").is_file()
+    stored = json.loads((out / "model.json").read_text())  # the model, now with its actuator mapping
+    assert stored["actuation"]["actuator_of_joint"] == [0, 1] and stored["joints"] == model["joints"]
     (tmp_path / "bad.json").write_text(json.dumps({**model, "schema": "obik.tracks/1"}))
     proc = run_cli(
         "obik-servo",
@@ -131,7 +133,8 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
         "--out",
         str(tmp_path / "x"),
     )
-    assert "expected 'obik.model/1'" in one_error_line(proc, "obik-servo")
+    line = one_error_line(proc, "obik-servo")
+    assert "bad.json" in line and "expected 'obik.model/1'" in line
     proc = run_cli(
         "obik-servo",
         str(tmp_path / "model.json"),
