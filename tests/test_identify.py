@@ -9,7 +9,7 @@ import pytest
 from obik_vision.errors import InputError
 from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
 from obik_vision.identify.noise import estimate_noise
-from obik_vision.identify.pipeline import identify
+from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.poses import body_poses, kabsch
 from obik_vision.identify.rigidity import dissimilarities, exclude_points, pair_stats, shared_frame_counts
 from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
@@ -306,3 +306,45 @@ def test_cli_end_to_end(tmp_path, small_recording):
     proc = run_cli("obik-identify", str(tmp_path / "few.npz"), "--out", str(tmp_path / "c"), "--noise-mm", "1")
     assert "few.npz: only 2 points are seen in 2 frames or more" in one_error_line(proc, "obik-identify")
     assert not (tmp_path / "c").exists()
+
+
+def _image_like(w, rng, link_sigma=0.0003, short_fraction=0.6, short_len=12, spikes=8):
+    """A synthetic world's tracks made to look like image tracks: the static background almost
+    noise-free, the links' points noisier, most link tracks short, a few one-frame spikes."""
+    pos, vis = w.tracks.positions.copy(), w.tracks.visible.copy()
+    n, t = vis.shape
+    link = w.body > 0
+    pos[~link] += rng.normal(0, 1e-6, pos[~link].shape)
+    pos[link] += rng.normal(0, link_sigma, pos[link].shape)
+    short = np.flatnonzero(link & (rng.random(n) < short_fraction))
+    for i in short:
+        a = rng.integers(0, t - short_len)
+        keep = np.zeros(t, bool)
+        keep[a : a + short_len] = True
+        vis[i] &= keep
+    static = np.flatnonzero(~link)
+    for i, k in zip(rng.choice(static, spikes), rng.integers(0, t, spikes)):
+        pos[i, k] += rng.normal(0, 0.003, 3)  # an occluder reached the track for a frame
+    pos[~vis] = np.nan
+    return replace(w.tracks, positions=pos, visible=vis)
+
+
+def test_image_like_tracks_short_noisy_and_with_spikes_are_identified():
+    """Heteroscedastic noise, short tracks and spikes: the robust steps find the bodies and the
+    structure the paper's rules alone split apart."""
+    rng = np.random.default_rng(5)
+    w = chain_world(sigma_m=0.0, missing=0.0, n_frames=80, points=[40, 30, 30])
+    tracks = _image_like(w, rng)
+    ident = identify(tracks)
+    labels = ident.clustering.labels
+    kept = labels >= 0
+    assert ident.clustering.n_bodies == 3
+    assert adjusted_rand_index(labels[kept], w.body[kept]) == 1.0
+    # most short tracks find their body (attached by motion or found among the leftovers)
+    short = (w.body > 0) & (tracks.visible.sum(axis=1) <= 12)
+    assert (labels[short] >= 0).mean() > 0.7, (labels[short] >= 0).mean()
+    assert [j.type for j in ident.structure.joints] == ["revolute", "revolute"]
+    assert ident.structure.kind == "chain"
+    # the paper's rules alone keep few of the short tracks (and over six seeds split bodies in five)
+    plain = identify(tracks, settings=IdentifySettings(robust=False))
+    assert (plain.clustering.labels[short] >= 0).mean() < 0.4

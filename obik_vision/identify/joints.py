@@ -57,9 +57,26 @@ def relative_motion(poses: BodyPoses, l: int, m: int):  # noqa: E741 - the paper
     return frames, M[:, :3, :3], u, rot_std[frames, l], rot_std[frames, m], c_m, c_l
 
 
-def analyse_pair(poses: BodyPoses, sigma_m: float, l: int, m: int) -> PairMotion:  # noqa: E741
-    """Classify the relative motion of node m seen from node l."""
+def analyse_pair(
+    poses: BodyPoses,
+    sigma_m: float,
+    l: int,  # noqa: E741 - the paper's names
+    m: int,
+    body_sigma_m: np.ndarray | None = None,
+) -> PairMotion:
+    """Classify the relative motion of node m seen from node l.
+
+    ``body_sigma_m`` (B,) is each body's own noise (see ``attach.body_noise``); by default every
+    body's points have ``sigma_m``.
+    """
     frames, R, u, rs_l, rs_m, c_m, c_l = relative_motion(poses, l, m)
+    sig_l = sig_m = sigma_m
+    if body_sigma_m is not None:
+        sig_m = float(body_sigma_m[m - 1])
+        rs_m = rs_m * sig_m / max(sigma_m, 1e-12)  # the poses' rotation std was predicted from sigma_m
+        if l != 0:
+            sig_l = float(body_sigma_m[l - 1])
+            rs_l = rs_l * sig_l / max(sigma_m, 1e-12)
     K = len(frames)
     nan3 = np.full(3, np.nan)
     if K < MIN_PAIR_FRAMES:
@@ -71,7 +88,7 @@ def analyse_pair(poses: BodyPoses, sigma_m: float, l: int, m: int) -> PairMotion
     radius_m = np.sqrt(((shape_m - c_m) ** 2).sum(axis=1).mean()) if len(shape_m) else 0.0
     sig_rot = np.sqrt(rs_l**2 + rs_m**2)
     lever = np.linalg.norm(c_m - c_l) if l != 0 else 0.0
-    sig_u = np.sqrt(sigma_m**2 / n_m + sigma_m**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)
+    sig_u = np.sqrt(sig_m**2 / n_m + sig_l**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)
     rotvec = Rotation.from_matrix(R).as_rotvec()
     tau = RANK_FACTOR * (np.sqrt(K) + np.sqrt(3))
     # Centred over frames: the reference shapes carry the reference frame's own pose error, a
@@ -117,10 +134,16 @@ def _fit_pivot(R, u, c_m, axis, sig_u, sig_rot):
     return q, resid, sig_e
 
 
-def analyse_all_pairs(poses: BodyPoses, sigma_m: float) -> tuple[PairMotion, ...]:
+def analyse_all_pairs(
+    poses: BodyPoses, sigma_m: float, body_sigma_m: np.ndarray | None = None
+) -> tuple[PairMotion, ...]:
     """Every ordered pair l < m of nodes (0 = camera)."""
     n = poses.valid.shape[1] + 1
-    return tuple(analyse_pair(poses, sigma_m, l, m) for l in range(n) for m in range(l + 1, n))  # noqa: E741
+    return tuple(
+        analyse_pair(poses, sigma_m, l, m, body_sigma_m)
+        for l in range(n)  # noqa: E741
+        for m in range(l + 1, n)
+    )
 
 
 def dof_matrix(pairs: tuple[PairMotion, ...], n_nodes: int) -> np.ndarray:

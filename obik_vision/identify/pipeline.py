@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from obik_vision.errors import InputError
-from obik_vision.identify.clustering import MIN_BODY_POINTS, SURPRISE_THRESHOLD, cluster_points
+from obik_vision.identify.attach import (
+    _relabel,
+    attach_by_motion,
+    body_noise,
+    drop_unposed,
+    fragments,
+    merge_rigid,
+    observation_outliers,
+)
+from obik_vision.identify.clustering import MIN_BODY_POINTS, MIN_CORE_FRAMES, SURPRISE_THRESHOLD, cluster_points
 from obik_vision.identify.joints import analyse_all_pairs
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
-from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats
+from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats, point_noise
 from obik_vision.identify.structure import build_structure
 from obik_vision.identify.types import Identification, JointTrajectory
 from obik_vision.identify.values import closed_form_values, refine
@@ -34,6 +43,12 @@ class IdentifySettings:
         Run the maximum-likelihood refinement.
     max_nfev : int
         Iterations allowed to the refinement.
+    robust : bool
+        For image tracks (``attach``): each pair tested against its two points' own noise; each
+        body's noise measured from its own fits; fragments of one body joined; observations no
+        body's motion explains set aside and the whole found again; the points left out attached
+        to the body whose motion explains them, and bodies sought among those still left.
+        On the paper's keypoints (equal noise, all seen long) it changes nothing.
     """
 
     min_shared_frames: int = MIN_SHARED_FRAMES
@@ -41,6 +56,7 @@ class IdentifySettings:
     min_body_points: int = MIN_BODY_POINTS
     refine: bool = True
     max_nfev: int = 50
+    robust: bool = True
 
 
 def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str]:
@@ -57,6 +73,102 @@ def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str
         f"estimated from the rigid distances ({1000 * from_pairs:.3g} mm; the {n_static} static points "
         f"alone give {1000 * from_static:.3g} mm)"
     )
+
+
+def _find_bodies(pos, vis, stats, sigma_m, settings):
+    """Cluster the used points, then (robust) join fragments and attach the points left out."""
+    notes = []
+    dis = dissimilarities(stats, sigma_m, point_noise(stats, sigma_m) if settings.robust else None)
+    clustering = cluster_points(stats, dis, settings.threshold, settings.min_body_points)
+    if len(clustering.discarded):
+        notes.append(
+            f"{len(clustering.discarded)} points in no body: in groups of fewer than {settings.min_body_points}, "
+            "or seen too little to fit exactly one body"
+        )
+    if clustering.n_bodies == 0:
+        raise InputError(f"no rigid group of {settings.min_body_points} or more points was found")
+    poses = body_poses(pos, vis, clustering, dis.sigma_m)
+    noise = body_noise(poses, dis.sigma_m) if settings.robust else None
+    pairs = analyse_all_pairs(poses, dis.sigma_m, noise)
+    if settings.robust:
+        clustering, poses, noise, pairs, merged, attached = _join_and_attach(
+            pos, vis, clustering, poses, noise, pairs, dis.sigma_m
+        )
+        if merged:
+            notes.append(f"{merged} clusters joined to others they move rigidly with (on their own noise)")
+        if attached:
+            notes.append(f"{attached} points outside the clustering joined the body whose motion explains them")
+    return clustering, dis, poses, noise, pairs, notes
+
+
+def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: int = 3):
+    """Bodies among the points no body took: cluster them alone (their own exclusion rule)."""
+    found = 0
+    for _ in range(rounds):
+        left = np.flatnonzero((clustering.labels < 0) & (vis.sum(axis=1) >= MIN_CORE_FRAMES))
+        if len(left) < settings.min_body_points:
+            break
+        sub = pair_stats(pos[left], vis[left], settings.min_shared_frames)
+        if sub.used.sum() < settings.min_body_points:
+            break
+        # their own noise: the points left over are mostly on moving links, noisier than the
+        # static background that dominates the global estimate
+        used = np.flatnonzero(sub.used)
+        try:
+            sig = max(sigma_m, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)]))
+        except InputError:
+            break
+        dis = dissimilarities(sub, sig, point_noise(sub, sig))
+        cl = cluster_points(sub, dis, settings.threshold, settings.min_body_points)
+        if cl.n_bodies == 0:
+            break
+        labels = clustering.labels.copy()
+        n0 = clustering.n_bodies
+        inb = cl.labels >= 0
+        labels[left[inb]] = n0 + cl.labels[inb]
+        trial = replace(clustering, labels=labels)
+        trial_poses = body_poses(pos, vis, trial, sigma_m)
+        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies))
+        labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
+        if (labels >= n0).sum() == 0:
+            break
+        clustering = _relabel(clustering, labels)
+        poses = body_poses(pos, vis, clustering, sigma_m)
+        noise = body_noise(poses, sigma_m)
+        pairs = analyse_all_pairs(poses, sigma_m, noise)
+        clustering, poses, noise, pairs, _, _ = _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m)
+        if clustering.n_bodies <= n0:
+            break
+        found += clustering.n_bodies - n0
+    return clustering, poses, noise, pairs, found
+
+
+def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m):
+    """Fragments of one body joined, then points outside every body attached (see attach)."""
+    n0 = clustering.n_bodies
+    dropped = drop_unposed(clustering, poses)
+    if dropped is not None and dropped.n_bodies:
+        clustering = dropped
+        poses = body_poses(pos, vis, clustering, sigma_m)
+        noise = body_noise(poses, sigma_m)
+        pairs = analyse_all_pairs(poses, sigma_m, noise)
+    for _ in range(3):
+        merged = merge_rigid(clustering, poses, pairs)
+        if merged is None:
+            break
+        clustering = merged
+        poses = body_poses(pos, vis, clustering, sigma_m)
+        noise = body_noise(poses, sigma_m)
+        pairs = analyse_all_pairs(poses, sigma_m, noise)
+    n_merged = n0 - clustering.n_bodies
+    before = int((clustering.labels >= 0).sum())
+    attached = attach_by_motion(pos, vis, clustering, poses, noise)
+    if attached is not None:
+        clustering = attached
+        poses = body_poses(pos, vis, clustering, sigma_m)
+        noise = body_noise(poses, sigma_m)
+        pairs = analyse_all_pairs(poses, sigma_m, noise)
+    return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - before
 
 
 def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySettings | None = None) -> Identification:
@@ -107,17 +219,20 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
             f"{settings.min_shared_frames} frames with another; identification needs "
             f"at least {settings.min_body_points}"
         )
-    dis = dissimilarities(stats, sigma_m)
-    clustering = cluster_points(stats, dis, settings.threshold, settings.min_body_points)
-    if len(clustering.discarded):
-        notes.append(
-            f"{len(clustering.discarded)} points in no body: in groups of fewer than {settings.min_body_points}, "
-            "or seen too little to fit exactly one body"
-        )
-    if clustering.n_bodies == 0:
-        raise InputError(f"no rigid group of {settings.min_body_points} or more points was found")
-    poses = body_poses(pos, vis, clustering, dis.sigma_m)
-    pairs = analyse_all_pairs(poses, dis.sigma_m)
+    clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
+    if settings.robust:
+        outliers = observation_outliers(pos, vis, clustering, poses, noise)
+        if outliers.any():
+            # the same again without the observations that no body's motion explains
+            vis = vis & ~outliers
+            pos = np.where(vis[..., None], pos, np.nan)
+            stats = pair_stats(pos, vis, settings.min_shared_frames)
+            clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
+            found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
+        clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
+        if peeled:
+            found.append(f"{peeled} bodies found among the points left over by the first clustering")
+    notes.extend(found)
     structure = build_structure(pairs, clustering.n_bodies)
     values0 = closed_form_values(poses, structure)
     if settings.refine and structure.joints:

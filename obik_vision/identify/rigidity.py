@@ -110,7 +110,26 @@ def pair_stats(positions: np.ndarray, visible: np.ndarray, min_shared: int = MIN
     return PairStats(used=used, counts=counts, mean_m=mean, std_m=std)
 
 
-def dissimilarities(ps: PairStats, sigma_m: float) -> Dissimilarity:
+def point_noise(ps: PairStats, sigma_m: float, k: int = 3) -> np.ndarray:
+    """(n,) noise per axis of every used point: the larger of ``sigma_m`` and its own.
+
+    Image tracks are not equally noisy: a corner on the static background sits still to a
+    micrometre in simulation while one on a turning link jitters by a tenth of a millimetre, and
+    one global sigma then calls a link's own points non-rigid. A point's own noise is read from
+    its k-th most rigid partner (a point of a body of 4 or more has 3 partners whose distance
+    varies by the two points' noise alone, variance about 2 sigma_i^2); it only ever raises the
+    global sigma, so points as noisy as the global estimate are tested as before.
+    """
+    idx = np.flatnonzero(ps.used)
+    s = ps.std_m[np.ix_(idx, idx)].copy()
+    np.fill_diagonal(s, np.nan)
+    s = np.where(np.isfinite(s), s, np.inf)
+    kth = np.sort(s, axis=1)[:, k - 1] if s.shape[1] >= k else np.full(len(idx), np.inf)
+    own = np.where(np.isfinite(kth), kth / np.sqrt(2.0), 0.0)
+    return np.maximum(own, max(float(sigma_m), SIGMA_FLOOR_M))
+
+
+def dissimilarities(ps: PairStats, sigma_m: float, point_sigma_m: np.ndarray | None = None) -> Dissimilarity:
     """The paper's two dissimilarities and the family-wise surprise, over the used points.
 
     Parameters
@@ -118,19 +137,27 @@ def dissimilarities(ps: PairStats, sigma_m: float) -> Dissimilarity:
     ps : PairStats
     sigma_m : float
         Keypoint noise per axis, metres (floored at 1 micrometre).
+    point_sigma_m : (n,) float, optional
+        Each used point's own noise (see :func:`point_noise`); a pair's distance then has
+        variance sigma_i^2 + sigma_j^2 instead of 2 sigma^2.
     """
     idx = np.flatnonzero(ps.used)
     sigma = max(float(sigma_m), SIGMA_FLOOR_M)
     s = ps.std_m[np.ix_(idx, idx)]
     n = ps.counts[np.ix_(idx, idx)].astype(float)
     nu = np.maximum(n - 1, 1.0)
+    if point_sigma_m is None:
+        var0 = np.full(s.shape, 2 * sigma**2)
+    else:
+        ps2 = np.maximum(np.asarray(point_sigma_m, float), SIGMA_FLOOR_M) ** 2
+        var0 = ps2[:, None] + ps2[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         # the paper's F-test, with the distance's noise variance 2 sigma^2 (not sigma^2), so that
         # same-body pairs centre near 0.5 as the paper describes
-        q_paper = stats.f.cdf(s**2 / (2 * sigma**2), nu, nu)
+        q_paper = stats.f.cdf(s**2 / var0, nu, nu)
         # Under H0 (same body) s^2 nu / (2 sigma^2) ~ chi^2(nu): the distance of two points,
-        # each with sigma per axis, has variance 2 sigma^2.
-        log_p = stats.chi2.logsf(nu * s**2 / (2 * sigma**2), nu)
+        # each with sigma per axis, has variance 2 sigma^2 (sigma_i^2 + sigma_j^2 per point).
+        log_p = stats.chi2.logsf(nu * s**2 / var0, nu)
     n_pairs = max(1, len(idx) * (len(idx) - 1) // 2)
     surprise = -log_p / np.log(10) - np.log10(n_pairs)
     untested = n < MIN_SHARED_FRAMES

@@ -58,6 +58,20 @@ def closed_form_values(poses: BodyPoses, structure: Structure) -> np.ndarray:
     return out
 
 
+def _fill_gaps(values: np.ndarray, angle: bool) -> np.ndarray:
+    """A start for the frames where the closed form has no value (a parent body without a pose
+    there): linear interpolation over time between the frames that have one (unwrapped angles);
+    zero if no frame has one. Zero itself can sit half a turn from the answer, where the
+    refinement starts in the wrong basin."""
+    v = np.asarray(values, float)
+    ok = np.isfinite(v)
+    if ok.all() or not ok.any():
+        return np.nan_to_num(v)
+    k = np.arange(len(v))
+    known = np.unwrap(v[ok]) if angle else v[ok]
+    return np.interp(k, k[ok], known)
+
+
 def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
     e1 /= np.linalg.norm(e1)
@@ -119,7 +133,10 @@ class _Model:
         self.geom_off = np.concatenate([[0], np.cumsum(self.n_geom)]).astype(int)
         self.theta_off = self.geom_off[-1] + np.concatenate([[0], np.cumsum([len(f) for f in self.theta_frames])])
         self.pts_off = int(self.theta_off[-1])
-        theta0 = [np.nan_to_num(values0[f, j]) for j, f in enumerate(self.theta_frames)]
+        theta0 = [
+            _fill_gaps(values0[:, j], jt.type == "revolute")[f]
+            for j, (f, jt) in enumerate(zip(self.theta_frames, self.joints))
+        ]
         self.theta_cols = np.arange(self.geom_off[-1], self.pts_off)
         self.theta_frame = np.concatenate(self.theta_frames).astype(int)
         self.theta_joint = np.concatenate([np.full(len(f), j) for j, f in enumerate(self.theta_frames)]).astype(int)
