@@ -34,6 +34,11 @@ class Tracks:
         Of the images the tracks come from.
     meta : dict
         Source and settings (JSON-serialisable).
+    view_descriptors : (V, 32) uint8
+        More ORB descriptors of the tracks, taken along their lives (a link's corner looks
+        different after the link turned); empty when there are none.
+    view_track : (V,) int64
+        The track of each view.
     """
 
     positions: np.ndarray
@@ -43,6 +48,8 @@ class Tracks:
     descriptors: np.ndarray
     intrinsics: CameraIntrinsics
     meta: dict[str, Any] = field(default_factory=dict)
+    view_descriptors: np.ndarray = field(default_factory=lambda: np.zeros((0, DESCRIPTOR_BYTES), np.uint8))
+    view_track: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __post_init__(self) -> None:
         pos = check_array("tracks: positions", self.positions, (None, None, 3))
@@ -55,6 +62,12 @@ class Tracks:
             raise InputError(f"tracks: visible must be bool, got {self.visible.dtype}")
         if self.descriptors.dtype != np.uint8:
             raise InputError(f"tracks: descriptors must be uint8, got {self.descriptors.dtype}")
+        check_array("tracks: view_descriptors", self.view_descriptors, (None, DESCRIPTOR_BYTES))
+        check_array("tracks: view_track", self.view_track, (len(self.view_descriptors),))
+        if self.view_descriptors.dtype != np.uint8:
+            raise InputError(f"tracks: view_descriptors must be uint8, got {self.view_descriptors.dtype}")
+        if len(self.view_track) and (self.view_track.min() < 0 or self.view_track.max() >= n):
+            raise InputError("tracks: view_track must index tracks")
         finite = np.isfinite(pos).all(axis=2)
         if not np.array_equal(finite, self.visible):
             bad = int((finite != self.visible).sum())

@@ -147,3 +147,58 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
     )
     assert "identify this scene's recording first" in one_error_line(proc, "obik-servo")
     assert not (tmp_path / "x").exists()
+
+
+def test_model_keypoints_are_found_by_descriptor_and_followed_by_klt():
+    """The image front end: a model whose keypoints carry ORB descriptors finds them in a frame
+    by descriptors alone, and follows them through a moving frame with KLT."""
+    import cv2
+
+    from obik_vision.camera import CameraIntrinsics, RGBDFrame
+    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.tracking.tracker import track_source
+
+    intr = CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5)
+    rng = np.random.default_rng(2)
+    img = np.full((240, 320, 3), 128, np.uint8)
+    for _ in range(400):
+        x, y, s = rng.integers(0, 320), rng.integers(0, 240), rng.integers(4, 14)
+        cv2.rectangle(
+            img, (int(x), int(y)), (int(x + s), int(y + s)), tuple(int(c) for c in rng.integers(0, 256, 3)), -1
+        )
+    img = cv2.GaussianBlur(img, (3, 3), 0.8)
+    depth = np.full((240, 320), 1.0, np.float32)
+
+    def frame(k, dx):
+        M = np.float32([[1, 0, dx], [0, 1, 0]])
+        return RGBDFrame(k, k / 30.0, cv2.warpAffine(img, M, (320, 240), borderMode=cv2.BORDER_REFLECT), depth, intr)
+
+    tracks = track_source([frame(0, 0.0)], intr)
+    n = tracks.n_points
+    model = {
+        "n_keypoints": n,
+        "camera": {"width": 320, "height": 240},
+        "bodies": [{"keypoints": list(range(n)), "descriptors": [bytes(d).hex() for d in tracks.descriptors]}],
+    }
+    mk = ModelKeypoints(model, intr)
+    found = mk.find(frame(0, 0.0))
+    ok = np.isfinite(found).all(axis=1)
+    assert ok.mean() > 0.8, ok.mean()
+    np.testing.assert_allclose(found[ok], tracks.positions[ok, 0], atol=1e-6)
+    # followed from the first frame while the image slides 1.5 px a frame: 30 px in all, 0.1 m
+    for k in range(21):
+        p = mk.step(frame(k, 1.5 * k))
+    ok = np.isfinite(p).all(axis=1)
+    assert ok.mean() > 0.6, ok.mean()
+    shift = p[ok] - tracks.positions[ok, 0]
+    np.testing.assert_allclose(shift[:, 0], 30.0 / 300.0, atol=1e-3)
+    assert np.abs(shift[:, 1:]).max() < 1e-3
+
+
+def test_model_keypoints_refuse_another_camera_size():
+    from obik_vision.camera import CameraIntrinsics
+    from obik_vision.observe.frontend import ModelKeypoints
+
+    model = {"n_keypoints": 0, "camera": {"width": 640, "height": 480}, "bodies": []}
+    with pytest.raises(InputError, match="640x480"):
+        ModelKeypoints(model, CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5))

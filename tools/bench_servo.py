@@ -1,7 +1,8 @@
 """Benchmark of the run-time observer and the servo: Fig. 7, every mechanism, robustness, latency.
 
     .venv/bin/python tools/bench_servo.py                    # everything (about 5 minutes)
-    .venv/bin/python tools/bench_servo.py --only latency     # one section: fig7, mechanisms, wrong, occlusion, latency
+    .venv/bin/python tools/bench_servo.py --only latency     # one section: fig7, mechanisms, wrong,
+                                                             # occlusion, latency, image
 
 fig7: paper-2r recorded under the paper's excitation (100 frames), identified from ground-truth
 keypoints with 1 mm noise, then servoed from (pi/4, pi/4) to (-pi/4, -pi/4) for 15 s with the
@@ -15,7 +16,11 @@ mapping, and servoed 15 s at 1 mm between two poses within the joint limits (GAI
 wrong: RMS joint error against the truth with 0% and 20% wrong matches, at 1 to 10 mm.
 occlusion: a link hidden for 1 s mid-motion under PID: missing joints, their commands and integrators.
 latency: the observer's time per frame with ~100 keypoints (one core), against the floor of its
-own numpy linear algebra replayed bare. Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
+own numpy linear algebra replayed bare.
+image: the same experiment from pixels: paper-2r identified from image tracks, the goal shown as
+a rendered colour+depth image (keypoints found by descriptor alone), and in the loop each frame
+rendered at 640x480, its keypoints followed by KLT and found again by descriptor.
+Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
 """
 
 from __future__ import annotations
@@ -391,9 +396,113 @@ def section_latency(model_2r) -> dict:
     return out
 
 
+IMAGE_OBSERVER_SIGMA_M = 1e-3  # re-found corners are the same points to a few tenths of a pixel
+
+
+def section_image(seconds: float = 15.0) -> dict:
+    """The paper's experiment from pixels: identified from image tracks, the goal as an image."""
+    import cv2
+
+    from obik_vision.control.pid import PID
+    from obik_vision.control.servo import ImageEyes, goal_from_pose, probe, servo
+    from obik_vision.identify.pipeline import identify
+    from obik_vision.io.model import model_dict
+    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.observer import Observer
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.scene import load_scene
+    from obik_vision.sim.simulator import SimulatedSource, Simulator
+    from obik_vision.tracking.tracker import track_source
+
+    cv2.setNumThreads(1)
+    scene = load_scene("paper-2r")
+    sim = Simulator(scene, 640, 480)
+    tracks = track_source(
+        SimulatedSource(sim, make_policy("paper", sim, 100, np.random.default_rng(0)), 100), sim.intrinsics
+    )
+    ident = identify(tracks)
+    model = model_dict(ident, tracks)
+    start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
+    sim.close()
+    sim = Simulator(scene, 640, 480)
+
+    class TimedEyes(ImageEyes):
+        seconds: list = []
+
+        def see(self, sim, hidden_bodies=()):
+            frame = self._frame(sim, hidden_bodies)
+            t0 = time.perf_counter()
+            out = self.front.step(frame)
+            self.seconds.append(time.perf_counter() - t0)
+            return out
+
+    eyes = TimedEyes(ModelKeypoints(model, sim.intrinsics))
+    goal = goal_from_pose(sim, Observer(model, sigma_m=IMAGE_OBSERVER_SIGMA_M), goal_q, eyes)
+    sim.reset(start)
+    eyes.restart()
+    mapping = probe(
+        sim,
+        Observer(model, sigma_m=IMAGE_OBSERVER_SIGMA_M),
+        np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1,
+        eyes=eyes,
+    )
+    sim.reset(start)
+    eyes.restart()
+    eyes.seconds.clear()
+    obs = Observer(model, np.random.default_rng(1), sigma_m=IMAGE_OBSERVER_SIGMA_M)
+    observe_s = []
+    observe = obs.observe
+
+    def timed(points, t):
+        t0 = time.perf_counter()
+        out = observe(points, t)
+        observe_s.append(time.perf_counter() - t0)
+        return out
+
+    obs.observe = timed
+    res = servo(
+        sim,
+        obs,
+        PID([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf]),
+        mapping,
+        goal,
+        int(round(seconds * sim.fps)),
+        0.0,
+        np.random.default_rng(2),
+        eyes=eyes,
+    )
+    sim.close()
+    sc = scores(scene, res, start, goal_q)
+    out = {
+        "bodies": ident.clustering.n_bodies,
+        "structure": ident.structure.kind,
+        "goal_estimated": goal.tolist(),
+        "mapping": res.mapping.actuator_of_joint.tolist(),
+        "observed_fraction": float(res.observed.all(axis=1).mean()),
+        "tracker_ms": 1000 * float(np.median(eyes.seconds)),
+        "observer_ms": 1000 * float(np.median(observe_s)),
+        **sc,
+    }
+    print("\n## paper-2r from pixels: identified from image tracks, goal shown as an image, image tracking in the loop")
+    print(
+        f"identified {out['bodies']} bodies ({out['structure']}); mapping {out['mapping']}; "
+        f"joints observed in {100 * out['observed_fraction']:.0f}% of frames"
+    )
+    print(
+        f"final error {sc['final'][0]:+.2f} / {sc['final'][1]:+.2f} deg, largest in the last 2 s "
+        f"{sc['last2s_max'][0]:.2f} / {sc['last2s_max'][1]:.2f}, overshoot {sc['overshoot'][0]:.2f} / "
+        f"{sc['overshoot'][1]:.2f}, settling to 1 deg {sc['settle_s'][0]:.1f} / {sc['settle_s'][1]:.1f} s"
+    )
+    print(
+        f"per frame (median): tracker and matching {out['tracker_ms']:.1f} ms, "
+        f"observer {out['observer_ms']:.1f} ms (one core)"
+    )
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--only", choices=("fig7", "mechanisms", "wrong", "occlusion", "latency"))
+    p.add_argument("--only", choices=("fig7", "mechanisms", "wrong", "occlusion", "latency", "image"))
     args = p.parse_args()
     t0 = time.time()
     results = {}
@@ -424,6 +533,8 @@ def main() -> None:
         results["occlusion"] = section_occlusion(model, scene)
     if args.only in (None, "latency"):
         results["latency"] = section_latency(model)
+    if args.only in (None, "image"):
+        results["image"] = section_image()
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"servo{'-' + args.only if args.only else ''}.json").write_text(json.dumps(results, indent=1))

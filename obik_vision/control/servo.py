@@ -1,9 +1,12 @@
 """The closed loop in MuJoCo: render the keypoints, observe, control, actuate, step.
 
-The simulator stands in for the camera and the mechanism: each frame, the keypoints it shows
-(the visible ones, with optional Gaussian noise on their 3D positions, the paper's experiment)
-go to the observer; the controller's joint torques go to the actuators through the probed
-mapping. Ground truth is recorded beside, for evaluation only.
+The simulator stands in for the camera and the mechanism: each frame, the keypoints it shows go
+to the observer, through one of two pairs of eyes: :class:`GroundTruthEyes`, the visible
+keypoints with optional Gaussian noise on their 3D positions (the paper's experiment), or
+:class:`ImageEyes`, the rendered colour and depth image, in which the model's keypoints are
+found by descriptor and followed by KLT (``observe.frontend``), as with a real camera. The
+controller's joint torques go to the actuators through the probed mapping. Ground truth is
+recorded beside, for evaluation only.
 """
 
 from __future__ import annotations
@@ -65,6 +68,57 @@ class ServoResult:
     mapping: ActuatorMapping
 
 
+class GroundTruthEyes:
+    """The simulator's own keypoints (a model identified from them), with noise sigma per axis."""
+
+    def __init__(self, sigma_m: float = 0.0, rng: np.random.Generator | None = None) -> None:
+        self.sigma_m = sigma_m
+        self.rng = rng or np.random.default_rng(0)
+
+    def see(self, sim: Simulator, hidden_bodies: tuple[int, ...] = ()) -> np.ndarray:
+        return keypoints_seen(sim, self.sigma_m, self.rng, hidden_bodies)
+
+    def goal(self, sim: Simulator) -> np.ndarray:
+        return keypoints_seen(sim, 0.0, np.random.default_rng(0))
+
+    def restart(self) -> None:
+        pass
+
+
+class ImageEyes:
+    """The rendered colour and depth image, through the model's image front end.
+
+    A hidden body's pixels are painted out of the depth and colour (its keypoints cannot be
+    found), the way a hand in front of it would hide it.
+    """
+
+    def __init__(self, front) -> None:
+        self.front = front  # observe.frontend.ModelKeypoints
+        self._k = 0
+
+    def _frame(self, sim: Simulator, hidden_bodies: tuple[int, ...]):
+        from obik_vision.camera import RGBDFrame
+
+        rgb, depth, seg = sim.render(segmentation=bool(hidden_bodies))
+        if hidden_bodies:
+            mask = np.isin(seg, hidden_bodies)
+            rgb = rgb.copy()
+            rgb[mask] = 0
+            depth = np.where(mask, np.nan, depth).astype(np.float32)
+        self._k += 1
+        return RGBDFrame(self._k, sim.time_s, rgb, depth, sim.intrinsics)
+
+    def see(self, sim: Simulator, hidden_bodies: tuple[int, ...] = ()) -> np.ndarray:
+        return self.front.step(self._frame(sim, hidden_bodies))
+
+    def goal(self, sim: Simulator) -> np.ndarray:
+        return self.front.find(self._frame(sim, ()))
+
+    def restart(self) -> None:
+        """A jump in time (the simulator reset): the tracks are no longer where they were."""
+        self.front.reset()
+
+
 def keypoints_seen(
     sim: Simulator, sigma_m: float, rng: np.random.Generator, hidden_bodies: tuple[int, ...] = ()
 ) -> np.ndarray:
@@ -76,7 +130,7 @@ def keypoints_seen(
     return p + rng.normal(0.0, sigma_m, p.shape) if sigma_m > 0 else p
 
 
-def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray) -> np.ndarray:
+def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=None) -> np.ndarray:
     """(J,) the goal in the estimated joint space: the mechanism shown at simulator joint values
     ``goal_q`` (J_sim,), observed without noise; the simulator is left in that pose.
 
@@ -86,8 +140,10 @@ def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray) -> np
         When a body in the goal pose cannot be found (too few of its keypoints seen): the goal
         of its joints is unknown, and the servo must not start.
     """
+    eyes = eyes or GroundTruthEyes()
     sim.reset(goal_q)
-    obs = observer.observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), 0.0)
+    eyes.restart()
+    obs = observer.observe(eyes.goal(sim), 0.0)
     if obs.observed.all():
         return obs.joint_values
     lost = sorted(
@@ -104,21 +160,24 @@ def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray) -> np
     )
 
 
-def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6) -> ActuatorMapping:
+def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6, eyes=None) -> ActuatorMapping:
     """Push each actuator alone for ``frames`` frames and pull back as long; map from the motion."""
+    eyes = eyes or GroundTruthEyes()
     n_act = sim.model.nu
     response = np.zeros((n_act, len(observer.joints)))
     for a in range(n_act):
-        q0 = observer.observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), sim.time_s).joint_values
+        q0 = observer.observe(eyes.see(sim), sim.time_s).joint_values
         for sign in (1.0, -1.0):
             u = np.zeros(n_act)
             u[a] = sign * amplitude[a]
             for _ in range(frames):
                 sim.step_frame(u)
+                eyes.see(sim)  # image eyes follow the motion frame by frame
             if sign > 0:
-                q1 = observer.observe(keypoints_seen(sim, 0.0, np.random.default_rng(0)), sim.time_s).joint_values
+                q1 = observer.observe(eyes.see(sim), sim.time_s).joint_values
         for _ in range(frames):  # let it settle
             sim.step_frame(np.zeros(n_act))
+            eyes.see(sim)
         response[a] = (q1 - q0) / amplitude[a]
     return mapping_from_response(response)
 
@@ -134,19 +193,22 @@ def servo(
     rng: np.random.Generator,
     on_step: Callable[[int, Observation, np.ndarray], None] | None = None,
     occlusions: tuple[Occlusion, ...] = (),
+    eyes=None,
 ) -> ServoResult:
     """Drive the estimated joints to ``goal`` for ``n_frames`` camera frames.
 
     ``occlusions`` hide bodies from the camera for a while: their joints come back missing from
     the observer, and the controller gives them no command and holds their integrators.
+    ``eyes`` (default: the simulator's keypoints with noise ``sigma_m``) is how the camera sees.
     """
+    eyes = eyes or GroundTruthEyes(sigma_m, rng)
     dt = 1.0 / sim.fps
     t0 = sim.time_s
     revolute = np.array([j.type == "revolute" for j in observer.joints])
     rows: dict[str, list] = {k: [] for k in ("times", "true", "est", "cmd", "torque", "integral")}
     for k in range(n_frames):
         hidden = tuple(o.body for o in occlusions if o.active(sim.time_s - t0))
-        obs = observer.observe(keypoints_seen(sim, sigma_m, rng, hidden), sim.time_s)
+        obs = observer.observe(eyes.see(sim, hidden), sim.time_s)
         error = np.where(mapping.decided, goal - obs.joint_values, np.nan)
         # revolute joints: the goal the shortest way round (the estimated angles count turns)
         error = np.where(revolute, (error + np.pi) % (2 * np.pi) - np.pi, error)

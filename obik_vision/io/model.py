@@ -60,6 +60,12 @@ def model_dict(ident: Identification, tracks: Tracks, tracks_path: str = "") -> 
                 "keypoints": idx.tolist(),
                 "reference_positions_m": _list(poses.reference[b]),
                 "descriptors": [bytes(d).hex() for d in tracks.descriptors[idx]],
+                # more views of the keypoints, taken along their tracks: [keypoint, hex]
+                "descriptor_views": [
+                    [int(i), bytes(d).hex()]
+                    for i, d in zip(tracks.view_track, tracks.view_descriptors)
+                    if cl.labels[i] == b
+                ],
                 "frames_with_pose": int(poses.valid[:, b].sum()),
             }
         )

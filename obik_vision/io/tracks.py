@@ -3,7 +3,8 @@
 Arrays: ``positions`` (N, T, 3) float64 metres, camera frame, NaN where missing; ``visible``
 (N, T) bool; ``pixels`` (N, T, 2) float32 (u, v), NaN where missing; ``times`` (T,) seconds;
 ``descriptors`` (N, 32) uint8 ORB; ``intrinsics`` (3, 3); ``image_size`` (height, width);
-``meta`` a JSON string (schema, source, settings).
+``meta`` a JSON string (schema, source, settings); optional ``view_descriptors`` (V, 32) uint8
+and ``view_track`` (V,) int64: more descriptors of the tracks, taken along their lives.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ def write_tracks(path: pathlib.Path | str, tracks: Tracks) -> None:
         intrinsics=tracks.intrinsics.K,
         image_size=np.array(tracks.intrinsics.image_size, np.int64),
         meta=np.array(json.dumps(meta)),
+        view_descriptors=tracks.view_descriptors,
+        view_track=tracks.view_track.astype(np.int64),
     )
 
 
@@ -55,6 +58,11 @@ def read_tracks(path: pathlib.Path | str) -> Tracks:
             descriptors=data["descriptors"],
             intrinsics=intrinsics,
             meta={k: v for k, v in meta.items() if k != "schema"},
+            **(
+                {"view_descriptors": data["view_descriptors"], "view_track": data["view_track"].astype(np.int64)}
+                if "view_descriptors" in data and "view_track" in data
+                else {}
+            ),
         )
     except (InputError, ValueError, json.JSONDecodeError) as exc:
         raise InputError(f"{path}: {exc}") from exc

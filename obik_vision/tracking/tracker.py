@@ -18,12 +18,10 @@ import cv2
 import numpy as np
 
 from obik_vision.camera import CameraIntrinsics, FrameSource, RGBDFrame
-from obik_vision.features import ORB_PATCH_PX
+from obik_vision.features import ORB_PATCH_PX, oriented_keypoints
 from obik_vision.tracking.backproject import DepthSampling, sample_depth
 from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
-
-_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
 
 
 @dataclass(frozen=True)
@@ -66,6 +64,12 @@ class TrackerSettings:
     depth_jump_m, depth_jump_factor : float
         A track ends when its depth changes between frames by more than ``depth_jump_m`` plus
         this factor times its image motion (in metres at its depth): an occlusion, not motion.
+    view_every : int
+        Every this many frames, take each live track's ORB descriptor again (0: never) and keep
+        it as one more view of the track when it differs from the last by ``view_min_bits``: a
+        turning link's corner looks different later, and the run-time observer finds keypoints
+        by any of their views.
+    view_min_bits : int
     depth : DepthSampling
     refine : RefineSettings
         Each track's position aligned, each frame, to the patch where it was born (affine warp):
@@ -89,6 +93,8 @@ class TrackerSettings:
     drop_on_depth_reject: bool = True
     depth_jump_m: float = 0.015
     depth_jump_factor: float = 2.0
+    view_every: int = 5
+    view_min_bits: int = 24
     depth: DepthSampling = field(default_factory=DepthSampling)
     refine: RefineSettings = field(default_factory=RefineSettings)
 
@@ -123,8 +129,16 @@ class TrackedFrame:
 
 
 def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, m) bit distances between rows of ``a`` (n, 32) and ``b`` (m, 32) uint8."""
-    return _POPCOUNT[np.bitwise_xor(a[:, None, :], b[None, :, :])].sum(axis=2, dtype=np.int32)
+    """(n, m) bit distances between rows of ``a`` (n, 32) and ``b`` (m, 32) uint8.
+
+    As one matrix product of the bits: |a xor b| = a . (1 - b) + (1 - a) . b.
+    """
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)), np.int32)
+    x = np.unpackbits(np.asarray(a, np.uint8), axis=1).astype(np.float32)
+    y = np.unpackbits(np.asarray(b, np.uint8), axis=1).astype(np.float32)
+    d = x @ (1.0 - y).T + (1.0 - x) @ y.T
+    return np.rint(d).astype(np.int32)
 
 
 class KeypointTracker:
@@ -144,11 +158,14 @@ class KeypointTracker:
         self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
         self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
         self._templates = AffineTemplates(s.refine) if s.refine.enabled else None
+        self._subpix_criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01)
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
         self.descriptors: dict[int, np.ndarray] = {}
         self.last_point: dict[int, np.ndarray] = {}
+        self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
+        self._last_view: dict[int, np.ndarray] = {}
         self._lost: dict[int, int] = {}  # id -> frame lost
         self._pts = np.zeros((0, 3))  # last 3D point of each live track (NaN: none)
         self._depth_prev: np.ndarray | None = None  # last depth image, NaN as 0
@@ -222,6 +239,8 @@ class KeypointTracker:
                     self._templates.add(new_ids, gray, frame.depth_m, new_px)
         seen = np.isfinite(points).all(axis=1)
         self.last_point.update(zip(self.ids[seen].tolist(), points[seen]))
+        if s.view_every > 0 and self._frame % s.view_every == 0:
+            self._take_views(gray, seen & ~born & ~reid)
         self._pts = points.copy()  # aligned with self.ids, for the next frame's jump test
         self._forget_old()
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
@@ -357,7 +376,18 @@ class KeypointTracker:
         _, first = np.unique(cells, return_index=True)  # strongest corner of each free cell
         pick = order[np.sort(first)][: 2 * need]
         pick = pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
-        chosen = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, int(i)) for i, (u, v) in zip(pick, px[pick])]
+        # FAST finds corners to the pixel; a corner found again in another frame is the same
+        # physical point only to +-0.5 px unless both are taken to sub-pixel accuracy
+        t0 = time.perf_counter()
+        sub = cv2.cornerSubPix(
+            gray, px[pick].astype(np.float32).reshape(-1, 1, 2), (2, 2), (-1, -1), self._subpix_criteria
+        ).reshape(-1, 2)
+        self._opencv_s += time.perf_counter() - t0
+        moved = np.abs(sub - px[pick]).max(axis=1) <= 2.0  # kept only where it converged nearby
+        px[pick[moved]] = sub[moved]
+        chosen = oriented_keypoints(gray, px[pick])
+        for k, i in zip(chosen, pick):
+            k.class_id = int(i)
         t0 = time.perf_counter()
         kept, desc = self._orb.compute(gray, chosen)
         self._opencv_s += time.perf_counter() - t0
@@ -398,6 +428,23 @@ class KeypointTracker:
             self._next_id += 1
         return ids, came_back
 
+    def _take_views(self, gray: np.ndarray, which: np.ndarray) -> None:
+        rows = np.flatnonzero(which)
+        if len(rows) == 0:
+            return
+        kps = oriented_keypoints(gray, self.pixels[rows])
+        t0 = time.perf_counter()
+        kept, desc = self._orb.compute(gray, kps)
+        self._opencv_s += time.perf_counter() - t0
+        if desc is None:
+            return
+        ids = self.ids[rows[[k.class_id for k in kept]]]
+        last = np.stack([self._last_view.get(int(i), self.descriptors[int(i)]) for i in ids])
+        changed = np.unpackbits(np.bitwise_xor(last, desc), axis=1).sum(axis=1) >= self.settings.view_min_bits
+        for i, d in zip(ids[changed].tolist(), desc[changed]):
+            self.views.append((i, d))
+            self._last_view[i] = d
+
     def _forget_old(self) -> None:
         old = [i for i, f in self._lost.items() if self._frame - f > self.settings.reid_max_age]
         for i in old:
@@ -431,4 +478,6 @@ def track_source(
     pixels[~visible] = np.nan
     desc = np.stack([tracker.descriptors[i] for i in range(n)]) if n else np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
     meta = {"source": "klt", "tracker": tracker.settings.as_dict()}
-    return Tracks(positions, visible, pixels, np.asarray(times, float), desc, intrinsics, meta)
+    views = np.stack([d for _, d in tracker.views]) if tracker.views else np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+    view_track = np.array([i for i, _ in tracker.views], np.int64)
+    return Tracks(positions, visible, pixels, np.asarray(times, float), desc, intrinsics, meta, views, view_track)
