@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from obik_vision.camera import CameraIntrinsics, FrameSource, RGBDFrame
-from obik_vision.features import ORB_PATCH_PX, oriented_keypoints
+from obik_vision.features import ORB_PATCH_PX
 from obik_vision.tracking.backproject import DepthSampling, sample_depth
 from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
@@ -158,7 +158,6 @@ class KeypointTracker:
         self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
         self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
         self._templates = AffineTemplates(s.refine) if s.refine.enabled else None
-        self._subpix_criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01)
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
@@ -376,18 +375,7 @@ class KeypointTracker:
         _, first = np.unique(cells, return_index=True)  # strongest corner of each free cell
         pick = order[np.sort(first)][: 2 * need]
         pick = pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
-        # FAST finds corners to the pixel; a corner found again in another frame is the same
-        # physical point only to +-0.5 px unless both are taken to sub-pixel accuracy
-        t0 = time.perf_counter()
-        sub = cv2.cornerSubPix(
-            gray, px[pick].astype(np.float32).reshape(-1, 1, 2), (2, 2), (-1, -1), self._subpix_criteria
-        ).reshape(-1, 2)
-        self._opencv_s += time.perf_counter() - t0
-        moved = np.abs(sub - px[pick]).max(axis=1) <= 2.0  # kept only where it converged nearby
-        px[pick[moved]] = sub[moved]
-        chosen = oriented_keypoints(gray, px[pick])
-        for k, i in zip(chosen, pick):
-            k.class_id = int(i)
+        chosen = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, int(i)) for i, (u, v) in zip(pick, px[pick])]
         t0 = time.perf_counter()
         kept, desc = self._orb.compute(gray, chosen)
         self._opencv_s += time.perf_counter() - t0
@@ -432,7 +420,9 @@ class KeypointTracker:
         rows = np.flatnonzero(which)
         if len(rows) == 0:
             return
-        kps = oriented_keypoints(gray, self.pixels[rows])
+        kps = [
+            cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, i) for i, (u, v) in enumerate(self.pixels[rows])
+        ]
         t0 = time.perf_counter()
         kept, desc = self._orb.compute(gray, kps)
         self._opencv_s += time.perf_counter() - t0
