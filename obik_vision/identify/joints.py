@@ -24,7 +24,6 @@ from obik_vision.identify.types import BodyPoses, PairMotion
 
 RANK_FACTOR = 2.0  # threshold = RANK_FACTOR * (sqrt(K) + sqrt(3)) on the whitened scale
 MIN_PAIR_FRAMES = 5
-TRIM_SIGMAS = 4.0  # robust mode: a frame this far (whitened) off the best fixed axis is set aside
 
 
 def node_poses(poses: BodyPoses) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -91,20 +90,6 @@ def analyse_pair(
     lever = np.linalg.norm(c_m - c_l) if l != 0 else 0.0
     sig_u = np.sqrt(sig_m**2 / n_m + sig_l**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)
     rotvec = Rotation.from_matrix(R).as_rotvec()
-    if body_sigma_m is not None and K >= 2 * MIN_PAIR_FRAMES:
-        # image tracks: a few frames' poses are off (a body seen by few points at an edge);
-        # one such frame is a second singular value of its own, so set the worst aside (frames
-        # off the best fixed axis by TRIM_SIGMAS, at most a tenth of them) before the tests
-        W = (rotvec / sig_rot[:, None]).T
-        Wc = W - W.mean(axis=1, keepdims=True)
-        u1 = np.linalg.svd(Wc, full_matrices=False)[0][:, :1]
-        r = np.linalg.norm(Wc - u1 @ (u1.T @ Wc), axis=0)
-        worst = np.argsort(-r)[: K // 10]
-        drop = worst[r[worst] > TRIM_SIGMAS]
-        if len(drop):
-            keep = np.setdiff1d(np.arange(K), drop)
-            R, u, rotvec, sig_rot, sig_u = R[keep], u[keep], rotvec[keep], sig_rot[keep], sig_u[keep]
-            K = len(keep)
     tau = RANK_FACTOR * (np.sqrt(K) + np.sqrt(3))
     # Centred over frames: the reference shapes carry the reference frame's own pose error, a
     # constant offset in every column that would otherwise read as one more rank. A line through
