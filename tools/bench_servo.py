@@ -405,6 +405,7 @@ def section_image(seconds: float = 15.0) -> dict:
 
     from obik_vision.control.pid import PID
     from obik_vision.control.servo import ImageEyes, goal_from_pose, probe, servo
+    from obik_vision.errors import InputError
     from obik_vision.identify.pipeline import identify
     from obik_vision.io.model import model_dict
     from obik_vision.observe.frontend import ModelKeypoints
@@ -437,7 +438,14 @@ def section_image(seconds: float = 15.0) -> dict:
             return out
 
     eyes = TimedEyes(ModelKeypoints(model, sim.intrinsics))
-    goal = goal_from_pose(sim, Observer(model, sigma_m=IMAGE_OBSERVER_SIGMA_M), goal_q, eyes)
+    print("\n## paper-2r from pixels: identified from image tracks, goal shown as an image, image tracking in the loop")
+    print(f"identified {ident.clustering.n_bodies} bodies ({ident.structure.kind})")
+    try:
+        goal = goal_from_pose(sim, Observer(model, sigma_m=IMAGE_OBSERVER_SIGMA_M), goal_q, eyes)
+    except InputError as exc:  # the observer refuses a goal it cannot see: a result here
+        sim.close()
+        print(f"goal refused: {exc}")
+        return {"bodies": ident.clustering.n_bodies, "structure": ident.structure.kind, "goal_refused": str(exc)}
     sim.reset(start)
     eyes.restart()
     mapping = probe(
@@ -483,11 +491,7 @@ def section_image(seconds: float = 15.0) -> dict:
         "observer_ms": 1000 * float(np.median(observe_s)),
         **sc,
     }
-    print("\n## paper-2r from pixels: identified from image tracks, goal shown as an image, image tracking in the loop")
-    print(
-        f"identified {out['bodies']} bodies ({out['structure']}); mapping {out['mapping']}; "
-        f"joints observed in {100 * out['observed_fraction']:.0f}% of frames"
-    )
+    print(f"mapping {out['mapping']}; joints observed in {100 * out['observed_fraction']:.0f}% of frames")
     print(
         f"final error {sc['final'][0]:+.2f} / {sc['final'][1]:+.2f} deg, largest in the last 2 s "
         f"{sc['last2s_max'][0]:.2f} / {sc['last2s_max'][1]:.2f}, overshoot {sc['overshoot'][0]:.2f} / "

@@ -48,7 +48,7 @@ class IdentifySettings:
         body's noise measured from its own fits; fragments of one body joined; observations no
         body's motion explains set aside and the whole found again; the points left out attached
         to the body whose motion explains them, and bodies sought among those still left.
-        On the paper's keypoints (equal noise, all seen long) it changes nothing.
+        On the paper's keypoints (equal noise, all seen long) it changes the figures little.
     """
 
     min_shared_frames: int = MIN_SHARED_FRAMES
