@@ -45,9 +45,9 @@ ATTACH_NOISE_FACTOR = 3.0  # a point's RMS residual within this many times its b
 ATTACH_DECISIVE = 10.0  # the next body's mean squared residual at least this many times larger
 MERGE_MIN_ROTATION_RAD = np.radians(5.0)  # motion while both were seen, for a rigid verdict to count
 MERGE_MIN_TRANSLATION_M = 0.02
-MERGE_MAX_ROTATION_RAD = np.radians(2.0)  # relative motion this small over the recording: one body
-MERGE_MAX_DISPLACEMENT_M = 0.003
+MERGE_MAX_DISPLACEMENT_M = 0.003  # relative motion this small over the recording: one body
 MERGE_MIN_FRAMES = 10
+MERGE_QUANTILE = 0.8  # of the frames: a few poses of a small fragment are off
 
 
 def body_noise(poses: BodyPoses, sigma_m: float) -> np.ndarray:
@@ -76,16 +76,17 @@ def _moved(poses: BodyPoses, b: int, frames: np.ndarray) -> bool:
 
 
 def _small_relative_motion(poses: BodyPoses, l: int, m: int) -> bool:  # noqa: E741
-    """Node m never moved relative to node l (0 = camera) by more than a tracker's drift:
-    2 degrees and 3 mm at its points, in 95% of the frames both were seen (a fragment of one
-    body whose tracks drift by a millimetre looks jointed to a test on white noise)."""
+    """Node m's points never moved relative to node l (0 = camera) by more than a tracker's
+    drift, 3 mm RMS in 80% of the frames both were seen (a fragment of one body whose tracks
+    drift by a millimetre looks jointed to a test on white noise). Only the displacement at
+    its points counts: a few points close together fix a rotation loosely, but not where they
+    are."""
     valid = poses.valid[:, m - 1] & (poses.valid[:, l - 1] if l else True)
     frames = np.flatnonzero(valid)
     if len(frames) < MERGE_MIN_FRAMES:
         return False
     Tm = poses.T_cam_from_ref[frames, m - 1]
     M = Tm if l == 0 else np.linalg.inv(poses.T_cam_from_ref[frames, l - 1]) @ Tm
-    angle = np.linalg.norm(Rotation.from_matrix(M[:, :3, :3]).as_rotvec(), axis=1)
     x = poses.reference[m - 1]
     x = x[np.isfinite(x).all(axis=1)]
     disp = np.sqrt(
@@ -93,9 +94,7 @@ def _small_relative_motion(poses: BodyPoses, l: int, m: int) -> bool:  # noqa: E
         .sum(axis=2)
         .mean(axis=1)
     )
-    return bool(
-        np.quantile(angle, 0.95) < MERGE_MAX_ROTATION_RAD and np.quantile(disp, 0.95) < MERGE_MAX_DISPLACEMENT_M
-    )
+    return bool(np.quantile(disp, MERGE_QUANTILE) < MERGE_MAX_DISPLACEMENT_M)
 
 
 def _relabel(clustering: Clustering, labels: np.ndarray) -> Clustering:

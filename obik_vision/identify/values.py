@@ -142,6 +142,59 @@ class _Model:
         self.theta_joint = np.concatenate([np.full(len(f), j) for j, f in enumerate(self.theta_frames)]).astype(int)
         self.other_cols = np.setdiff1d(np.arange(self.pts_off + 3 * len(self.pt_index)), self.theta_cols)
         self.x0 = np.concatenate([np.zeros(self.geom_off[-1]), *theta0, x0.reshape(-1)])
+        self._seed_gaps(values0)
+
+    def _seed_gaps(self, values0: np.ndarray, steps: int = 72) -> None:
+        """Start the frames without a closed-form value from the best joint values for that
+        frame's own points: an exhaustive grid over up to two missing revolute joints at once, at
+        the start geometry (interpolation over time alone can put a link that had no pose for a
+        second of fast motion half a turn off, and the refinement stays in that basin)."""
+        missing = ~np.isfinite(values0)
+        if not missing.any():
+            return
+        n_j = len(self.joints)
+        pts0 = self.x0[self.pts_off :].reshape(-1, 3)
+        col = {}
+        for j, frames in enumerate(self.theta_frames):
+            for i, f in enumerate(frames):
+                col[(j, int(f))] = self.theta_off[j] + i
+        g1 = np.linspace(-np.pi, np.pi, steps, endpoint=False)
+        for k in np.flatnonzero(missing.any(axis=1)):
+            sel = np.flatnonzero(self.obs_k == k)
+            todo = [j for j in range(n_j) if missing[k, j] and (j, k) in col and self.joints[j].type == "revolute"]
+            if len(sel) < 3 or not todo or len(todo) > 2:
+                continue
+            theta = np.array([self.x0[col[(j, k)]] if (j, k) in col else 0.0 for j in range(n_j)])
+            if len(todo) == 1:
+                cand = np.repeat(theta[None], steps, axis=0)
+                cand[:, todo[0]] = g1
+            else:
+                a, b = np.meshgrid(g1, g1, indexing="ij")
+                cand = np.repeat(theta[None], steps * steps, axis=0)
+                cand[:, todo[0]], cand[:, todo[1]] = a.ravel(), b.ravel()
+            cand = np.concatenate([theta[None], cand])  # the interpolated start competes too
+            # motions of every node for every candidate (G, 4, 4), parents first
+            G = len(cand)
+            motion = {0: np.tile(np.eye(4), (G, 1, 1))}
+            for n in self.order:
+                j = self.joint_of[n]
+                jt = self.joints[j]
+                J = np.tile(np.eye(4), (G, 1, 1))
+                if jt.type == "revolute":
+                    R = _rodrigues(jt.axis, cand[:, j])
+                    J[:, :3, :3], J[:, :3, 3] = R, jt.pivot - R @ jt.pivot
+                else:
+                    J[:, :3, 3] = cand[:, j, None] * jt.axis
+                motion[n] = motion[self.parent_of[n]] @ J
+            cost = np.zeros(G)
+            for n in set(self.obs_node[sel].tolist()):
+                o = sel[self.obs_node[sel] == n]
+                M = motion[n]
+                pred = np.einsum("gij,oj->goi", M[:, :3, :3], pts0[self.obs_p[o]]) + M[:, None, :3, 3]
+                cost += ((pred - self.obs[o][None]) ** 2).sum(axis=(1, 2))
+            best = cand[int(np.argmin(cost))]
+            for j in todo:
+                self.x0[col[(j, k)]] = best[j]
 
     def unpack(self, x):
         axes, pivots, thetas = [], [], []
