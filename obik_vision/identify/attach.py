@@ -97,7 +97,7 @@ def _small_relative_motion(poses: BodyPoses, l: int, m: int) -> bool:  # noqa: E
     return bool(np.quantile(disp, MERGE_QUANTILE) < MERGE_MAX_DISPLACEMENT_M)
 
 
-def _relabel(clustering: Clustering, labels: np.ndarray) -> Clustering:
+def relabel(clustering: Clustering, labels: np.ndarray) -> Clustering:
     """``clustering`` with new labels, bodies renumbered by decreasing size."""
     labels = np.asarray(labels, np.int64)
     out = np.full_like(labels, -1)
@@ -120,7 +120,7 @@ def drop_unposed(clustering: Clustering, poses: BodyPoses) -> Clustering | None:
         return None
     labels = clustering.labels.copy()
     labels[np.isin(labels, np.flatnonzero(bad))] = -1
-    return _relabel(clustering, labels)
+    return relabel(clustering, labels)
 
 
 def merge_rigid(clustering: Clustering, poses: BodyPoses, pairs: tuple[PairMotion, ...]) -> Clustering | None:
@@ -167,7 +167,7 @@ def merge_rigid(clustering: Clustering, poses: BodyPoses, pairs: tuple[PairMotio
     labels = clustering.labels.copy()
     inb = labels >= 0
     labels[inb] = target[labels[inb]]
-    return _relabel(clustering, labels)
+    return relabel(clustering, labels)
 
 
 def motion_residuals(positions: np.ndarray, visible: np.ndarray, points: np.ndarray, poses: BodyPoses) -> np.ndarray:
@@ -243,7 +243,7 @@ def attach_by_motion(
         return None
     new = labels.copy()
     new[cand[join]] = best[join]
-    return _relabel(clustering, new)
+    return relabel(clustering, new)
 
 
 OUTLIER_FACTOR = 5.0

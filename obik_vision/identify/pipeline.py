@@ -8,13 +8,13 @@ import numpy as np
 
 from obik_vision.errors import InputError
 from obik_vision.identify.attach import (
-    _relabel,
     attach_by_motion,
     body_noise,
     drop_unposed,
     fragments,
     merge_rigid,
     observation_outliers,
+    relabel,
 )
 from obik_vision.identify.clustering import MIN_BODY_POINTS, MIN_CORE_FRAMES, SURPRISE_THRESHOLD, cluster_points
 from obik_vision.identify.joints import analyse_all_pairs
@@ -132,7 +132,7 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
         labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
         if (labels >= n0).sum() == 0:
             break
-        clustering = _relabel(clustering, labels)
+        clustering = relabel(clustering, labels)
         poses = body_poses(pos, vis, clustering, sigma_m)
         noise = body_noise(poses, sigma_m)
         pairs = analyse_all_pairs(poses, sigma_m, noise)

@@ -196,11 +196,6 @@ class AffineTemplates:
         self._hinv[ids] = hinv
         return ok
 
-    def forget(self, ids: np.ndarray) -> None:
-        ids = np.asarray(ids, np.int64)
-        ids = ids[ids < len(self._has)]
-        self._has[ids] = False
-
     def predict(self, ids: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         """(K, 2) float32 where tracks ``ids`` at ``pixels`` will be next frame (constant velocity)."""
         ids = np.asarray(ids, np.int64)
