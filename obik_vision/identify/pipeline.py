@@ -75,6 +75,13 @@ def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str
     )
 
 
+def _motions(pos, vis, clustering, sigma_m):
+    """Poses of the bodies, each body's own noise, and every pair's relative motion."""
+    poses = body_poses(pos, vis, clustering, sigma_m)
+    noise = body_noise(poses, sigma_m)
+    return poses, noise, analyse_all_pairs(poses, sigma_m, noise)
+
+
 def _find_bodies(pos, vis, stats, sigma_m, settings):
     """Cluster the used points, then (robust) join fragments and attach the points left out."""
     notes = []
@@ -133,9 +140,7 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
         if (labels >= n0).sum() == 0:
             break
         clustering = relabel(clustering, labels)
-        poses = body_poses(pos, vis, clustering, sigma_m)
-        noise = body_noise(poses, sigma_m)
-        pairs = analyse_all_pairs(poses, sigma_m, noise)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
         clustering, poses, noise, pairs, _, _ = _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m)
         if clustering.n_bodies <= n0:
             break
@@ -149,25 +154,19 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m):
     dropped = drop_unposed(clustering, poses)
     if dropped is not None and dropped.n_bodies:
         clustering = dropped
-        poses = body_poses(pos, vis, clustering, sigma_m)
-        noise = body_noise(poses, sigma_m)
-        pairs = analyse_all_pairs(poses, sigma_m, noise)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
     for _ in range(3):
         merged = merge_rigid(clustering, poses, pairs)
         if merged is None:
             break
         clustering = merged
-        poses = body_poses(pos, vis, clustering, sigma_m)
-        noise = body_noise(poses, sigma_m)
-        pairs = analyse_all_pairs(poses, sigma_m, noise)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
     n_merged = n0 - clustering.n_bodies
     before = int((clustering.labels >= 0).sum())
     attached = attach_by_motion(pos, vis, clustering, poses, noise)
     if attached is not None:
         clustering = attached
-        poses = body_poses(pos, vis, clustering, sigma_m)
-        noise = body_noise(poses, sigma_m)
-        pairs = analyse_all_pairs(poses, sigma_m, noise)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - before
 
 
