@@ -173,7 +173,7 @@ def test_pipeline_defaults_and_overrides(tmp_path):
     assert pipe.tracks == {
         "method": "image",
         "groundtruth": {"noise_mm": 0.0, "seed": 0},
-        "image": {"max_tracks": 50, "min_distance": 8},
+        "image": {"max_tracks": 50, "min_distance": 8, "depth_noise": None},
     }
     assert pipe.servo["start"] == [0.5] and pipe.servo["goal"] == [0.0, 1.0] and pipe.servo["limit"] == [math.inf]
     with pytest.raises(InputError, match=r"--set record.frames: expected an integer, got string 'many'"):

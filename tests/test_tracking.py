@@ -142,6 +142,44 @@ def test_a_track_ends_when_something_passes_in_front_before_it_covers_the_point(
     assert tid in tracker.step(RGBDFrame(1, 1 / 30.0, background, depth, INTR)).ids.tolist()
 
 
+def _noisy_static_plane(settings: TrackerSettings, n_frames: int = 20, z: float = 1.5):
+    """A textured plane at ``z`` seen through the D435 depth noise model; returns the fraction of
+    frames in which the first frame's tracks have a point, the RMS error of their depths (m) and
+    the model's sigma_z there."""
+    from obik_vision.sim.depth_noise import DepthNoiseModel
+
+    rng = np.random.default_rng(2)
+    img = _texture(rng)
+    ideal = np.full((240, 320), z, np.float32)
+    noise = DepthNoiseModel()
+    tracker = KeypointTracker(INTR, settings)
+    first, errors, seen = None, [], 0
+    for k in range(n_frames):
+        tf = tracker.step(RGBDFrame(k, k / 30.0, img, noise.apply(ideal, img, rng), INTR))
+        if first is None:
+            first = tf.ids.copy()
+        z_first = tf.points_cam[np.isin(tf.ids, first), 2]
+        seen += np.isfinite(z_first).sum()
+        errors.append(z_first - z)
+    err = np.concatenate(errors)
+    return seen / (len(first) * n_frames), float(np.sqrt(np.nanmean(err**2))), noise.sigma_z(z)
+
+
+def test_depth_tolerances_follow_the_cameras_depth_noise():
+    """With a D435's depth noise (5.6 mm at 1.5 m) an ideal camera's tolerances reject the depth of
+    a still plane's tracks in a fifth of the frames; told the noise, the tracker keeps them, and
+    its depth (the window's fitted plane) is less noisy than a pixel's. (Measured: 80% against
+    96% of frames; depth RMS 0.77 sigma_z.)"""
+    from obik_vision.sim.depth_noise import DepthNoiseModel
+
+    ideal_seen, _, _ = _noisy_static_plane(TrackerSettings(max_tracks=150))
+    c = DepthNoiseModel().coefficient_per_m
+    seen, rms, sigma = _noisy_static_plane(TrackerSettings(max_tracks=150, depth_noise_per_m=c))
+    assert ideal_seen < 0.9, ideal_seen
+    assert seen > 0.95, seen
+    assert rms < 0.85 * sigma, (rms, sigma)
+
+
 def test_track_command_end_to_end(tmp_path, small_recording):
     folder, _ = small_recording
     out = tmp_path / "tracks.npz"
@@ -172,6 +210,10 @@ def test_track_command_bad_inputs(tmp_path, small_recording):
     (bad / "intrinsic.json").write_text(json.dumps({"width": "x"}))
     proc = run_cli("obik-track", str(bad), "--out", str(tmp_path / "a.npz"))
     assert "intrinsic.json: not in Open3D's intrinsic layout" in one_error_line(proc, "obik-track")
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({"schema": "obik.noise/1", "sigma_m": 0.001}))
+    proc = run_cli("obik-track", str(folder), "--out", str(tmp_path / "a.npz"), "--depth-noise", str(cal))
+    assert "cal.json: needs a non-negative number depth_coefficient_per_m" in one_error_line(proc, "obik-track")
     assert not (tmp_path / "a.npz").exists()
 
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/bench_identify.py                 # everything (about 15 minutes on 2 cores)
     .venv/bin/python tools/bench_identify.py --seeds 20      # fewer seeds
-    .venv/bin/python tools/bench_identify.py --only speed    # one section: paper, fig6, mechanisms, speed
+    .venv/bin/python tools/bench_identify.py --only speed    # one section: paper, d435, fig6, mechanisms, speed
 
 Ground truth is simulated at 640x480 (depth rendered for the keypoints' visibility, as the paper
 did) and tracks get Gaussian noise per axis. Joint values are relative to the reference frame,
@@ -58,8 +58,11 @@ def run_cases(scene_name: str, excitation_seed: int, noise_seeds: list[int], noi
     out = []
     for seed in noise_seeds:
         for mm in noise_mm:
-            sigma = mm / 1000.0
-            tracks = groundtruth_tracks(gt, intr, sigma, np.random.default_rng(seed))
+            if mm == "d435":
+                tracks, sigma = _depth_noise_tracks(gt, intr, np.random.default_rng(seed))
+            else:
+                sigma = mm / 1000.0
+                tracks = groundtruth_tracks(gt, intr, sigma, np.random.default_rng(seed))
             t0 = time.perf_counter()
             try:
                 ident = identify(tracks, sigma)
@@ -95,6 +98,25 @@ def run_cases(scene_name: str, excitation_seed: int, noise_seeds: list[int], noi
                 }
             )
     return out
+
+
+def _depth_noise_tracks(gt, intr, rng):
+    """The keypoints as a RealSense D435 sees them (``calib/d435.json``): each moved along its
+    camera ray by the depth error ``sigma_z = c z^2``; sigma for identification as
+    ``obik-calibrate-noise`` reports it (RMS per axis at the median depth)."""
+    from dataclasses import replace
+
+    from obik_vision.io.model import read_depth_noise
+    from obik_vision.sim.groundtruth import groundtruth_tracks
+
+    c = read_depth_noise(ROOT / "calib" / "d435.json").coefficient_per_m
+    tracks = groundtruth_tracks(gt, intr, 0.0, rng)
+    p = tracks.positions
+    z = p[..., 2]
+    scale = (z + rng.standard_normal(z.shape) * c * z**2) / z
+    p = p * scale[..., None]
+    sigma = float(c * np.nanmedian(z) ** 2 / np.sqrt(3))
+    return replace(tracks, positions=p, pixels=intr.project(p).astype(np.float32)), sigma
 
 
 def _offset_free_rmse(ident, gt, scene, t_idx):
@@ -144,6 +166,29 @@ def section_paper(seeds: int, workers: int) -> dict:
     print(f"\n## paper-2r at 1 mm, {seeds} noise seeds (constant-torque excitation, 100 frames)")
     print(f"clustering exact (ARI 1.0, 3 bodies): {exact}/{seeds}   structure right: {struct}/{seeds}")
     return {"seeds": seeds, "clustering_exact": exact, "structure_right": struct, "failures": len(rows) - len(ok)}
+
+
+def section_d435(seeds: int, workers: int) -> dict:
+    """paper-2r with the keypoints' depth as a D435 measures it, beside 1 mm isotropic noise."""
+    rows = _parallel([("paper-2r", 0, c, ["d435"], 100) for c in _chunks(range(seeds), workers)], workers)
+    ok = [r for r in rows if "error" not in r]
+    exact = sum(r["ari"] == 1.0 and r["bodies_ok"] for r in ok)
+    right = [r for r in ok if r["structure_ok"] and r["bodies_ok"]]
+    rm = np.sqrt(np.nanmean(np.square([r["rmse"] for r in right]), axis=0)) if right else [np.nan, np.nan]
+    bound = np.sqrt(np.nanmean(np.square([r["bound"] for r in right]), axis=0)) if right else [np.nan, np.nan]
+    print(f"\n## paper-2r, keypoint depth with the D435 noise model (calib/d435.json), {seeds} noise seeds")
+    print(
+        f"clustering exact: {exact}/{seeds}   bodies and structure right: {len(right)}/{seeds}   joint RMSE "
+        + ", ".join(f"{np.degrees(v):.3f} deg (bound {np.degrees(b):.3f})" for v, b in zip(rm, bound))
+    )
+    return {
+        "seeds": seeds,
+        "clustering_exact": exact,
+        "structure_right": len(right),
+        "rmse": [float(v) for v in rm],
+        "bound": [float(v) for v in bound],
+        "failures": len(rows) - len(ok),
+    }
 
 
 def section_fig6(seeds: int, workers: int) -> dict:
@@ -298,12 +343,14 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=100, help="seeds for the paper sections (default 100)")
     p.add_argument("--mechanism-seeds", type=int, default=20, help="seeds per other mechanism (default 20)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--only", choices=("paper", "fig6", "mechanisms", "speed"))
+    p.add_argument("--only", choices=("paper", "d435", "fig6", "mechanisms", "speed"))
     args = p.parse_args()
     results = {}
     t0 = time.time()
     if args.only in (None, "paper"):
         results["paper"] = section_paper(args.seeds, args.workers)
+    if args.only in (None, "d435"):
+        results["d435"] = section_d435(args.seeds, args.workers)
     if args.only in (None, "fig6"):
         results["fig6"] = section_fig6(args.seeds, args.workers)
     if args.only in (None, "mechanisms"):

@@ -1,14 +1,16 @@
 """Benchmark of tracking: track quality, from pixels to joints, and speed.
 
     .venv/bin/python tools/bench_track.py                  # all (about 10 minutes)
-    .venv/bin/python tools/bench_track.py --only speed     # one section: quality, joints, speed
+    .venv/bin/python tools/bench_track.py --only speed     # one section: quality, joints, d435, speed
     .venv/bin/python tools/bench_track.py --seeds 20       # seeds for the pixels-to-joints runs
 
 Recordings are simulated at 640x480 and 30 Hz with per-pixel body ids (the ground truth that
 says which body a track sits on) and tracked with the default settings. Speed is measured on one
 core (cv2.setNumThreads(1)) on frames already in memory; the floor is the time the same run
 spends inside its OpenCV calls (colour conversion, KLT forward and backward, FAST, ORB),
-measured in the same run. Writes runs/bench/track.json.
+measured in the same run. The d435 section puts the RealSense D435 depth noise model
+(calib/d435.json) on the simulated camera and gives the tracker its coefficient, as
+`obik-track --depth-noise calib/d435.json` does. Writes runs/bench/track.json.
 """
 
 from __future__ import annotations
@@ -25,9 +27,11 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENES = ("paper-2r", "3r", "rp", "gantry", "tree")
+D435 = ROOT / "calib" / "d435.json"
 
 
-def _record(scene_name: str, seed: int, n_frames: int, folder: pathlib.Path):
+def _record(scene_name: str, seed: int, n_frames: int, folder: pathlib.Path, depth_noise: bool = False):
+    from obik_vision.io.model import read_depth_noise
     from obik_vision.io.recorder import record_simulation
     from obik_vision.sim.excitation import make_policy
     from obik_vision.sim.scene import load_scene
@@ -36,27 +40,34 @@ def _record(scene_name: str, seed: int, n_frames: int, folder: pathlib.Path):
     scene = load_scene(scene_name)
     sim = Simulator(scene, 640, 480)
     policy = make_policy(scene.default_excitation, sim, n_frames, np.random.default_rng(seed))
-    result = record_simulation(SimulatedSource(sim, policy, n_frames, segmentation=True), folder, {"kind": "mujoco"})
+    noise = read_depth_noise(D435) if depth_noise else None
+    source = SimulatedSource(
+        sim, policy, n_frames, segmentation=True, depth_noise=noise, noise_rng=np.random.default_rng(1000 + seed)
+    )
+    result = record_simulation(source, folder, {"kind": "mujoco"})
     sim.close()
     return scene, result.groundtruth
 
 
-def run_case(scene_name: str, seed: int, n_frames: int, identify_too: bool) -> dict:
+def run_case(scene_name: str, seed: int, n_frames: int, identify_too: bool, depth_noise: bool = False) -> dict:
     import cv2
 
     from obik_vision.evaluate import evaluate_identification
     from obik_vision.identify.pipeline import identify
     from obik_vision.io.frames import FramesFolder
+    from obik_vision.io.model import read_depth_coefficient
     from obik_vision.tracking.evaluate import evaluate_tracks, majority_body, track_bodies
-    from obik_vision.tracking.tracker import track_source
+    from obik_vision.tracking.tracker import TrackerSettings, track_source
 
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
         folder = pathlib.Path(tmp) / "frames"
-        scene, gt = _record(scene_name, seed, n_frames, folder)
+        scene, gt = _record(scene_name, seed, n_frames, folder, depth_noise)
         frames = FramesFolder(folder)
         seg = np.stack([frames.read_segmentation(k) for k in range(len(frames))])
-        tracks = track_source(frames, frames.intrinsics)
+        # with the camera's depth noise, as `obik-track --depth-noise calib/d435.json` does
+        c = read_depth_coefficient(D435) if depth_noise else 0.0
+        tracks = track_source(frames, frames.intrinsics, TrackerSettings(depth_noise_per_m=c))
     score = evaluate_tracks(tracks, seg, gt)
     out = {
         "scene": scene_name,
@@ -98,13 +109,30 @@ def section_quality(workers: int) -> list[dict]:
         "scene    | tracks | purity | median drift (on moving bodies) | median length | frames with >= 8 tracks | re-id"
     )
     for r in rows:
-        cov = ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["covered"].items())
-        print(
-            f"{r['scene']:8s} | {r['tracks']:6d} | {100 * r['purity']:.1f}% | {r['median_drift_mm']:.2f} mm "
-            f"({r['moving_drift_mm']:.1f} mm) | "
-            f"{r['median_length']:.0f} | {cov} | {100 * r['reid_fraction']:.0f}%"
-        )
+        print(_quality_line(r))
     return rows
+
+
+def _quality_line(r: dict) -> str:
+    cov = ", ".join(f"{k} {100 * v:.0f}%" for k, v in r["covered"].items())
+    return (
+        f"{r['scene']:8s} | {r['tracks']:6d} | {100 * r['purity']:.1f}% | {r['median_drift_mm']:.2f} mm "
+        f"({r['moving_drift_mm']:.1f} mm) | "
+        f"{r['median_length']:.0f} | {cov} | {100 * r['reid_fraction']:.0f}%"
+    )
+
+
+def _joints_line(name: str, sel: list[dict]) -> str:
+    ok = [r for r in sel if r.get("structure_ok") and r.get("bodies_ok")]
+    line = f"{name:8s}: bodies and structure right {len(ok)}/{len(sel)}"
+    if ok:
+        types = ok[0]["joint_types"]
+        rm = np.sqrt(np.nanmean(np.square([r["rmse"] for r in ok]), axis=0))
+        line += "; joint RMSE " + ", ".join(
+            f"{np.degrees(v):.3f} deg" if t == "revolute" else f"{1000 * v:.2f} mm" for v, t in zip(rm, types)
+        )
+    bodies = [f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}" for r in sel]
+    return line + f"   (bodies found/true per seed: {' '.join(bodies)})"
 
 
 def section_joints(seeds: int, workers: int) -> list[dict]:
@@ -115,17 +143,22 @@ def section_joints(seeds: int, workers: int) -> list[dict]:
         )
     print(f"\n## from pixels to joints: record, track, identify (noise estimated), {seeds} seeds")
     for name in ("paper-2r", "3r", "rp", "tree"):
-        sel = [r for r in rows if r["scene"] == name]
-        ok = [r for r in sel if r.get("structure_ok") and r.get("bodies_ok")]
-        line = f"{name:8s}: bodies and structure right {len(ok)}/{len(sel)}"
-        if ok:
-            types = ok[0]["joint_types"]
-            rm = np.sqrt(np.nanmean(np.square([r["rmse"] for r in ok]), axis=0))
-            line += "; joint RMSE " + ", ".join(
-                f"{np.degrees(v):.3f} deg" if t == "revolute" else f"{1000 * v:.2f} mm" for v, t in zip(rm, types)
-            )
-        bodies = [f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}" for r in sel]
-        print(line + f"   (bodies found/true per seed: {' '.join(bodies)})")
+        print(_joints_line(name, [r for r in rows if r["scene"] == name]))
+    return rows
+
+
+def section_d435(seeds: int, workers: int) -> list[dict]:
+    """paper-2r with the D435's depth noise (calib/d435.json) on the simulated camera and in the
+    tracker's tolerances: track quality of seed 0 and pixels to joints over seeds."""
+    n = len(range(seeds))
+    with ProcessPoolExecutor(workers) as ex:
+        rows = list(ex.map(run_case, ["paper-2r"] * n, range(seeds), [100] * n, [True] * n, [True] * n))
+    print(f"\n## paper-2r with D435 depth noise (calib/d435.json), 640x480, 100 frames")
+    print(
+        "scene    | tracks | purity | median drift (on moving bodies) | median length | frames with >= 8 tracks | re-id"
+    )
+    print(_quality_line(rows[0]) + "   (seed 0)")
+    print(_joints_line("paper-2r", rows) + f"   ({seeds} seeds)")
     return rows
 
 
@@ -171,7 +204,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--only", choices=("quality", "joints", "speed"))
+    p.add_argument("--only", choices=("quality", "joints", "d435", "speed"))
     args = p.parse_args()
     t0 = time.time()
     results = {}
@@ -179,6 +212,8 @@ def main() -> None:
         results["quality"] = section_quality(args.workers)
     if args.only in (None, "joints"):
         results["joints"] = section_joints(args.seeds, args.workers)
+    if args.only in (None, "d435"):
+        results["d435"] = section_d435(args.seeds, args.workers)
     if args.only in (None, "speed"):
         results["speed"] = section_speed()
     out = ROOT / "runs" / "bench"

@@ -163,6 +163,9 @@ class Run:
             i = t["image"]
             prog, cli, fn = "obik-track", track_cli, track_cli.track_cmd
             argv += ["--max-tracks", str(i["max_tracks"]), "--min-distance", str(i["min_distance"])]
+            depth_noise = i["depth_noise"] or self.pipe.record["depth_noise"]
+            if depth_noise:
+                argv += ["--depth-noise", str(depth_noise)]
 
         def body() -> dict:
             # the recording stage has logged the images of these frames already

@@ -24,6 +24,7 @@ import numpy as np
 from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
+from obik_vision.io.model import read_depth_coefficient
 from obik_vision.io.tracks import write_tracks
 from obik_vision.sources.open import SOURCE_KINDS, detect_kind, open_source
 from obik_vision.tracking.tracker import TrackerSettings, track_source
@@ -40,6 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, help="stop after this many frames (needed for a live camera)")
     p.add_argument("--max-tracks", type=int, default=TrackerSettings.max_tracks, help="most live tracks (300)")
     p.add_argument("--min-distance", type=int, default=TrackerSettings.min_distance_px, help="track spacing, px (8)")
+    p.add_argument(
+        "--depth-noise",
+        metavar="FILE.json",
+        help="the camera's depth noise, so depth tolerances follow it: a model (calib/d435.json) "
+        "or a calibration by obik-calibrate-noise",
+    )
     add_common_args(p)
     return p
 
@@ -48,8 +55,9 @@ def track_cmd(args: argparse.Namespace) -> int:
     out = check_output_file(args.out, args.overwrite)  # fail before any work
     if (args.kind or detect_kind(args.source)) == "realsense" and not args.frames:
         raise InputError("a live camera needs --frames N (how many frames to track)")
+    c = read_depth_coefficient(args.depth_noise) if args.depth_noise else 0.0
     source = open_source(args.source, args.kind)
-    settings = TrackerSettings(max_tracks=args.max_tracks, min_distance_px=args.min_distance)
+    settings = TrackerSettings(max_tracks=args.max_tracks, min_distance_px=args.min_distance, depth_noise_per_m=c)
     total = args.frames or getattr(source, "frame_count", None)
     frames = itertools.islice(iter(source), args.frames) if args.frames else iter(source)
     with viz_from_args(args, "obik-track") as viz:

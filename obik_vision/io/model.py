@@ -205,6 +205,21 @@ def read_depth_noise(path: pathlib.Path | str):
     return model
 
 
+def read_depth_coefficient(path: pathlib.Path | str) -> float:
+    """The depth noise coefficient c (``sigma_z = c z^2``, 1/m) of a camera, for the tracker: from a
+    depth noise model (``obik.depthnoise/1``, the camera's specification) or from a noise
+    calibration (``obik.noise/1``, measured by ``obik-calibrate-noise``)."""
+    path = pathlib.Path(path)
+    doc = read_json(path)
+    if doc.get("schema") == DEPTH_NOISE_SCHEMA:
+        return float(read_depth_noise(path).coefficient_per_m)
+    check_schema(path, doc.get("schema"), NOISE_SCHEMA)
+    c = doc.get("depth_coefficient_per_m")
+    if not isinstance(c, (int, float)) or not (np.isfinite(c) and c >= 0):
+        raise InputError(f"{path}: needs a non-negative number depth_coefficient_per_m (1/m), got {c!r}")
+    return float(c)
+
+
 def write_noise_calibration(path: pathlib.Path, doc: dict) -> None:
     """A noise calibration (``obik.noise/1``): ``sigma_m`` and what it was measured from."""
     path.write_text(json.dumps({"schema": NOISE_SCHEMA, **doc}, indent=1) + "\n")

@@ -62,6 +62,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
     "tracks.image": {
         "max_tracks": Key("int", 300, minimum=1),
         "min_distance": Key("int", 8, minimum=1, help="track spacing, pixels"),
+        "depth_noise": Key(
+            "path", help="the camera's depth noise for the tracker's tolerances (default: record.depth_noise)"
+        ),
     },
     "identify": {
         "noise_mm": Key("float", minimum=0.0, help="keypoint noise sigma (else noise, else estimated)"),

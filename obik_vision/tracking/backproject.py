@@ -32,12 +32,17 @@ class DepthSampling:
     min_tol_m : float
     min_valid_fraction : float
         Fewest valid depths in the window.
+    fit_depth : bool
+        Take the depth from the window's fitted plane at the sub-pixel position, which averages
+        a noisy camera's depth over the window, instead of bilinear interpolation of the four
+        nearest pixels (exact for an ideal camera).
     """
 
     radius_px: int = 2
     edge_tol_m: float = 0.01
     min_tol_m: float = 0.004
     min_valid_fraction: float = 0.6
+    fit_depth: bool = False
 
 
 def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSampling = DepthSampling()) -> np.ndarray:
@@ -104,8 +109,12 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
     d11 = depth_m[v0 + 1, u0 + 1]
     cell = np.stack([d00, d01, d10, d11], axis=1).astype(np.float64)
     cell_ok = np.isfinite(cell).all(axis=1) & (cell > 0).all(axis=1)
-    z = (1 - fv) * ((1 - fu) * d00 + fu * d01) + fv * ((1 - fu) * d10 + fu * d11)
-    good = one_surface & cell_ok
+    if settings.fit_depth:
+        z = coef[:, 0] + coef[:, 1] * fu + coef[:, 2] * fv
+        good = one_surface
+    else:
+        z = (1 - fv) * ((1 - fu) * d00 + fu * d01) + fv * ((1 - fu) * d10 + fu * d11)
+        good = one_surface & cell_ok
     out[idx[good]] = z[good]
     return out
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -70,6 +70,14 @@ class TrackerSettings:
         turning link's corner looks different later, and the run-time observer finds keypoints
         by any of their views.
     view_min_bits : int
+    depth_noise_per_m : float
+        The depth camera's RMS error coefficient c, in ``sigma_z = c z^2`` (1/m; 0 for an ideal
+        camera): from a camera model (``calib/d435.json``) or measured by
+        ``obik-calibrate-noise``. Every depth tolerance (the window's plane, the template's
+        plane, the depth jump) is then at least ``depth_noise_sigmas`` times the noise at that
+        depth, and the depth is taken from the window's fitted plane, which averages the noise,
+        instead of the four nearest pixels.
+    depth_noise_sigmas : float
     depth : DepthSampling
     refine : RefineSettings
         Each track's position aligned, each frame, to the patch where it was born (affine warp):
@@ -95,11 +103,30 @@ class TrackerSettings:
     depth_jump_factor: float = 2.0
     view_every: int = 5
     view_min_bits: int = 24
+    depth_noise_per_m: float = 0.0
+    depth_noise_sigmas: float = 4.0
     depth: DepthSampling = field(default_factory=DepthSampling)
     refine: RefineSettings = field(default_factory=RefineSettings)
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def for_depth_noise(self) -> tuple[DepthSampling, RefineSettings]:
+        """The depth sampling and template settings with their tolerances widened to the camera's
+        depth noise (``depth_noise_per_m``); unchanged for an ideal camera.
+
+        All three tolerances grow with depth squared, as the noise does, so each is compared
+        with its coefficient: the window's plane takes the largest deviation of about 36 samples
+        (``edge_tol_m`` is peak to peak), the template's plane single pixels.
+        """
+        c, k = self.depth_noise_per_m, self.depth_noise_sigmas
+        if c <= 0:
+            return self.depth, self.refine
+        depth = replace(
+            self.depth, edge_tol_m=max(self.depth.edge_tol_m, 2 * k * c), fit_depth=True
+        )
+        refine = replace(self.refine, plane_tol_m=max(self.refine.plane_tol_m, k * c))
+        return depth, refine
 
 
 @dataclass(frozen=True)
@@ -157,7 +184,8 @@ class KeypointTracker:
         self._win = (s.win_px, s.win_px)
         self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
         self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
-        self._templates = AffineTemplates(s.refine) if s.refine.enabled else None
+        self._depth_settings, refine = s.for_depth_noise()
+        self._templates = AffineTemplates(refine) if refine.enabled else None
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
@@ -329,17 +357,19 @@ class KeypointTracker:
         When a moving link passes over a background corner, KLT can stay put while the depth
         under it leaps to the link's: the image moved by a pixel or two, the point by 10 cm. A
         point on a surface moves in depth by about as much as across the image, so allow
-        ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth.
+        ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth, plus
+        ``depth_noise_sigmas`` times the noise of a difference of two noisy depths.
         """
         s = self.settings
         z = points[:, 2]
         moved_m = np.linalg.norm(self.pixels - self._uv_prev, axis=1) * z / self.intrinsics.fx
+        noise_m = s.depth_noise_sigmas * np.sqrt(2.0) * s.depth_noise_per_m * np.square(z)
         with np.errstate(invalid="ignore"):
-            jump = np.abs(z - self._pts_prev[:, 2]) > s.depth_jump_m + s.depth_jump_factor * moved_m
+            jump = np.abs(z - self._pts_prev[:, 2]) > s.depth_jump_m + s.depth_jump_factor * moved_m + noise_m
         return jump & np.isfinite(z) & np.isfinite(self._pts_prev[:, 2])
 
     def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-        z = sample_depth(depth_m, pixels, self.settings.depth)
+        z = sample_depth(depth_m, pixels, self._depth_settings)
         return self.intrinsics.backproject(pixels.astype(np.float64), z)
 
     def _detect(self, gray: np.ndarray, depth_m: np.ndarray):
