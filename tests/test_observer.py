@@ -10,6 +10,8 @@ from obik_vision.io.frames import FramesFolder
 from obik_vision.io.model import model_dict
 from obik_vision.observe.observer import JointKalman, Observer
 from obik_vision.sim.groundtruth import groundtruth_tracks
+from obik_vision.sim.scene import load_scene
+from obik_vision.sim.simulator import Simulator
 
 
 @pytest.fixture(scope="module")
@@ -202,3 +204,77 @@ def test_model_keypoints_refuse_another_camera_size():
     model = {"n_keypoints": 0, "camera": {"width": 640, "height": 480}, "bodies": []}
     with pytest.raises(InputError, match="640x480"):
         ModelKeypoints(model, CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5))
+
+
+def _one_frame_model(sim, q_ref):
+    """A model of paper-2r from one rendered frame at ``q_ref``: the tracker's corners as
+    keypoints (bodies from the segmentation, one descriptor each) and the simulator's joints."""
+    from obik_vision.camera import RGBDFrame
+    from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
+
+    sim.reset(q_ref)
+    rgb, depth, seg = sim.render(segmentation=True)
+    truth = sim.truth(depth)
+    tracker = KeypointTracker(sim.intrinsics, TrackerSettings(max_tracks=1500, min_distance_px=4))
+    tf = tracker.step(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
+    u, v = np.rint(tf.pixels).astype(int).T
+    names = sim.scene.body_names
+    groups = [(0, names.index("base")), (names.index("link1"),), (names.index("link2"),)]
+    bodies = []
+    for g in groups:
+        idx = np.flatnonzero(np.isin(seg[v, u], g))
+        bodies.append(
+            {
+                "keypoints": idx.tolist(),
+                "reference_positions_m": tf.points_cam[idx].tolist(),
+                "descriptors": [bytes(tracker.descriptors[int(tf.ids[i])]).hex() for i in idx],
+            }
+        )
+    joints = [
+        {
+            "name": f"j{j}",
+            "parent": parent,
+            "child": child,
+            "type": "revolute",
+            "axis": truth.joint_axes_cam[j].tolist(),
+            "pivot_m": truth.joint_anchors_cam[j].tolist(),
+        }
+        for j, (parent, child) in enumerate(((0, 2), (2, 3)))
+    ]
+    intr = sim.intrinsics
+    return {
+        "n_keypoints": len(tf.ids),
+        "bodies": bodies,
+        "joints": joints,
+        "noise": {"sigma_m": 1e-4},
+        "structure": {"static_bodies": [0]},
+        "camera": {"width": intr.width, "height": intr.height, "K": intr.K.tolist()},
+    }
+
+
+def test_goal_from_one_rendered_image_of_a_known_pose():
+    """The goal from one colour+depth frame alone: the links turned 34 and 17 degrees from the
+    only view the model has of them are located (descriptors swept over angles, the model's
+    kinematics) and the joint values come out within 0.5 degree; without the sweep (ORB at
+    angle 0 only, as the tracker takes it) the turned link is not found and the goal refused.
+    640x480: at 160x120 paper-2r's links show no corners of their own."""
+    from obik_vision.camera import RGBDFrame
+    from obik_vision.control.servo import goal_from_points
+    from obik_vision.observe.frontend import LocateSettings, ModelKeypoints
+
+    sim = Simulator(load_scene("paper-2r"), 640, 480)
+    q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
+    model = _one_frame_model(sim, q_ref)
+    sim.reset(q_goal)
+    rgb, depth, _ = sim.render()
+    sim.close()
+    frame = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics)
+    front = ModelKeypoints(model, sim.intrinsics)
+    points = front.find(frame)
+    goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points)
+    assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < 0.5, np.degrees(goal - (q_goal - q_ref))
+    assert (front.last_located.keypoints_found[1:] >= 10).all()
+    unswept = ModelKeypoints(model, sim.intrinsics, locate=LocateSettings(angle_step_deg=360.0))
+    points = unswept.find(frame)
+    with pytest.raises(InputError, match="cannot find body1"):
+        goal_from_points(Observer(model, sigma_m=unswept.found_sigma_m(points)), points, "the goal image")

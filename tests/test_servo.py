@@ -151,3 +151,21 @@ def test_servo_refuses_a_goal_that_hides_a_body_before_any_motion(tmp_path, rp_m
         )
         assert why in one_error_line(proc, "obik-servo")
     assert not out.exists()
+
+
+def test_servo_refuses_a_goal_image_of_another_size_before_any_motion(tmp_path, rp_model):
+    """A goal image that is not the model's camera size: one clear line, exit 1, no output."""
+    import cv2
+
+    color, depth = tmp_path / "goal.png", tmp_path / "goal_depth.png"
+    cv2.imwrite(str(color), np.zeros((240, 320, 3), np.uint8))
+    cv2.imwrite(str(depth), np.full((240, 320), 7500, np.uint16))
+    out = tmp_path / "servo"
+    args = ("obik-servo", str(rp_model), "--scene", "rp", "--start=0,0.15", "--out", str(out))
+    proc = run_cli(*args, "--goal-image", str(color), "--goal-depth", str(depth), "--eyes", "image")
+    assert proc.returncode == 1
+    assert "320x240" in one_error_line(proc, "obik-servo") and "160x120" in proc.stderr
+    assert not out.exists()
+    proc = run_cli(*args, "--goal-image", str(color))
+    assert "needs its depth image (--goal-depth)" in one_error_line(proc, "obik-servo")
+    assert not out.exists()

@@ -57,19 +57,47 @@ def identified_model(scene_name: str = "paper-2r", scene=None, frames: int | Non
     return model_dict(identify(tracks, 0.001), tracks), gt, scene
 
 
-def servo_case(model, scene, start, goal_q, gains, noise_mm, seconds=15.0, occlusions=(), seed=1):
-    """Probe and servo ``scene`` from ``start`` to ``goal_q`` (simulator joints); the run and its mapping."""
+def servo_case(
+    model,
+    scene,
+    start,
+    goal_q,
+    gains,
+    noise_mm,
+    seconds=15.0,
+    occlusions=(),
+    seed=1,
+    make_eyes=None,
+    goal=None,
+    size=(320, 240),
+):
+    """Probe and servo ``scene`` from ``start`` to ``goal_q`` (simulator joints); the run and its mapping.
+
+    ``make_eyes(sim, sigma_m, rng)`` (default: the scene's keypoints with noise) is how the
+    camera sees in the loop; ``goal`` (default: the goal pose shown to the observer without
+    noise) the goal in the estimated joint space, e.g. from an image."""
     from obik_vision.control.pid import PID
-    from obik_vision.control.servo import goal_from_pose, probe, servo
+    from obik_vision.control.servo import GroundTruthEyes, goal_from_pose, probe, servo
     from obik_vision.observe.observer import Observer
     from obik_vision.sim.simulator import Simulator
 
-    sim = Simulator(scene, 320, 240)
-    goal = goal_from_pose(sim, Observer(model), goal_q)
-    sim.reset(start)
-    mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1)
-    sim.reset(start)
     sigma = noise_mm / 1000.0
+    make_eyes = make_eyes or (lambda sim, sigma_m, rng: GroundTruthEyes(sigma_m, rng))
+    sim = Simulator(scene, *size)
+    if goal is None:
+        goal = goal_from_pose(sim, Observer(model), goal_q)
+    eyes = make_eyes(sim, 0.0, np.random.default_rng(0))  # (before the reset: it may move the simulator)
+    sim.reset(start)
+    eyes.restart()
+    mapping = probe(
+        sim,
+        Observer(model, sigma_m=max(sigma, 1e-3)),
+        np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1,
+        eyes=eyes,
+    )
+    eyes = make_eyes(sim, sigma, np.random.default_rng(seed + 1))
+    sim.reset(start)
+    eyes.restart()
     obs = Observer(model, np.random.default_rng(seed), sigma_m=max(sigma, 1e-3))
     res = servo(
         sim,
@@ -81,6 +109,7 @@ def servo_case(model, scene, start, goal_q, gains, noise_mm, seconds=15.0, occlu
         sigma,
         np.random.default_rng(seed + 1),
         occlusions=occlusions,
+        eyes=eyes,
     )
     sim.close()
     return res, goal
@@ -396,111 +425,192 @@ def section_latency(model_2r) -> dict:
     return out
 
 
-IMAGE_OBSERVER_SIGMA_M = 1e-3  # re-found corners are the same points to a few tenths of a pixel
+IMAGE_SIZE = (640, 480)
+IMAGE_SCENES = ("3r", "rp", "tree")
 
 
-def section_image(seconds: float = 15.0) -> dict:
-    """The paper's experiment from pixels: identified from image tracks, the goal as an image."""
-    import cv2
-
-    from obik_vision.control.pid import PID
-    from obik_vision.control.servo import ImageEyes, goal_from_pose, probe, servo
-    from obik_vision.errors import InputError
+def image_model(scene_name: str):
+    """(model, identification, scene, simulator joints at the model's reference frame):
+    ``scene_name`` recorded at 640x480 under its own excitation (paper-2r: the paper's 100
+    frames, else 150 of multisine), tracked in the images and identified from those tracks."""
     from obik_vision.identify.pipeline import identify
     from obik_vision.io.model import model_dict
-    from obik_vision.observe.frontend import ModelKeypoints
-    from obik_vision.observe.observer import Observer
     from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.groundtruth import simulate_groundtruth
     from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import SimulatedSource, Simulator
     from obik_vision.tracking.tracker import track_source
 
-    cv2.setNumThreads(1)
-    scene = load_scene("paper-2r")
-    sim = Simulator(scene, 640, 480)
-    tracks = track_source(
-        SimulatedSource(sim, make_policy("paper", sim, 100, np.random.default_rng(0)), 100), sim.intrinsics
-    )
+    scene = load_scene(scene_name)
+    frames = 100 if scene.default_excitation == "paper" else 150
+    sim = Simulator(scene, *IMAGE_SIZE)
+    policy = make_policy(scene.default_excitation, sim, frames, np.random.default_rng(0))
+    tracks = track_source(SimulatedSource(sim, policy, frames), sim.intrinsics)
     ident = identify(tracks)
     model = model_dict(ident, tracks)
-    start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
+    # the same excitation again, for the joints at the reference frame (the physics is deterministic)
+    gt = simulate_groundtruth(sim, make_policy(scene.default_excitation, sim, frames, np.random.default_rng(0)), frames)
     sim.close()
-    sim = Simulator(scene, 640, 480)
+    return model, ident, scene, gt.joint_values[int(model["reference_frame"])]
+
+
+def image_goal(model, scene, goal_q, q_ref) -> tuple[np.ndarray, dict]:
+    """The goal from one rendered colour+depth frame at ``goal_q`` (descriptors and the model's
+    kinematics, no history), and how far it is from the observer's value on the true positions
+    of the model's keypoints in that pose."""
+    from obik_vision.camera import RGBDFrame
+    from obik_vision.control.servo import AttachedEyes, goal_from_points
+    from obik_vision.errors import InputError
+    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.observer import Observer
+    from obik_vision.sim.simulator import Simulator
+
+    sim = Simulator(scene, *IMAGE_SIZE)
+    exact_eyes = AttachedEyes.from_model(model, sim, q_ref)
+    sim.reset(goal_q)
+    exact = Observer(model).observe(exact_eyes.see(sim), 0.0).joint_values
+    rgb, depth, _ = sim.render()
+    sim.close()
+    front = ModelKeypoints(model, sim.intrinsics)
+    t0 = time.perf_counter()
+    points = front.find(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
+    seconds = time.perf_counter() - t0
+    found = front.last_located
+    if found is None:
+        raise InputError("the model has no joints to locate its bodies by")
+    info = {"find_s": seconds, "keypoints_found": found.keypoints_found.tolist(), "support": found.support.tolist()}
+    goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points, "the goal image")
+    revolute = np.array([j["type"] == "revolute" for j in model["joints"]])
+    err = goal - exact
+    err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
+    info["goal_error"] = (err * np.where(revolute, 180 / np.pi, 1000.0)).tolist()
+    return goal, info
+
+
+def _row(s: dict) -> str:
+    def fmt(v):
+        return " / ".join(f"{x:+.2f}" for x in v)
+
+    settle = " / ".join("not settled" if not np.isfinite(t) else f"{t:.1f}" for t in s["settle_s"])
+    return (
+        f"{fmt(s['final'])} {s['units'][0]}{'' if len(set(s['units'])) == 1 else ' (' + '/'.join(s['units']) + ')'} | "
+        f"{_join(s['last2s_max'], '.2f')} | {_join(s['overshoot'], '.2f')} | {settle} s"
+    )
+
+
+def _servo_attached(model, scene, start, goal_q, gains, noise_mm, seconds, goal, q_ref):
+    """Servo on the true positions of an image model's keypoints (``noise_mm``) to ``goal``."""
+    from obik_vision.control.servo import AttachedEyes
+
+    def eyes(sim, sigma, rng):
+        return AttachedEyes.from_model(model, sim, q_ref, sigma_m=sigma, rng=rng)
+
+    return servo_case(
+        model, scene, start, goal_q, gains, noise_mm, seconds, make_eyes=eyes, goal=goal, size=IMAGE_SIZE
+    )[0]
+
+
+def section_image(seconds: float = 15.0) -> dict:
+    """The paper's experiment and the other mechanisms with models identified from image tracks
+    and the goal given as a rendered colour+depth image."""
+    import cv2
+
+    from obik_vision.control.servo import ImageEyes
+    from obik_vision.errors import InputError
+    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.sim.scene import load_scene
+
+    cv2.setNumThreads(1)
+    out = {}
+    print("\n## goal as an image: models identified from image tracks (640x480), the goal one rendered frame")
+    print("(keypoints located by descriptors swept over angles and the model's kinematics, no tracking history);")
+    print("in the loop either the true positions of the model's keypoints with noise, or image tracking")
+    model, ident, scene, q_ref = image_model("paper-2r")
+    start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
+    goal, info = image_goal(model, scene, goal_q, q_ref)
+    print(
+        f"paper-2r: {ident.clustering.n_bodies} bodies ({ident.structure.kind}); goal found in {info['find_s']:.2f} s, "
+        f"keypoints per body {info['keypoints_found']}, goal error {_join(info['goal_error'], '+.2f')} deg"
+    )
+    gains = ([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf])
+    print("eyes | final error | max |error| in the last 2 s | overshoot | settling to 1 deg")
+    rows = {}
+    for mm in NOISE_MM:
+        res = _servo_attached(model, scene, start, goal_q, gains, mm, seconds, goal, q_ref)
+        rows[str(mm)] = scores(scene, res, start, goal_q)
+        print(f"keypoints, {mm:g} mm | {_row(rows[str(mm)])}")
+    front_s, observe_s = [], []
 
     class TimedEyes(ImageEyes):
-        seconds: list = []
-
         def see(self, sim, hidden_bodies=()):
             frame = self._frame(sim, hidden_bodies)
             t0 = time.perf_counter()
-            out = self.front.step(frame)
-            self.seconds.append(time.perf_counter() - t0)
-            return out
+            points = self.front.step(frame)
+            front_s.append(time.perf_counter() - t0)
+            return points
 
-    eyes = TimedEyes(ModelKeypoints(model, sim.intrinsics))
-    print("\n## paper-2r from pixels: identified from image tracks, goal shown as an image, image tracking in the loop")
-    print(f"identified {ident.clustering.n_bodies} bodies ({ident.structure.kind})")
-    try:
-        goal = goal_from_pose(sim, Observer(model, sigma_m=IMAGE_OBSERVER_SIGMA_M), goal_q, eyes)
-    except InputError as exc:  # the observer refuses a goal it cannot see: a result here
-        sim.close()
-        print(f"goal refused: {exc}")
-        return {"bodies": ident.clustering.n_bodies, "structure": ident.structure.kind, "goal_refused": str(exc)}
-    sim.reset(start)
-    eyes.restart()
-    mapping = probe(
-        sim,
-        Observer(model, sigma_m=IMAGE_OBSERVER_SIGMA_M),
-        np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1,
-        eyes=eyes,
-    )
-    sim.reset(start)
-    eyes.restart()
-    eyes.seconds.clear()
-    obs = Observer(model, np.random.default_rng(1), sigma_m=IMAGE_OBSERVER_SIGMA_M)
-    observe_s = []
-    observe = obs.observe
+    def image_eyes(sim, sigma, rng):
+        return TimedEyes(ModelKeypoints(model, sim.intrinsics))
 
-    def timed(points, t):
+    from obik_vision.observe import observer as observer_module
+
+    real = observer_module.Observer.observe
+
+    def timed(self, points, t):
         t0 = time.perf_counter()
-        out = observe(points, t)
+        o = real(self, points, t)
         observe_s.append(time.perf_counter() - t0)
-        return out
+        return o
 
-    obs.observe = timed
-    res = servo(
-        sim,
-        obs,
-        PID([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf]),
-        mapping,
-        goal,
-        int(round(seconds * sim.fps)),
-        0.0,
-        np.random.default_rng(2),
-        eyes=eyes,
+    observer_module.Observer.observe = timed
+    try:
+        res, _ = servo_case(
+            model, scene, start, goal_q, gains, 0.0, seconds, make_eyes=image_eyes, goal=goal, size=IMAGE_SIZE
+        )
+    finally:
+        observer_module.Observer.observe = real
+    image = scores(scene, res, start, goal_q)
+    steady = np.array(front_s[5:])  # the first frame after each reset is located (about 0.5 s)
+    image.update(
+        observed_fraction=float(res.observed.all(axis=1).mean()),
+        front_ms_median=1000 * float(np.median(steady)),
+        front_ms_p90=1000 * float(np.percentile(steady, 90)),
+        observer_ms_median=1000 * float(np.median(observe_s)),
+        mapping=res.mapping.actuator_of_joint.tolist(),
     )
-    sim.close()
-    sc = scores(scene, res, start, goal_q)
-    out = {
-        "bodies": ident.clustering.n_bodies,
-        "structure": ident.structure.kind,
-        "goal_estimated": goal.tolist(),
-        "mapping": res.mapping.actuator_of_joint.tolist(),
-        "observed_fraction": float(res.observed.all(axis=1).mean()),
-        "tracker_ms": 1000 * float(np.median(eyes.seconds)),
-        "observer_ms": 1000 * float(np.median(observe_s)),
-        **sc,
-    }
-    print(f"mapping {out['mapping']}; joints observed in {100 * out['observed_fraction']:.0f}% of frames")
+    print(f"image tracking | {_row(image)} (mapping {image['mapping']})")
     print(
-        f"final error {sc['final'][0]:+.2f} / {sc['final'][1]:+.2f} deg, largest in the last 2 s "
-        f"{sc['last2s_max'][0]:.2f} / {sc['last2s_max'][1]:.2f}, overshoot {sc['overshoot'][0]:.2f} / "
-        f"{sc['overshoot'][1]:.2f}, settling to 1 deg {sc['settle_s'][0]:.1f} / {sc['settle_s'][1]:.1f} s"
+        f"image tracking: joints observed in {100 * image['observed_fraction']:.0f}% of frames; per frame (one core, "
+        f"median) front end {image['front_ms_median']:.1f} ms (90%: {image['front_ms_p90']:.1f}), "
+        f"observer {image['observer_ms_median']:.2f} ms"
     )
+    out["paper-2r"] = {"goal": info, "keypoints": rows, "image_tracking": image, "bodies": ident.clustering.n_bodies}
+
+    print("\nother mechanisms, goal from an image, servoed 15 s on the true keypoints with 1 mm noise (GAINS):")
     print(
-        f"per frame (median): tracker and matching {out['tracker_ms']:.1f} ms, "
-        f"observer {out['observer_ms']:.1f} ms (one core)"
+        "scene | bodies | keypoints found per body | goal error | final error | max |error| last 2 s | overshoot "
+        "| settling (1 deg / 5 mm)"
     )
+    for name in IMAGE_SCENES:
+        model, ident, scene, q_ref = image_model(name)
+        start, goal_q = start_goal(load_scene(name))
+        types = [j["type"] for j in model["joints"]]
+        row = {"bodies": ident.clustering.n_bodies, "structure": ident.structure.kind}
+        try:
+            gains = [np.array([GAINS[name][t][g] for t in types]) for g in range(4)]
+            goal, info = image_goal(model, scene, goal_q, q_ref)
+        except (InputError, KeyError) as exc:
+            row["refused"] = str(exc)
+            print(f"{name} | {row['bodies']} ({row['structure']}) | goal refused: {exc}")
+            out[name] = row
+            continue
+        res = _servo_attached(model, scene, start, goal_q, gains, 1.0, seconds, goal, q_ref)
+        row.update(goal=info, **scores(scene, res, start, goal_q))
+        out[name] = row
+        print(
+            f"{name} | {row['bodies']} ({row['structure']}) | {info['keypoints_found']} | "
+            f"{_join(info['goal_error'], '+.2f')} | {_row(row)}"
+        )
     return out
 
 

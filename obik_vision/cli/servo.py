@@ -3,11 +3,18 @@
     obik-servo runs/demo/identify/model.json --scene paper-2r --start 0.785,0.785 --goal -0.785,-0.785 \\
         --noise-mm 5 --out runs/servo
 
-The goal is given as the simulator's joint values: the mechanism is shown in that pose, and the
-observer turns what it sees into the goal joint vector (as the paper used the goal's keypoints).
-Each frame the simulated camera's keypoints (with Gaussian noise of --noise-mm on their 3D
-positions) go to the observer, a PD/PID per joint computes torques in the estimated joint space,
-and the actuators, mapped by a short probing phase, apply them. Writes servo.npz and a plot.
+    obik-servo runs/img/identify/model.json --scene paper-2r --start 0.785,0.785 \\
+        --goal-image goal_color.png --goal-depth goal_depth.png --eyes image --out runs/servo-img
+
+The goal is given as the simulator's joint values (the mechanism is shown in that pose, and the
+observer turns what it sees into the goal joint vector, as the paper used the goal's keypoints),
+or as one colour+depth image of the mechanism in the goal pose (--goal-image: a colour PNG with
+--goal-depth, or a recording folder with --goal-frame), in which the model's keypoints are
+located by their descriptors and the model's kinematics alone. Each frame the simulated camera's
+keypoints (with Gaussian noise of --noise-mm on their 3D positions; --eyes image: the rendered
+image, the model's keypoints located and then followed by KLT) go to the observer, a PD/PID per
+joint computes torques in the estimated joint space, and the actuators, mapped by a short
+probing phase, apply them. Writes servo.npz and a plot.
 """
 
 from __future__ import annotations
@@ -20,7 +27,15 @@ import numpy as np
 
 from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
 from obik_vision.control.pid import PID
-from obik_vision.control.servo import Occlusion, goal_from_pose, probe, servo
+from obik_vision.control.servo import (
+    GroundTruthEyes,
+    ImageEyes,
+    Occlusion,
+    goal_from_points,
+    goal_from_pose,
+    probe,
+    servo,
+)
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir, write_json, write_npz
 from obik_vision.io.model import read_actuation, read_model, with_actuation
@@ -48,8 +63,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model_file", help="model.json from obik-identify")
     p.add_argument("--scene", required=True, help=f"the simulated mechanism: {', '.join(scene_names())}")
     p.add_argument("--start", required=True, help="start joint values of the simulator, comma-separated (rad, m)")
-    p.add_argument("--goal", required=True, help="goal joint values of the simulator, comma-separated")
+    goal = p.add_mutually_exclusive_group(required=True)
+    goal.add_argument("--goal", help="goal joint values of the simulator, comma-separated")
+    goal.add_argument(
+        "--goal-image",
+        metavar="PATH",
+        help="the goal as an image: a colour PNG (with --goal-depth), or a recording folder (with --goal-frame)",
+    )
+    p.add_argument("--goal-depth", metavar="PNG", help="with a colour --goal-image: its 16-bit depth PNG")
+    p.add_argument("--goal-depth-scale", type=float, default=5000.0, help="depth PNG units per metre (default 5000)")
+    p.add_argument("--goal-frame", type=int, default=0, help="with a recording --goal-image: the frame (default 0)")
+    p.add_argument(
+        "--eyes",
+        choices=("keypoints", "image"),
+        default="keypoints",
+        help="keypoints: the scene's keypoints with --noise-mm (a model identified from them; default); "
+        "image: the rendered image, the model's keypoints found and followed in it",
+    )
     p.add_argument("--noise-mm", type=float, default=0.0, help="keypoint noise sigma per axis, mm (default 0)")
+    p.add_argument(
+        "--observer-sigma-mm",
+        type=float,
+        help="the observer's keypoint noise, mm (RANSAC's tolerance, the filter's noise); default: the larger "
+        "of --noise-mm and the model's (keypoints eyes), 1 mm (image eyes)",
+    )
     p.add_argument("--seconds", type=float, default=15.0, help="length of the run (default 15)")
     p.add_argument("--kp", default="1", help="proportional gains per estimated joint (default 1)")
     p.add_argument("--kd", default="1,0.5", help="derivative gains (default 1,0.5: the paper's)")
@@ -68,32 +105,100 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _goal_frame(args: argparse.Namespace, model: dict):
+    """The goal image of ``--goal-image`` as a frame, refused unless the model's camera size."""
+    from obik_vision.camera import CameraIntrinsics
+    from obik_vision.io.frames import FramesFolder, read_rgbd
+
+    cam = model["camera"]
+    path = pathlib.Path(args.goal_image)
+    if path.is_dir():
+        frames = FramesFolder(path)
+        if not 0 <= args.goal_frame < frames.frame_count:
+            raise InputError(f"--goal-frame {args.goal_frame}: {path} has frames 0 to {frames.frame_count - 1}")
+        frame = frames.read(args.goal_frame)
+    else:
+        if args.goal_depth is None:
+            raise InputError("--goal-image: a colour image needs its depth image (--goal-depth)")
+        if not args.goal_depth_scale > 0:
+            raise InputError(f"--goal-depth-scale must be positive, got {args.goal_depth_scale}")
+        intr = CameraIntrinsics.from_K(cam["K"], cam["width"], cam["height"])
+        frame = read_rgbd(
+            path, pathlib.Path(args.goal_depth), intr, args.goal_depth_scale, expected="the model's camera is"
+        )
+    w, h = frame.intrinsics.width, frame.intrinsics.height
+    if (w, h) != (cam["width"], cam["height"]):
+        raise InputError(
+            f"--goal-image {path}: the goal image is {w}x{h}, the model was identified from "
+            f"{cam['width']}x{cam['height']} images"
+        )
+    return frame
+
+
 def servo_cmd(args: argparse.Namespace) -> int:
+    from obik_vision.observe.frontend import ModelKeypoints
+
     model = read_model(args.model_file)
     scene = load_scene(args.scene)
-    if model["n_keypoints"] != len(scene.keypoint_names):
+    if args.eyes == "keypoints" and model["n_keypoints"] != len(scene.keypoint_names):
         raise InputError(
             f"{args.model_file}: the model has {model['n_keypoints']} keypoints, scene {args.scene} "
-            f"{len(scene.keypoint_names)}: identify this scene's recording first"
+            f"{len(scene.keypoint_names)}: identify this scene's recording first (or servo with --eyes image)"
         )
     n_sim, n_j = len(scene.joints), len(model["joints"])
-    start, goal_q = _floats(args.start, n_sim, "start"), _floats(args.goal, n_sim, "goal")
+    start = _floats(args.start, n_sim, "start")
+    goal_q = None if args.goal is None else _floats(args.goal, n_sim, "goal")
     gains = [_floats(getattr(args, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]
     occlusions = tuple(_occlusion(text, scene) for text in args.occlude)
+    if args.observer_sigma_mm is not None and not (args.observer_sigma_mm > 0 and np.isfinite(args.observer_sigma_mm)):
+        raise InputError(f"--observer-sigma-mm must be a positive number, got {args.observer_sigma_mm}")
+    goal_frame = _goal_frame(args, model) if args.goal_image is not None else None
     check_output_dir(args.out, args.overwrite)  # before anything moves
     sigma = args.noise_mm / 1000.0
-    sim = Simulator(scene, 320, 240)
-    goal = goal_from_pose(sim, Observer(model), goal_q)
+    cam = model["camera"]
+    size = (cam["width"], cam["height"]) if args.eyes == "image" or goal_frame is not None else (320, 240)
+    sim = Simulator(scene, *size)
+    if args.eyes == "image":
+        eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
+        observer_sigma = 1e-3
+    else:
+        eyes = GroundTruthEyes(sigma, np.random.default_rng(args.seed + 1))
+        observer_sigma = max(sigma, model["noise"]["sigma_m"])
+    if args.observer_sigma_mm is not None:
+        observer_sigma = args.observer_sigma_mm / 1000.0
+    what = f"--goal-image {args.goal_image}"
+    if goal_frame is None and args.eyes == "image":  # image eyes see the goal pose as an image too
+        from obik_vision.camera import RGBDFrame
+
+        sim.reset(goal_q)
+        rgb, depth, _ = sim.render()
+        goal_frame, what = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics), f"goal {np.round(goal_q, 4).tolist()}"
+    if goal_frame is not None:
+        front = ModelKeypoints(model, goal_frame.intrinsics)
+        points = front.find(goal_frame)
+        goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points, what)
+        log.info(
+            "goal from %s: %s (keypoints found per body %s)",
+            what,
+            np.round(goal, 4).tolist(),
+            front.last_located.keypoints_found.tolist(),
+        )
+        if goal_q is None:
+            goal_q = np.full(n_sim, np.nan)  # the simulator's goal is not known, only the image's
+    else:
+        goal = goal_from_pose(sim, Observer(model), goal_q)
     sim.reset(start)
+    eyes.restart()
     mapping = read_actuation(args.model_file, model, list(scene.actuator_names))
     if mapping is None:
-        mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1)
+        mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1, eyes=eyes)
     else:
         log.info("actuator mapping from %s (no probing): %s", args.model_file, mapping.actuator_of_joint.tolist())
     for j in np.flatnonzero(~mapping.decided):
         log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
     sim.reset(start)
-    observer = Observer(model, np.random.default_rng(args.seed), sigma_m=max(sigma, model["noise"]["sigma_m"]))
+    eyes.restart()
+    observer = Observer(model, np.random.default_rng(args.seed), sigma_m=observer_sigma)
     pid = PID(*gains)
     frames = int(round(args.seconds * sim.fps))
     with viz_from_args(args, "obik-servo") as viz, staged_dir(args.out, args.overwrite) as stage:
@@ -117,6 +222,7 @@ def servo_cmd(args: argparse.Namespace) -> int:
             np.random.default_rng(args.seed + 1),
             on_step=show,
             occlusions=occlusions,
+            eyes=eyes,
         )
         bar.close()
         write_npz(
@@ -138,13 +244,24 @@ def servo_cmd(args: argparse.Namespace) -> int:
         _plot(stage / "servo.png", result, goal_q, scene, args.noise_mm)
         source = model.get("actuation", {}).get("source", "probing")
         write_json(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
-    err = np.degrees(result.true_joints[-1] - goal_q)
-    log.info(
-        "wrote %s: final error %s (sim joints, deg); mapping %s",
-        args.out,
-        np.round(err, 3),
-        mapping.actuator_of_joint.tolist(),
-    )
+    if np.isfinite(goal_q).all():
+        err = np.degrees(result.true_joints[-1] - goal_q)
+        log.info(
+            "wrote %s: final error %s (sim joints, deg); mapping %s",
+            args.out,
+            np.round(err, 3),
+            mapping.actuator_of_joint.tolist(),
+        )
+    else:
+        err = np.degrees(result.estimated[-1] - goal)
+        log.info(
+            "wrote %s: final error %s (estimated joints against the image's goal, deg); "
+            "final sim joints %s; mapping %s",
+            args.out,
+            np.round(err, 3),
+            np.round(result.true_joints[-1], 4).tolist(),
+            mapping.actuator_of_joint.tolist(),
+        )
     return 0
 
 

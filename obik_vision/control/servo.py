@@ -119,6 +119,57 @@ class ImageEyes:
         self.front.reset()
 
 
+class AttachedEyes:
+    """Points fixed on the simulator's bodies (the true positions of a model's image keypoints),
+    seen where visible, with Gaussian noise sigma per axis: the paper's experiment for a model
+    identified from image tracks (its keypoints are points on the bodies, not the scene's sites).
+
+    Parameters
+    ----------
+    body : (N,) int, simulator body of each point (-1: none, never seen)
+    local : (N, 3) float, each point in its body's frame, metres
+    """
+
+    def __init__(self, body: np.ndarray, local: np.ndarray, sigma_m: float = 0.0, rng=None) -> None:
+        self.body, self.local = np.asarray(body, int), np.asarray(local, float)
+        self.sigma_m = sigma_m
+        self.rng = rng or np.random.default_rng(0)
+
+    @classmethod
+    def from_model(cls, model: dict, sim: Simulator, reference_q: np.ndarray, **kwargs) -> AttachedEyes:
+        """Each model keypoint attached to the body it lay on at the model's reference frame
+        (simulator joint values ``reference_q``): the body the segmentation shows at its pixel."""
+        sim.reset(reference_q)
+        _, depth, seg = sim.render(segmentation=True)
+        T = sim.truth(depth).T_cam_from_body
+        ref = np.full((int(model["n_keypoints"]), 3), np.nan)
+        for b in model["bodies"]:
+            ref[np.asarray(b["keypoints"], int)] = np.asarray(b["reference_positions_m"], float)
+        ok = np.isfinite(ref).all(axis=1)
+        uv = np.rint(sim.intrinsics.project(np.where(ok[:, None], ref, 1.0))).astype(int)
+        h, w = seg.shape
+        ok &= (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        body = np.full(len(ref), -1)
+        body[ok] = seg[uv[ok, 1], uv[ok, 0]]
+        local = np.full_like(ref, np.nan)
+        for i in np.flatnonzero(body >= 0):
+            Tb = T[body[i]]
+            local[i] = Tb[:3, :3].T @ (ref[i] - Tb[:3, 3])
+        return cls(body, local, **kwargs)
+
+    def see(self, sim: Simulator, hidden_bodies: tuple[int, ...] = ()) -> np.ndarray:
+        depth = sim.render_depth()
+        T = sim.truth(depth).T_cam_from_body[np.clip(self.body, 0, None)]
+        p = np.einsum("nij,nj->ni", T[:, :3, :3], self.local) + T[:, :3, 3]
+        seen = (self.body >= 0) & ~np.isin(self.body, hidden_bodies) & np.isfinite(p).all(axis=1)
+        seen[seen] = sim.visible(p[seen], depth)
+        p = np.where(seen[:, None], p, np.nan)
+        return p + self.rng.normal(0.0, self.sigma_m, p.shape) if self.sigma_m > 0 else p
+
+    def restart(self) -> None:
+        pass
+
+
 def keypoints_seen(
     sim: Simulator, sigma_m: float, rng: np.random.Generator, hidden_bodies: tuple[int, ...] = ()
 ) -> np.ndarray:
@@ -132,7 +183,8 @@ def keypoints_seen(
 
 def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=None) -> np.ndarray:
     """(J,) the goal in the estimated joint space: the mechanism shown at simulator joint values
-    ``goal_q`` (J_sim,), observed without noise; the simulator is left in that pose.
+    ``goal_q`` (J_sim,), observed without noise (``eyes``: ground-truth keypoints, or
+    :class:`ImageEyes` for a goal image rendered there); the simulator is left in that pose.
 
     Raises
     ------
@@ -143,7 +195,19 @@ def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=
     eyes = eyes or GroundTruthEyes()
     sim.reset(goal_q)
     eyes.restart()
-    obs = observer.observe(eyes.goal(sim), 0.0)
+    return goal_from_points(observer, eyes.goal(sim), f"goal {np.round(goal_q, 4).tolist()}")
+
+
+def goal_from_points(observer: Observer, points: np.ndarray, what: str = "the goal") -> np.ndarray:
+    """(J,) the joint values the observer makes of the goal's keypoints ``points`` (N, 3).
+
+    Raises
+    ------
+    InputError
+        Naming the bodies that cannot be found (``what``: how the goal was given) and the
+        joints left with no goal.
+    """
+    obs = observer.observe(points, 0.0)
     if obs.observed.all():
         return obs.joint_values
     lost = sorted(
@@ -154,10 +218,7 @@ def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=
         f"body{b} ({obs.body_points[b]} of its {len(observer.bodies[b][0])} keypoints usable)" for b in lost
     )
     joints = ", ".join(observer.names[j] for j in np.flatnonzero(~obs.observed))
-    raise InputError(
-        f"goal {np.round(goal_q, 4).tolist()}: the camera cannot find {bodies} in that pose, "
-        f"so joints {joints} have no goal"
-    )
+    raise InputError(f"{what}: the camera cannot find {bodies} in that pose, so joints {joints} have no goal")
 
 
 def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6, eyes=None) -> ActuatorMapping:

@@ -73,10 +73,8 @@ class FramesWriter:
         if frame.intrinsics != self.intrinsics:
             raise InputError(f"frame {frame.index}: intrinsics differ from the recording's")
         name = _NAME.format(k)
-        cv2.imwrite(str(self.folder / "color" / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
-        depth, beyond = _encode_depth(frame.depth_m, self.depth_scale)
-        self.depth_beyond_range += beyond
-        cv2.imwrite(str(self.folder / "depth" / name), depth)
+        self.depth_beyond_range += _encode_depth(frame.depth_m, self.depth_scale)[1]
+        write_rgbd(self.folder / "color" / name, self.folder / "depth" / name, frame, self.depth_scale)
         if body_ids is not None:
             (self.folder / "segmentation").mkdir(exist_ok=True)
             cv2.imwrite(str(self.folder / "segmentation" / name), (body_ids + 1).astype(np.uint16))
@@ -113,6 +111,45 @@ def read_commands(folder: pathlib.Path | str) -> tuple[tuple[str, ...], np.ndarr
     """(actuator names, times (T,) s, inputs (T, A)) of a recording's ``commands.npz``."""
     data = read_npz(pathlib.Path(folder) / "commands.npz", COMMANDS_SCHEMA, ("actuator_names", "times", "inputs"))
     return tuple(str(s) for s in data["actuator_names"]), data["times"], data["inputs"]
+
+
+def read_rgbd(
+    color_path: pathlib.Path,
+    depth_path: pathlib.Path,
+    intrinsics: CameraIntrinsics,
+    depth_scale: float = DEFAULT_DEPTH_SCALE,
+    index: int = 0,
+    time_s: float = 0.0,
+    expected: str = "expected",
+) -> RGBDFrame:
+    """One colour image (8-bit) and its depth image (16-bit, ``depth_scale`` units per metre,
+    0 = no reading) as a frame, checked against the size of ``intrinsics``."""
+    h, w = intrinsics.image_size
+    color_path, depth_path = pathlib.Path(color_path), pathlib.Path(depth_path)
+    bgr = cv2.imread(str(color_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InputError(f"{color_path}: missing or not a readable image")
+    depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
+    if depth is None:
+        raise InputError(f"{depth_path}: missing or not a readable image")
+    if bgr.shape[:2] != (h, w):
+        raise InputError(f"{color_path}: image is {bgr.shape[1]}x{bgr.shape[0]}, {expected} {w}x{h}")
+    if depth.shape != (h, w) or depth.dtype != np.uint16:
+        raise InputError(
+            f"{depth_path}: expected a {w}x{h} 16-bit single-channel depth image (shape {(h, w)}), "
+            f"got shape {depth.shape} of {depth.dtype}"
+        )
+    depth_m = depth.astype(np.float32) / np.float32(depth_scale)
+    depth_m[depth == 0] = np.nan
+    return RGBDFrame(index, time_s, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth_m, intrinsics)
+
+
+def write_rgbd(
+    color_path: pathlib.Path, depth_path: pathlib.Path, frame: RGBDFrame, depth_scale: float = DEFAULT_DEPTH_SCALE
+) -> None:
+    """A frame as a colour PNG and a 16-bit depth PNG (``depth_scale`` units per metre)."""
+    cv2.imwrite(str(color_path), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(depth_path), _encode_depth(frame.depth_m, depth_scale)[0])
 
 
 class FramesFolder(IndexedSource):
@@ -155,24 +192,15 @@ class FramesFolder(IndexedSource):
     def _read(self, k: int) -> RGBDFrame:
         """Frame ``k`` (0-based)."""
         name = _NAME.format(k)
-        h, w = self._intrinsics.image_size
-        color_path, depth_path = self.folder / "color" / name, self.folder / "depth" / name
-        bgr = cv2.imread(str(color_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError(f"{color_path}: missing or not a readable image")
-        depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
-        if depth is None:
-            raise InputError(f"{depth_path}: missing or not a readable image")
-        if bgr.shape[:2] != (h, w):
-            raise InputError(f"{color_path}: image is {bgr.shape[1]}x{bgr.shape[0]}, intrinsic.json says {w}x{h}")
-        if depth.shape != (h, w) or depth.dtype != np.uint16:
-            raise InputError(
-                f"{depth_path}: expected a {w}x{h} 16-bit single-channel depth image (shape {(h, w)}), "
-                f"got shape {depth.shape} of {depth.dtype}"
-            )
-        depth_m = depth.astype(np.float32) / np.float32(self.depth_scale)
-        depth_m[depth == 0] = np.nan
-        return RGBDFrame(k, float(self.times[k]), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth_m, self._intrinsics)
+        return read_rgbd(
+            self.folder / "color" / name,
+            self.folder / "depth" / name,
+            self._intrinsics,
+            self.depth_scale,
+            k,
+            float(self.times[k]),
+            "intrinsic.json says",
+        )
 
     def read_segmentation(self, k: int) -> np.ndarray:
         """(H, W) int32 body index per pixel of frame ``k``, -1 where no body."""

@@ -9,18 +9,28 @@ when the match is unambiguous, carries that keypoint while it lives. So a keypoi
 followed by KLT, not matched again every frame, and one lost is found again by its descriptor.
 Wrong matches are the observer's problem: RANSAC on each body drops them.
 
-The goal image is the same with no history: every corner of one frame is new and matched.
+A frame with no history (the goal image, or the first frame of a stream) is located instead:
+the model's bodies are placed one joint at a time, parents first, by the joint value whose
+predicted keypoints land on the most corners with a near descriptor. The tracker's ORB is
+unoriented and a link that turned in the image shows its corners turned, so each corner's
+descriptor is taken at a sweep of keypoint angles and the nearest of them counts; the background
+shows through a thin link's patch and changes with the pose, so a descriptor only has to be
+near (``LocateSettings.max_hamming``), not unambiguous: where the corner lies decides. A body
+whose joint value no corners agree on is not found.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError
-from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings, hamming
+from obik_vision.features import ORB_PATCH_PX
+from obik_vision.observe.observer import Observer
+from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings, hamming
 
 
 @dataclass(frozen=True)
@@ -37,6 +47,78 @@ class MatchSettings:
 
     max_hamming: int = 50
     ratio: float = 0.8
+
+
+@dataclass(frozen=True)
+class LocateSettings:
+    """Locating the model's bodies in a frame with no history (a goal image, a stream's first frame).
+
+    Attributes
+    ----------
+    angle_step_deg : float
+        Each corner's ORB descriptor is taken at keypoint angles this far apart (all round).
+    max_hamming : int
+        Largest ORB distance (bits of 256) of a corner to a keypoint's nearest view for the
+        corner to count for that keypoint where the keypoint is predicted.
+    gate_px : float
+        A corner counts for a keypoint within this 3D distance of where the keypoint is
+        predicted, in pixels at the corner's depth (a re-found corner is not the tracked point
+        to the pixel: it is another FAST corner of the same texture, on a patch seen turned).
+    sigma_px : float
+        The noise of re-found corners per axis, pixels at their depth (measured on paper-2r at
+        640x480: 2.2 to 3.3 mm RMS 3D residual from the model's shapes at 1.5 m, about 0.7 px a
+        coordinate); :meth:`ModelKeypoints.found_sigma_m` turns it into metres for the observer.
+    revolute_step_deg, prismatic_step_m : float
+        Steps of the search over a joint's value: a revolute joint all round, a prismatic one
+        over its observed range widened by ``prismatic_margin`` of it each way.
+    prismatic_margin : float
+    min_keypoints : int
+        A body is found when at least this many of its keypoints are ...
+    distinct_deg, distinct_m : float
+        ... and its joint's value is clear: the best value places at least ``min_margin`` more
+        of them, and ``1 / max_runner_up`` times as many, as any value more than this far from it
+        (a link seen end-on, or mostly hidden, or symmetric, can look alike at two values: not
+        found, rather than found wrong).
+    min_margin : int
+    max_runner_up : float
+    max_corners, corner_spacing_px : int
+        Corners detected in a goal image (:meth:`ModelKeypoints.find`), and their least spacing:
+        denser than the tracker's, for more of a thin link's keypoints.
+    """
+
+    angle_step_deg: float = 10.0
+    max_hamming: int = 64
+    gate_px: float = 4.0
+    sigma_px: float = 1.0
+    revolute_step_deg: float = 1.0
+    prismatic_step_m: float = 0.002
+    prismatic_margin: float = 0.5
+    min_keypoints: int = 4
+    distinct_deg: float = 5.0
+    distinct_m: float = 0.02
+    min_margin: int = 3
+    max_runner_up: float = 0.75
+    max_corners: int = 1500
+    corner_spacing_px: int = 4
+
+
+@dataclass(frozen=True)
+class Located:
+    """What locating found in one frame.
+
+    Attributes
+    ----------
+    corner_of_keypoint : (N,) int64, row of the frame's corners each model keypoint is (-1: none)
+    joint_values : (J,) float64, the search's joint values (NaN: the child not found)
+    keypoints_found : (B,) int64, per model body
+    support : (J, 2) int64, per joint the child's keypoints the best value placed on corners,
+        and the most any value placed that is not near it (the runner-up)
+    """
+
+    corner_of_keypoint: np.ndarray
+    joint_values: np.ndarray
+    keypoints_found: np.ndarray
+    support: np.ndarray
 
 
 def model_descriptors(model: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -65,6 +147,7 @@ class ModelKeypoints:
     intrinsics : CameraIntrinsics, the stream's (its size must be the model's camera's)
     tracker : TrackerSettings, optional
     matching : MatchSettings, optional
+    locate : LocateSettings, optional
     """
 
     def __init__(
@@ -73,6 +156,7 @@ class ModelKeypoints:
         intrinsics: CameraIntrinsics,
         tracker: TrackerSettings | None = None,
         matching: MatchSettings | None = None,
+        locate: LocateSettings | None = None,
     ) -> None:
         cam = model.get("camera") or {}
         if (cam.get("width"), cam.get("height")) != (intrinsics.width, intrinsics.height):
@@ -85,16 +169,30 @@ class ModelKeypoints:
         self.intrinsics = intrinsics
         self.tracker_settings = tracker or TrackerSettings()
         self.matching = matching or MatchSettings()
+        self.locating = locate or LocateSettings()
+        # the kinematics that place the bodies (a model without joints: descriptors alone)
+        self.kinematics = Observer(model) if model.get("joints") else None
+        self.static_nodes = {int(b) + 1 for b in (model.get("structure") or {}).get("static_bodies", [])}
+        self._prismatic_range = {
+            j: tuple(jt.get("observed_range") or (-0.1, 0.1))
+            for j, jt in enumerate(model.get("joints") or [])
+            if jt["type"] == "prismatic"
+        }
+        self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
+        self._bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+        self.last_located: Located | None = None
         self.reset()
 
     def reset(self) -> None:
-        """Forget every track (a new stream, or a jump in time)."""
+        """Forget every track (a new stream, or a jump in time): the next frame is located."""
         self.tracker = KeypointTracker(self.intrinsics, self.tracker_settings)
         self._keypoint_of: dict[int, int] = {}  # track id -> model keypoint
+        self._fresh = True
 
-    def _match(self, track_ids: np.ndarray) -> None:
-        """Give new tracks the model keypoint their descriptor picks out, when unambiguous."""
-        if len(track_ids) == 0 or len(self.descriptors) == 0:
+    def _match(self, track_ids: np.ndarray, allowed: np.ndarray | None = None) -> None:
+        """Give new tracks the model keypoint their descriptor picks out, when unambiguous
+        (among the keypoints ``allowed``, (N,) bool: default all)."""
+        if len(track_ids) == 0 or len(self.descriptors) == 0 or (allowed is not None and not allowed.any()):
             return
         m = self.matching
         desc = np.stack([self.tracker.descriptors[int(i)] for i in track_ids])
@@ -103,6 +201,8 @@ class ModelKeypoints:
         d = np.full((len(desc), self.n_keypoints), 10_000, np.int32)
         np.minimum.at(d.T, self.owner, dv.T)
         d[:, list(self._keypoint_of.values())] = 10_000  # taken
+        if allowed is not None:
+            d[:, ~allowed] = 10_000
         order = np.argsort(d, axis=1)
         best = order[:, 0]
         d1 = d[np.arange(len(d)), best]
@@ -114,14 +214,27 @@ class ModelKeypoints:
             self._keypoint_of[int(tid)] = int(kp)
 
     def step(self, frame: RGBDFrame) -> np.ndarray:
-        """(N, 3) the model's keypoints in ``frame``, camera frame, metres; NaN where not found."""
+        """(N, 3) the model's keypoints in ``frame``, camera frame, metres; NaN where not found.
+
+        The first frame after :meth:`reset` is located (:meth:`locate`); later ones follow the
+        tracks and match new ones by descriptor."""
         tf = self.tracker.step(frame)
         for i in tf.lost:
             self._keypoint_of.pop(int(i), None)
         live = set(tf.ids.tolist())
         for i in [i for i in self._keypoint_of if i not in live]:
             del self._keypoint_of[i]
-        self._match(tf.ids[(tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of))])
+        if self._fresh and self.kinematics is not None:
+            self._fresh = False
+            found = self.locate(frame, tf)
+            for kp in np.flatnonzero(found.corner_of_keypoint >= 0):
+                self._keypoint_of[int(tf.ids[found.corner_of_keypoint[kp]])] = int(kp)
+            unlabelled = ~np.isin(tf.ids, list(self._keypoint_of))
+            # bodies the kinematics cannot place (no joint to them): descriptors alone
+            self._match(tf.ids[unlabelled], self._unplaced)
+        else:
+            self._fresh = False
+            self._match(tf.ids[(tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of))])
         out = np.full((self.n_keypoints, 3), np.nan)
         for row, tid in enumerate(tf.ids.tolist()):
             kp = self._keypoint_of.get(tid)
@@ -130,8 +243,152 @@ class ModelKeypoints:
         return out
 
     def find(self, frame: RGBDFrame) -> np.ndarray:
-        """(N, 3) the model's keypoints in one frame alone, by descriptors only (a goal image)."""
-        self.reset()
-        out = self.step(frame)
-        self.reset()
+        """(N, 3) the model's keypoints in one frame alone, with no history (a goal image)."""
+        settings = self.tracker_settings
+        self.tracker_settings = replace(
+            settings, max_tracks=self.locating.max_corners, min_distance_px=self.locating.corner_spacing_px
+        )
+        try:
+            self.reset()
+            out = self.step(frame)
+        finally:
+            self.tracker_settings = settings
+            self.reset()
         return out
+
+    def found_sigma_m(self, points: np.ndarray) -> float:
+        """Noise per axis (metres) of keypoints re-found in one frame (:meth:`find`), at the
+        median depth of ``points`` (N, 3): ``LocateSettings.sigma_px`` pixels there."""
+        z = points[np.isfinite(points).all(axis=1), 2]
+        return float(self.locating.sigma_px * (np.median(z) if len(z) else 1.0) / self.intrinsics.fx)
+
+    # -- locating ------------------------------------------------------------------------------
+    @property
+    def _unplaced(self) -> np.ndarray:
+        """(N,) bool, keypoints on bodies the kinematics do not reach (neither static nor the
+        child of a joint): all of them without kinematics."""
+        if self.kinematics is None:
+            return np.ones(self.n_keypoints, bool)
+        placed = self.static_nodes | {jt.child for jt in self.kinematics.joints}
+        return ~np.isin(self.kinematics.keypoint_nodes(), list(placed))
+
+    def corner_distances(self, gray: np.ndarray, pixels: np.ndarray, max_hamming: int) -> np.ndarray:
+        """(K, N) ORB distance of each corner at ``pixels`` (K, 2) to each model keypoint, the
+        least over the keypoint's views and the corner's descriptors at the sweep of angles,
+        where it is at most ``max_hamming`` (10_000 elsewhere)."""
+        out = np.full((len(pixels), self.n_keypoints), 10_000, np.int32)
+        if len(pixels) == 0 or len(self.descriptors) == 0:
+            return out
+        for angle in np.arange(0.0, 360.0, self.locating.angle_step_deg):
+            kps = [
+                cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, float(angle), 0, 0, i) for i, (u, v) in enumerate(pixels)
+            ]
+            kept, desc = self._orb.compute(gray, kps)
+            if desc is None or not kept:
+                continue
+            rows = np.array([k.class_id for k in kept])
+            pairs = [
+                (rows[m.queryIdx], m.trainIdx, m.distance)
+                for ms in self._bf.radiusMatch(desc, self.descriptors, max_hamming + 0.5)
+                for m in ms
+            ]
+            if pairs:
+                r, v, d = (np.array(x) for x in zip(*pairs))
+                np.minimum.at(out, (r, self.owner[v]), np.rint(d).astype(np.int32))
+        return out
+
+    def locate(self, frame: RGBDFrame, tracked: TrackedFrame) -> Located:
+        """Which of ``tracked``'s corners (the tracker's first step on ``frame``) are which model
+        keypoints, by the model's kinematics and descriptors.
+
+        The static bodies' keypoints are predicted where identification saw them; then, joint by
+        joint with parents first, every value of the joint on a grid (revolute: all round) puts
+        the child's keypoints somewhere, and the value that puts most of them within
+        ``gate_m`` of a corner whose descriptor is near theirs (at any of the sweep's angles)
+        wins; Gauss-Newton on those corners refines it before the children below are searched.
+        A joint whose child gets fewer than ``min_keypoints`` is left unknown, and so is all
+        below it. Each keypoint then takes the nearest agreeing corner, each corner one keypoint.
+        """
+        kin, s = self.kinematics, self.locating
+        gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        points = tracked.points_cam
+        near = self.corner_distances(gray, tracked.pixels, s.max_hamming) <= s.max_hamming
+        near &= np.isfinite(points).all(axis=1)[:, None]
+        node = kin.keypoint_nodes()
+        theta = np.zeros(len(kin.joints))
+        support = np.zeros((len(kin.joints), 2), np.int64)
+        known = {0} | self.static_nodes
+        gate2 = (s.gate_px * points[:, 2] / self.intrinsics.fx) ** 2  # (K,), NaN where no point
+
+        def hits(th: np.ndarray, kps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Per keypoint of ``kps`` its nearest agreeing corner within the gate (-1: none)."""
+            pred = kin.keypoints_at(th, kps)
+            d2 = ((pred[:, None, :] - points[None]) ** 2).sum(axis=2)
+            d2 = np.where(near[:, kps].T & (d2 < gate2[None]), d2, np.inf)
+            best = np.argmin(d2, axis=1) if len(points) else np.zeros(len(kps), int)
+            ok = np.isfinite(d2[np.arange(len(kps)), best]) if len(points) else np.zeros(len(kps), bool)
+            return np.where(ok, best, -1), d2
+
+        for j, jt in enumerate(kin.joints):
+            if jt.parent not in known:
+                theta[j] = np.nan
+                continue
+            kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
+            if len(kps) < s.min_keypoints:
+                theta[j] = np.nan
+                continue
+            ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
+            grid = self._grid(j)
+            score = np.zeros(len(grid), int)
+            for g, value in enumerate(grid):
+                th = theta.copy()
+                th[j] = value
+                pred = kin.keypoints_at(th, kps)
+                inside = ((pred[ck] - points[cc]) ** 2).sum(axis=1) < gate2[cc]
+                score[g] = len(np.unique(ck[inside]))
+            top = int(np.argmax(score))
+            theta[j] = grid[top]
+            far = (
+                np.abs(np.angle(np.exp(1j * (grid - grid[top])))) if jt.type == "revolute" else np.abs(grid - grid[top])
+            )
+            far = far > (np.radians(s.distinct_deg) if jt.type == "revolute" else s.distinct_m)
+            support[j] = score[top], score[far].max(initial=0)
+            for _ in range(3):  # refine on the corners it agrees with, then take them again
+                corner, _ = hits(theta, kps)
+                ok = corner >= 0
+                if ok.sum() < s.min_keypoints:
+                    break
+                theta = kin.fit_joints(theta, [j], kps[ok], points[corner[ok]])
+            corner, _ = hits(theta, kps)
+            best, runner_up = support[j]
+            clear = best - runner_up >= s.min_margin and runner_up <= s.max_runner_up * best
+            if clear and (corner >= 0).sum() >= s.min_keypoints:
+                known.add(jt.child)
+            else:
+                theta[j] = np.nan
+        placed = np.flatnonzero(np.isin(node, list(known - {0})))
+        safe = np.where(np.isfinite(theta), theta, 0.0)
+        corner, d2 = hits(safe, placed)
+        # one keypoint a corner: the nearest keeps it
+        claim = np.full(len(points), np.inf)
+        np.minimum.at(claim, corner[corner >= 0], d2[np.flatnonzero(corner >= 0), corner[corner >= 0]])
+        keep = corner >= 0
+        keep[keep] = d2[np.flatnonzero(keep), corner[keep]] <= claim[corner[keep]]
+        out = np.full(self.n_keypoints, -1, np.int64)
+        out[placed[keep]] = corner[keep]
+        found = (
+            np.bincount(node[out >= 0] - 1, minlength=len(kin.bodies))
+            if (out >= 0).any()
+            else np.zeros(len(kin.bodies), int)
+        )
+        self.last_located = Located(out, theta, found.astype(np.int64), support)
+        return self.last_located
+
+    def _grid(self, j: int) -> np.ndarray:
+        """The values of joint ``j`` the search tries."""
+        s, jt = self.locating, self.kinematics.joints[j]
+        if jt.type == "revolute":
+            return np.radians(np.arange(-180.0, 180.0, s.revolute_step_deg))
+        lo, hi = self._prismatic_range[j]
+        pad = s.prismatic_margin * (hi - lo)
+        return np.arange(lo - pad, hi + pad + s.prismatic_step_m, s.prismatic_step_m)

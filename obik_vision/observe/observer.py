@@ -240,6 +240,22 @@ class Observer:
         R, t, axes, pivots = self._motion(theta)
         return np.einsum("nij,nj->ni", R[node], x) + t[node], axes, pivots
 
+    def keypoints_at(self, theta: np.ndarray, keypoints: np.ndarray | None = None) -> np.ndarray:
+        """(n, 3) where the model puts its ``keypoints`` (default all; NaN for a keypoint on no
+        body) at joint values ``theta`` (J,), camera frame, metres."""
+        idx = np.arange(self.n_keypoints) if keypoints is None else np.asarray(keypoints, int)
+        return self._points(np.asarray(theta, float), self._kp_ref[idx], self._kp_node[idx])[0]
+
+    def keypoint_nodes(self) -> np.ndarray:
+        """(N,) the node each keypoint is on (0: on no body; b + 1: body b)."""
+        return self._kp_node.copy()
+
+    def fit_joints(self, theta: np.ndarray, free: np.ndarray, keypoints: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Joint values ``theta`` (J,) with joints ``free`` moved (Gauss-Newton) so that the model's
+        ``keypoints`` (n,) come to ``points`` (n, 3); the others as given."""
+        idx = np.asarray(keypoints, int)
+        return self._fit(np.asarray(theta, float), np.asarray(free, int), self._kp_ref[idx], points, self._kp_node[idx])
+
     def _fit(self, theta: np.ndarray, free: np.ndarray, x: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
         """Gauss-Newton on joints ``free`` from ``theta``: points ``x`` on nodes ``node`` to ``p``."""
         theta = theta.copy()

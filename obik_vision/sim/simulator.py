@@ -183,13 +183,15 @@ class Simulator:
         sc = self.scene
         R = T_cam_from_body[sc.keypoint_body, :3, :3]
         kp_cam = np.einsum("nij,nj->ni", R, sc.keypoint_local) + T_cam_from_body[sc.keypoint_body, :3, 3]
-        visible = self._visible(kp_cam, depth_m)
+        visible = self.visible(kp_cam, depth_m)
         jids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j.name) for j in sc.joints]
         axes = self.data.xaxis[jids] @ T_cam_from_world[:3, :3].T
         anchors = self.data.xanchor[jids] @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3]
         return TruthSample(self.joint_values(), T_cam_from_body, kp_cam, visible, axes, anchors)
 
-    def _visible(self, points_cam: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+    def visible(self, points_cam: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+        """(n,) bool: which of ``points_cam`` (n, 3) the camera sees in this state's rendered
+        ``depth_m`` (inside the image, nothing nearer at their pixel)."""
         uv = self.intrinsics.project(points_cam)
         h, w = self.intrinsics.image_size
         with np.errstate(invalid="ignore"):
