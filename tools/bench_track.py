@@ -128,11 +128,16 @@ def _joints_line(name: str, sel: list[dict]) -> str:
     if ok:
         types = ok[0]["joint_types"]
         rm = np.sqrt(np.nanmean(np.square([r["rmse"] for r in ok]), axis=0))
-        line += "; joint RMSE " + ", ".join(
-            f"{np.degrees(v):.3f} deg" if t == "revolute" else f"{1000 * v:.2f} mm" for v, t in zip(rm, types)
-        )
+        line += "; joint RMSE " + _units(rm, types)
+        per_seed = np.array([r["rmse"] for r in ok])
+        line += "; median seed " + _units(np.median(per_seed, axis=0), types)
+        line += ", worst " + _units(per_seed.max(axis=0), types)
     bodies = [f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}" for r in sel]
     return line + f"   (bodies found/true per seed: {' '.join(bodies)})"
+
+
+def _units(values, types) -> str:
+    return " / ".join(f"{np.degrees(v):.3f} deg" if t == "revolute" else f"{1000 * v:.2f} mm" for v, t in zip(values, types))
 
 
 def section_joints(seeds: int, workers: int) -> list[dict]:

@@ -275,6 +275,7 @@ class Run:
         argv = ["identify/model.json", "--scene", self.pipe.record["scene"], "--out", "servo"]
         argv += [f"--{k}={vec(s[k])}" for k in ("start", "goal", "kp", "kd", "ki", "limit")]
         argv += ["--noise-mm", f"{s['noise_mm']:g}", "--seconds", f"{s['seconds']:g}", "--seed", str(s["seed"])]
+        argv += ["--eyes", s["eyes"]]
 
         def body() -> dict:
             servo_cli.servo_cmd(_ns(servo_cli.build_parser(), argv, self.viz.part("servo_frame", "servo_time")))

@@ -76,6 +76,13 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "start": Key("floats", REQUIRED, help="the simulator's start joint values (rad, m)"),
         "goal": Key("floats", REQUIRED, help="the simulator's goal joint values"),
         "noise_mm": Key("float", 0.0, minimum=0.0),
+        "eyes": Key(
+            "str",
+            "keypoints",
+            choices=("keypoints", "image"),
+            help="what the observer sees: the simulator's keypoints (with noise_mm), or the rendered image "
+            "(the model's keypoints found and followed in it; the goal pose shown as an image)",
+        ),
         "seconds": Key("float", 15.0, minimum=1e-6),
         "kp": Key("floats", [1.0]),
         "kd": Key("floats", [1.0, 0.5]),
