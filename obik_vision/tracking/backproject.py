@@ -11,6 +11,7 @@ four nearest pixels at the sub-pixel position, which must all be valid.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -40,6 +41,21 @@ class DepthSampling:
     min_valid_fraction: float = 0.6
 
 
+@lru_cache(maxsize=8)
+def _window(r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The window's offsets (-r .. r + 1 a side: the 2x2 bilinear cell and r around it), its
+    plane design matrix X (M, 3) = [1, du, dv] and the plane fit pinv(X) (3, M) of a window
+    whose depths are all valid."""
+    offs = np.arange(-r, r + 2)
+    du = np.broadcast_to(offs[None, :], (len(offs), len(offs))).reshape(-1).astype(float)
+    dv = np.broadcast_to(offs[:, None], (len(offs), len(offs))).reshape(-1).astype(float)
+    X = np.stack([np.ones_like(du), du, dv], axis=1)
+    pinv = np.linalg.pinv(X)
+    for a in (offs, X, pinv):
+        a.setflags(write=False)
+    return offs, X, pinv
+
+
 def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSampling = DepthSampling()) -> np.ndarray:
     """Depth at sub-pixel positions, NaN where missing or on a depth edge.
 
@@ -59,32 +75,29 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
     if len(pixels) == 0:
         return out
     r = settings.radius_px
-    u, v = pixels[:, 0], pixels[:, 1]
-    ok = np.isfinite(u) & np.isfinite(v) & (u >= r) & (v >= r) & (u <= w - 1 - r - 1) & (v <= h - 1 - r - 1)
+    # (NaN fails every comparison)
+    ok = ((pixels >= r) & (pixels <= (w - 1 - r - 1, h - 1 - r - 1))).all(axis=1)
     idx = np.flatnonzero(ok)
     if len(idx) == 0:
         return out
-    u0 = np.floor(u[idx]).astype(int)
-    v0 = np.floor(v[idx]).astype(int)
-    offs = np.arange(-r, r + 2)  # window covering the 2x2 bilinear cell and r around it
-    rows = v0[:, None, None] + offs[None, :, None]
-    cols = u0[:, None, None] + offs[None, None, :]
-    win = depth_m[rows, cols].reshape(len(idx), -1).astype(np.float64)
-    valid = np.isfinite(win) & (win > 0)
-    frac = valid.mean(axis=1)
+    uv = pixels[idx]
+    uv0 = np.floor(uv).astype(np.intp)
+    offs, X, pinv = _window(r)
+    n = len(offs)
+    if depth_m.flags.c_contiguous:  # one gather from the flat image
+        win = depth_m.reshape(-1)[(uv0[:, 1] * w + uv0[:, 0])[:, None] + (offs[:, None] * w + offs[None, :]).ravel()]
+    else:
+        win = depth_m[uv0[:, 1, None, None] + offs[None, :, None], uv0[:, 0, None, None] + offs[None, None, :]]
+    win = win.reshape(len(idx), -1).astype(np.float64)
+    valid = (win > 0) & (win < np.inf)
+    frac = valid.sum(axis=1) / valid.shape[1]
     # one surface: a plane z = a + b du + c dv fits the window's valid depths (a sloped table is
-    # one surface; a link's edge over the background is not)
-    du = np.broadcast_to(offs[None, :], (len(offs), len(offs))).reshape(-1).astype(float)
-    dv = np.broadcast_to(offs[:, None], (len(offs), len(offs))).reshape(-1).astype(float)
-    X = np.stack([np.ones_like(du), du, dv], axis=1)  # (M, 3)
-    coef = np.empty((len(idx), 3))
-    resid = np.zeros_like(win)
-    full = valid.all(axis=1)
-    # windows with every depth valid (most): the plane fit is one fixed linear map
-    pinv = np.linalg.pinv(X)  # (3, M)
-    coef[full] = win[full] @ pinv.T
-    resid[full] = win[full] - coef[full] @ X.T
-    part = np.flatnonzero(~full)
+    # one surface; a link's edge over the background is not). Windows with every depth valid
+    # (most): the plane fit is one fixed linear map (the other windows' rows come out NaN here)
+    with np.errstate(invalid="ignore"):  # (an infinite depth in a window that is not used)
+        coef = win @ pinv.T
+        resid = win - coef @ X.T
+    part = np.flatnonzero(frac < 1)
     if len(part):  # the others: least squares over their valid depths only
         w = valid[part].astype(float)
         z0 = np.where(valid[part], win[part], 0.0)
@@ -96,14 +109,12 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
     mid = coef[:, 0]
     tol = np.maximum(settings.edge_tol_m * mid**2, settings.min_tol_m) / 2
     one_surface = (frac >= settings.min_valid_fraction) & (spread <= tol)
-    # bilinear at the sub-pixel position from the 2x2 cell
-    fu, fv = u[idx] - u0, v[idx] - v0
-    d00 = depth_m[v0, u0]
-    d01 = depth_m[v0, u0 + 1]
-    d10 = depth_m[v0 + 1, u0]
-    d11 = depth_m[v0 + 1, u0 + 1]
-    cell = np.stack([d00, d01, d10, d11], axis=1).astype(np.float64)
-    cell_ok = np.isfinite(cell).all(axis=1) & (cell > 0).all(axis=1)
+    # bilinear at the sub-pixel position from the 2x2 cell (the window's middle)
+    fu, fv = (uv - uv0).T
+    c = r * n + r
+    cell = [c, c + 1, c + n, c + n + 1]
+    d00, d01, d10, d11 = win[:, cell].T
+    cell_ok = valid[:, cell].all(axis=1)
     z = (1 - fv) * ((1 - fu) * d00 + fu * d01) + fv * ((1 - fu) * d10 + fu * d11)
     good = one_surface & cell_ok
     out[idx[good]] = z[good]

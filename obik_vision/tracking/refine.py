@@ -26,6 +26,32 @@ import cv2
 import numpy as np
 
 
+def any_finite(image: np.ndarray) -> bool:
+    """Whether ``image`` has any finite value (its middle row first: a depth image with readings
+    has them nearly everywhere)."""
+    return bool(np.isfinite(image[len(image) // 2]).any() or np.isfinite(image).any())
+
+
+# B^-1 det B from the step dp = (p0 .. p5), B = I + [[p0, p2], [p1, p3]]: [p3, p2, p1, p0] * sign + I
+_ADJ = np.array([3, 2, 1, 0])
+_ADJ_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
+_ADJ_ONE = np.array([1.0, 0.0, 0.0, 1.0])
+
+
+def _positions(W: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x and y ((K, P) float32 each) of homogeneous template points ``grid_h`` (3, P) under the
+    affine warps ``W`` (K, 2, 3), as one matrix product."""
+    m = (W.reshape(-1, 3) @ grid_h).astype(np.float32).reshape(len(W), 2, grid_h.shape[1])
+    return m[:, 0], m[:, 1]
+
+
+def _inv2(A: np.ndarray) -> np.ndarray:
+    """(K, 2, 2) inverses of (K, 2, 2) matrices, in closed form."""
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    adj = np.stack([A[:, 1, 1], -A[:, 0, 1], -A[:, 1, 0], A[:, 0, 0]], axis=1).reshape(-1, 2, 2)
+    return adj / det[:, None, None]
+
+
 @dataclass(frozen=True)
 class RefineSettings:
     """Settings of the template alignment.
@@ -79,15 +105,28 @@ class AffineTemplates:
         g = np.arange(-r, r + 1, dtype=np.float64)
         gy, gx = np.meshgrid(g, g, indexing="ij")
         self._x = np.stack([gx.ravel(), gy.ravel()], axis=1)  # (P, 2) template coordinates
-        gb = np.arange(-r - 1, r + 2, dtype=np.float32)
+        gb = np.arange(-r - 1, r + 2, dtype=np.float64)
         by, bx = np.meshgrid(gb, gb, indexing="ij")
         self._xb = np.stack([bx.ravel(), by.ravel()], axis=1)  # with a one-pixel border
+        # the plane through the centre's neighbourhood: a fixed linear map of its depths
+        x, y = self._x[:, 0], self._x[:, 1]
+        self._near = (np.abs(x) <= 2) & (np.abs(y) <= 2)
+        self._X = np.stack([np.ones_like(x), x, y], axis=1)  # (P, 3)
+        self._plane_fit = np.linalg.pinv(self._X[self._near]).T  # (near, 3)
+        self._XT = np.ascontiguousarray(self._X.T)
         cap = 256
         p = len(self._x)
-        self._tpl = np.zeros((cap, p), np.float32)  # zero-mean template, unit RMS over the mask
+        self._xh = np.hstack([self._x, np.ones((p, 1))])  # homogeneous, (P, 3)
+        self._xhT = np.ascontiguousarray(self._xh.T)  # (3, P): positions are [A | t] @ xhT
+        self._xbhT = np.ascontiguousarray(np.hstack([self._xb, np.ones((len(self._xb), 1))]).T)
         self._w = np.zeros((cap, p), np.float32)  # mask weights
-        self._sd = np.zeros((cap, p, 6), np.float32)  # weighted steepest-descent images
-        self._hinv = np.zeros((cap, 6, 6))
+        # per pixel: the steepest-descent images times the inverse Hessian (6), the weight and
+        # the weighted template (zero mean, unit RMS over the mask), these two over the sum of
+        # the weights, the first and the last less their share of the patch's mean: one product
+        # with a patch gives every sum a Gauss-Newton step with gain and bias removed needs
+        self._M = np.zeros((cap, 8, p), np.float32)  # (rows of 8 per track, a column per pixel)
+        # per track: H^-1 SD^T template (6) and the template's weighted mean square (one)
+        self._C = np.zeros((cap, 7))
         self._A = np.zeros((cap, 2, 2))  # current linear part of the warp
         self._dA = np.zeros((cap, 2, 2))  # its change over the last frame (constant-rate prediction)
         self._v = np.zeros((cap, 2))  # the last frame's image motion, px
@@ -99,7 +138,7 @@ class AffineTemplates:
         if n <= cap:
             return
         new = max(n, 2 * cap)
-        for name in ("_tpl", "_w", "_sd", "_hinv", "_A", "_dA", "_v", "_has"):
+        for name in ("_w", "_M", "_C", "_A", "_dA", "_v", "_has"):
             a = getattr(self, name)
             b = np.zeros((new,) + a.shape[1:], a.dtype)
             b[:cap] = a
@@ -107,6 +146,8 @@ class AffineTemplates:
 
     def has(self, ids: np.ndarray) -> np.ndarray:
         ids = np.asarray(ids, np.int64)
+        if len(ids) == 0 or ids.max() < len(self._has):
+            return self._has[ids]
         out = np.zeros(len(ids), bool)
         inside = ids < len(self._has)
         out[inside] = self._has[ids[inside]]
@@ -123,7 +164,7 @@ class AffineTemplates:
         # pixels of it); a patch over a box's edge spans two faces, which no affine warp follows
         w = self._on_plane(depth_m, np.broadcast_to(np.eye(2), (len(ids), 2, 2)), c[:, 0].astype(np.float64))
         w = w.astype(np.float32)
-        if not np.isfinite(depth_m).any():
+        if not any_finite(depth_m):
             w[:] = 1.0
         eye = np.broadcast_to(np.eye(2), (len(ids), 2, 2))
         ok = self._take(ids, gray, eye, c[:, 0].astype(np.float64), w)
@@ -140,22 +181,16 @@ class AffineTemplates:
         (beyond the tolerance) instead: an occluder is always nearer the camera; a pixel that
         slipped over the surface's own edge onto the background behind it is not one."""
         s = self.settings
-        maps = self._warp_grid(A, t, self._x)
+        maps = self._warp_grid(A, t, self._xhT)
         dz = self._remap(depth_m, maps, cv2.INTER_NEAREST, borderValue=np.nan).astype(np.float64)
-        x, y = self._x[:, 0], self._x[:, 1]
-        near = (np.abs(x) <= 2) & (np.abs(y) <= 2)
-        X = np.stack([np.ones_like(x), x, y], axis=1)
-        zc = dz[:, near]
+        zc = dz[:, self._near]
         okc = np.isfinite(zc).all(axis=1)
-        coef = np.zeros((len(t), 3))
-        if okc.any():
-            coef[okc] = zc[okc] @ np.linalg.pinv(X[near]).T
-        plane = coef @ X.T
+        coef = np.where(okc[:, None], zc @ self._plane_fit, 0.0)  # (a NaN centre's row: unused)
+        plane = coef @ self._XT
         tol = np.maximum(s.plane_tol_m, s.plane_tol_m * coef[:, :1] ** 2)
-        with np.errstate(invalid="ignore"):
-            if in_front:
-                return ~(dz < plane - tol) & okc[:, None]
-            return (np.abs(dz - plane) <= tol) & okc[:, None]
+        if in_front:
+            return ~(dz < plane - tol) & okc[:, None]
+        return (np.abs(dz - plane) <= tol) & okc[:, None]
 
     def _take(self, ids: np.ndarray, gray: np.ndarray, A: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Sample the templates of ``ids`` from ``gray`` through the warps (A, t); (K,) bool usable.
@@ -166,57 +201,139 @@ class AffineTemplates:
         """
         s = self.settings
         n = 2 * s.radius_px + 3
-        maps = self._warp_grid(A, t, self._xb.astype(np.float64))
-        patch = self._remap(gray, maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        patch = self._remap(gray, self._warp_grid(A, t, self._xbhT), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         patch = patch.astype(np.float32).reshape(-1, n, n)
-        gx = 0.5 * (patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2])
-        gy = 0.5 * (patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1])
         k = len(ids)
-        tpl = patch[:, 1:-1, 1:-1].reshape(k, -1)
-        gx, gy = gx.reshape(k, -1), gy.reshape(k, -1)
+        p = len(self._x)
+        # the gradient (x, y) by central differences, (K, 2, P)
+        g = np.empty((k, 2, n - 2, n - 2), np.float32)
+        np.subtract(patch[:, 1:-1, 2:], patch[:, 1:-1, :-2], out=g[:, 0])
+        np.subtract(patch[:, 2:, 1:-1], patch[:, :-2, 1:-1], out=g[:, 1])
+        g = g.reshape(k, 2, p)
+        tpl = patch[:, 1:-1, 1:-1].reshape(k, p)
         wsum = w.sum(axis=1, keepdims=True)
         mean = (w * tpl).sum(axis=1, keepdims=True) / np.maximum(wsum, 1)
         tpl = tpl - mean
         rms = np.sqrt((w * tpl**2).sum(axis=1, keepdims=True) / np.maximum(wsum, 1))
         scale = 1.0 / np.maximum(rms, 1e-6)
-        tpl, gx, gy = tpl * scale, gx * scale, gy * scale
-        x, y = self._x[:, 0][None], self._x[:, 1][None]
-        sd = np.stack([gx * x, gy * x, gx * y, gy * y, gx, gy], axis=2)  # (K, P, 6)
-        sdw = sd * w[..., None]
-        H = np.matmul(sdw.transpose(0, 2, 1), sd).astype(np.float64)
-        ok = (wsum[:, 0] >= s.min_weight * len(self._x)) & (rms[:, 0] > 2.0)
+        tpl *= scale
+        g *= (0.5 * scale)[..., None]
+        # steepest-descent images as rows, (K, 6, P): [gx x, gy x, gx y, gy y, gx, gy], and under
+        # them the template and ones: one product gives the Hessian, SD^T template and SD^T 1
+        sd = np.empty((k, 8, p), np.float32)
+        np.multiply(self._xhT[None, :, None, :], g[:, None, :, :], out=sd[:, :6].reshape(k, 3, 2, p))
+        sd[:, 6] = tpl
+        sd[:, 7] = 1.0
+        sdw = sd[:, :6] * w[:, None, :]
+        Hs = np.matmul(sdw, sd.transpose(0, 2, 1)).astype(np.float64)  # (K, 6, 8)
+        ok = (wsum[:, 0] >= s.min_weight * p) & (rms[:, 0] > 2.0)
+        hinv = np.zeros((k, 6, 6))
         if ok.any():  # a patch that cannot pin all six warp parameters (an edge, flat texture)
-            ev = np.linalg.eigvalsh(H[ok])
-            ok[np.flatnonzero(ok)[ev[:, 0] < 1e-7 * ev[:, -1]]] = False
-        hinv = np.zeros_like(H)
-        if ok.any():
-            hinv[ok] = np.linalg.inv(H[ok])
-        self._tpl[ids], self._w[ids] = tpl, w
-        self._sd[ids] = sdw
-        self._hinv[ids] = hinv
+            idx = np.flatnonzero(ok)
+            H = np.ascontiguousarray(Hs[idx, :, :6])
+            ev = np.linalg.eigvalsh(H)
+            fine = ~(ev[:, 0] < 1e-7 * ev[:, -1])
+            if not fine.all():
+                ok[idx[~fine]] = False
+                idx, H = idx[fine], H[fine]
+            if len(idx):
+                hinv[idx] = np.linalg.inv(H)
+        self._w[ids] = w
+        # the table: H^-1 SD^T with the patch's mean taken out (sum_p M6[p] patch[p] is then
+        # H^-1 SD^T (patch - mean)), the weight over the weights' sum (the patch's mean), and
+        # the weighted template likewise centred, over the weights' sum
+        iw = 1.0 / np.maximum(wsum[:, 0].astype(np.float64), 1)
+        wn = (w * iw[:, None]).astype(np.float32)  # the weights that take a patch's mean
+        hsd1 = np.matmul(hinv, Hs[..., 7:]).astype(np.float32)  # H^-1 SD^T 1, (K, 6, 1)
+        wt = w * tpl
+        M = np.empty((k, 8, p), np.float32)
+        np.matmul(hinv.astype(np.float32), sdw, out=M[:, :6])
+        M[:, :6] -= hsd1 * wn[:, None, :]
+        M[:, 6] = wn
+        M[:, 7] = (wt - wn * wt.sum(axis=1, keepdims=True)) * iw[:, None]
+        self._M[ids] = M
+        C = np.empty((k, 7))
+        C[:, :6] = np.matmul(hinv, Hs[..., 6:7])[..., 0]  # H^-1 SD^T template
+        C[:, 6] = (wt * tpl).sum(axis=1) * iw
+        self._C[ids] = C
         return ok
 
     def predict(self, ids: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         """(K, 2) float32 where tracks ``ids`` at ``pixels`` will be next frame (constant velocity)."""
         ids = np.asarray(ids, np.int64)
-        v = np.zeros((len(ids), 2))
         has = self.has(ids)
-        v[has] = self._v[ids[has]]
+        v = self._v[np.where(has, ids, 0)] * has[:, None]  # no motion for tracks without a template
         return (np.asarray(pixels, np.float64).reshape(-1, 2) + v).astype(np.float32)
 
-    def _remap(self, image: np.ndarray, maps: np.ndarray, interpolation: int, **kw) -> np.ndarray:
-        if maps.size == 0:
-            return np.zeros(maps.shape[:2], image.dtype)
+    def _remap(self, image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], interpolation: int, **kw) -> np.ndarray:
+        """``image`` sampled at the positions ``maps`` (x and y, each (K, P) float32)."""
+        mx, my = maps
+        if mx.size == 0:
+            return np.zeros(mx.shape, image.dtype)
         t0 = time.perf_counter()
-        out = cv2.remap(image, maps, None, interpolation, **kw)
+        out = cv2.remap(image, mx, my, interpolation, **kw)
         self.opencv_s += time.perf_counter() - t0
         return out
 
-    def _warp_grid(self, A: np.ndarray, t: np.ndarray, grid: np.ndarray) -> np.ndarray:
-        """(K, P, 2) float32 image positions of template ``grid`` (P, 2) under warps (A, t)."""
-        k = len(t)
-        pts = grid @ np.transpose(A, (2, 0, 1)).reshape(2, 2 * k)  # one GEMM: (P, K * 2)
-        return (pts.reshape(len(grid), k, 2).transpose(1, 0, 2) + t[:, None, :]).astype(np.float32)
+    def _warp_grid(self, A: np.ndarray, t: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image positions (x and y, each (K, P) float32) of template points ``grid_h`` (3, P),
+        homogeneous, under warps (A, t): [A | t] [x, y, 1]^T, all K in one product."""
+        W = np.concatenate([A, t[:, :, None]], axis=2)  # (K, 2, 3)
+        return _positions(W, grid_h)
+
+    def _gauss_newton(
+        self, gray: np.ndarray, tid: np.ndarray, A: np.ndarray, t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Inverse compositional Gauss-Newton of the warps (A, t) of templates ``tid`` on ``gray``.
+
+        Each step samples the patches through the warps, removes their gain and bias (zero mean,
+        unit RMS over the mask) and takes the step dp = H^-1 SD^T (patch_c / rms - template) of
+        the template's own steepest-descent images SD and Hessian H. The mean and RMS are not
+        applied pixel by pixel: the step is (H^-1 SD^T patch - mean H^-1 SD^T 1) / rms -
+        H^-1 SD^T template, and the residual's RMS follows likewise from a few sums (of the
+        patch, its square, and its products with the weight and the weighted template), all of
+        which one product of each patch with the track's (P, 8) table gives. A warp stops when
+        its translation step is below 0.005 px.
+
+        Returns the warps (A, t) and each track's RMS residual at its last step (as a fraction
+        of the template's contrast, gain and bias removed).
+        """
+        M, hs = self._M[tid], self._C[tid, :6]
+        W = np.concatenate([A, t[:, :, None]], axis=2)  # (k, 2, 3) = [A | t]
+        sums = np.zeros((len(tid), 9), np.float32)  # each track's at its last step
+        act = np.arange(len(tid))
+        for _ in range(self.settings.iterations):
+            if len(act) == 0:
+                break
+            Wa, Ma = W[act], M[act]
+            maps = _positions(Wa, self._xhT)
+            t0 = time.perf_counter()
+            patch = cv2.remap(gray, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            self.opencv_s += time.perf_counter() - t0
+            cur = np.subtract(patch, 128.0, dtype=np.float32)  # centred: the sums keep their precision
+            sa = np.empty((len(act), 9), np.float32)
+            np.matvec(Ma, cur, out=sa[:, :8])  # sum_p M[:, p] patch[p]
+            np.vecdot(cur * cur, Ma[:, 6], out=sa[:, 8])  # the patch's mean square
+            sums[act] = sa
+            mean = sa[:, 6]
+            rms = np.sqrt(np.maximum(sa[:, 8] - mean * mean, 1e-12))
+            dp = sa[:, :6] / rms[:, None] - hs[act]  # H^-1 SD^T (patch_c / rms - template)
+            # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps:
+            # A <- A B^-1 and t <- t - A B^-1 dt, with B = I + [[p0, p2], [p1, p3]]; B^-1 is
+            # [[1 + p3, -p2], [-p1, 1 + p0]] / det B
+            adj = dp[:, _ADJ] * _ADJ_SIGN + _ADJ_ONE
+            det = adj[:, 0] * adj[:, 3] - adj[:, 1] * adj[:, 2]
+            A = np.matmul(Wa[:, :, :2], (adj / det[:, None]).reshape(-1, 2, 2))
+            Wa[:, :, :2] = A
+            Wa[:, :, 2] -= np.matvec(A, dp[:, 4:])
+            W[act] = Wa
+            act = act[(np.abs(dp[:, 4:]) > 0.005).any(axis=1)]
+        mean, msq = sums[:, 6].astype(np.float64), sums[:, 8]
+        var = msq - mean * mean
+        rms = np.sqrt(np.maximum(var, 1e-12))
+        # sum w (patch_c / rms - template)^2 / sum w, from the sums
+        r2 = var / (rms * rms) - 2.0 * sums[:, 7] / rms + self._C[tid, 6]
+        return W[:, :, :2].copy(), W[:, :, 2].copy(), np.sqrt(np.maximum(r2, 0.0))
 
     def align(
         self,
@@ -250,69 +367,51 @@ class AffineTemplates:
         if len(sel) == 0:
             return out, ok
         tid = ids[sel]
-        A0 = self._A[tid]
-        A = np.matmul(self._dA[tid], A0)
-        t = pixels[sel].astype(np.float64)
-        still = ok[sel] & (np.abs(t - previous[sel]).max(axis=1) < 0.02) & (np.abs(self._v[tid]).max(axis=1) < 0.02)
-        t[still], A[still] = previous[sel][still], A0[still]
-        good = still.copy()
-        resid = np.zeros(len(sel))
-        w = self._w[tid]
-        wsum = w.sum(axis=1)
-        act = np.flatnonzero(~still)
-        for _ in range(s.iterations):
-            if len(act) == 0:
-                break
-            wa = w[act]
-            cur = self._remap(
-                gray, self._warp_grid(A[act], t[act], self._x), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-            ).astype(np.float32)
-            cur -= np.einsum("kp,kp->k", wa, cur)[:, None] / wsum[act, None]
-            rms = np.sqrt(np.einsum("kp,kp->k", wa, cur * cur) / wsum[act])
-            err = cur / np.maximum(rms, 1e-6)[:, None] - self._tpl[tid[act]]  # gain and bias removed
-            resid[act] = np.sqrt(np.einsum("kp,kp->k", wa, err * err) / wsum[act])
-            g = np.matmul(err[:, None, :], self._sd[tid[act]])[:, 0].astype(np.float64)  # SD^T e
-            dp = np.matmul(self._hinv[tid[act]], g[..., None])[..., 0]
-            # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps
-            b00, b10, b01, b11 = 1 + dp[:, 0], dp[:, 1], dp[:, 2], 1 + dp[:, 3]
-            det = b00 * b11 - b01 * b10
-            Binv = np.empty((len(act), 2, 2))
-            Binv[:, 0, 0], Binv[:, 0, 1], Binv[:, 1, 0], Binv[:, 1, 1] = b11 / det, -b01 / det, -b10 / det, b00 / det
-            AB = np.matmul(A[act], Binv)
-            t[act] = t[act] - np.matmul(AB, dp[:, 4:, None])[..., 0]
-            A[act] = AB
-            act = act[np.abs(dp[:, 4:]).max(axis=1) > 0.005]
+        guess, prev = pixels[sel].astype(np.float64), previous[sel]
+        still = ok[sel] & (np.abs(guess - prev) < 0.02).all(axis=1) & (np.abs(self._v[tid]) < 0.02).all(axis=1)
         moved = ~still
-        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
-        shift = np.linalg.norm(t - pixels[sel], axis=1)
-        good[moved] = (
-            (resid <= s.max_residual)
-            & (det > s.min_area)
-            & (det < 1 / s.min_area)
-            & (shift <= s.max_shift_px)
-            & np.isfinite(t).all(axis=1)
-        )[moved]
-        if depth_m is not None and np.isfinite(depth_m).any() and good.any():
+        mov = np.flatnonzero(moved)
+        # the warps: a standing track keeps its last one; a moving one is aligned from its
+        # constant-rate prediction
+        A, t = self._A[tid], prev.copy()
+        good = still.copy()
+        if len(mov):
+            tm = tid[mov]
+            A[mov], t[mov], resid = self._gauss_newton(gray, tm, np.matmul(self._dA[tm], A[mov]), guess[mov])
+            Am, tmv = A[mov], t[mov]
+            det = Am[:, 0, 0] * Am[:, 1, 1] - Am[:, 0, 1] * Am[:, 1, 0]
+            d = tmv - guess[mov]
+            shift = np.sqrt((d * d).sum(axis=1))
+            good[mov] = (
+                (resid <= s.max_residual)
+                & (det > s.min_area)
+                & (det < 1 / s.min_area)
+                & (shift <= s.max_shift_px)
+                & np.isfinite(tmv).all(axis=1)
+            )
+        if depth_m is not None and good.any() and any_finite(depth_m):
             check = good if unchanged is None else good & ~(np.asarray(unchanged, bool)[sel] & still)
             gi = np.flatnonzero(check)
             on = self._on_plane(depth_m, A[gi], t[gi], in_front=True)
-            m = w[gi] > 0
+            m = self._w[tid[gi]] > 0
             off = (m & ~on).sum(axis=1) / np.maximum(m.sum(axis=1), 1)
             good[gi[off > s.max_off_plane]] = False
         # appearance has drifted from the template (shading, foreshortening beyond affine): take
         # it again through the current warp; one small alignment error is copied each time, every
         # ten to twenty frames on a turning link, instead of KLT's bias every frame
-        retake = np.flatnonzero(good & moved & (resid > s.update_residual))
-        if len(retake):
-            fine = self._take(tid[retake], gray, A[retake], t[retake], w[retake])
-            good[retake[~fine]] = False
-            self._has[tid[retake[~fine]]] = False
+        if len(mov):
+            retake = mov[good[mov] & (resid > s.update_residual)]
+            if len(retake):
+                fine = self._take(tid[retake], gray, A[retake], t[retake], self._w[tid[retake]])
+                good[retake[~fine]] = False
+                self._has[tid[retake[~fine]]] = False
         out[sel[good]] = t[good].astype(np.float32)
         ok[sel] = good
         gm = np.flatnonzero(good & moved)
-        self._dA[tid[gm]] = np.matmul(A[gm], np.linalg.inv(A0[gm]))
+        self._dA[tid[gm]] = np.matmul(A[gm], _inv2(self._A[tid[gm]]))
         self._A[tid[gm]] = A[gm]
-        self._v[tid[gm]] = t[gm] - previous[sel[gm]]
-        self._v[tid[good & still]] = 0.0
-        self._dA[tid[good & still]] = np.eye(2)
+        self._v[tid[gm]] = t[gm] - prev[gm]
+        gs = tid[good & still]
+        self._v[gs] = 0.0
+        self._dA[gs] = np.eye(2)
         return out, ok

@@ -131,14 +131,19 @@ class TrackedFrame:
 def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n, m) bit distances between rows of ``a`` (n, 32) and ``b`` (m, 32) uint8.
 
-    As one matrix product of the bits: |a xor b| = a . (1 - b) + (1 - a) . b.
+    The population count of each pair's xor, on 64-bit words, a block of rows at a time.
     """
+    a = np.ascontiguousarray(a, np.uint8)
+    b = np.ascontiguousarray(b, np.uint8)
+    out = np.zeros((len(a), len(b)), np.int32)
     if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b)), np.int32)
-    x = np.unpackbits(np.asarray(a, np.uint8), axis=1).astype(np.float32)
-    y = np.unpackbits(np.asarray(b, np.uint8), axis=1).astype(np.float32)
-    d = x @ (1.0 - y).T + (1.0 - x) @ y.T
-    return np.rint(d).astype(np.int32)
+        return out
+    word = np.uint64 if a.shape[1] % 8 == 0 else np.uint8
+    wa, wb = a.view(word), b.view(word)
+    rows = max(1, (1 << 20) // (len(b) * wa.shape[1]))  # about a million words at a time
+    for i in range(0, len(a), rows):
+        out[i : i + rows] = np.bitwise_count(wa[i : i + rows, None, :] ^ wb[None]).sum(axis=2, dtype=np.int32)
+    return out
 
 
 class KeypointTracker:
@@ -161,21 +166,48 @@ class KeypointTracker:
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
-        self.descriptors: dict[int, np.ndarray] = {}
-        self.last_point: dict[int, np.ndarray] = {}
+        # by track id: first descriptor, last 3D point (NaN: never seen), last view, frame born
+        self._desc = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+        self._last_point = np.zeros((0, 3))
+        self._last_view = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+        self._born = np.zeros(0, np.int64)
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
-        self._last_view: dict[int, np.ndarray] = {}
         self._lost: dict[int, int] = {}  # id -> frame lost
         self._pts = np.zeros((0, 3))  # last 3D point of each live track (NaN: none)
         self._depth_prev: np.ndarray | None = None  # last depth image, NaN as 0
+        self._depth_spare: np.ndarray | None = None
         self._changed: np.ndarray | None = None  # pixels near a depth change since the last frame
         self._pts_prev = np.zeros((0, 3))
         self._uv_prev = np.zeros((0, 2), np.float32)
-        self._born: dict[int, int] = {}
         self._next_id = 0
         self._frame = -1
         self._last_detect = -(10**9)
         self._opencv_s = 0.0
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(N, 32) uint8: each track's ORB descriptor where it was born, by track id."""
+        return self._desc[: self._next_id]
+
+    @property
+    def last_point(self) -> np.ndarray:
+        """(N, 3): where each track was last seen (camera frame, metres; NaN: never), by track id."""
+        return self._last_point[: self._next_id]
+
+    def _reserve(self, n: int) -> None:
+        """Room for ``n`` track ids in the per-id arrays (doubling)."""
+        cap = len(self._born)
+        if n <= cap:
+            return
+        new = max(n, 2 * cap, 256)
+        for name, fill in (("_desc", 0), ("_last_point", np.nan), ("_last_view", 0), ("_born", 0)):
+            a = getattr(self, name)
+            b = np.full((new,) + a.shape[1:], fill, a.dtype)
+            b[:cap] = a
+            setattr(self, name, b)
+
+    def _mark_lost(self, ids: np.ndarray) -> None:
+        self._lost.update(dict.fromkeys(ids.tolist(), self._frame))
 
     @property
     def opencv_s(self) -> float:
@@ -195,7 +227,7 @@ class KeypointTracker:
         lost = self._track(gray, frame.depth_m)
         self._prev = gray
         if s.max_age > 0 and len(self.ids):
-            old = np.array([self._frame - self._born.get(int(i), self._frame) >= s.max_age for i in self.ids])
+            old = self._frame - self._born[self.ids] >= s.max_age
             if old.any():  # retired, not lost: no re-identification for these
                 lost = np.concatenate([lost, self.ids[old]])
                 self.ids, self.pixels = self.ids[~old], self.pixels[~old]
@@ -204,22 +236,20 @@ class KeypointTracker:
         same = self._standing(self.pixels, self._uv_prev) & np.isfinite(self._pts_prev).all(axis=1)
         points = np.empty((len(self.ids), 3))
         points[same] = self._pts_prev[same]
-        points[~same] = self._points(frame.depth_m, self.pixels[~same])
-        jumped = self._depth_jumps(points)
-        if jumped.any():
-            for i in self.ids[jumped]:
-                self._lost[int(i)] = self._frame
-            lost = np.concatenate([lost, self.ids[jumped]])
-            self.ids, self.pixels, points = self.ids[~jumped], self.pixels[~jumped], points[~jumped]
-            self._uv_prev, self._pts_prev = self._uv_prev[~jumped], self._pts_prev[~jumped]
-        if s.drop_on_depth_reject:
-            # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
-            # to slide onto the body behind; end it (it may come back through re-identification)
-            bad = ~np.isfinite(points).all(axis=1)
-            for i in self.ids[bad]:
-                self._lost[int(i)] = self._frame
-            lost = np.concatenate([lost, self.ids[bad]])
-            self.ids, self.pixels, points = self.ids[~bad], self.pixels[~bad], points[~bad]
+        other = np.flatnonzero(~same)
+        points[other] = self._points(frame.depth_m, self.pixels[other])
+        jumped = self._depth_jumps(points)  # (its points are finite)
+        # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
+        # to slide onto the body behind; end it (it may come back through re-identification)
+        bad = ~np.isfinite(points).all(axis=1) if s.drop_on_depth_reject else np.zeros(len(points), bool)
+        gone = jumped | bad
+        if gone.any():
+            ended = np.concatenate([self.ids[jumped], self.ids[bad]])
+            self._mark_lost(ended)
+            lost = np.concatenate([lost, ended])
+            keep = ~gone
+            self.ids, self.pixels, points = self.ids[keep], self.pixels[keep], points[keep]
+            self._uv_prev, self._pts_prev = self._uv_prev[keep], self._pts_prev[keep]
         born = np.zeros(len(self.ids), bool)
         reid = np.zeros(len(self.ids), bool)
         due = self._frame - self._last_detect >= s.detect_every
@@ -237,11 +267,10 @@ class KeypointTracker:
                     # a track that comes back starts from the patch where it is found again
                     self._templates.add(new_ids, gray, frame.depth_m, new_px)
         seen = np.isfinite(points).all(axis=1)
-        self.last_point.update(zip(self.ids[seen].tolist(), points[seen]))
+        self._last_point[self.ids[seen]] = points[seen]
         if s.view_every > 0 and self._frame % s.view_every == 0:
             self._take_views(gray, seen & ~born & ~reid)
         self._pts = points.copy()  # aligned with self.ids, for the next frame's jump test
-        self._forget_old()
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
 
     def _track(self, gray: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
@@ -276,7 +305,8 @@ class KeypointTracker:
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         self._opencv_s += time.perf_counter() - t0
-        fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+        dfb = (p0b - p0).reshape(-1, 2)
+        fb = np.sqrt((dfb * dfb).sum(axis=1))
         h, w = self.intrinsics.image_size
         q = p1.reshape(-1, 2)
         keep = (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < s.fb_max_px) & (err.ravel() < s.photometric_max)
@@ -290,8 +320,7 @@ class KeypointTracker:
         inside = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] <= h - 1)
         keep &= inside
         lost = self.ids[~keep]
-        for i in lost:
-            self._lost[int(i)] = self._frame
+        self._mark_lost(lost)
         self._uv_prev, self._pts_prev = self.pixels[keep], self._pts[keep]
         self.ids, self.pixels = self.ids[keep], q[keep].astype(np.float32)
         return lost
@@ -301,10 +330,14 @@ class KeypointTracker:
         last frame (None on the first frame). The static background's tracks skip their depth
         and occlusion checks where nothing changed: the same pixel over the same depth is the
         same point."""
-        d = depth_m.astype(np.float32, copy=True)
+        d = self._depth_spare  # last frame but one's buffer (no new allocation each frame)
+        if d is None or d.shape != depth_m.shape:
+            d = np.empty(depth_m.shape, np.float32)
+        np.copyto(d, depth_m, casting="unsafe")
         t0 = time.perf_counter()
         cv2.patchNaNs(d, 0.0)
         prev, self._depth_prev = self._depth_prev, d
+        self._depth_spare = prev
         if prev is None or prev.shape != d.shape:
             self._opencv_s += time.perf_counter() - t0
             return None
@@ -319,9 +352,8 @@ class KeypointTracker:
         if self._changed is None or len(pixels) == 0:
             return np.zeros(len(pixels), bool)
         h, w = self._changed.shape
-        u = np.clip(np.rint(pixels[:, 0]).astype(int), 0, w - 1)
-        v = np.clip(np.rint(pixels[:, 1]).astype(int), 0, h - 1)
-        return (np.abs(pixels - previous).max(axis=1) < 0.02) & (self._changed[v, u] == 0)
+        uv = np.minimum(np.maximum(np.rint(pixels).astype(np.intp), 0), (w - 1, h - 1))
+        return (np.abs(pixels - previous) < 0.02).all(axis=1) & (self._changed[uv[:, 1], uv[:, 0]] == 0)
 
     def _depth_jumps(self, points: np.ndarray) -> np.ndarray:
         """(K,) bool: tracks whose depth jumped more than their image motion allows.
@@ -333,7 +365,8 @@ class KeypointTracker:
         """
         s = self.settings
         z = points[:, 2]
-        moved_m = np.linalg.norm(self.pixels - self._uv_prev, axis=1) * z / self.intrinsics.fx
+        d = self.pixels - self._uv_prev
+        moved_m = np.sqrt((d * d).sum(axis=1)) * z / self.intrinsics.fx
         with np.errstate(invalid="ignore"):
             jump = np.abs(z - self._pts_prev[:, 2]) > s.depth_jump_m + s.depth_jump_factor * moved_m
         return jump & np.isfinite(z) & np.isfinite(self._pts_prev[:, 2])
@@ -354,20 +387,22 @@ class KeypointTracker:
         need = s.max_tracks - len(self.ids)
         t0 = time.perf_counter()
         kps = self._fast.detect(gray, None)
+        px = cv2.KeyPoint_convert(kps) if kps else None
         self._opencv_s += time.perf_counter() - t0
         if not kps:
             return empty
-        px = np.array([k.pt for k in kps], np.float64)
-        resp = np.array([k.response for k in kps])
+        px = px.astype(np.float64)
+        resp = np.fromiter((k.response for k in kps), np.float64, len(kps))
         cell = max(1, s.min_distance_px)
         h, w = gray.shape
         gw = w // cell + 2
         taken = np.zeros((h // cell + 2) * gw, bool)
-        if len(self.pixels):
+        if len(self.pixels):  # the cells of the live tracks and their eight neighbours
             c = (self.pixels // cell).astype(int)
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    taken[np.clip(c[:, 1] + dy, 0, None) * gw + np.clip(c[:, 0] + dx, 0, None)] = True
+            near = np.arange(-1, 2)
+            rows = np.maximum(c[:, 1:2] + near, 0) * gw
+            cols = np.maximum(c[:, 0:1] + near, 0)
+            taken[(rows[:, :, None] + cols[:, None, :]).ravel()] = True
         order = np.argsort(-resp)
         cells = (px[order, 1] // cell).astype(int) * gw + (px[order, 0] // cell).astype(int)
         free = ~taken[cells]
@@ -375,14 +410,10 @@ class KeypointTracker:
         _, first = np.unique(cells, return_index=True)  # strongest corner of each free cell
         pick = order[np.sort(first)][: 2 * need]
         pick = pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
-        chosen = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, int(i)) for i, (u, v) in zip(pick, px[pick])]
-        t0 = time.perf_counter()
-        kept, desc = self._orb.compute(gray, chosen)
-        self._opencv_s += time.perf_counter() - t0
-        if desc is None or not kept:
+        got, desc = self._orb_at(gray, px[pick])
+        if len(got) == 0:
             return empty
-        idx = np.array([k.class_id for k in kept])
-        px = px[idx]
+        px = px[pick[got]]
         pts = self._points(depth_m, px)
         ok = np.isfinite(pts).all(axis=1)
         return px[ok], pts[ok], desc[ok]
@@ -390,12 +421,13 @@ class KeypointTracker:
     def _assign(self, pts: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ids for new corners: a lost track's, if it matches unambiguously, else a fresh one."""
         s = self.settings
+        self._forget_old()
         ids = np.full(len(pts), -1, np.int64)
-        lost = np.array(sorted(self._lost), np.int64)
+        lost = np.sort(np.fromiter(self._lost, np.int64, len(self._lost)))
         if len(lost):
-            d = hamming(desc, np.stack([self.descriptors[int(i)] for i in lost]))
-            last = np.stack([self.last_point.get(int(i), np.full(3, np.nan)) for i in lost])
-            near = np.linalg.norm(pts[:, None, :] - last[None], axis=2) < s.reid_gate_m
+            d = hamming(desc, self._desc[lost])
+            gap = pts[:, None, :] - self._last_point[lost][None]
+            near = np.sqrt((gap * gap).sum(axis=2)) < s.reid_gate_m
             d = np.where(near, d, 10_000)
             best = np.argmin(d, axis=1)
             d_sorted = np.sort(d, axis=1)
@@ -406,39 +438,68 @@ class KeypointTracker:
             claims = np.bincount(best[good], minlength=len(lost))
             good &= claims[best] == 1
             ids[good] = lost[best[good]]
-            for i in ids[good]:
-                del self._lost[int(i)]
+            for i in ids[good].tolist():
+                del self._lost[i]
         came_back = ids >= 0
-        for k in np.flatnonzero(~came_back):
-            ids[k] = self._next_id
-            self.descriptors[self._next_id] = desc[k]
-            self._born[self._next_id] = self._frame
-            self._next_id += 1
+        fresh = np.flatnonzero(~came_back)
+        new = np.arange(self._next_id, self._next_id + len(fresh))
+        self._reserve(self._next_id + len(fresh))
+        ids[fresh] = new
+        self._desc[new] = desc[fresh]
+        self._last_view[new] = desc[fresh]
+        self._born[new] = self._frame
+        self._next_id += len(fresh)
         return ids, came_back
+
+    def _orb_at(self, gray: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ORB descriptors at pixels ``px`` (K, 2): (rows of ``px`` that have one, (k, 32) uint8).
+
+        ORB drops keypoints whose pixel (rounded) is within its patch of the border; the others
+        keep their order, so the rows are known without a class id on each keypoint.
+        """
+        h, w = gray.shape
+        b = ORB_PATCH_PX
+        r = np.rint(px)
+        rows = np.flatnonzero((r[:, 0] >= b) & (r[:, 1] >= b) & (r[:, 0] < w - b) & (r[:, 1] < h - b))
+        pts = np.ascontiguousarray(px[rows], np.float32)
+        t0 = time.perf_counter()
+        kps = cv2.KeyPoint_convert(pts, size=ORB_PATCH_PX)
+        kept, desc = self._orb.compute(gray, kps)
+        self._opencv_s += time.perf_counter() - t0
+        if desc is None or not kept:
+            return np.zeros(0, np.int64), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+        if len(kept) != len(rows):  # ORB dropped others too: find them by their class ids
+            kps = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, i) for i, (u, v) in enumerate(px)]
+            t0 = time.perf_counter()
+            kept, desc = self._orb.compute(gray, kps)
+            self._opencv_s += time.perf_counter() - t0
+            rows = np.array([k.class_id for k in kept], np.int64)
+        return rows, desc
 
     def _take_views(self, gray: np.ndarray, which: np.ndarray) -> None:
         rows = np.flatnonzero(which)
         if len(rows) == 0:
             return
-        kps = [
-            cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, i) for i, (u, v) in enumerate(self.pixels[rows])
-        ]
-        t0 = time.perf_counter()
-        kept, desc = self._orb.compute(gray, kps)
-        self._opencv_s += time.perf_counter() - t0
-        if desc is None:
+        got, desc = self._orb_at(gray, self.pixels[rows])
+        if len(got) == 0:
             return
-        ids = self.ids[rows[[k.class_id for k in kept]]]
-        last = np.stack([self._last_view.get(int(i), self.descriptors[int(i)]) for i in ids])
-        changed = np.unpackbits(np.bitwise_xor(last, desc), axis=1).sum(axis=1) >= self.settings.view_min_bits
-        for i, d in zip(ids[changed].tolist(), desc[changed]):
-            self.views.append((i, d))
-            self._last_view[i] = d
+        ids = self.ids[rows[got]]
+        changed = hamming_rows(self._last_view[ids], desc) >= self.settings.view_min_bits
+        ids, desc = ids[changed], desc[changed]
+        self.views.extend(zip(ids.tolist(), desc))
+        self._last_view[ids] = desc
 
     def _forget_old(self) -> None:
-        old = [i for i, f in self._lost.items() if self._frame - f > self.settings.reid_max_age]
+        """Lost tracks no longer eligible for re-identification (lost more than ``reid_max_age``
+        frames before the last frame) are forgotten."""
+        old = [i for i, f in self._lost.items() if self._frame - 1 - f > self.settings.reid_max_age]
         for i in old:
             del self._lost[i]
+
+
+def hamming_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n,) bit distances between the rows of ``a`` and ``b`` (n, 32) uint8, row by row."""
+    return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=1, dtype=np.int32)
 
 
 def track_source(
@@ -466,7 +527,7 @@ def track_source(
     visible = np.isfinite(positions).all(axis=2)
     positions[~visible] = np.nan
     pixels[~visible] = np.nan
-    desc = np.stack([tracker.descriptors[i] for i in range(n)]) if n else np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+    desc = tracker.descriptors.copy()
     meta = {"source": "klt", "tracker": tracker.settings.as_dict()}
     views = np.stack([d for _, d in tracker.views]) if tracker.views else np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
     view_track = np.array([i for i, _ in tracker.views], np.int64)
