@@ -7,8 +7,9 @@
 Recordings are simulated at 640x480 and 30 Hz with per-pixel body ids (the ground truth that
 says which body a track sits on) and tracked with the default settings. Speed is measured on one
 core (cv2.setNumThreads(1)) on frames already in memory; the floor is the time the same run
-spends inside its OpenCV calls (colour conversion, KLT forward and backward, FAST, ORB),
-measured in the same run. Writes runs/bench/track.json.
+spends inside the OpenCV calls the tracker makes (colour conversion, KLT forward and backward,
+the depth-change mask, FAST, keypoint conversions, ORB, and the alignment's remaps), measured
+in the same run. Writes runs/bench/track.json.
 """
 
 from __future__ import annotations

@@ -125,8 +125,9 @@ class AffineTemplates:
         # the weights, the first and the last less their share of the patch's mean: one product
         # with a patch gives every sum a Gauss-Newton step with gain and bias removed needs
         self._M = np.zeros((cap, 8, p), np.float32)  # (rows of 8 per track, a column per pixel)
-        # per track: H^-1 SD^T template (6) and the template's weighted mean square (one)
-        self._C = np.zeros((cap, 7))
+        # per track: H^-1 SD^T template (6), the template's weighted mean square (one) and its
+        # mean grey level (patches are centred on it before their sums: they keep their precision)
+        self._C = np.zeros((cap, 8))
         self._A = np.zeros((cap, 2, 2))  # current linear part of the warp
         self._dA = np.zeros((cap, 2, 2))  # its change over the last frame (constant-rate prediction)
         self._v = np.zeros((cap, 2))  # the last frame's image motion, px
@@ -252,9 +253,10 @@ class AffineTemplates:
         M[:, 6] = wn
         M[:, 7] = (wt - wn * wt.sum(axis=1, keepdims=True)) * iw[:, None]
         self._M[ids] = M
-        C = np.empty((k, 7))
+        C = np.empty((k, 8))
         C[:, :6] = np.matmul(hinv, Hs[..., 6:7])[..., 0]  # H^-1 SD^T template
         C[:, 6] = (wt * tpl).sum(axis=1) * iw
+        C[:, 7] = mean[:, 0]
         self._C[ids] = C
         return ok
 
@@ -289,16 +291,17 @@ class AffineTemplates:
         Each step samples the patches through the warps, removes their gain and bias (zero mean,
         unit RMS over the mask) and takes the step dp = H^-1 SD^T (patch_c / rms - template) of
         the template's own steepest-descent images SD and Hessian H. The mean and RMS are not
-        applied pixel by pixel: the step is (H^-1 SD^T patch - mean H^-1 SD^T 1) / rms -
-        H^-1 SD^T template, and the residual's RMS follows likewise from a few sums (of the
-        patch, its square, and its products with the weight and the weighted template), all of
-        which one product of each patch with the track's (P, 8) table gives. A warp stops when
-        its translation step is below 0.005 px.
+        applied pixel by pixel: the step is H^-1 SD^T (patch - mean) / rms - H^-1 SD^T template,
+        and the residual's RMS follows likewise from a few sums (the patch's mean and mean
+        square, its product with the centred weighted template), all of them but the mean
+        square one product of each patch with the track's (8, P) table, whose first rows are
+        H^-1 SD^T with the mean's share taken out. A warp stops when its translation step is
+        below 0.005 px.
 
         Returns the warps (A, t) and each track's RMS residual at its last step (as a fraction
         of the template's contrast, gain and bias removed).
         """
-        M, hs = self._M[tid], self._C[tid, :6]
+        M, hs, level = self._M[tid], self._C[tid, :6], self._C[tid, 7:]
         W = np.concatenate([A, t[:, :, None]], axis=2)  # (k, 2, 3) = [A | t]
         sums = np.zeros((len(tid), 9), np.float32)  # each track's at its last step
         act = np.arange(len(tid))
@@ -310,7 +313,7 @@ class AffineTemplates:
             t0 = time.perf_counter()
             patch = cv2.remap(gray, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             self.opencv_s += time.perf_counter() - t0
-            cur = np.subtract(patch, 128.0, dtype=np.float32)  # centred: the sums keep their precision
+            cur = np.subtract(patch, level[act], dtype=np.float32)  # about centred: sums keep their precision
             sa = np.empty((len(act), 9), np.float32)
             np.matvec(Ma, cur, out=sa[:, :8])  # sum_p M[:, p] patch[p]
             np.vecdot(cur * cur, Ma[:, 6], out=sa[:, 8])  # the patch's mean square
