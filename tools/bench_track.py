@@ -7,9 +7,10 @@
 Recordings are simulated at 640x480 and 30 Hz with per-pixel body ids (the ground truth that
 says which body a track sits on) and tracked with the default settings. Speed is measured on one
 core (cv2.setNumThreads(1)) on frames already in memory; the floor is the time the same run
-spends inside its OpenCV calls (colour conversion, KLT forward and backward, FAST, ORB),
-measured in the same run. The d435 section puts the RealSense D435 depth noise model
-(calib/d435.json) on the simulated camera and gives the tracker its coefficient, as
+spends inside the OpenCV calls the tracker makes (colour conversion, KLT forward and backward,
+the depth-change mask, FAST, keypoint conversions, ORB, and the alignment's remaps), measured
+in the same run. The d435 section puts the RealSense D435 depth noise model (calib/d435.json)
+on the simulated camera and gives the tracker its coefficient, as
 `obik-track --depth-noise calib/d435.json` does. Writes runs/bench/track.json.
 """
 
