@@ -121,62 +121,6 @@ def test_alignment_to_the_first_patch_does_not_drift_on_a_turning_surface():
     assert np.median(aligned) < 0.05 * np.median(klt), (np.median(aligned), np.median(klt))
 
 
-def _foreshortened_card(n_frames: int, deg_per_frame: float, rebase_area: float):
-    """A textured card turning about its vertical axis, seen from afar (its width shrinks by
-    cos theta); returns the first frame's tracks alive at the end, as a fraction, and their pixel
-    errors against the truth."""
-    from obik_vision.tracking.refine import RefineSettings
-
-    rng = np.random.default_rng(4)
-    card = cv2.GaussianBlur(_texture(rng), (3, 3), 0.8)
-    depth = np.full((240, 320), 1.0, np.float32)
-    settings = TrackerSettings(max_tracks=150, refine=RefineSettings(rebase_area=rebase_area))
-    tracker = KeypointTracker(INTR, settings)
-    c = 159.5
-    for k in range(n_frames):
-        squeeze = np.cos(np.radians(k * deg_per_frame))
-        M = np.array([[squeeze, 0.0, c * (1 - squeeze)], [0.0, 1.0, 0.0]])
-        img = cv2.warpAffine(card, M, (320, 240), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-        tf = tracker.step(RGBDFrame(k, k / 30.0, img, depth, INTR))
-        if k == 0:
-            inside = np.abs(tf.pixels[:, 0] - c) < 100
-            first = dict(zip(tf.ids[inside].tolist(), tf.pixels[inside].astype(float)))
-    err = [
-        np.hypot(px[0] - (c + squeeze * (first[i][0] - c)), px[1] - first[i][1])
-        for i, px in zip(tf.ids.tolist(), tf.pixels)
-        if i in first
-    ]
-    return len(err) / len(first), np.array(err)
-
-
-def test_a_track_on_a_surface_turning_away_starts_a_new_template_and_holds():
-    """Turned 66 degrees, a card's patches are squeezed to 0.4 of their width: tracks aligned to
-    their first patch end (area ratio below one half); tracks that start a new template where
-    their patch has shrunk to 0.75 hold, still on their points."""
-    alive, err = _foreshortened_card(45, 1.5, rebase_area=0.75)
-    alive_without, _ = _foreshortened_card(45, 1.5, rebase_area=0.0)
-    assert alive_without < 0.2, alive_without
-    assert alive > 0.6, alive
-    assert np.median(err) < 0.3, np.median(err)
-
-
-def test_a_surface_moving_in_depth_keeps_its_tracks():
-    """A card that speeds up towards the camera, 3 mm a frame faster each frame (4.5 cm a frame at
-    the end, with no image motion): its depth follows the rate of change, not a jump."""
-    rng = np.random.default_rng(5)
-    img = _texture(rng)
-    tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=150))
-    lost = set()
-    for k in range(16):
-        z = 2.0 - 0.0015 * k * k
-        tf = tracker.step(RGBDFrame(k, k / 30.0, img, np.full((240, 320), z, np.float32), INTR))
-        lost |= set(tf.lost.tolist())
-        if k == 0:
-            first = set(tf.ids.tolist())
-    assert len(first - lost) > 0.9 * len(first), (len(first - lost), len(first))
-    np.testing.assert_allclose(tf.points_cam[:, 2], z, atol=1e-6)
-
-
 def test_a_track_ends_when_something_passes_in_front_before_it_covers_the_point():
     rng = np.random.default_rng(1)
     background = _texture(rng)

@@ -79,12 +79,7 @@ class RefineSettings:
         (something passing in front of the track).
     min_area : float
         A track ends when its warp's area ratio (determinant) falls below this, or rises above
-        its inverse, within one frame: its surface is turning edge-on, and alignment drifts on
-        the squeezed patch.
-    rebase_area : float
-        When the area ratio passes this (or its inverse) the track keeps its place but starts
-        a new template there, unwarped: a link that turns in depth foreshortens its patches
-        gradually, and a fresh template follows it on where the first one would be squeezed out.
+        its inverse: its surface is turning edge-on, and alignment drifts on the squeezed patch.
     update_residual : float
         Above this residual (same scale) the template is taken again at the aligned position.
     """
@@ -99,7 +94,6 @@ class RefineSettings:
     min_area: float = 0.5
     max_off_plane: float = 0.1
     update_residual: float = 0.35
-    rebase_area: float = 0.75
 
 
 class AffineTemplates:
@@ -405,24 +399,11 @@ class AffineTemplates:
             m = self._w[tid[gi]] > 0
             off = (m & ~on).sum(axis=1) / np.maximum(m.sum(axis=1), 1)
             good[gi[off > s.max_off_plane]] = False
-        # foreshortened: a new template at the aligned position, unwarped, on the current plane
-        squeezed = np.zeros(len(sel), bool)
-        if len(mov) and depth_m is not None:
-            squeezed[mov] = good[mov] & ((det < s.rebase_area) | (det * s.rebase_area > 1))
-        if squeezed.any():
-            sq = np.flatnonzero(squeezed)
-            eye = np.broadcast_to(np.eye(2), (len(sq), 2, 2))
-            w_new = self._on_plane(depth_m, eye, t[sq]).astype(np.float32)
-            fine = self._take(tid[sq], gray, eye, t[sq], w_new)
-            good[sq[~fine]] = False
-            self._has[tid[sq[~fine]]] = False
-            A[sq] = np.eye(2)
-            self._A[tid[sq]] = np.eye(2)  # (so the warp's rate below starts again too)
         # appearance has drifted from the template (shading, foreshortening beyond affine): take
         # it again through the current warp; one small alignment error is copied each time, every
         # ten to twenty frames on a turning link, instead of KLT's bias every frame
         if len(mov):
-            retake = mov[good[mov] & ~squeezed[mov] & (resid > s.update_residual)]
+            retake = mov[good[mov] & (resid > s.update_residual)]
             if len(retake):
                 fine = self._take(tid[retake], gray, A[retake], t[retake], self._w[tid[retake]])
                 good[retake[~fine]] = False

@@ -206,8 +206,6 @@ class KeypointTracker:
         self._depth_spare: np.ndarray | None = None
         self._changed: np.ndarray | None = None  # pixels near a depth change since the last frame
         self._pts_prev = np.zeros((0, 3))
-        self._vz = np.zeros(0)  # each live track's last change of depth, m a frame (aligned with ids)
-        self._vz_prev = np.zeros(0)
         self._uv_prev = np.zeros((0, 2), np.float32)
         self._next_id = 0
         self._frame = -1
@@ -262,7 +260,6 @@ class KeypointTracker:
                 lost = np.concatenate([lost, self.ids[old]])
                 self.ids, self.pixels = self.ids[~old], self.pixels[~old]
                 self._uv_prev, self._pts_prev = self._uv_prev[~old], self._pts_prev[~old]
-                self._vz_prev = self._vz_prev[~old]
         # a track that stands still over depth that did not change has last frame's point
         same = self._standing(self.pixels, self._uv_prev) & np.isfinite(self._pts_prev).all(axis=1)
         points = np.empty((len(self.ids), 3))
@@ -270,7 +267,6 @@ class KeypointTracker:
         other = np.flatnonzero(~same)
         points[other] = self._points(frame.depth_m, self.pixels[other])
         jumped = self._depth_jumps(points)  # (its points are finite)
-        vz = np.nan_to_num(points[:, 2] - self._pts_prev[:, 2])  # the depth's rate, for the next frame
         # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
         # to slide onto the body behind; end it (it may come back through re-identification)
         bad = ~np.isfinite(points).all(axis=1) if s.drop_on_depth_reject else np.zeros(len(points), bool)
@@ -280,9 +276,8 @@ class KeypointTracker:
             self._mark_lost(ended)
             lost = np.concatenate([lost, ended])
             keep = ~gone
-            self.ids, self.pixels, points, vz = self.ids[keep], self.pixels[keep], points[keep], vz[keep]
+            self.ids, self.pixels, points = self.ids[keep], self.pixels[keep], points[keep]
             self._uv_prev, self._pts_prev = self._uv_prev[keep], self._pts_prev[keep]
-            self._vz_prev = self._vz_prev[keep]
         born = np.zeros(len(self.ids), bool)
         reid = np.zeros(len(self.ids), bool)
         due = self._frame - self._last_detect >= s.detect_every
@@ -294,7 +289,6 @@ class KeypointTracker:
                 self.ids = np.concatenate([self.ids, new_ids])
                 self.pixels = np.concatenate([self.pixels, new_px.astype(np.float32)])
                 points = np.concatenate([points, new_pts])
-                vz = np.concatenate([vz, np.zeros(len(new_ids))])
                 born = np.concatenate([born, ~came_back])
                 reid = np.concatenate([reid, came_back])
                 if self._templates is not None:
@@ -305,7 +299,6 @@ class KeypointTracker:
         if s.view_every > 0 and self._frame % s.view_every == 0:
             self._take_views(gray, seen & ~born & ~reid)
         self._pts = points.copy()  # aligned with self.ids, for the next frame's jump test
-        self._vz = vz
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
 
     def _track(self, gray: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
@@ -313,7 +306,6 @@ class KeypointTracker:
         s = self.settings
         if self._prev is None or len(self.ids) == 0:
             self._uv_prev, self._pts_prev = self.pixels.copy(), np.full((len(self.ids), 3), np.nan)
-            self._vz_prev = np.zeros(len(self.ids))
             return np.zeros(0, np.int64)
         p0 = self.pixels.reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
@@ -357,7 +349,7 @@ class KeypointTracker:
         keep &= inside
         lost = self.ids[~keep]
         self._mark_lost(lost)
-        self._uv_prev, self._pts_prev, self._vz_prev = self.pixels[keep], self._pts[keep], self._vz[keep]
+        self._uv_prev, self._pts_prev = self.pixels[keep], self._pts[keep]
         self.ids, self.pixels = self.ids[keep], q[keep].astype(np.float32)
         return lost
 
@@ -392,24 +384,21 @@ class KeypointTracker:
         return (np.abs(pixels - previous) < 0.02).all(axis=1) & (self._changed[uv[:, 1], uv[:, 0]] == 0)
 
     def _depth_jumps(self, points: np.ndarray) -> np.ndarray:
-        """(K,) bool: tracks whose depth jumped more than their motion allows.
+        """(K,) bool: tracks whose depth jumped more than their image motion allows.
 
         When a moving link passes over a background corner, KLT can stay put while the depth
-        under it leaps to the link's: the image moved by a pixel or two, the point by 10 cm. The
-        depth is predicted at the track's last rate of change (a link swinging towards the camera
-        moves centimetres a frame in depth and little across the image); the prediction may miss
-        by ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth (a
-        point on a surface moves in depth by about as much as across the image), plus ``depth_noise_sigmas`` times the noise of the
-        prediction from three noisy depths (sqrt(6) sigma).
+        under it leaps to the link's: the image moved by a pixel or two, the point by 10 cm. A
+        point on a surface moves in depth by about as much as across the image, so allow
+        ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth, plus
+        ``depth_noise_sigmas`` times the noise of a difference of two noisy depths.
         """
         s = self.settings
         z = points[:, 2]
         d = self.pixels - self._uv_prev
         moved_m = np.sqrt((d * d).sum(axis=1)) * z / self.intrinsics.fx
-        noise_m = s.depth_noise_sigmas * np.sqrt(6.0) * s.depth_noise_per_m * np.square(z)
+        noise_m = s.depth_noise_sigmas * np.sqrt(2.0) * s.depth_noise_per_m * np.square(z)
         with np.errstate(invalid="ignore"):
-            predicted = self._pts_prev[:, 2] + self._vz_prev
-            jump = np.abs(z - predicted) > s.depth_jump_m + s.depth_jump_factor * moved_m + noise_m
+            jump = np.abs(z - self._pts_prev[:, 2]) > s.depth_jump_m + s.depth_jump_factor * moved_m + noise_m
         return jump & np.isfinite(z) & np.isfinite(self._pts_prev[:, 2])
 
     def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
