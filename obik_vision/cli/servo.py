@@ -191,7 +191,10 @@ def servo_cmd(args: argparse.Namespace) -> int:
     eyes.restart()
     mapping = read_actuation(args.model_file, model, list(scene.actuator_names))
     if mapping is None:
-        mapping = probe(sim, Observer(model), np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1, eyes=eyes)
+        # the probe's observer expects the eyes' noise too (the model's own, from its tracks, can be
+        # far tighter than keypoints found again in an image: then no probe moves a joint clearly)
+        push = np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1
+        mapping = probe(sim, Observer(model, sigma_m=observer_sigma), push, eyes=eyes)
     else:
         log.info("actuator mapping from %s (no probing): %s", args.model_file, mapping.actuator_of_joint.tolist())
     for j in np.flatnonzero(~mapping.decided):
