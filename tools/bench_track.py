@@ -138,7 +138,9 @@ def _joints_line(name: str, sel: list[dict]) -> str:
 
 
 def _units(values, types) -> str:
-    return " / ".join(f"{np.degrees(v):.3f} deg" if t == "revolute" else f"{1000 * v:.2f} mm" for v, t in zip(values, types))
+    return " / ".join(
+        f"{np.degrees(v):.3f} deg" if t == "revolute" else f"{1000 * v:.2f} mm" for v, t in zip(values, types)
+    )
 
 
 def section_joints(seeds: int, workers: int) -> list[dict]:
@@ -156,10 +158,10 @@ def section_joints(seeds: int, workers: int) -> list[dict]:
 def section_d435(seeds: int, workers: int) -> list[dict]:
     """paper-2r with the D435's depth noise (calib/d435.json) on the simulated camera and in the
     tracker's tolerances: track quality of seed 0 and pixels to joints over seeds."""
-    n = len(range(seeds))
+    n = seeds
     with ProcessPoolExecutor(workers) as ex:
         rows = list(ex.map(run_case, ["paper-2r"] * n, range(seeds), [100] * n, [True] * n, [True] * n))
-    print(f"\n## paper-2r with D435 depth noise (calib/d435.json), 640x480, 100 frames")
+    print("\n## paper-2r with D435 depth noise (calib/d435.json), 640x480, 100 frames")
     print(
         "scene    | tracks | purity | median drift (on moving bodies) | median length | frames with >= 8 tracks | re-id"
     )

@@ -122,9 +122,7 @@ class TrackerSettings:
         c, k = self.depth_noise_per_m, self.depth_noise_sigmas
         if c <= 0:
             return self.depth, self.refine
-        depth = replace(
-            self.depth, edge_tol_m=max(self.depth.edge_tol_m, 2 * k * c), fit_depth=True
-        )
+        depth = replace(self.depth, edge_tol_m=max(self.depth.edge_tol_m, 2 * k * c), fit_depth=True)
         refine = replace(self.refine, plane_tol_m=max(self.refine.plane_tol_m, k * c))
         return depth, refine
 
