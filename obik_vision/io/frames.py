@@ -73,8 +73,9 @@ class FramesWriter:
         if frame.intrinsics != self.intrinsics:
             raise InputError(f"frame {frame.index}: intrinsics differ from the recording's")
         name = _NAME.format(k)
-        self.depth_beyond_range += _encode_depth(frame.depth_m, self.depth_scale)[1]
-        write_rgbd(self.folder / "color" / name, self.folder / "depth" / name, frame, self.depth_scale)
+        self.depth_beyond_range += write_rgbd(
+            self.folder / "color" / name, self.folder / "depth" / name, frame, self.depth_scale
+        )
         if body_ids is not None:
             (self.folder / "segmentation").mkdir(exist_ok=True)
             cv2.imwrite(str(self.folder / "segmentation" / name), (body_ids + 1).astype(np.uint16))
@@ -146,10 +147,13 @@ def read_rgbd(
 
 def write_rgbd(
     color_path: pathlib.Path, depth_path: pathlib.Path, frame: RGBDFrame, depth_scale: float = DEFAULT_DEPTH_SCALE
-) -> None:
-    """A frame as a colour PNG and a 16-bit depth PNG (``depth_scale`` units per metre)."""
+) -> int:
+    """A frame as a colour PNG and a 16-bit depth PNG (``depth_scale`` units per metre); returns
+    the number of depth readings beyond the PNG's range (stored as 0, no reading)."""
     cv2.imwrite(str(color_path), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
-    cv2.imwrite(str(depth_path), _encode_depth(frame.depth_m, depth_scale)[0])
+    depth, beyond = _encode_depth(frame.depth_m, depth_scale)
+    cv2.imwrite(str(depth_path), depth)
+    return beyond
 
 
 class FramesFolder(IndexedSource):
