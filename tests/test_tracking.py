@@ -142,6 +142,37 @@ def test_a_track_ends_when_something_passes_in_front_before_it_covers_the_point(
     assert tid in tracker.step(RGBDFrame(1, 1 / 30.0, background, depth, INTR)).ids.tolist()
 
 
+def test_a_track_on_a_surface_approaching_fast_keeps_its_index_and_a_step_in_depth_ends_it():
+    """A card coming straight at the camera, faster and faster up to 4 cm a frame: near the
+    image centre its points barely move across the image, so only the steady rate tells this
+    motion from an occlusion. A step of 14 cm after that (the track slid onto something behind)
+    still ends the track. (A track's first step is judged as from standing still: it has no
+    rate yet.)"""
+    rng = np.random.default_rng(2)
+    card = cv2.GaussianBlur(_texture(rng), (3, 3), 0.8)
+    tracker = KeypointTracker(INTR, TrackerSettings(max_tracks=200))
+    c = (159.5, 119.5)
+    central = None
+    steps = np.minimum(0.005 + 0.01 * np.arange(10), 0.04)  # m a frame, frame to frame
+    for k in range(11):
+        z = 1.6 - steps[:k].sum()
+        M = cv2.getRotationMatrix2D(c, 0.0, 1.6 / z)
+        img = cv2.warpAffine(card, M, (320, 240), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+        depth = np.full((240, 320), z, np.float32)
+        if k == 10:  # the same image, but the depth steps back by 10 cm after the steady approach
+            depth += 0.14
+        tf = tracker.step(RGBDFrame(k, k / 30.0, img, depth, INTR))
+        if k == 0:
+            near = np.hypot(tf.pixels[:, 0] - c[0], tf.pixels[:, 1] - c[1]) < 40
+            central = set(tf.ids[near].tolist())
+            assert len(central) >= 8, len(central)
+        elif k < 10:
+            kept = central & set(tf.ids.tolist())
+            assert len(kept) >= 0.8 * len(central), (k, len(kept), len(central))
+    # (the same image comes back within the re-identification gate: lost, then found again)
+    assert len(central & set(tf.lost.tolist())) >= 0.8 * len(central), "a step in depth must end the tracks"
+
+
 def _noisy_static_plane(settings: TrackerSettings, n_frames: int = 20, z: float = 1.5):
     """A textured plane at ``z`` seen through the D435 depth noise model; returns the fraction of
     frames in which the first frame's tracks have a point, the RMS error of their depths (m) and

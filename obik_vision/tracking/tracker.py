@@ -63,7 +63,8 @@ class TrackerSettings:
         in 2D: near a silhouette it is about to slide onto the body behind.
     depth_jump_m, depth_jump_factor : float
         A track ends when its depth changes between frames by more than ``depth_jump_m`` plus
-        this factor times its image motion (in metres at its depth): an occlusion, not motion.
+        this factor times its image motion (in metres at its depth), both from standing still
+        and from its last frame's depth change: an occlusion, not motion.
     view_every : int
         Every this many frames, take each live track's ORB descriptor again (0: never) and keep
         it as one more view of the track when it differs from the last by ``view_min_bits``: a
@@ -197,6 +198,7 @@ class KeypointTracker:
         self._last_point = np.zeros((0, 3))
         self._last_view = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         self._born = np.zeros(0, np.int64)
+        self._rate_z = np.zeros(0)  # each track's last change of depth, m a frame (NaN: none yet)
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
         self._lost: dict[int, int] = {}  # id -> frame lost
         self._pts = np.zeros((0, 3))  # last 3D point of each live track (NaN: none)
@@ -226,7 +228,7 @@ class KeypointTracker:
         if n <= cap:
             return
         new = max(n, 2 * cap, 256)
-        for name, fill in (("_desc", 0), ("_last_point", np.nan), ("_last_view", 0), ("_born", 0)):
+        for name, fill in (("_desc", 0), ("_last_point", np.nan), ("_last_view", 0), ("_born", 0), ("_rate_z", np.nan)):
             a = getattr(self, name)
             b = np.full((new,) + a.shape[1:], fill, a.dtype)
             b[:cap] = a
@@ -293,6 +295,12 @@ class KeypointTracker:
                     # a track that comes back starts from the patch where it is found again
                     self._templates.add(new_ids, gray, frame.depth_m, new_px)
         seen = np.isfinite(points).all(axis=1)
+        # each carried-on track's change of depth this frame, for the next frame's jump test
+        carried = ~born & ~reid
+        carried[len(self._pts_prev) :] = False
+        rate = np.full(len(self.ids), np.nan)
+        rate[: len(self._pts_prev)] = points[: len(self._pts_prev), 2] - self._pts_prev[:, 2]
+        self._rate_z[self.ids] = np.where(carried, rate, np.nan)
         self._last_point[self.ids[seen]] = points[seen]
         if s.view_every > 0 and self._frame % s.view_every == 0:
             self._take_views(gray, seen & ~born & ~reid)
@@ -388,15 +396,20 @@ class KeypointTracker:
         under it leaps to the link's: the image moved by a pixel or two, the point by 10 cm. A
         point on a surface moves in depth by about as much as across the image, so allow
         ``depth_jump_m`` plus ``depth_jump_factor`` times the image motion at that depth, plus
-        ``depth_noise_sigmas`` times the noise of a difference of two noisy depths.
+        ``depth_noise_sigmas`` times the noise of a difference of two noisy depths. A link that
+        swings towards the camera moves its points in depth far more than across the image,
+        and steadily: a change within that allowance of the track's last frame's change is
+        motion too (an occlusion or a slide onto the body behind is a step, not a steady rate).
         """
         s = self.settings
         z = points[:, 2]
         d = self.pixels - self._uv_prev
         moved_m = np.sqrt((d * d).sum(axis=1)) * z / self.intrinsics.fx
         noise_m = s.depth_noise_sigmas * np.sqrt(2.0) * s.depth_noise_per_m * np.square(z)
+        allow = s.depth_jump_m + s.depth_jump_factor * moved_m + noise_m
+        dz = z - self._pts_prev[:, 2]
         with np.errstate(invalid="ignore"):
-            jump = np.abs(z - self._pts_prev[:, 2]) > s.depth_jump_m + s.depth_jump_factor * moved_m + noise_m
+            jump = (np.abs(dz) > allow) & ~(np.abs(dz - self._rate_z[self.ids]) <= allow)
         return jump & np.isfinite(z) & np.isfinite(self._pts_prev[:, 2])
 
     def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
