@@ -6,7 +6,9 @@
 
 Recordings are simulated at 640x480 and 30 Hz with per-pixel body ids (the ground truth that
 says which body a track sits on) and tracked with the default settings. Speed is measured on one
-core (cv2.setNumThreads(1)) on frames already in memory; the floor is the time the same run
+core (cv2.setNumThreads(1), numpy's BLAS on one thread) on frames already in memory, with room
+for 360 tracks so that about 300 are live (the default 300 holds about 256: new corners come
+when fewer than 90% are left); the floor is the time the same run
 spends inside the OpenCV calls the tracker makes (colour conversion, KLT forward and backward,
 the depth-change mask, FAST, keypoint conversions, ORB, and the alignment's remaps), measured
 in the same run. The d435 section puts the RealSense D435 depth noise model (calib/d435.json)
@@ -19,6 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core: set before numpy loads its BLAS
 import pathlib
 import tempfile
 import time
@@ -28,6 +32,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENES = ("paper-2r", "3r", "rp", "gantry", "tree")
+SPEED_MAX_TRACKS = 360  # about 300 live
 D435 = ROOT / "calib" / "d435.json"
 
 
@@ -174,7 +179,7 @@ def section_speed() -> dict:
     import cv2
 
     from obik_vision.io.frames import FramesFolder
-    from obik_vision.tracking.tracker import KeypointTracker
+    from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
 
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -184,7 +189,7 @@ def section_speed() -> dict:
         frames = list(ff)
     best = None
     for _ in range(3):  # best of three: the machine is shared
-        tracker = KeypointTracker(ff.intrinsics)
+        tracker = KeypointTracker(ff.intrinsics, TrackerSettings(max_tracks=SPEED_MAX_TRACKS))
         live = []
         t0 = time.perf_counter()
         for f in frames:
