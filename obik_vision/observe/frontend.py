@@ -32,6 +32,8 @@ from obik_vision.features import ORB_PATCH_PX
 from obik_vision.observe.observer import Observer
 from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings, hamming
 
+MIN_FOLLOWED = 3  # keypoints of a body followed for the kinematics to place it
+
 
 @dataclass(frozen=True)
 class MatchSettings:
@@ -43,10 +45,27 @@ class MatchSettings:
         Largest ORB distance (bits of 256) of a match.
     ratio : float
         Best over second-best distance must be below this.
+    gate_px : float
+        Where the model's kinematics place a body (the joint values fitted to the keypoints
+        already followed, this frame), a track that carries no keypoint takes the unfollowed
+        keypoint predicted nearest it within this 3D distance (pixels at the track's depth) ...
+    near_hamming : int
+        ... when its descriptor is within this many bits of one of the keypoint's views (as in
+        locating: a new corner on a turned link is not near enough for ``max_hamming`` and
+        ``ratio``, where it lies decides). A turning link's tracks end every few seconds and
+        the new corners on it seldom pass the descriptor test alone: without this, paper-2r's
+        second link was followed by 3 of its 89 keypoints after 4 s of servoing.
+    drop_px : float
+        A track further than this from where the fit puts its keypoint (pixels at its depth)
+        no longer carries it, and carries none again: a wrong match, or a track left behind by
+        its point.
     """
 
     max_hamming: int = 50
     ratio: float = 0.8
+    gate_px: float = 4.0
+    near_hamming: int = 64
+    drop_px: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -188,6 +207,9 @@ class ModelKeypoints:
         self.tracker = KeypointTracker(self.intrinsics, self.tracker_settings)
         self._keypoint_of: dict[int, int] = {}  # track id -> model keypoint
         self._fresh = True
+        self._theta = np.full(len(self.kinematics.joints) if self.kinematics is not None else 0, np.nan)
+        self._near: dict[int, np.ndarray] = {}  # track id -> (N,) bool, keypoints near by descriptor
+        self._dropped: set[int] = set()  # track ids that carry no keypoint again
 
     def _match(self, track_ids: np.ndarray, allowed: np.ndarray | None = None) -> None:
         """Give new tracks the model keypoint their descriptor picks out, when unambiguous
@@ -217,21 +239,32 @@ class ModelKeypoints:
         """(N, 3) the model's keypoints in ``frame``, camera frame, metres; NaN where not found.
 
         The first frame after :meth:`reset` is located (:meth:`locate`); later ones follow the
-        tracks and match new ones by descriptor."""
+        tracks, fit the model's joint values to the keypoints followed, give tracks that carry
+        no keypoint the one the kinematics predict there (:class:`MatchSettings`), and match
+        the other new tracks by descriptor."""
         tf = self.tracker.step(frame)
         for i in tf.lost:
             self._keypoint_of.pop(int(i), None)
         live = set(tf.ids.tolist())
         for i in [i for i in self._keypoint_of if i not in live]:
             del self._keypoint_of[i]
+        self._dropped &= live
+        for i in [i for i in self._near if i not in live]:
+            del self._near[i]
         if self._fresh and self.kinematics is not None:
             self._fresh = False
             found = self.locate(frame, tf)
             for kp in np.flatnonzero(found.corner_of_keypoint >= 0):
                 self._keypoint_of[int(tf.ids[found.corner_of_keypoint[kp]])] = int(kp)
+            self._theta = found.joint_values.copy()
             unlabelled = ~np.isin(tf.ids, list(self._keypoint_of))
             # bodies the kinematics cannot place (no joint to them): descriptors alone
             self._match(tf.ids[unlabelled], self._unplaced)
+        elif self.kinematics is not None:
+            placed = self._follow(tf, cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY))
+            new = (tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of) + list(self._dropped))
+            # descriptors alone where the kinematics do not place the body now
+            self._match(tf.ids[new], ~placed)
         else:
             self._fresh = False
             self._match(tf.ids[(tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of))])
@@ -241,6 +274,123 @@ class ModelKeypoints:
             if kp is not None and np.isfinite(tf.points_cam[row]).all():
                 out[kp] = tf.points_cam[row]
         return out
+
+    def _follow(self, tf: TrackedFrame, gray: np.ndarray) -> np.ndarray:
+        """Fit the joint values to this frame's followed keypoints, drop the tracks far from
+        where the fit puts their keypoint, and give tracks without a keypoint the one predicted
+        at them; returns (N,) bool, the keypoints of the bodies placed now."""
+        kin, m = self.kinematics, self.matching
+        node = kin.keypoint_nodes()
+        rows = np.array([r for r, t in enumerate(tf.ids.tolist()) if t in self._keypoint_of], np.int64)
+        kps = np.array([self._keypoint_of[int(tf.ids[r])] for r in rows], np.int64)
+        ok = np.isfinite(tf.points_cam[rows]).all(axis=1) if len(rows) else np.zeros(0, bool)
+        rows, kps = rows[ok], kps[ok]
+        pts = tf.points_cam[rows]
+        theta = self._theta.copy()
+        known = {0} | self.static_nodes
+        tol = m.gate_px / self.intrinsics.fx  # metres per metre of depth
+        # joint by joint, parents first: the child's keypoints followed fit the joint
+        for j, jt in enumerate(kin.joints):
+            on = node[kps] == jt.child
+            if jt.parent not in known or on.sum() < MIN_FOLLOWED:
+                theta[j] = np.nan
+                continue
+            if not np.isfinite(theta[j]):  # lost, and found again by descriptors: from a few starts
+                theta[j] = self._restart(theta, j, kps[on], pts[on], tol)
+            use = on.copy()
+            for _ in range(3):  # fit, keep the keypoints within the gate of the fit, again
+                if use.sum() < MIN_FOLLOWED:
+                    break
+                theta = kin.fit_joints(theta, [j], kps[use], pts[use])
+                r = np.linalg.norm(kin.keypoints_at(np.where(np.isfinite(theta), theta, 0.0), kps) - pts, axis=1)
+                again = on & (r < tol * pts[:, 2])
+                if (again == use).all():
+                    break
+                use = again
+            if use.sum() >= MIN_FOLLOWED:
+                known.add(jt.child)
+            else:
+                theta[j] = np.nan
+        self._theta = theta
+        placed = np.isin(node, list(known - {0}))
+        if len(kps):
+            # the tracks far from where the fit puts their keypoint carry it no longer
+            safe = np.where(np.isfinite(theta), theta, 0.0)
+            r = np.linalg.norm(kin.keypoints_at(safe, kps) - pts, axis=1)
+            far = placed[kps] & (r > m.drop_px / self.intrinsics.fx * pts[:, 2])
+            for tid in tf.ids[rows[far]].tolist():
+                del self._keypoint_of[int(tid)]
+                self._dropped.add(int(tid))
+        self._label_predicted(tf, theta, placed, gray)
+        return placed
+
+    def _restart(self, theta: np.ndarray, j: int, kps: np.ndarray, pts: np.ndarray, tol: float) -> float:
+        """Joint ``j``'s value that best fits its child's keypoints ``kps`` at ``pts`` (robust cost,
+        Gauss-Newton from every eighth of a turn, or a tenth of the observed range)."""
+        kin, jt = self.kinematics, self.kinematics.joints[j]
+        if jt.type == "revolute":
+            starts = np.radians(np.arange(-180.0, 180.0, 45.0))
+        else:
+            lo, hi = self._prismatic_range[j]
+            starts = np.linspace(lo, hi, 10)
+        best, cost = np.nan, np.inf
+        gate2 = (tol * pts[:, 2]) ** 2
+        for v in starts:
+            th = theta.copy()
+            th[j] = v
+            th = kin.fit_joints(np.where(np.isfinite(th), th, 0.0), [j], kps, pts)
+            c = np.minimum(((kin.keypoints_at(th, kps) - pts) ** 2).sum(axis=1), gate2).sum()
+            if c < cost:
+                best, cost = float(th[j]), c
+        return best
+
+    def _swept_distances(self, gray: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        """(K, N) :meth:`corner_distances` of corners at ``pixels`` (K, 2), on the part of the
+        image around them (the same descriptors, without the whole image's pyramid each angle)."""
+        h, w = gray.shape
+        pad = 2 * ORB_PATCH_PX
+        lo = np.maximum(np.floor(pixels.min(axis=0)).astype(int) - pad, 0)
+        hi = np.minimum(np.ceil(pixels.max(axis=0)).astype(int) + pad + 1, (w, h))
+        crop = np.ascontiguousarray(gray[lo[1] : hi[1], lo[0] : hi[0]])
+        # a corner the crop's edge cuts off would be dropped by ORB as at the image's edge
+        return self.corner_distances(crop, pixels - lo, self.matching.near_hamming)
+
+    def _label_predicted(self, tf: TrackedFrame, theta: np.ndarray, placed: np.ndarray, gray: np.ndarray) -> None:
+        """Tracks without a keypoint take the free keypoint of a placed body predicted nearest
+        them, within ``MatchSettings.gate_px`` and with a near descriptor; one each way."""
+        m = self.matching
+        taken = set(self._keypoint_of.values())
+        free_kp = np.flatnonzero(placed & ~np.isin(np.arange(self.n_keypoints), list(taken)))
+        cand = np.flatnonzero(
+            ~np.isin(tf.ids, list(self._keypoint_of) + list(self._dropped)) & np.isfinite(tf.points_cam).all(axis=1)
+        )
+        if len(free_kp) == 0 or len(cand) == 0 or len(self.descriptors) == 0:
+            return
+        pts = tf.points_cam[cand]
+        pred = self.kinematics.keypoints_at(np.where(np.isfinite(theta), theta, 0.0), free_kp)
+        d2 = ((pts[:, None, :] - pred[None]) ** 2).sum(axis=2)
+        gate2 = (m.gate_px * pts[:, 2] / self.intrinsics.fx) ** 2
+        inside = d2 < gate2[:, None]
+        # descriptors swept over angles (as in locating), once a track, for the tracks with a
+        # free keypoint predicted near them
+        fresh = np.flatnonzero(inside.any(axis=1) & ~np.isin(tf.ids[cand], list(self._near)))
+        if len(fresh):
+            d = self._swept_distances(gray, tf.pixels[cand[fresh]])
+            for t, row in zip(tf.ids[cand[fresh]].tolist(), d <= m.near_hamming):
+                self._near[int(t)] = row
+        none = np.zeros(len(free_kp), bool)
+        near = np.stack([self._near[int(t)][free_kp] if int(t) in self._near else none for t in tf.ids[cand]])
+        d2 = np.where(near & inside, d2, np.inf)
+        # nearest pairs first, each track and each keypoint once
+        order = np.argsort(d2, axis=None)
+        used_t, used_k = set(), set()
+        for flat in order[: int(np.isfinite(d2).sum())]:
+            r, c = divmod(int(flat), len(free_kp))
+            if r in used_t or c in used_k:
+                continue
+            used_t.add(r)
+            used_k.add(c)
+            self._keypoint_of[int(tf.ids[cand[r]])] = int(free_kp[c])
 
     def find(self, frame: RGBDFrame) -> np.ndarray:
         """(N, 3) the model's keypoints in one frame alone, with no history (a goal image)."""
