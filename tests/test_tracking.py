@@ -121,6 +121,16 @@ def test_alignment_to_the_first_patch_does_not_drift_on_a_turning_surface():
     assert np.median(aligned) < 0.05 * np.median(klt), (np.median(aligned), np.median(klt))
 
 
+def test_a_surface_creeping_under_the_standing_threshold_is_followed():
+    """A card turning 0.01 degree a frame moves its points by under 0.02 px a frame, where a
+    track counts as standing and skips its alignment; its motion adds up, and the track is
+    aligned again once it has crept that far."""
+    err = _turning_card(100, 0.01, refine=True)
+    assert len(err) >= 20, len(err)
+    # (measured: 0.07 px; held where they were, the tracks ended 0.65 px behind)
+    assert np.median(err) < 0.15, np.median(err)
+
+
 def test_a_track_ends_when_something_passes_in_front_before_it_covers_the_point():
     rng = np.random.default_rng(1)
     background = _texture(rng)

@@ -131,6 +131,7 @@ class AffineTemplates:
         self._A = np.zeros((cap, 2, 2))  # current linear part of the warp
         self._dA = np.zeros((cap, 2, 2))  # its change over the last frame (constant-rate prediction)
         self._v = np.zeros((cap, 2))  # the last frame's image motion, px
+        self._creep = np.zeros((cap, 2))  # KLT's motion of a standing track since its last alignment
         self._has = np.zeros(cap, bool)
         self.opencv_s = 0.0  # time inside OpenCV calls, cumulative (the speed benchmark's floor)
 
@@ -139,7 +140,7 @@ class AffineTemplates:
         if n <= cap:
             return
         new = max(n, 2 * cap)
-        for name in ("_w", "_M", "_C", "_A", "_dA", "_v", "_has"):
+        for name in ("_w", "_M", "_C", "_A", "_dA", "_v", "_creep", "_has"):
             a = getattr(self, name)
             b = np.zeros((new,) + a.shape[1:], a.dtype)
             b[:cap] = a
@@ -172,6 +173,7 @@ class AffineTemplates:
         self._A[ids] = np.eye(2)
         self._dA[ids] = np.eye(2)
         self._v[ids] = 0.0
+        self._creep[ids] = 0.0
         self._has[ids] = ok
         return ok
 
@@ -353,7 +355,9 @@ class AffineTemplates:
         ``previous`` (K, 2) are the tracks' positions in the last frame (for the motion model)
         and ``klt_ok`` (K,) whether KLT's checks passed. A track that KLT found where it was,
         and that did not move the frame before, stands still: its alignment is the last one and
-        is not redone. With ``depth_m``, a track also fails when its patch has something in front
+        is not redone, as long as KLT's motions since that alignment add up to under 0.02 px
+        (a surface creeping by less than that a frame is aligned again once it has crept that
+        far, instead of being held where it was for ever). With ``depth_m``, a track also fails when its patch has something in front
         of its plane (an occluder enters the patch a frame or two before it covers the centre,
         and KLT would follow it); ``unchanged`` (K,) marks tracks that stand still over depth
         that did not change, which need no such check.
@@ -371,7 +375,13 @@ class AffineTemplates:
             return out, ok
         tid = ids[sel]
         guess, prev = pixels[sel].astype(np.float64), previous[sel]
-        still = ok[sel] & (np.abs(guess - prev) < 0.02).all(axis=1) & (np.abs(self._v[tid]) < 0.02).all(axis=1)
+        creep = self._creep[tid] + (guess - prev)
+        still = (
+            ok[sel]
+            & (np.abs(guess - prev) < 0.02).all(axis=1)
+            & (np.abs(self._v[tid]) < 0.02).all(axis=1)
+            & (np.abs(creep) < 0.02).all(axis=1)
+        )
         moved = ~still
         mov = np.flatnonzero(moved)
         # the warps: a standing track keeps its last one; a moving one is aligned from its
@@ -414,7 +424,9 @@ class AffineTemplates:
         self._dA[tid[gm]] = np.matmul(A[gm], _inv2(self._A[tid[gm]]))
         self._A[tid[gm]] = A[gm]
         self._v[tid[gm]] = t[gm] - prev[gm]
-        gs = tid[good & still]
-        self._v[gs] = 0.0
-        self._dA[gs] = np.eye(2)
+        self._creep[tid[gm]] = 0.0
+        gs = good & still
+        self._v[tid[gs]] = 0.0
+        self._dA[tid[gs]] = np.eye(2)
+        self._creep[tid[gs]] = creep[gs]
         return out, ok
