@@ -33,6 +33,8 @@ class IdentificationScore:
         Right number of bodies; joint types and topology (parent and child bodies) all right.
     joint_rmse : (J_true,) float64, per true joint, rad or m; NaN if the joint was not found
     closed_form_rmse : (J_true,) float64, the same for the unrefined estimate
+    observed : (J_true,) float64, fraction of frames with a value (the RMSE is over those); NaN
+        if the joint was not found
     """
 
     n_bodies: int
@@ -42,6 +44,7 @@ class IdentificationScore:
     structure_ok: bool
     joint_rmse: np.ndarray
     closed_form_rmse: np.ndarray
+    observed: np.ndarray
 
 
 def _ground_bodies(scene: Scene) -> set[int]:
@@ -160,6 +163,7 @@ def evaluate_identification(
     ref = ident.poses.reference_frame
     rmse = np.full(len(truth), np.nan)
     rmse0 = np.full(len(truth), np.nan)
+    observed = np.full(len(truth), np.nan)
     for t_idx, key in enumerate(truth):
         if key not in found:
             continue
@@ -167,13 +171,21 @@ def evaluate_identification(
         jt = ident.structure.joints[j]
         sign = np.sign(jt.axis @ gt.joint_axes_cam[ref, t_idx]) or 1.0
         true_rel = gt.joint_values[:, t_idx] - gt.joint_values[ref, t_idx]
+        observed[t_idx] = float(np.isfinite(ident.trajectory.values[:, j]).mean())
         for est, out in ((ident.trajectory.values[:, j], rmse), (ident.trajectory.closed_form[:, j], rmse0)):
             err = sign * est - true_rel
             if jt.type == "revolute":
                 err = (err + np.pi) % (2 * np.pi) - np.pi
             out[t_idx] = float(np.sqrt(np.nanmean(err**2)))
     return IdentificationScore(
-        ident.clustering.n_bodies, n_true, float(ari), ident.clustering.n_bodies == n_true, structure_ok, rmse, rmse0
+        ident.clustering.n_bodies,
+        n_true,
+        float(ari),
+        ident.clustering.n_bodies == n_true,
+        structure_ok,
+        rmse,
+        rmse0,
+        observed,
     )
 
 

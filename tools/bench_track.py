@@ -99,6 +99,7 @@ def run_case(scene_name: str, seed: int, n_frames: int, identify_too: bool, dept
                 n_bodies=s.n_bodies,
                 n_bodies_true=s.n_bodies_true,
                 rmse=s.joint_rmse.tolist(),
+                observed=s.observed.tolist(),
                 joint_types=[j.type for j in scene.joints],
                 sigma_mm=1000 * ident.sigma_m,
             )
@@ -138,6 +139,9 @@ def _joints_line(name: str, sel: list[dict]) -> str:
         per_seed = np.array([r["rmse"] for r in ok])
         line += "; median seed " + _units(np.median(per_seed, axis=0), types)
         line += ", worst " + _units(per_seed.max(axis=0), types)
+        seen = np.array([r["observed"] for r in ok])
+        if (seen < 1).any():  # the RMSE is over the frames with a value
+            line += "; frames with a value, fewest: " + " / ".join(f"{100 * v:.0f}%" for v in seen.min(axis=0))
     bodies = [f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}" for r in sel]
     return line + f"   (bodies found/true per seed: {' '.join(bodies)})"
 

@@ -357,10 +357,10 @@ class AffineTemplates:
         and that did not move the frame before, stands still: its alignment is the last one and
         is not redone, as long as KLT's motions since that alignment add up to under 0.02 px
         (a surface creeping by less than that a frame is aligned again once it has crept that
-        far, instead of being held where it was for ever). With ``depth_m``, a track also fails when its patch has something in front
-        of its plane (an occluder enters the patch a frame or two before it covers the centre,
-        and KLT would follow it); ``unchanged`` (K,) marks tracks that stand still over depth
-        that did not change, which need no such check.
+        far, instead of being held where it was for ever). With ``depth_m``, a track also fails
+        when its patch has something in front of its plane (an occluder enters the patch a
+        frame or two before it covers the centre, and KLT would follow it); ``unchanged`` (K,)
+        marks tracks that stand still over depth that did not change, which need no such check.
 
         Returns the refined pixels (K, 2) float32 and (K,) bool: the track holds (tracks without
         a template keep their guess and KLT's verdict).
