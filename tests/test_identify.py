@@ -173,6 +173,31 @@ def test_refinement_beats_the_closed_form():
     assert errs[1] < 0.7 * errs[0]
 
 
+def test_values_resting_on_two_points_of_a_chain_whose_parent_is_hidden_are_not_reported():
+    """Two joints in series with no pose of the middle link: where the last link shows two
+    points the frame's values are left out (NaN, and said in the notes); where it shows three
+    they are reported, and right."""
+    w = chain_world(sigma_m=0.0005, missing=0.0, n_frames=80, points=12)
+    vis = w.tracks.visible.copy()
+    link1, link2 = np.flatnonzero(w.body == 1), np.flatnonzero(w.body == 2)
+    vis[link1, 50:70] = False
+    vis[link2[2:], 50:60] = False  # two points of link 2 in frames 50-59
+    vis[link2[3:], 60:70] = False  # three in frames 60-69
+    tracks = replace(w.tracks, visible=vis, positions=np.where(vis[..., None], w.tracks.positions, np.nan))
+    ident = identify(tracks, 0.0005)
+    assert ident.clustering.n_bodies == 3 and len(ident.structure.joints) == 2
+    values = ident.trajectory.values
+    assert np.isnan(values[50:60]).all()
+    assert np.isfinite(values[60:70]).all() and np.isfinite(values[:50]).all()
+    ref = ident.poses.reference_frame
+    for j, jt in enumerate(ident.structure.joints):
+        true_j = int(np.bincount(w.body[ident.clustering.labels == jt.child - 1]).argmax()) - 1
+        sign = np.sign(jt.axis @ w.joints[true_j].axis)
+        err = sign * values[60:70, j] - (w.values[60:70, true_j] - w.values[ref, true_j])
+        assert np.abs(err).max() < np.radians(1.0), np.degrees(err)
+    assert any("are not reported" in n for n in ident.notes)
+
+
 def test_noise_is_estimated_from_the_static_points():
     w = chain_world(sigma_m=0.002, points=20, n_frames=80)
     sigma, n_static = estimate_noise(w.tracks.positions, w.tracks.visible)

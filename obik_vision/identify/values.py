@@ -23,9 +23,12 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial.transform import Rotation
 
 from obik_vision.identify.joints import node_poses
+from obik_vision.identify.poses import MIN_POSE_POINTS
 from obik_vision.identify.types import BodyPoses, Clustering, JointTrajectory, Structure
 
 MAX_REFINE_POINTS = 32  # per body; the best-seen points carry the joints, the rest follow in closed form
+AMBIGUOUS_DEG = 10.0  # a gap frame's other joint values this far from its best ...
+AMBIGUOUS_CHI2 = 9.0  # ... that fit its points within this many sigma^2 of the best: not decided
 
 
 def relative_joint_value(M: np.ndarray, joint_type: str, axis: np.ndarray, child_centroid: np.ndarray) -> np.ndarray:
@@ -88,8 +91,10 @@ def _rodrigues(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
 class _Model:
     """Parameter layout and forward kinematics of the refinement problem."""
 
-    def __init__(self, structure, clustering, poses, positions, visible, values0, max_points):
+    def __init__(self, structure, clustering, poses, positions, visible, values0, max_points, sigma_m=0.0):
         self.joints = structure.joints
+        self.sigma_m = float(sigma_m)
+        self.ambiguous: dict[int, list[int]] = {}  # frame -> joints whose value there is not decided
         self.n_frames = visible.shape[1]
         self.ref = poses.reference_frame
         self.order = [jt.child for jt in self.joints]  # parents before children
@@ -148,7 +153,15 @@ class _Model:
         """Start the frames without a closed-form value from the best joint values for that
         frame's own points: an exhaustive grid over up to two missing revolute joints at once, at
         the start geometry (interpolation over time alone can put a link that had no pose for a
-        second of fast motion half a turn off, and the refinement stays in that basin)."""
+        second of fast motion half a turn off, and the refinement stays in that basin).
+
+        The same frames say whether they decide those values at all: where two or more joints
+        in series have no value and their subtree shows fewer points than a pose needs (3), or
+        where values more than AMBIGUOUS_DEG from
+        the grid's best explain the frame's points within AMBIGUOUS_CHI2 sigma^2 of it, the
+        frame's values of those joints are recorded in ``ambiguous`` and not reported (two
+        points of a link whose parent shows none, 5 mm apart in their noise, put a planar
+        chain's two values 40 and 130 degrees off in a D435 simulation, with nothing saying so)."""
         missing = ~np.isfinite(values0)
         if not missing.any():
             return
@@ -161,8 +174,12 @@ class _Model:
         g1 = np.linspace(-np.pi, np.pi, steps, endpoint=False)
         for k in np.flatnonzero(missing.any(axis=1)):
             sel = np.flatnonzero(self.obs_k == k)
+            # two or more missing joints in series resting on fewer points than a pose needs
+            few = self._series_on_few_points(k, sel, [j for j in range(n_j) if missing[k, j] and (j, k) in col])
+            if few:
+                self.ambiguous[int(k)] = few
             todo = [j for j in range(n_j) if missing[k, j] and (j, k) in col and self.joints[j].type == "revolute"]
-            if len(sel) < 3 or not todo or len(todo) > 2:
+            if not todo or len(todo) > 2 or len(sel) == 0:
                 continue
             theta = np.array([self.x0[col[(j, k)]] if (j, k) in col else 0.0 for j in range(n_j)])
             if len(todo) == 1:
@@ -192,9 +209,36 @@ class _Model:
                 M = motion[n]
                 pred = np.einsum("gij,oj->goi", M[:, :3, :3], pts0[self.obs_p[o]]) + M[:, None, :3, 3]
                 cost += ((pred - self.obs[o][None]) ** 2).sum(axis=(1, 2))
-            best = cand[int(np.argmin(cost))]
+            i_best = int(np.argmin(cost))
+            best = cand[i_best]
+            gap = np.abs((cand[:, todo] - best[todo] + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
+            far = gap > np.radians(AMBIGUOUS_DEG)
+            if far.any() and cost[far].min() < cost[i_best] + AMBIGUOUS_CHI2 * self.sigma_m**2:
+                self.ambiguous[int(k)] = sorted(set(todo) | set(self.ambiguous.get(int(k), [])))
+            if len(sel) < 3:  # too few points to start from: the interpolation stays
+                continue
             for j in todo:
                 self.x0[col[(j, k)]] = best[j]
+
+    def _series_on_few_points(self, k: int, sel: np.ndarray, missing: list[int]) -> list[int]:
+        """The joints of ``missing`` (no closed-form value in frame ``k``) in runs of two or more
+        in series (a joint whose parent joint is missing too) whose subtree shows fewer than
+        MIN_POSE_POINTS points in the frame (``sel``, its observations)."""
+        miss = set(missing)
+        out = []
+        for j in missing:
+            parent = self.joint_of.get(self.joints[j].parent)
+            if parent in miss:
+                continue  # not the top of its run
+            run, stack = [j], [j]
+            while stack:  # the missing joints below j, joined to it through missing joints
+                child = self.joints[stack.pop()].child
+                below = [c for c in miss if self.joints[c].parent == child]
+                run += below
+                stack += below
+            if len(run) >= 2 and self.in_subtree[j][sel].sum() < MIN_POSE_POINTS:
+                out += run
+        return sorted(out)
 
     def unpack(self, x):
         axes, pivots, thetas = [], [], []
@@ -383,11 +427,12 @@ def refine(
     """Maximum-likelihood refinement of joints, joint values and keypoint positions.
 
     Returns the structure with refined axes and pivots, the joint trajectory (NaN where a
-    joint's subtree shows no point), and poses whose reference shapes hold the refined points.
+    joint's subtree shows no point, and where a frame's points leave its values undecided: see
+    ``_Model._seed_gaps``), and poses whose reference shapes hold the refined points.
     """
     if not structure.joints:
         return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
-    model = _Model(structure, clustering, poses, positions, visible, values0, max_points)
+    model = _Model(structure, clustering, poses, positions, visible, values0, max_points, sigma_m)
     sigma = max(sigma_m, 1e-6)
     fit = levenberg_marquardt(
         lambda x: model.residuals(x, sigma),
@@ -401,6 +446,8 @@ def refine(
     for j, f in enumerate(model.theta_frames):
         values[f, j] = thetas[j][f]
         values[model.ref, j] = 0.0
+    for k, js in model.ambiguous.items():
+        values[k, js] = np.nan
     joints = tuple(
         replace(jt, axis=axes[j], pivot=(pivots[j] if pivots[j] is not None else np.full(3, np.nan)))
         for j, jt in enumerate(structure.joints)
@@ -421,4 +468,12 @@ def refine(
         )
     rms = float(np.sqrt(np.mean((fit.fun * sigma) ** 2) * 3))  # per point, in 3D
     traj = JointTrajectory(values, values0.copy(), times, bool(fit.success), rms)
-    return replace(structure, joints=joints), traj, replace(poses, reference=reference)
+    notes = structure.notes
+    if model.ambiguous:
+        names = sorted({j for js in model.ambiguous.values() for j in js})
+        notes = notes + (
+            f"{len(model.ambiguous)} frames where a parent body shows no pose: their values of joint(s) "
+            f"{', '.join(str(j) for j in names)} are not reported (values {AMBIGUOUS_DEG:.0f} deg apart or more "
+            "explain the points seen there within the noise)",
+        )
+    return replace(structure, joints=joints, notes=notes), traj, replace(poses, reference=reference)
