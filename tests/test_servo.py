@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from obik_vision.control.pid import PID
-from obik_vision.control.servo import Occlusion, goal_from_pose, probe, servo
+from obik_vision.control.servo import GroundTruthEyes, Occlusion, goal_from_pose, probe, servo
 from obik_vision.errors import InputError
 from obik_vision.evaluate import model_joints_truth, true_actuator_mapping
 from obik_vision.identify.pipeline import identify
@@ -109,6 +109,28 @@ def test_an_occluded_body_is_missing_gets_no_command_and_the_servo_recovers(mode
     first = np.flatnonzero(hidden)[0]
     np.testing.assert_array_equal(res.integral[hidden, e], res.integral[first - 1, e])  # held, no windup
     assert np.abs(np.degrees(res.true_joints[-1] - goal_q)).max() < 1.0  # recovered
+
+
+def test_probe_refuses_a_start_where_a_body_is_not_found_before_any_motion(model_2r):
+    """A joint not observed at the start: its motion under the probes is unknown, and the other
+    joint's alone does not decide its actuator (coupled links), so the probe refuses, naming the
+    body, before it pushes anything."""
+    model, _ = model_2r
+    scene = load_scene("paper-2r")
+    sim = Simulator(scene, **SMALL)
+    link2 = scene.body_names.index("link2")
+
+    class HidingEyes(GroundTruthEyes):
+        def see(self, sim, hidden_bodies=()):
+            return super().see(sim, (*hidden_bodies, link2))
+
+    start = np.array([0.5, 0.5])
+    sim.reset(start)
+    with pytest.raises(InputError, match=r"start \[0\.5, 0\.5\]: the camera cannot find body\d .*cannot be probed"):
+        probe(sim, Observer(model), np.array([2.0, 2.0]), eyes=HidingEyes())
+    np.testing.assert_array_equal(sim.joint_values(), start)  # nothing moved
+    assert sim.time_s == 0.0
+    sim.close()
 
 
 @pytest.fixture(scope="module")

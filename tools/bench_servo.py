@@ -20,6 +20,8 @@ own numpy linear algebra replayed bare.
 image: the same experiment from pixels: paper-2r identified from image tracks, the goal shown as
 a rendered colour+depth image (keypoints found by descriptor alone), and in the loop each frame
 rendered at 640x480, its keypoints followed by KLT and found again by descriptor.
+Then paper-2r identified from recordings with other excitation seeds and servoed from other
+starts (10 s each), or refused before any motion where a body is not found at the start.
 Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
 """
 
@@ -429,10 +431,11 @@ IMAGE_SIZE = (640, 480)
 IMAGE_SCENES = ("3r", "rp", "tree")
 
 
-def image_model(scene_name: str):
+def image_model(scene_name: str, seed: int = 0):
     """(model, identification, scene, simulator joints at the model's reference frame):
     ``scene_name`` recorded at 640x480 under its own excitation (paper-2r: the paper's 100
-    frames, else 150 of multisine), tracked in the images and identified from those tracks."""
+    frames, else 150 of multisine; excitation seed ``seed``), tracked in the images and
+    identified from those tracks."""
     from obik_vision.identify.pipeline import identify
     from obik_vision.io.model import model_dict
     from obik_vision.sim.excitation import make_policy
@@ -444,12 +447,14 @@ def image_model(scene_name: str):
     scene = load_scene(scene_name)
     frames = 100 if scene.default_excitation == "paper" else 150
     sim = Simulator(scene, *IMAGE_SIZE)
-    policy = make_policy(scene.default_excitation, sim, frames, np.random.default_rng(0))
+    policy = make_policy(scene.default_excitation, sim, frames, np.random.default_rng(seed))
     tracks = track_source(SimulatedSource(sim, policy, frames), sim.intrinsics)
     ident = identify(tracks)
     model = model_dict(ident, tracks)
     # the same excitation again, for the joints at the reference frame (the physics is deterministic)
-    gt = simulate_groundtruth(sim, make_policy(scene.default_excitation, sim, frames, np.random.default_rng(0)), frames)
+    gt = simulate_groundtruth(
+        sim, make_policy(scene.default_excitation, sim, frames, np.random.default_rng(seed)), frames
+    )
     sim.close()
     return model, ident, scene, gt.joint_values[int(model["reference_frame"])]
 
@@ -585,6 +590,7 @@ def section_image(seconds: float = 15.0) -> dict:
         f"observer {image['observer_ms_median']:.2f} ms"
     )
     out["paper-2r"] = {"goal": info, "keypoints": rows, "image_tracking": image, "bodies": ident.clustering.n_bodies}
+    out["paper-2r"]["other_cases"] = section_image_cases(model, q_ref, goal_q, gains)
 
     print("\nother mechanisms, goal from an image, servoed 15 s on the true keypoints with 1 mm noise (GAINS):")
     print(
@@ -612,6 +618,60 @@ def section_image(seconds: float = 15.0) -> dict:
             f"{_join(info['goal_error'], '+.2f')} | {_row(row)}"
         )
     return out
+
+
+# (excitation seed of the recording the model is identified from, start) for the robustness rows
+IMAGE_CASES = (
+    (0, (np.pi / 4 + 0.05, np.pi / 4 - 0.05)),
+    (1, (np.pi / 4, np.pi / 4)),
+    (2, (np.pi / 4, np.pi / 4)),
+    (3, (np.pi / 4, np.pi / 4)),
+    (1, (np.pi / 4, -np.pi / 4)),
+    (2, (np.pi / 4, -np.pi / 4)),
+)
+CASE_SECONDS = 10.0
+
+
+def section_image_cases(model0, q_ref0, goal_q, gains) -> list[dict]:
+    """Image tracking in the loop with paper-2r identified from other excitation seeds, and from
+    other starts: servoed ``CASE_SECONDS`` to the goal image at ``goal_q``, or refused before any
+    motion when a body is not found at the start (the probe cannot map a joint it does not see)."""
+    from obik_vision.control.servo import ImageEyes
+    from obik_vision.errors import InputError
+    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.sim.scene import load_scene
+
+    scene = load_scene("paper-2r")
+    print(f"\npaper-2r, image tracking from other recordings and starts (to the same goal, {CASE_SECONDS:g} s):")
+    print("recording seed | start (deg) | goal error | final error | max |error| last 2 s | overshoot | settling")
+    rows, models = [], {0: (model0, q_ref0)}
+    for seed, start in IMAGE_CASES:
+        start = np.array(start)
+        if seed not in models:
+            model, _, _, q_ref = image_model("paper-2r", seed)
+            models[seed] = (model, q_ref)
+        model, q_ref = models[seed]
+        row = {"seed": seed, "start_deg": np.degrees(start).round(2).tolist()}
+        head = f"{seed} | {_join(row['start_deg'], '.1f')}"
+        try:
+            goal, info = image_goal(model, scene, goal_q, q_ref)
+            row["goal_error"] = info["goal_error"]
+
+            def eyes(sim, sigma, rng, model=model):
+                return ImageEyes(ModelKeypoints(model, sim.intrinsics))
+
+            res, _ = servo_case(
+                model, scene, start, goal_q, gains, 0.0, CASE_SECONDS, make_eyes=eyes, goal=goal, size=IMAGE_SIZE
+            )
+        except InputError as exc:
+            row["refused"] = str(exc)
+            print(f"{head} | refused: {exc}")
+            rows.append(row)
+            continue
+        row.update(scores(scene, res, start, goal_q), mapping=res.mapping.actuator_of_joint.tolist())
+        print(f"{head} | {_join(row['goal_error'], '+.2f')} | {_row(row)} (mapping {row['mapping']})")
+        rows.append(row)
+    return rows
 
 
 def main() -> None:

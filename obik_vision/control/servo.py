@@ -210,6 +210,13 @@ def goal_from_points(observer: Observer, points: np.ndarray, what: str = "the go
     obs = observer.observe(points, 0.0)
     if obs.observed.all():
         return obs.joint_values
+    bodies, joints = not_found(observer, obs)
+    raise InputError(f"{what}: the camera cannot find {bodies} in that pose, so joints {joints} have no goal")
+
+
+def not_found(observer: Observer, obs: Observation) -> tuple[str, str]:
+    """The bodies ``obs`` has no pose of (with the keypoints of each it could use), and the joints
+    it did not observe, for a message."""
     lost = sorted(
         {n - 1 for j, jt in enumerate(observer.joints) if not obs.observed[j] for n in (jt.parent, jt.child) if n > 0}
     )
@@ -218,16 +225,36 @@ def goal_from_points(observer: Observer, points: np.ndarray, what: str = "the go
         f"body{b} ({obs.body_points[b]} of its {len(observer.bodies[b][0])} keypoints usable)" for b in lost
     )
     joints = ", ".join(observer.names[j] for j in np.flatnonzero(~obs.observed))
-    raise InputError(f"{what}: the camera cannot find {bodies} in that pose, so joints {joints} have no goal")
+    return bodies, joints
 
 
 def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6, eyes=None) -> ActuatorMapping:
-    """Push each actuator alone for ``frames`` frames and pull back as long; map from the motion."""
+    """Push each actuator alone for ``frames`` frames and pull back as long; map from the motion.
+
+    Raises
+    ------
+    InputError
+        Before anything moves, when a joint is not observed at the start (a body the camera
+        cannot find there). The links are dynamically coupled: a joint's motion under each
+        actuator alone does not tell its own actuator from another's reaction (paper-2r with
+        its second link unseen: the shoulder moved 0.052 rad per unit of its own motor and 0.063
+        of the elbow's), so no joint could be mapped, and the servo would not move. Probing
+        from another pose, or a model identified from a recording that shows this pose, can.
+    """
     eyes = eyes or GroundTruthEyes()
     n_act = sim.model.nu
     response = np.zeros((n_act, len(observer.joints)))
     for a in range(n_act):
-        q0 = observer.observe(eyes.see(sim), sim.time_s).joint_values
+        first = observer.observe(eyes.see(sim), sim.time_s)
+        if a == 0 and not first.observed.all():
+            bodies, joints = not_found(observer, first)
+            raise InputError(
+                f"start {np.round(sim.joint_values(), 4).tolist()}: the camera cannot find {bodies} in that pose, "
+                f"so joints {joints} are not observed and the actuators cannot be probed (a joint's motion alone "
+                "does not tell its actuator from the others' reaction): start from a pose where every body is "
+                "found, or identify from a recording that shows the mechanism in this pose"
+            )
+        q0 = first.joint_values
         for sign in (1.0, -1.0):
             u = np.zeros(n_act)
             u[a] = sign * amplitude[a]
