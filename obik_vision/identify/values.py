@@ -157,11 +157,11 @@ class _Model:
 
         The same frames say whether they decide those values at all: where two or more joints
         in series have no value and their subtree shows fewer points than a pose needs (3), or
-        where values more than AMBIGUOUS_DEG from
-        the grid's best explain the frame's points within AMBIGUOUS_CHI2 sigma^2 of it, the
-        frame's values of those joints are recorded in ``ambiguous`` and not reported (two
-        points of a link whose parent shows none, 5 mm apart in their noise, put a planar
-        chain's two values 40 and 130 degrees off in a D435 simulation, with nothing saying so)."""
+        where values more than AMBIGUOUS_DEG from the grid's best explain the frame's points
+        within AMBIGUOUS_CHI2 sigma^2 of it, the frame's values of those joints are recorded in
+        ``ambiguous`` and not reported (two points of a link whose parent shows none, with a
+        D435's 5 mm depth noise, put a planar chain's two values up to 40 and 180 degrees off,
+        with nothing saying so)."""
         missing = ~np.isfinite(values0)
         if not missing.any():
             return
@@ -473,7 +473,8 @@ def refine(
         names = sorted({j for js in model.ambiguous.values() for j in js})
         notes = notes + (
             f"{len(model.ambiguous)} frames where a parent body shows no pose: their values of joint(s) "
-            f"{', '.join(str(j) for j in names)} are not reported (values {AMBIGUOUS_DEG:.0f} deg apart or more "
-            "explain the points seen there within the noise)",
+            f"{', '.join(str(j) for j in names)} are not reported (joints in series on fewer than "
+            f"{MIN_POSE_POINTS} points, or values {AMBIGUOUS_DEG:.0f} deg apart or more explaining the points "
+            "seen there within the noise)",
         )
     return replace(structure, joints=joints, notes=notes), traj, replace(poses, reference=reference)
