@@ -295,12 +295,11 @@ class KeypointTracker:
                     # a track that comes back starts from the patch where it is found again
                     self._templates.add(new_ids, gray, frame.depth_m, new_px)
         seen = np.isfinite(points).all(axis=1)
-        # each carried-on track's change of depth this frame, for the next frame's jump test
-        carried = ~born & ~reid
-        carried[len(self._pts_prev) :] = False
-        rate = np.full(len(self.ids), np.nan)
-        rate[: len(self._pts_prev)] = points[: len(self._pts_prev), 2] - self._pts_prev[:, 2]
-        self._rate_z[self.ids] = np.where(carried, rate, np.nan)
+        # each carried-on track's change of depth this frame, for the next frame's jump test (the
+        # carried-on tracks come first, aligned with last frame's points; new and found again: none)
+        n = len(self._pts_prev)
+        self._rate_z[self.ids[:n]] = points[:n, 2] - self._pts_prev[:, 2]
+        self._rate_z[self.ids[n:]] = np.nan
         self._last_point[self.ids[seen]] = points[seen]
         if s.view_every > 0 and self._frame % s.view_every == 0:
             self._take_views(gray, seen & ~born & ~reid)
