@@ -197,23 +197,45 @@ def motion_residuals(positions: np.ndarray, visible: np.ndarray, points: np.ndar
 
 
 FRAGMENT_RMS_M = 0.005
+FRAGMENT_OWN_FACTOR = 3.0
 
 
 def fragments(
-    positions: np.ndarray, visible: np.ndarray, clustering: Clustering, poses: BodyPoses, new: np.ndarray
+    positions: np.ndarray,
+    visible: np.ndarray,
+    clustering: Clustering,
+    poses: BodyPoses,
+    new: np.ndarray,
+    sigma_m: float,
 ) -> np.ndarray:
     """Which of the bodies ``new`` are fragments of another: most of their points follow an
     older or a larger body's motion to within FRAGMENT_RMS_M (tracks drifting by a millimetre or
-    two on a face that turns away), where a body of its own would be centimetres off every other."""
+    two on a face that turns away), where a body of its own would be centimetres off every other.
+
+    Unless that body's motion explains them FRAGMENT_OWN_FACTOR times worse than their own (the
+    group's noise, from its own pose fits) and the two are joined by a single DoF: a small link
+    turning little about an axis near its points (3r's turret, 11 points within about 3 cm of its
+    axis, 24 degrees of travel: 3.2 mm off the ground's motion and 0.4 mm off its own) is a body
+    of its own, which a fragment, drifting with its body, is not."""
+    from obik_vision.identify.joints import analyse_pair
+
     size = np.bincount(clustering.labels[clustering.labels >= 0], minlength=clustering.n_bodies)
+    noise = body_noise(poses, sigma_m)
     out = np.zeros(len(new), bool)
     for i, b in enumerate(new):
         others = [o for o in range(clustering.n_bodies) if o != b and (o not in new or size[o] > size[b])]
         if not others:
             continue
         pts = np.flatnonzero(clustering.labels == b)
-        msr = motion_residuals(positions, visible, pts, poses)[:, others]
-        out[i] = np.median(np.sqrt(msr.min(axis=1))) < FRAGMENT_RMS_M
+        rms = np.sqrt(motion_residuals(positions, visible, pts, poses)[:, others])
+        if not np.median(rms.min(axis=1)) < FRAGMENT_RMS_M:
+            continue
+        nearest = others[int(np.argmin(np.median(rms, axis=0)))]
+        if np.median(rms.min(axis=1)) > FRAGMENT_OWN_FACTOR * noise[b]:
+            l, m = sorted((nearest + 1, b + 1))  # noqa: E741
+            if analyse_pair(poses, sigma_m, l, m, noise).dof == 1:
+                continue
+        out[i] = True
     return out
 
 

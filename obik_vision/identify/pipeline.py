@@ -21,7 +21,7 @@ from obik_vision.identify.joints import analyse_all_pairs
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats, point_noise
-from obik_vision.identify.structure import build_structure
+from obik_vision.identify.structure import build_structure, edge, tree_edges
 from obik_vision.identify.types import Identification, JointTrajectory
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
@@ -135,7 +135,7 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
         labels[left[inb]] = n0 + cl.labels[inb]
         trial = replace(clustering, labels=labels)
         trial_poses = body_poses(pos, vis, trial, sigma_m)
-        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies))
+        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), sigma_m)
         labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
         if (labels >= n0).sum() == 0:
             break
@@ -168,6 +168,48 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m):
         clustering = attached
         poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - before
+
+
+PARENT_RMS_RATIO = 1.2  # a tree whose whole fit leaves this much larger an RMS residual is ruled out
+
+
+def _decide_parents(structure, pairs, n_bodies, fit):
+    """The tree among those the pairwise tests allow whose whole fit is best (see structure).
+
+    Each alternative parent a joint lists is tried in turn (that relation first, the rest by
+    Kruskal); a tree whose refined RMS residual is PARENT_RMS_RATIO times the best's or more is
+    rejected, and the relations only it used are ruled out, so its parents are no longer
+    offered as alternatives. Returns the refined (structure, trajectory, poses)."""
+    fits = {tree_edges(structure): (structure, fit(structure))}
+    for jt in structure.joints:
+        for a in jt.alternatives:
+            alt = build_structure(pairs, n_bodies, first=edge(a, jt.child))
+            if tree_edges(alt) not in fits and len(alt.joints) == len(structure.joints):
+                fits[tree_edges(alt)] = (alt, fit(alt))
+    if len(fits) == 1:
+        return (*fits[tree_edges(structure)][1], [])
+    rms = {k: f[1][1].rms_residual_m for k, f in fits.items()}
+    best = min(rms, key=lambda k: rms[k] if np.isfinite(rms[k]) else np.inf)
+    lost = [k for k in fits if not rms[k] < PARENT_RMS_RATIO * rms[best]]
+    if not lost:
+        return (*fits[tree_edges(structure)][1], [])
+    ruled_out = frozenset().union(*(k - best for k in lost))
+    decided = build_structure(pairs, n_bodies, ruled_out=ruled_out)
+    if tree_edges(decided) != best:
+        decided = fits[best][0]
+    same = [a.alternatives for a in decided.joints] == [a.alternatives for a in fits[best][0].joints]
+    note = (
+        "parents decided by the whole fit: "
+        + "; ".join(f"with {_tree_words(k)} the keypoints' RMS residual is {1000 * rms[k]:.3g} mm" for k in lost)
+        + f", against {1000 * rms[best]:.3g} mm with {_tree_words(best)}"
+    )
+    return (*(fits[best][1] if same else fit(decided)), [note])
+
+
+def _tree_words(edges) -> str:
+    return ", ".join(
+        "-".join("the ground" if n == 0 else f"body {n - 1}" for n in sorted(e)) for e in sorted(edges, key=sorted)
+    )
 
 
 def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySettings | None = None) -> Identification:
@@ -233,12 +275,16 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
             found.append(f"{peeled} bodies found among the points left over by the first clustering")
     notes.extend(found)
     structure = build_structure(pairs, clustering.n_bodies)
-    values0 = closed_form_values(poses, structure)
     if settings.refine and structure.joints:
-        structure, trajectory, poses = refine(
-            structure, clustering, poses, pos, vis, dis.sigma_m, values0, tracks.times, settings.max_nfev
-        )
+
+        def fit(s):
+            v0 = closed_form_values(poses, s)
+            return refine(s, clustering, poses, pos, vis, dis.sigma_m, v0, tracks.times, settings.max_nfev)
+
+        structure, trajectory, poses, decided = _decide_parents(structure, pairs, clustering.n_bodies, fit)
+        notes.extend(decided)
     else:
+        values0 = closed_form_values(poses, structure)
         trajectory = JointTrajectory(values0, values0.copy(), tracks.times.copy(), False, np.nan)
     notes.extend(structure.notes)
     return Identification(

@@ -8,6 +8,11 @@ the first joint can look 1-DoF to each other's parent too; the exact relation wi
 approximate one. Where a body also has a 1-DoF relation to a node other than its parent, the
 model says so instead of choosing silently; a moving body that no 1-DoF relation connects to the
 ground is reported unidentified.
+
+The pairwise test can be too lenient to tell parents apart: seen from a small, loosely posed
+link, any far body's motion is uncertain enough to pass as 1-DoF. So the pipeline fits the whole
+model with each parent the data allow (``first``: that relation taken before all others) and
+rules out (``ruled_out``) the relations of the trees the fit rejects.
 """
 
 from __future__ import annotations
@@ -28,14 +33,40 @@ def _node_name(n: int) -> str:
     return "the ground" if n == 0 else f"body {n - 1}"
 
 
-def build_structure(pairs: tuple[PairMotion, ...], n_bodies: int) -> Structure:
-    """Decide static bodies, joints (parents before children), and what stays undecided."""
+def edge(a: int, b: int) -> frozenset[int]:
+    """The relation between nodes a and b, either way round."""
+    return frozenset((a, b))
+
+
+def tree_edges(structure: Structure) -> frozenset[frozenset[int]]:
+    """The relations a structure's joints use."""
+    return frozenset(edge(j.parent, j.child) for j in structure.joints)
+
+
+def build_structure(
+    pairs: tuple[PairMotion, ...],
+    n_bodies: int,
+    first: frozenset[int] | None = None,
+    ruled_out: frozenset[frozenset[int]] = frozenset(),
+) -> Structure:
+    """Decide static bodies, joints (parents before children), and what stays undecided.
+
+    ``first``: a relation (``edge``) taken before every other; ``ruled_out``: relations neither
+    used nor offered as alternatives.
+    """
     n_nodes = n_bodies + 1
     F = dof_matrix(pairs, n_nodes)
     static = tuple(b for b in range(n_bodies) if F[0, b + 1] == 0)
     moving = [b + 1 for b in range(n_bodies) if F[0, b + 1] != 0]
     nodes = [0, *moving]
-    edges = sorted((_fit_residual(p), p) for p in pairs if p.dof == 1 and p.parent in nodes and p.child in nodes)
+    edges = sorted(
+        (
+            (-np.inf if edge(p.parent, p.child) == first else _fit_residual(p), p)
+            for p in pairs
+            if p.dof == 1 and p.parent in nodes and p.child in nodes and edge(p.parent, p.child) not in ruled_out
+        ),
+        key=lambda e: e[0],
+    )
     # Kruskal: the spanning forest of least residual
     root = {n: n for n in nodes}
 
