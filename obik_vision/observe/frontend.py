@@ -479,41 +479,55 @@ class ModelKeypoints:
             ok = np.isfinite(d2[np.arange(len(kps)), best]) if len(points) else np.zeros(len(kps), bool)
             return np.where(ok, best, -1), d2
 
-        for j, jt in enumerate(kin.joints):
-            if jt.parent not in known:
-                theta[j] = np.nan
-                continue
-            kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
-            if len(kps) < s.min_keypoints:
-                theta[j] = np.nan
-                continue
-            ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
-            grid = self._grid(j)
-            score = np.zeros(len(grid), int)
-            for g, value in enumerate(grid):
-                th = theta.copy()
-                th[j] = value
-                pred = kin.keypoints_at(th, kps)
-                inside = ((pred[ck] - points[cc]) ** 2).sum(axis=1) < gate2[cc]
-                score[g] = len(np.unique(ck[inside]))
-            top = int(np.argmax(score))
-            theta[j] = grid[top]
-            far = (
-                np.abs(np.angle(np.exp(1j * (grid - grid[top])))) if jt.type == "revolute" else np.abs(grid - grid[top])
-            )
-            far = far > (np.radians(s.distinct_deg) if jt.type == "revolute" else s.distinct_m)
-            support[j] = score[top], score[far].max(initial=0)
-            for _ in range(3):  # refine on the corners it agrees with, then take them again
+        def refine(theta: np.ndarray, free: list[int], kps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Gauss-Newton of joints ``free`` on the corners the keypoints ``kps`` agree with,
+            then those corners taken again; returns theta and each keypoint's corner."""
+            for _ in range(3):
                 corner, _ = hits(theta, kps)
                 ok = corner >= 0
                 if ok.sum() < s.min_keypoints:
                     break
-                theta = kin.fit_joints(theta, [j], kps[ok], points[corner[ok]])
-            corner, _ = hits(theta, kps)
-            best, runner_up = support[j]
-            clear = best - runner_up >= s.min_margin and runner_up <= s.max_runner_up * best
-            if clear and (corner >= 0).sum() >= s.min_keypoints:
-                known.add(jt.child)
+                theta = kin.fit_joints(theta, free, kps[ok], points[corner[ok]])
+            return theta, hits(theta, kps)[0]
+
+        def clear(best: int, runner_up: int) -> bool:
+            return best - runner_up >= s.min_margin and runner_up <= s.max_runner_up * best
+
+        paired: set[int] = set()  # joints placed together with their parent joint
+        for j, jt in enumerate(kin.joints):
+            if j in paired:
+                continue
+            if jt.parent not in known:
+                theta[j] = np.nan
+                continue
+            kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
+            if len(kps) >= s.min_keypoints:
+                ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
+                grid = self._grid(j)
+                score = self._scores(theta, j, grid, kps, ck, points[cc], gate2[cc])
+                top = int(np.argmax(score))
+                theta[j] = grid[top]
+                support[j] = score[top], score[self._far(j, grid, grid[top])].max(initial=0)
+                theta, corner = refine(theta, [j], kps)
+                if clear(*support[j]) and (corner >= 0).sum() >= s.min_keypoints:
+                    known.add(jt.child)
+                    continue
+            # a small link (a turret, a wrist) shows too few keypoints to be placed alone: placed
+            # with a link below it, whose keypoints both joints move
+            for k in [k for k, kt in enumerate(kin.joints) if kt.parent == jt.child and k > j]:
+                pair = self._locate_pair(theta, j, k, near, points, gate2)
+                if pair is None:
+                    continue
+                th, sup = pair
+                both = np.flatnonzero(np.isin(node, [jt.child, kin.joints[k].child]) & near.any(axis=0))
+                below = np.flatnonzero((node == kin.joints[k].child) & near.any(axis=0))
+                th, _ = refine(th, [j, k], both)
+                support[j] = support[k] = sup
+                if clear(*sup) and (hits(th, below)[0] >= 0).sum() >= s.min_keypoints:
+                    theta = th
+                    known |= {jt.child, kin.joints[k].child}
+                    paired.add(k)
+                    break
             else:
                 theta[j] = np.nan
         placed = np.flatnonzero(np.isin(node, list(known - {0})))
@@ -534,6 +548,82 @@ class ModelKeypoints:
         self.last_located = Located(out, theta, found.astype(np.int64), support)
         return self.last_located
 
+    def _scores(
+        self,
+        theta: np.ndarray,
+        j: int,
+        grid: np.ndarray,
+        kps: np.ndarray,
+        pair_kp: np.ndarray,
+        pair_point: np.ndarray,
+        pair_gate2: np.ndarray,
+    ) -> np.ndarray:
+        """(G,) per value of joint ``j`` on ``grid``, how many of ``kps`` land within the gate of a
+        candidate corner: the pairs' keypoint (P,) (row of ``kps``), the corner's point (P, 3) and
+        squared gate (P,), metres."""
+        out = np.zeros(len(grid), np.int64)
+        step = max(1, 200_000 // max(len(pair_kp), 1))  # grid values at a time: bounded memory
+        for g in range(0, len(grid), step):
+            pred = self.kinematics.keypoints_along(theta, j, grid[g : g + step], kps)[:, pair_kp]
+            out[g : g + step] = _distinct_hits(((pred - pair_point) ** 2).sum(axis=2) < pair_gate2, pair_kp, len(kps))
+        return out
+
+    def _far(self, j: int, values: np.ndarray, value: float) -> np.ndarray:
+        """(G,) bool, the ``values`` of joint ``j`` more than ``distinct_deg`` / ``distinct_m`` from ``value``."""
+        s = self.locating
+        if self.kinematics.joints[j].type == "revolute":
+            return np.abs(np.angle(np.exp(1j * (values - value)))) > np.radians(s.distinct_deg)
+        return np.abs(values - value) > s.distinct_m
+
+    def _locate_pair(
+        self, theta: np.ndarray, j: int, k: int, near: np.ndarray, points: np.ndarray, gate2: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Joints ``j`` and ``k`` (``k``'s parent is ``j``'s child) searched together: every pair of
+        their grid values, scored by the keypoints of both children on agreeing corners.
+
+        Returns the joint values with the best pair set, and (best, runner-up) support, the
+        runner-up being the best pair with either value far from the best's; None when the
+        children have fewer than ``min_keypoints`` keypoints with a near corner between them.
+        For each value of ``j``, a (keypoint, corner) candidate is kept only when the corner lies
+        within the gate of the circle (revolute ``k``; line, prismatic) the keypoint sweeps as
+        ``k`` moves: an exact test, and few pass it."""
+        kin, s = self.kinematics, self.locating
+        node = kin.keypoint_nodes()
+        kj = np.flatnonzero((node == kin.joints[j].child) & near.any(axis=0))
+        kk = np.flatnonzero((node == kin.joints[k].child) & near.any(axis=0))
+        if len(kj) + len(kk) < s.min_keypoints or len(kk) == 0:
+            return None
+        grid_j, grid_k = self._grid(j), self._grid(k)
+        # the child of j alone: its keypoints do not move with k
+        cj, dj = np.nonzero(near[:, kj].T)
+        score_j = self._scores(theta, j, grid_j, kj, cj, points[dj], gate2[dj])
+        ck, dk = np.nonzero(near[:, kk].T)
+        gate = np.sqrt(gate2[dk])
+        revolute = kin.joints[k].type == "revolute"
+        score = np.zeros((len(grid_j), len(grid_k)), np.int64)
+        th = theta.copy()
+        for g, value in enumerate(grid_j):
+            th[j], th[k] = value, 0.0
+            y = kin.keypoints_at(th, kk)  # at k = 0
+            axis, pivot = kin.joint_axis_at(th, k)
+            rc, ry = points[dk] - pivot, y[ck] - pivot
+            if revolute:  # distance from the corner to the circle the keypoint sweeps
+                hc, hy = rc @ axis, ry @ axis
+                dc = np.linalg.norm(rc - hc[:, None] * axis, axis=1)
+                dy = np.linalg.norm(ry - hy[:, None] * axis, axis=1)
+                keep = (hc - hy) ** 2 + (dc - dy) ** 2 < gate**2
+            else:  # ... to the line it slides along
+                off = rc - ry
+                keep = np.linalg.norm(off - (off @ axis)[:, None] * axis, axis=1) < gate
+            if keep.any():
+                score[g] = self._scores(th, k, grid_k, kk, ck[keep], points[dk[keep]], gate2[dk[keep]])
+            score[g] += score_j[g]
+        a, b = np.unravel_index(int(np.argmax(score)), score.shape)
+        far = self._far(j, grid_j, grid_j[a])[:, None] | self._far(k, grid_k, grid_k[b])[None, :]
+        out = theta.copy()
+        out[j], out[k] = grid_j[a], grid_k[b]
+        return out, np.array([score[a, b], score[far].max(initial=0)], np.int64)
+
     def _grid(self, j: int) -> np.ndarray:
         """The values of joint ``j`` the search tries."""
         s, jt = self.locating, self.kinematics.joints[j]
@@ -542,3 +632,14 @@ class ModelKeypoints:
         lo, hi = self._prismatic_range[j]
         pad = s.prismatic_margin * (hi - lo)
         return np.arange(lo - pad, hi + pad + s.prismatic_step_m, s.prismatic_step_m)
+
+
+def _distinct_hits(inside: np.ndarray, keypoint: np.ndarray, n: int) -> np.ndarray:
+    """(G,) how many distinct keypoints have a candidate inside the gate: ``inside`` (G, P) bool
+    per candidate pair, ``keypoint`` (P,) the pair's keypoint (of ``n``)."""
+    if inside.shape[1] == 0:
+        return np.zeros(len(inside), np.int64)
+    per = np.zeros((len(inside), n), bool)
+    rows, cols = np.nonzero(inside)
+    per[rows, keypoint[cols]] = True
+    return per.sum(axis=1)

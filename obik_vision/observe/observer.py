@@ -139,6 +139,7 @@ class Observer:
             for j in model["joints"]
         ]
         self.names = [j["name"] for j in model["joints"]]
+        self._ranges = [tuple(j.get("observed_range") or (-0.1, 0.1)) for j in model["joints"]]
         self.rng = rng or np.random.default_rng(0)
         self._last = np.full(len(self.joints), np.nan)
         self._moving = {jt.child for jt in self.joints}
@@ -246,6 +247,35 @@ class Observer:
         idx = np.arange(self.n_keypoints) if keypoints is None else np.asarray(keypoints, int)
         return self._points(np.asarray(theta, float), self._kp_ref[idx], self._kp_node[idx])[0]
 
+    def keypoints_along(self, theta: np.ndarray, joint: int, values: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+        """(G, n, 3) where the model puts its ``keypoints`` (n,) when joint ``joint`` takes each of
+        ``values`` (G,) (rad or m) and the others their values in ``theta`` (J,), camera frame,
+        metres (one pass of the kinematics: the joint turns, or slides, what is below it about its
+        axis where its parent is)."""
+        idx = np.asarray(keypoints, int)
+        th = np.asarray(theta, float).copy()
+        th[joint] = 0.0
+        y, axes, pivots = self._points(th, self._kp_ref[idx], self._kp_node[idx])
+        moved = self._moves[joint, self._kp_node[idx]]
+        values = np.asarray(values, float)
+        out = np.broadcast_to(y, (len(values), *y.shape)).copy()
+        a = axes[joint] / np.linalg.norm(axes[joint])
+        if self.joints[joint].type == "revolute":
+            r = y[moved] - pivots[joint]
+            c, s = np.cos(values)[:, None, None], np.sin(values)[:, None, None]
+            along = (r @ a)[None, :, None] * a
+            out[:, moved] = pivots[joint] + c * r + s * np.cross(a, r) + (1.0 - c) * along  # Rodrigues
+        else:
+            out[:, moved] += values[:, None, None] * axes[joint]
+        return out
+
+    def joint_axis_at(self, theta: np.ndarray, joint: int) -> tuple[np.ndarray, np.ndarray]:
+        """Joint ``joint``'s unit axis (3,) and a point on it (3,) (metres; for a prismatic joint
+        where its parent's origin is), camera frame, at joint values ``theta`` (J,)."""
+        _, t, axes, pivots = self._motion(np.asarray(theta, float))
+        point = pivots[joint] if self.joints[joint].type == "revolute" else t[self.joints[joint].parent]
+        return axes[joint] / np.linalg.norm(axes[joint]), point
+
     def keypoint_nodes(self) -> np.ndarray:
         """(N,) the node each keypoint is on (0: on no body; b + 1: body b)."""
         return self._kp_node.copy()
@@ -271,6 +301,52 @@ class Observer:
             if np.abs(delta).max() < 1e-7:
                 break
         return theta
+
+    def _bridge(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
+        """Values of the two joints on either side of a body with no pose (too few of its points
+        seen: a small turret, a hidden link) whose parent's pose is known and whose child's is:
+        the child's points fix both (its pose has six degrees of freedom, the two joints two).
+
+        Gauss-Newton of the pair on the child's inliers (and what is seen of the body between),
+        from every eighth of a turn of each revolute joint (a prismatic one: its observed range)
+        and from the last values seen; the start that fits best is kept, and the whole chain is
+        then refined with the others (:meth:`_refine`)."""
+        posed = {b + 1 for b in inliers}
+        known = {0} | {jt.child for j, jt in enumerate(self.joints) if np.isfinite(values[j])}
+        out = values.copy()
+        for j, jt in enumerate(self.joints):
+            if np.isfinite(out[j]) or jt.parent not in known or jt.child in posed:
+                continue
+            for k, kt in enumerate(self.joints):
+                if kt.parent != jt.child or kt.child not in posed or np.isfinite(out[k]):
+                    continue
+                use = np.concatenate([inliers[kt.child - 1], np.flatnonzero(self._kp_node == jt.child)])
+                use = use[np.isfinite(points_cam[use]).all(axis=1)]
+                x, p, node = self._kp_ref[use], points_cam[use], self._kp_node[use]
+                starts = [self._starts(j), self._starts(k)]
+                grid = np.stack(np.meshgrid(*starts, indexing="ij"), axis=-1).reshape(-1, 2)
+                if np.isfinite(self._last[[j, k]]).all():
+                    grid = np.concatenate([self._last[[j, k]][None], grid])
+                best, cost = None, np.inf
+                for start in grid:
+                    theta = np.where(np.isfinite(out), out, 0.0)
+                    theta[[j, k]] = start
+                    theta = self._fit(theta, np.array([j, k]), x, p, node)
+                    c = np.minimum(((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1), self.tol_m**2).sum()
+                    if c < cost:
+                        best, cost = theta[[j, k]], c
+                out[[j, k]] = best
+                known |= {jt.child, kt.child}
+                break
+        return out
+
+    def _starts(self, j: int) -> np.ndarray:
+        """Starting values of joint ``j`` for a fit with no estimate: every eighth of a turn, or
+        five across a prismatic joint's observed range."""
+        if self.joints[j].type == "revolute":
+            return np.radians(np.arange(-180.0, 180.0, 45.0))
+        lo, hi = self._ranges[j]
+        return np.linspace(lo, hi, 5)
 
     def _refine(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
         """Joint values fitted to the points of the moving bodies at once (robust Gauss-Newton).
@@ -361,6 +437,7 @@ class Observer:
                 # past pi keeps counting, as in identification)
                 value += 2 * np.pi * np.round((last - value) / (2 * np.pi))
             values[j] = value
+        values = self._bridge(values, points_cam, inliers)
         values = self._refine(values, points_cam, inliers)
         self._last = np.where(np.isfinite(values), values, self._last)
         velocities = self.filter.update(time_s, values)
