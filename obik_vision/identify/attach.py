@@ -274,3 +274,25 @@ def observation_outliers(
         scale = np.maximum(noise_m[b] * np.sqrt(3.0), typical)
         out[pts] = W & (r > OUTLIER_FACTOR * scale[:, None])
     return out
+
+
+def off_body_members(
+    positions: np.ndarray, visible: np.ndarray, clustering: Clustering, poses: BodyPoses, noise_m: np.ndarray, bodies
+) -> np.ndarray:
+    """Members of ``bodies`` whose typical residual, |p_k - T_b,k x| over their frames (median),
+    is itself beyond the outlier bound of :func:`observation_outliers` (OUTLIER_FACTOR times the
+    body's noise per point): a track on no body (sliding along an edge, at an occlusion
+    boundary) that the clustering let in on its own large noise. Short, it escapes the
+    per-observation test (its own record is its scale), yet it pulls the body's poses in the
+    frames where the body shows few points. Returns their point indices."""
+    out = []
+    for b in bodies:
+        pts = np.flatnonzero(clustering.labels == b)
+        x = poses.reference[b]
+        W = visible[pts] & poses.valid[None, :, b] & np.isfinite(x).all(axis=1)[:, None]
+        T = np.nan_to_num(poses.T_cam_from_ref[:, b])
+        pred = np.einsum("tij,nj->nti", T[:, :3, :3], np.nan_to_num(x)) + T[None, :, :3, 3]
+        r = np.linalg.norm(np.where(W[..., None], positions[pts] - pred, 0.0), axis=2)
+        typical = np.array([np.median(r[i, W[i]]) if W[i].any() else 0.0 for i in range(len(pts))])
+        out.extend(pts[typical > OUTLIER_FACTOR * noise_m[b] * np.sqrt(3.0)].tolist())
+    return np.asarray(out, np.int64)

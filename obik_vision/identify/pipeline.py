@@ -14,6 +14,7 @@ from obik_vision.identify.attach import (
     fragments,
     merge_rigid,
     observation_outliers,
+    off_body_members,
     relabel,
 )
 from obik_vision.identify.clustering import MIN_BODY_POINTS, MIN_CORE_FRAMES, SURPRISE_THRESHOLD, cluster_points
@@ -231,8 +232,23 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
         if peeled:
             found.append(f"{peeled} bodies found among the points left over by the first clustering")
-    notes.extend(found)
     structure = build_structure(pairs, clustering.n_bodies)
+    if settings.robust and structure.unidentified:
+        # a body no joint explains: its members on no body set aside, and its relations tested again
+        off = off_body_members(pos, vis, clustering, poses, noise, structure.unidentified)
+        if len(off):
+            labels = clustering.labels.copy()
+            labels[off] = -1
+            trial = relabel(clustering, labels)
+            t_poses, t_noise, t_pairs = _motions(pos, vis, trial, dis.sigma_m)
+            t_structure = build_structure(t_pairs, trial.n_bodies)
+            if trial.n_bodies == clustering.n_bodies and len(t_structure.unidentified) < len(structure.unidentified):
+                clustering, poses, noise, pairs, structure = trial, t_poses, t_noise, t_pairs, t_structure
+                found.append(
+                    f"{len(off)} points set aside from the bodies no joint explained: their typical residual is "
+                    "beyond the outlier bound of the body's noise"
+                )
+    notes.extend(found)
     values0 = closed_form_values(poses, structure)
     if settings.refine and structure.joints:
         structure, trajectory, poses = refine(

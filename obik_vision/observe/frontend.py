@@ -97,7 +97,12 @@ class LocateSettings:
         ... and its joint's value is clear: the best value places at least ``min_margin`` more
         of them, and ``1 / max_runner_up`` times as many, as any value more than this far from it
         (a link seen end-on, or mostly hidden, or symmetric, can look alike at two values: not
-        found, rather than found wrong).
+        found, rather than found wrong) ...
+    distinct_gates : float
+        ... and far enough that its keypoints moved this many gates (``gate_px``) at their RMS
+        distance from the axis: on a short link the best value's own peak is wider than
+        ``distinct_deg`` (measured on tree's links at 640x480: the score 5 degrees from the
+        best still 80% of it), and its flank is not a second answer.
     min_margin : int
     max_runner_up : float
     max_corners, corner_spacing_px : int
@@ -115,6 +120,7 @@ class LocateSettings:
     min_keypoints: int = 4
     distinct_deg: float = 5.0
     distinct_m: float = 0.02
+    distinct_gates: float = 2.0
     min_margin: int = 3
     max_runner_up: float = 0.75
     max_corners: int = 1500
@@ -507,7 +513,7 @@ class ModelKeypoints:
                 score = self._scores(theta, j, grid, kps, ck, points[cc], gate2[cc])
                 top = int(np.argmax(score))
                 theta[j] = grid[top]
-                support[j] = score[top], score[self._far(j, grid, grid[top])].max(initial=0)
+                support[j] = score[top], score[self._far(theta, j, grid, kps)].max(initial=0)
                 theta, corner = refine(theta, [j], kps)
                 if clear(*support[j]) and (corner >= 0).sum() >= s.min_keypoints:
                     known.add(jt.child)
@@ -568,12 +574,21 @@ class ModelKeypoints:
             out[g : g + step] = _distinct_hits(((pred - pair_point) ** 2).sum(axis=2) < pair_gate2, pair_kp, len(kps))
         return out
 
-    def _far(self, j: int, values: np.ndarray, value: float) -> np.ndarray:
-        """(G,) bool, the ``values`` of joint ``j`` more than ``distinct_deg`` / ``distinct_m`` from ``value``."""
-        s = self.locating
-        if self.kinematics.joints[j].type == "revolute":
-            return np.abs(np.angle(np.exp(1j * (values - value)))) > np.radians(s.distinct_deg)
-        return np.abs(values - value) > s.distinct_m
+    def _far(self, theta: np.ndarray, j: int, values: np.ndarray, kps: np.ndarray) -> np.ndarray:
+        """(G,) bool, the ``values`` of joint ``j`` far from its value in ``theta``: by more than
+        ``distinct_deg`` / ``distinct_m``, and than moves the keypoints ``kps`` it turns (or slides)
+        ``distinct_gates`` gates at their RMS distance from the axis (a short link, or keypoints
+        near its axis, stay on their corners over a wider peak; a value on that peak's flank is the
+        same answer, not a second one)."""
+        s, kin = self.locating, self.kinematics
+        gate_m = s.gate_px / self.intrinsics.fx * np.median(kin.keypoints_at(theta, kps)[:, 2]) if len(kps) else 0.0
+        if kin.joints[j].type == "revolute":
+            axis, point = kin.joint_axis_at(theta, j)
+            r = kin.keypoints_at(theta, kps) - point
+            radius = np.sqrt(np.mean(np.sum(np.cross(r, axis) ** 2, axis=1))) if len(kps) else np.inf
+            distinct = max(np.radians(s.distinct_deg), s.distinct_gates * gate_m / max(radius, 1e-6))
+            return np.abs(np.angle(np.exp(1j * (values - theta[j])))) > distinct
+        return np.abs(values - theta[j]) > max(s.distinct_m, s.distinct_gates * gate_m)
 
     def _locate_pair(
         self, theta: np.ndarray, j: int, k: int, near: np.ndarray, points: np.ndarray, gate2: np.ndarray
@@ -619,9 +634,9 @@ class ModelKeypoints:
                 score[g] = self._scores(th, k, grid_k, kk, ck[keep], points[dk[keep]], gate2[dk[keep]])
             score[g] += score_j[g]
         a, b = np.unravel_index(int(np.argmax(score)), score.shape)
-        far = self._far(j, grid_j, grid_j[a])[:, None] | self._far(k, grid_k, grid_k[b])[None, :]
         out = theta.copy()
         out[j], out[k] = grid_j[a], grid_k[b]
+        far = self._far(out, j, grid_j, np.concatenate([kj, kk]))[:, None] | self._far(out, k, grid_k, kk)[None, :]
         return out, np.array([score[a, b], score[far].max(initial=0)], np.int64)
 
     def _grid(self, j: int) -> np.ndarray:
