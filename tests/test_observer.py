@@ -256,7 +256,8 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
     """The goal from one colour+depth frame alone: the links turned 34 and 17 degrees from the
     only view the model has of them are located (descriptors swept over angles, the model's
     kinematics) and the joint values come out within 0.5 degree; without the sweep (ORB at
-    angle 0 only, as the tracker takes it) the turned link is not found and the goal refused.
+    angle 0 only, as the tracker takes it) the turned link shows too few keypoints to be
+    located alone, and is placed only together with the link below it.
     640x480: at 160x120 paper-2r's links show no corners of their own."""
     from obik_vision.camera import RGBDFrame
     from obik_vision.control.servo import goal_from_points
@@ -276,5 +277,35 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
     assert (front.last_located.keypoints_found[1:] >= 10).all()
     unswept = ModelKeypoints(model, sim.intrinsics, locate=LocateSettings(angle_step_deg=360.0))
     points = unswept.find(frame)
-    with pytest.raises(InputError, match="cannot find body1"):
-        goal_from_points(Observer(model, sigma_m=unswept.found_sigma_m(points)), points, "the goal image")
+    # the turned link shows too few near keypoints to be located alone: only with the link below
+    assert unswept.last_located.keypoints_found[1] < 10
+    np.testing.assert_array_equal(unswept.last_located.support[0], unswept.last_located.support[1])
+
+
+def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
+    """A small link near the root (3r's turret) shows too few keypoints to be located alone:
+    paper-2r's first link kept with 2 of them, it is placed together with the second link (both
+    joints searched at once), and the observer fits both joints to the second link's points
+    (the first has no pose of its own): the goal within 0.5 degree."""
+    from obik_vision.camera import RGBDFrame
+    from obik_vision.control.servo import goal_from_points
+    from obik_vision.observe.frontend import ModelKeypoints
+
+    sim = Simulator(load_scene("paper-2r"), 640, 480)
+    q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
+    model = _one_frame_model(sim, q_ref)
+    link1 = model["bodies"][1]
+    for key in ("keypoints", "reference_positions_m", "descriptors"):
+        link1[key] = link1[key][:2]
+    sim.reset(q_goal)
+    rgb, depth, _ = sim.render()
+    sim.close()
+    front = ModelKeypoints(model, sim.intrinsics)
+    points = front.find(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
+    found = front.last_located
+    assert found.keypoints_found[1] < 3 and found.keypoints_found[2] >= 10
+    np.testing.assert_array_equal(found.support[0], found.support[1])  # searched as a pair
+    obs = Observer(model, sigma_m=front.found_sigma_m(points))
+    assert obs.body_pose(1, points)[0] is None  # the first link has no pose of its own
+    goal = goal_from_points(obs, points)
+    assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < 0.5, np.degrees(goal - (q_goal - q_ref))

@@ -191,3 +191,24 @@ def test_servo_refuses_a_goal_image_of_another_size_before_any_motion(tmp_path, 
     proc = run_cli(*args, "--goal-image", str(color))
     assert "needs its depth image (--goal-depth)" in one_error_line(proc, "obik-servo")
     assert not out.exists()
+
+
+def test_a_start_that_skips_the_probe_says_what_is_not_found(model_2r):
+    """With a stored mapping there is no probe to refuse a start where a body is not found:
+    ``unobserved_at_start`` names it (the CLI warns), and says nothing when all is seen."""
+    from obik_vision.control.servo import GroundTruthEyes, unobserved_at_start
+
+    model, _ = model_2r
+    scene = load_scene("paper-2r")
+    sim = Simulator(scene, **SMALL)
+    sim.reset(np.array([0.5, 0.5]))
+    assert unobserved_at_start(sim, Observer(model)) is None
+    link2 = np.asarray(model["keypoint_body"]) == model["joints"][-1]["child"] - 1
+
+    class Blind(GroundTruthEyes):
+        def see(self, sim, hidden_bodies=()):
+            return np.where(link2[:, None], np.nan, super().see(sim, hidden_bodies))
+
+    message = unobserved_at_start(sim, Observer(model), Blind())
+    sim.close()
+    assert message is not None and "cannot find body" in message and "not observed" in message

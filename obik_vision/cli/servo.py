@@ -35,6 +35,7 @@ from obik_vision.control.servo import (
     goal_from_pose,
     probe,
     servo,
+    unobserved_at_start,
 )
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir, write_json, write_npz
@@ -197,6 +198,9 @@ def servo_cmd(args: argparse.Namespace) -> int:
         mapping = probe(sim, Observer(model, sigma_m=observer_sigma), push, eyes=eyes)
     else:
         log.info("actuator mapping from %s (no probing): %s", args.model_file, mapping.actuator_of_joint.tolist())
+        unseen = unobserved_at_start(sim, Observer(model, sigma_m=observer_sigma), eyes)
+        if unseen is not None:
+            log.warning("%s: they are held until it does (the probe would refuse this start)", unseen)
     for j in np.flatnonzero(~mapping.decided):
         log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
     sim.reset(start)

@@ -228,6 +228,20 @@ def not_found(observer: Observer, obs: Observation) -> tuple[str, str]:
     return bodies, joints
 
 
+def unobserved_at_start(sim: Simulator, observer: Observer, eyes=None) -> str | None:
+    """What the camera does not find in the simulator's pose now, as :func:`probe` would refuse
+    it (None: every joint is observed); for a start that skips the probe (a stored mapping),
+    whose joints not observed are held. Looks once: reset the eyes before servoing."""
+    obs = observer.observe((eyes or GroundTruthEyes()).see(sim), sim.time_s)
+    if obs.observed.all():
+        return None
+    bodies, joints = not_found(observer, obs)
+    return (
+        f"start {np.round(sim.joint_values(), 4).tolist()}: the camera cannot find {bodies} in that pose, "
+        f"so joints {joints} are not observed"
+    )
+
+
 def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6, eyes=None) -> ActuatorMapping:
     """Push each actuator alone for ``frames`` frames and pull back as long; map from the motion.
 

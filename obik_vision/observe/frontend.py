@@ -574,6 +574,13 @@ class ModelKeypoints:
             out[g : g + step] = _distinct_hits(((pred - pair_point) ** 2).sum(axis=2) < pair_gate2, pair_kp, len(kps))
         return out
 
+    def _apart(self, j: int, values: np.ndarray, value: float) -> np.ndarray:
+        """(G,) bool, the ``values`` of joint ``j`` more than ``distinct_deg`` / ``distinct_m`` from ``value``."""
+        s = self.locating
+        if self.kinematics.joints[j].type == "revolute":
+            return np.abs(np.angle(np.exp(1j * (values - value)))) > np.radians(s.distinct_deg)
+        return np.abs(values - value) > s.distinct_m
+
     def _far(self, theta: np.ndarray, j: int, values: np.ndarray, kps: np.ndarray) -> np.ndarray:
         """(G,) bool, the ``values`` of joint ``j`` far from its value in ``theta``: by more than
         ``distinct_deg`` / ``distinct_m``, and than moves the keypoints ``kps`` it turns (or slides)
@@ -636,7 +643,20 @@ class ModelKeypoints:
         a, b = np.unravel_index(int(np.argmax(score)), score.shape)
         out = theta.copy()
         out[j], out[k] = grid_j[a], grid_k[b]
-        far = self._far(out, j, grid_j, np.concatenate([kj, kk]))[:, None] | self._far(out, k, grid_k, kk)[None, :]
+        # the runner-up: the best pair that puts the keypoints elsewhere, distinct_gates gates
+        # RMS from where the best puts them (the pair's peak is a ridge: one joint turned, the
+        # other back, the lower link barely moves), and one of the values distinct from the best's
+        both = np.concatenate([kj, kk])
+        best_at = kin.keypoints_at(out, both)
+        gate_m = s.gate_px / self.intrinsics.fx * np.median(best_at[:, 2])
+        apart = self._apart(j, grid_j, out[j])[:, None] | self._apart(k, grid_k, out[k])[None, :]
+        # (counted where it could matter to the rule, or is at least half the best)
+        contender = apart & (score >= min(0.5 * score[a, b], score[a, b] - s.min_margin + 1))
+        far = np.zeros_like(contender)
+        for g in np.flatnonzero(contender.any(axis=1)):
+            th[j], th[k] = grid_j[g], 0.0
+            moved = kin.keypoints_along(th, k, grid_k, both) - best_at  # (G_k, n, 3)
+            far[g] = contender[g] & (np.sqrt((moved**2).sum(axis=2).mean(axis=1)) > s.distinct_gates * gate_m)
         return out, np.array([score[a, b], score[far].max(initial=0)], np.int64)
 
     def _grid(self, j: int) -> np.ndarray:
