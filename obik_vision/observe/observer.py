@@ -17,12 +17,13 @@ import numpy as np
 
 from obik_vision.errors import InputError
 from obik_vision.identify.poses import kabsch
-from obik_vision.identify.values import relative_joint_value
+from obik_vision.identify.values import AMBIGUOUS_CHI2, AMBIGUOUS_DEG, relative_joint_value
 
 RANSAC_ROUNDS = 32
 ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
 INLIER_SIGMAS = 4.6  # a point is an inlier within 4.6 sigma in 3D: chi-square (3 dof) at 99.99%
 MIN_POINTS = 3
+AMBIGUOUS_M = 0.02  # a prismatic joint's AMBIGUOUS_DEG (identification's rule for values not decided)
 
 
 def _rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -309,7 +310,8 @@ class Observer:
 
         Gauss-Newton of the pair on the child's inliers (and what is seen of the body between),
         from every eighth of a turn of each revolute joint (a prismatic one: its observed range)
-        and from the last values seen; the start that fits best is kept, and the whole chain is
+        and from the last values seen; the start that fits best is kept unless another far from
+        it fits as well (:meth:`_ambiguous`: the pair stays missing), and the whole chain is
         then refined with the others (:meth:`_refine`)."""
         posed = {b + 1 for b in inliers}
         known = {0} | {jt.child for j, jt in enumerate(self.joints) if np.isfinite(values[j])}
@@ -327,18 +329,32 @@ class Observer:
                 grid = np.stack(np.meshgrid(*starts, indexing="ij"), axis=-1).reshape(-1, 2)
                 if np.isfinite(self._last[[j, k]]).all():
                     grid = np.concatenate([self._last[[j, k]][None], grid])
-                best, cost = None, np.inf
+                fits, costs = [], []
                 for start in grid:
                     theta = np.where(np.isfinite(out), out, 0.0)
                     theta[[j, k]] = start
                     theta = self._fit(theta, np.array([j, k]), x, p, node)
-                    c = np.minimum(((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1), self.tol_m**2).sum()
-                    if c < cost:
-                        best, cost = theta[[j, k]], c
-                out[[j, k]] = best
-                known |= {jt.child, kt.child}
+                    fits.append(theta[[j, k]])
+                    r2 = ((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1)
+                    costs.append(np.minimum(r2, self.tol_m**2).sum())
+                fits, costs = np.array(fits), np.array(costs)
+                best = int(np.argmin(costs))
+                if not self._ambiguous(fits, costs, best, [j, k]):
+                    out[[j, k]] = fits[best]
+                    known |= {jt.child, kt.child}
                 break
         return out
+
+    def _ambiguous(self, fits: np.ndarray, costs: np.ndarray, best: int, joints: list[int]) -> bool:
+        """Whether a fit ``fits`` (S, 2) far from the best (AMBIGUOUS_DEG or AMBIGUOUS_M in a joint)
+        explains the points within AMBIGUOUS_CHI2 sigma^2 of the best's cost ``costs`` (S,), as in
+        identification (a few points of the lower link can fit two ways: no value rather than a
+        wrong one)."""
+        revolute = np.array([self.joints[j].type == "revolute" for j in joints])
+        d = fits - fits[best]
+        d = np.where(revolute, np.abs(np.angle(np.exp(1j * d))), np.abs(d))
+        far = (d > np.where(revolute, np.radians(AMBIGUOUS_DEG), AMBIGUOUS_M)).any(axis=1)
+        return bool((far & (costs < costs[best] + AMBIGUOUS_CHI2 * self.sigma_m**2)).any())
 
     def _starts(self, j: int) -> np.ndarray:
         """Starting values of joint ``j`` for a fit with no estimate: every eighth of a turn, or
