@@ -16,7 +16,9 @@ unoriented and a link that turned in the image shows its corners turned, so each
 descriptor is taken at a sweep of keypoint angles and the nearest of them counts; the background
 shows through a thin link's patch and changes with the pose, so a descriptor only has to be
 near (``LocateSettings.max_hamming``), not unambiguous: where the corner lies decides. A body
-whose joint value no corners agree on is not found.
+whose joint value no corners agree on is not found. A link that shows too few keypoints to be
+placed alone (a small turret at the root of a chain) is placed together with a link below it,
+both joints searched at once: the lower link's keypoints turn with both.
 """
 
 from __future__ import annotations
@@ -462,8 +464,10 @@ class ModelKeypoints:
         the child's keypoints somewhere, and the value that puts most of them within
         ``gate_m`` of a corner whose descriptor is near theirs (at any of the sweep's angles)
         wins; Gauss-Newton on those corners refines it before the children below are searched.
-        A joint whose child gets fewer than ``min_keypoints`` is left unknown, and so is all
-        below it. Each keypoint then takes the nearest agreeing corner, each corner one keypoint.
+        A joint whose child is not found so (fewer than ``min_keypoints``, or a runner-up too
+        near) is searched again together with a joint below it (:meth:`_locate_pair`, the same
+        rule on the pair); failing that it is left unknown, and so is all below it. Each keypoint
+        then takes the nearest agreeing corner, each corner one keypoint.
         """
         kin, s = self.kinematics, self.locating
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
