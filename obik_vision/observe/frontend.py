@@ -139,7 +139,8 @@ class Located:
     joint_values : (J,) float64, the search's joint values (NaN: the child not found)
     keypoints_found : (B,) int64, per model body
     support : (J, 2) int64, per joint the child's keypoints the best value placed on corners,
-        and the most any value placed that is not near it (the runner-up)
+        and the most any value placed that is not near it (the runner-up); for two joints
+        searched together (:meth:`ModelKeypoints._locate_pair`) both rows are the pair's
     """
 
     corner_of_keypoint: np.ndarray
