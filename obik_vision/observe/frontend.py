@@ -16,7 +16,9 @@ unoriented and a link that turned in the image shows its corners turned, so each
 descriptor is taken at a sweep of keypoint angles and the nearest of them counts; the background
 shows through a thin link's patch and changes with the pose, so a descriptor only has to be
 near (``LocateSettings.max_hamming``), not unambiguous: where the corner lies decides. A body
-whose joint value no corners agree on is not found.
+whose joint value no corners agree on is not found. A link that shows too few keypoints to be
+placed alone (a small turret at the root of a chain) is placed together with a link below it,
+both joints searched at once: the lower link's keypoints turn with both.
 """
 
 from __future__ import annotations
@@ -97,7 +99,12 @@ class LocateSettings:
         ... and its joint's value is clear: the best value places at least ``min_margin`` more
         of them, and ``1 / max_runner_up`` times as many, as any value more than this far from it
         (a link seen end-on, or mostly hidden, or symmetric, can look alike at two values: not
-        found, rather than found wrong).
+        found, rather than found wrong) ...
+    distinct_gates : float
+        ... and far enough that its keypoints moved this many gates (``gate_px``) at their RMS
+        distance from the axis: on a short link the best value's own peak is wider than
+        ``distinct_deg`` (measured on tree's links at 640x480: the score 5 degrees from the
+        best still 80% of it), and its flank is not a second answer.
     min_margin : int
     max_runner_up : float
     max_corners, corner_spacing_px : int
@@ -115,6 +122,7 @@ class LocateSettings:
     min_keypoints: int = 4
     distinct_deg: float = 5.0
     distinct_m: float = 0.02
+    distinct_gates: float = 2.0
     min_margin: int = 3
     max_runner_up: float = 0.75
     max_corners: int = 1500
@@ -131,7 +139,8 @@ class Located:
     joint_values : (J,) float64, the search's joint values (NaN: the child not found)
     keypoints_found : (B,) int64, per model body
     support : (J, 2) int64, per joint the child's keypoints the best value placed on corners,
-        and the most any value placed that is not near it (the runner-up)
+        and the most any value placed that is not near it (the runner-up); for two joints
+        searched together (:meth:`ModelKeypoints._locate_pair`) both rows are the pair's
     """
 
     corner_of_keypoint: np.ndarray
@@ -456,8 +465,10 @@ class ModelKeypoints:
         the child's keypoints somewhere, and the value that puts most of them within
         ``gate_m`` of a corner whose descriptor is near theirs (at any of the sweep's angles)
         wins; Gauss-Newton on those corners refines it before the children below are searched.
-        A joint whose child gets fewer than ``min_keypoints`` is left unknown, and so is all
-        below it. Each keypoint then takes the nearest agreeing corner, each corner one keypoint.
+        A joint whose child is not found so (fewer than ``min_keypoints``, or a runner-up too
+        near) is searched again together with a joint below it (:meth:`_locate_pair`, the same
+        rule on the pair); failing that it is left unknown, and so is all below it. Each keypoint
+        then takes the nearest agreeing corner, each corner one keypoint.
         """
         kin, s = self.kinematics, self.locating
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
@@ -479,41 +490,55 @@ class ModelKeypoints:
             ok = np.isfinite(d2[np.arange(len(kps)), best]) if len(points) else np.zeros(len(kps), bool)
             return np.where(ok, best, -1), d2
 
-        for j, jt in enumerate(kin.joints):
-            if jt.parent not in known:
-                theta[j] = np.nan
-                continue
-            kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
-            if len(kps) < s.min_keypoints:
-                theta[j] = np.nan
-                continue
-            ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
-            grid = self._grid(j)
-            score = np.zeros(len(grid), int)
-            for g, value in enumerate(grid):
-                th = theta.copy()
-                th[j] = value
-                pred = kin.keypoints_at(th, kps)
-                inside = ((pred[ck] - points[cc]) ** 2).sum(axis=1) < gate2[cc]
-                score[g] = len(np.unique(ck[inside]))
-            top = int(np.argmax(score))
-            theta[j] = grid[top]
-            far = (
-                np.abs(np.angle(np.exp(1j * (grid - grid[top])))) if jt.type == "revolute" else np.abs(grid - grid[top])
-            )
-            far = far > (np.radians(s.distinct_deg) if jt.type == "revolute" else s.distinct_m)
-            support[j] = score[top], score[far].max(initial=0)
-            for _ in range(3):  # refine on the corners it agrees with, then take them again
+        def refine(theta: np.ndarray, free: list[int], kps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Gauss-Newton of joints ``free`` on the corners the keypoints ``kps`` agree with,
+            then those corners taken again; returns theta and each keypoint's corner."""
+            for _ in range(3):
                 corner, _ = hits(theta, kps)
                 ok = corner >= 0
                 if ok.sum() < s.min_keypoints:
                     break
-                theta = kin.fit_joints(theta, [j], kps[ok], points[corner[ok]])
-            corner, _ = hits(theta, kps)
-            best, runner_up = support[j]
-            clear = best - runner_up >= s.min_margin and runner_up <= s.max_runner_up * best
-            if clear and (corner >= 0).sum() >= s.min_keypoints:
-                known.add(jt.child)
+                theta = kin.fit_joints(theta, free, kps[ok], points[corner[ok]])
+            return theta, hits(theta, kps)[0]
+
+        def clear(best: int, runner_up: int) -> bool:
+            return best - runner_up >= s.min_margin and runner_up <= s.max_runner_up * best
+
+        paired: set[int] = set()  # joints placed together with their parent joint
+        for j, jt in enumerate(kin.joints):
+            if j in paired:
+                continue
+            if jt.parent not in known:
+                theta[j] = np.nan
+                continue
+            kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
+            if len(kps) >= s.min_keypoints:
+                ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
+                grid = self._grid(j)
+                score = self._scores(theta, j, grid, kps, ck, points[cc], gate2[cc])
+                top = int(np.argmax(score))
+                theta[j] = grid[top]
+                support[j] = score[top], score[self._far(theta, j, grid, kps)].max(initial=0)
+                theta, corner = refine(theta, [j], kps)
+                if clear(*support[j]) and (corner >= 0).sum() >= s.min_keypoints:
+                    known.add(jt.child)
+                    continue
+            # a small link (a turret, a wrist) shows too few keypoints to be placed alone: placed
+            # with a link below it, whose keypoints both joints move
+            for k in [k for k, kt in enumerate(kin.joints) if kt.parent == jt.child and k > j]:
+                pair = self._locate_pair(theta, j, k, near, points, gate2)
+                if pair is None:
+                    continue
+                th, sup = pair
+                both = np.flatnonzero(np.isin(node, [jt.child, kin.joints[k].child]) & near.any(axis=0))
+                below = np.flatnonzero((node == kin.joints[k].child) & near.any(axis=0))
+                th, _ = refine(th, [j, k], both)
+                support[j] = support[k] = sup
+                if clear(*sup) and (hits(th, below)[0] >= 0).sum() >= s.min_keypoints:
+                    theta = th
+                    known |= {jt.child, kin.joints[k].child}
+                    paired.add(k)
+                    break
             else:
                 theta[j] = np.nan
         placed = np.flatnonzero(np.isin(node, list(known - {0})))
@@ -534,6 +559,111 @@ class ModelKeypoints:
         self.last_located = Located(out, theta, found.astype(np.int64), support)
         return self.last_located
 
+    def _scores(
+        self,
+        theta: np.ndarray,
+        j: int,
+        grid: np.ndarray,
+        kps: np.ndarray,
+        pair_kp: np.ndarray,
+        pair_point: np.ndarray,
+        pair_gate2: np.ndarray,
+    ) -> np.ndarray:
+        """(G,) per value of joint ``j`` on ``grid``, how many of ``kps`` land within the gate of a
+        candidate corner: the pairs' keypoint (P,) (row of ``kps``), the corner's point (P, 3) and
+        squared gate (P,), metres."""
+        out = np.zeros(len(grid), np.int64)
+        step = max(1, 200_000 // max(len(pair_kp), 1))  # grid values at a time: bounded memory
+        for g in range(0, len(grid), step):
+            pred = self.kinematics.keypoints_along(theta, j, grid[g : g + step], kps)[:, pair_kp]
+            out[g : g + step] = _distinct_hits(((pred - pair_point) ** 2).sum(axis=2) < pair_gate2, pair_kp, len(kps))
+        return out
+
+    def _apart(self, j: int, values: np.ndarray, value: float) -> np.ndarray:
+        """(G,) bool, the ``values`` of joint ``j`` more than ``distinct_deg`` / ``distinct_m`` from ``value``."""
+        s = self.locating
+        if self.kinematics.joints[j].type == "revolute":
+            return np.abs(np.angle(np.exp(1j * (values - value)))) > np.radians(s.distinct_deg)
+        return np.abs(values - value) > s.distinct_m
+
+    def _far(self, theta: np.ndarray, j: int, values: np.ndarray, kps: np.ndarray) -> np.ndarray:
+        """(G,) bool, the ``values`` of joint ``j`` far from its value in ``theta``: by more than
+        ``distinct_deg`` / ``distinct_m``, and than moves the keypoints ``kps`` it turns (or slides)
+        ``distinct_gates`` gates at their RMS distance from the axis (a short link, or keypoints
+        near its axis, stay on their corners over a wider peak; a value on that peak's flank is the
+        same answer, not a second one)."""
+        s, kin = self.locating, self.kinematics
+        gate_m = s.gate_px / self.intrinsics.fx * np.median(kin.keypoints_at(theta, kps)[:, 2]) if len(kps) else 0.0
+        if kin.joints[j].type == "revolute":
+            axis, point = kin.joint_axis_at(theta, j)
+            r = kin.keypoints_at(theta, kps) - point
+            radius = np.sqrt(np.mean(np.sum(np.cross(r, axis) ** 2, axis=1))) if len(kps) else np.inf
+            distinct = max(np.radians(s.distinct_deg), s.distinct_gates * gate_m / max(radius, 1e-6))
+            return np.abs(np.angle(np.exp(1j * (values - theta[j])))) > distinct
+        return np.abs(values - theta[j]) > max(s.distinct_m, s.distinct_gates * gate_m)
+
+    def _locate_pair(
+        self, theta: np.ndarray, j: int, k: int, near: np.ndarray, points: np.ndarray, gate2: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Joints ``j`` and ``k`` (``k``'s parent is ``j``'s child) searched together: every pair of
+        their grid values, scored by the keypoints of both children on agreeing corners.
+
+        Returns the joint values with the best pair set, and (best, runner-up) support, the
+        runner-up being the best pair with either value far from the best's; None when the
+        children have fewer than ``min_keypoints`` keypoints with a near corner between them.
+        For each value of ``j``, a (keypoint, corner) candidate is kept only when the corner lies
+        within the gate of the circle (revolute ``k``; line, prismatic) the keypoint sweeps as
+        ``k`` moves: an exact test, and few pass it."""
+        kin, s = self.kinematics, self.locating
+        node = kin.keypoint_nodes()
+        kj = np.flatnonzero((node == kin.joints[j].child) & near.any(axis=0))
+        kk = np.flatnonzero((node == kin.joints[k].child) & near.any(axis=0))
+        if len(kj) + len(kk) < s.min_keypoints or len(kk) == 0:
+            return None
+        grid_j, grid_k = self._grid(j), self._grid(k)
+        # the child of j alone: its keypoints do not move with k
+        cj, dj = np.nonzero(near[:, kj].T)
+        score_j = self._scores(theta, j, grid_j, kj, cj, points[dj], gate2[dj])
+        ck, dk = np.nonzero(near[:, kk].T)
+        gate = np.sqrt(gate2[dk])
+        revolute = kin.joints[k].type == "revolute"
+        score = np.zeros((len(grid_j), len(grid_k)), np.int64)
+        th = theta.copy()
+        for g, value in enumerate(grid_j):
+            th[j], th[k] = value, 0.0
+            y = kin.keypoints_at(th, kk)  # at k = 0
+            axis, pivot = kin.joint_axis_at(th, k)
+            rc, ry = points[dk] - pivot, y[ck] - pivot
+            if revolute:  # distance from the corner to the circle the keypoint sweeps
+                hc, hy = rc @ axis, ry @ axis
+                dc = np.linalg.norm(rc - hc[:, None] * axis, axis=1)
+                dy = np.linalg.norm(ry - hy[:, None] * axis, axis=1)
+                keep = (hc - hy) ** 2 + (dc - dy) ** 2 < gate**2
+            else:  # ... to the line it slides along
+                off = rc - ry
+                keep = np.linalg.norm(off - (off @ axis)[:, None] * axis, axis=1) < gate
+            if keep.any():
+                score[g] = self._scores(th, k, grid_k, kk, ck[keep], points[dk[keep]], gate2[dk[keep]])
+            score[g] += score_j[g]
+        a, b = np.unravel_index(int(np.argmax(score)), score.shape)
+        out = theta.copy()
+        out[j], out[k] = grid_j[a], grid_k[b]
+        # the runner-up: the best pair that puts the keypoints elsewhere, distinct_gates gates
+        # RMS from where the best puts them (the pair's peak is a ridge: one joint turned, the
+        # other back, the lower link barely moves), and one of the values distinct from the best's
+        both = np.concatenate([kj, kk])
+        best_at = kin.keypoints_at(out, both)
+        gate_m = s.gate_px / self.intrinsics.fx * np.median(best_at[:, 2])
+        apart = self._apart(j, grid_j, out[j])[:, None] | self._apart(k, grid_k, out[k])[None, :]
+        # (counted where it could matter to the rule, or is at least half the best)
+        contender = apart & (score >= min(0.5 * score[a, b], score[a, b] - s.min_margin + 1))
+        far = np.zeros_like(contender)
+        for g in np.flatnonzero(contender.any(axis=1)):
+            th[j], th[k] = grid_j[g], 0.0
+            moved = kin.keypoints_along(th, k, grid_k, both) - best_at  # (G_k, n, 3)
+            far[g] = contender[g] & (np.sqrt((moved**2).sum(axis=2).mean(axis=1)) > s.distinct_gates * gate_m)
+        return out, np.array([score[a, b], score[far].max(initial=0)], np.int64)
+
     def _grid(self, j: int) -> np.ndarray:
         """The values of joint ``j`` the search tries."""
         s, jt = self.locating, self.kinematics.joints[j]
@@ -542,3 +672,14 @@ class ModelKeypoints:
         lo, hi = self._prismatic_range[j]
         pad = s.prismatic_margin * (hi - lo)
         return np.arange(lo - pad, hi + pad + s.prismatic_step_m, s.prismatic_step_m)
+
+
+def _distinct_hits(inside: np.ndarray, keypoint: np.ndarray, n: int) -> np.ndarray:
+    """(G,) how many distinct keypoints have a candidate inside the gate: ``inside`` (G, P) bool
+    per candidate pair, ``keypoint`` (P,) the pair's keypoint (of ``n``)."""
+    if inside.shape[1] == 0:
+        return np.zeros(len(inside), np.int64)
+    per = np.zeros((len(inside), n), bool)
+    rows, cols = np.nonzero(inside)
+    per[rows, keypoint[cols]] = True
+    return per.sum(axis=1)
