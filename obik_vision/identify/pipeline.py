@@ -76,9 +76,9 @@ def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str
     )
 
 
-def _motions(pos, vis, clustering, sigma_m):
+def _motions(pos, vis, clustering, sigma_m, ref=None):
     """Poses of the bodies, each body's own noise, and every pair's relative motion."""
-    poses = body_poses(pos, vis, clustering, sigma_m)
+    poses = body_poses(pos, vis, clustering, sigma_m, ref)
     noise = body_noise(poses, sigma_m)
     return poses, noise, analyse_all_pairs(poses, sigma_m, noise)
 
@@ -110,8 +110,14 @@ def _find_bodies(pos, vis, stats, sigma_m, settings):
 
 
 def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: int = 3):
-    """Bodies among the points no body took: cluster them alone (their own exclusion rule)."""
+    """Bodies among the points no body took: cluster them alone (their own exclusion rule).
+
+    The bodies found so far keep their reference frame: every body's shape starts from it, and
+    a new group seen only where a link shows two points would otherwise choose another and take
+    that link's poses away (3r seed 16's forearm, 22 points, lost every pose to a 6-point group
+    of its own points). A group with no pose there is dissolved."""
     found = 0
+    ref = poses.reference_frame
     for _ in range(rounds):
         left = np.flatnonzero((clustering.labels < 0) & (vis.sum(axis=1) >= MIN_CORE_FRAMES))
         if len(left) < settings.min_body_points:
@@ -135,39 +141,41 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
         inb = cl.labels >= 0
         labels[left[inb]] = n0 + cl.labels[inb]
         trial = replace(clustering, labels=labels)
-        trial_poses = body_poses(pos, vis, trial, sigma_m)
+        trial_poses = body_poses(pos, vis, trial, sigma_m, ref)
         frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), sigma_m)
         labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
         if (labels >= n0).sum() == 0:
             break
         clustering = relabel(clustering, labels)
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
-        clustering, poses, noise, pairs, _, _ = _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
+        clustering, poses, noise, pairs, _, _ = _join_and_attach(
+            pos, vis, clustering, poses, noise, pairs, sigma_m, ref
+        )
         if clustering.n_bodies <= n0:
             break
         found += clustering.n_bodies - n0
     return clustering, poses, noise, pairs, found
 
 
-def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m):
+def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref=None):
     """Fragments of one body joined, then points outside every body attached (see attach)."""
     n0 = clustering.n_bodies
     dropped = drop_unposed(clustering, poses)
     if dropped is not None and dropped.n_bodies:
         clustering = dropped
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
     for _ in range(3):
         merged = merge_rigid(clustering, poses, pairs)
         if merged is None:
             break
         clustering = merged
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
     n_merged = n0 - clustering.n_bodies
     before = int((clustering.labels >= 0).sum())
     attached = attach_by_motion(pos, vis, clustering, poses, noise)
     if attached is not None:
         clustering = attached
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - before
 
 
