@@ -204,7 +204,9 @@ class ModelKeypoints:
 
     def reset(self) -> None:
         """Forget every track (a new stream, or a jump in time): the next frame is located."""
-        self.tracker = KeypointTracker(self.intrinsics, self.tracker_settings)
+        # the tracks' later ORB views are for identification (``Tracks.views``); nothing here
+        # reads them, and taking them costs an ORB pass over every live track each few frames
+        self.tracker = KeypointTracker(self.intrinsics, replace(self.tracker_settings, view_every=0))
         self._keypoint_of: dict[int, int] = {}  # track id -> model keypoint
         self._fresh = True
         self._theta = np.full(len(self.kinematics.joints) if self.kinematics is not None else 0, np.nan)
@@ -261,7 +263,7 @@ class ModelKeypoints:
             # bodies the kinematics cannot place (no joint to them): descriptors alone
             self._match(tf.ids[unlabelled], self._unplaced)
         elif self.kinematics is not None:
-            placed = self._follow(tf, cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY))
+            placed = self._follow(tf, self.tracker.gray)
             new = (tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of) + list(self._dropped))
             # descriptors alone where the kinematics do not place the body now
             self._match(tf.ids[new], ~placed)

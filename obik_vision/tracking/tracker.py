@@ -218,6 +218,11 @@ class KeypointTracker:
         return self._desc[: self._next_id]
 
     @property
+    def gray(self) -> np.ndarray | None:
+        """(H, W) uint8, the last frame's grey image (None before the first)."""
+        return self._prev
+
+    @property
     def last_point(self) -> np.ndarray:
         """(N, 3): where each track was last seen (camera frame, metres; NaN: never), by track id."""
         return self._last_point[: self._next_id]
