@@ -303,26 +303,27 @@ class AffineTemplates:
         Returns the warps (A, t) and each track's RMS residual at its last step (as a fraction
         of the template's contrast, gain and bias removed).
         """
-        M, hs, level = self._M[tid], self._C[tid, :6], self._C[tid, 7:]
+        C = self._C[tid]
+        hs, level = C[:, :6], C[:, 7:].astype(np.float32)  # (the patch's subtraction is in float32)
         W = np.concatenate([A, t[:, :, None]], axis=2)  # (k, 2, 3) = [A | t]
         sums = np.zeros((len(tid), 9), np.float32)  # each track's at its last step
-        act = np.arange(len(tid))
+        # the working set: the warps still moving, their tables and levels, gathered again only
+        # when some stop (each step's arithmetic is the same per track whatever the set holds)
+        act = None  # all of them
+        Wa, Ma, la, ha, sa = W, self._M[tid], level, hs, sums
         for _ in range(self.settings.iterations):
-            if len(act) == 0:
-                break
-            Wa, Ma = W[act], M[act]
             maps = _positions(Wa, self._xhT)
             t0 = time.perf_counter()
             patch = cv2.remap(gray, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             self.opencv_s += time.perf_counter() - t0
-            cur = np.subtract(patch, level[act], dtype=np.float32)  # about centred: sums keep their precision
-            sa = np.empty((len(act), 9), np.float32)
+            cur = np.subtract(patch, la, dtype=np.float32)  # about centred: sums keep their precision
             np.matvec(Ma, cur, out=sa[:, :8])  # sum_p M[:, p] patch[p]
             np.vecdot(cur * cur, Ma[:, 6], out=sa[:, 8])  # the patch's mean square
-            sums[act] = sa
+            if act is not None:
+                sums[act] = sa
             mean = sa[:, 6]
             rms = np.sqrt(np.maximum(sa[:, 8] - mean * mean, 1e-12))
-            dp = sa[:, :6] / rms[:, None] - hs[act]  # H^-1 SD^T (patch_c / rms - template)
+            dp = sa[:, :6] / rms[:, None] - ha  # H^-1 SD^T (patch_c / rms - template)
             # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps:
             # A <- A B^-1 and t <- t - A B^-1 dt, with B = I + [[p0, p2], [p1, p3]]; B^-1 is
             # [[1 + p3, -p2], [-p1, 1 + p0]] / det B
@@ -331,13 +332,25 @@ class AffineTemplates:
             A = np.matmul(Wa[:, :, :2], (adj / det[:, None]).reshape(-1, 2, 2))
             Wa[:, :, :2] = A
             Wa[:, :, 2] -= np.matvec(A, dp[:, 4:])
-            W[act] = Wa
-            act = act[(np.abs(dp[:, 4:]) > 0.005).any(axis=1)]
+            moving = (np.abs(dp[:, 4:]) > 0.005).any(axis=1)
+            if moving.all():
+                continue
+            if act is not None:
+                W[act] = Wa
+            keep = np.flatnonzero(moving)
+            if len(keep) == 0:
+                break
+            act = keep if act is None else act[keep]
+            Wa, Ma, la, ha = Wa[keep], Ma[keep], la[keep], ha[keep]
+            sa = np.empty((len(act), 9), np.float32)
+        else:
+            if act is not None:
+                W[act] = Wa
         mean, msq = sums[:, 6].astype(np.float64), sums[:, 8]
         var = msq - mean * mean
         rms = np.sqrt(np.maximum(var, 1e-12))
         # sum w (patch_c / rms - template)^2 / sum w, from the sums
-        r2 = var / (rms * rms) - 2.0 * sums[:, 7] / rms + self._C[tid, 6]
+        r2 = var / (rms * rms) - 2.0 * sums[:, 7] / rms + C[:, 6]
         return W[:, :, :2].copy(), W[:, :, 2].copy(), np.sqrt(np.maximum(r2, 0.0))
 
     def align(
