@@ -36,6 +36,7 @@ def any_finite(image: np.ndarray) -> bool:
 _ADJ = np.array([3, 2, 1, 0])
 _ADJ_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
 _ADJ_ONE = np.array([1.0, 0.0, 0.0, 1.0])
+_EYE2 = np.eye(2)
 
 
 def _positions(W: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -386,15 +387,15 @@ class AffineTemplates:
         sel = np.flatnonzero(self.has(ids))
         if len(sel) == 0:
             return out, ok
-        tid = ids[sel]
-        guess, prev = pixels[sel].astype(np.float64), previous[sel]
-        creep = self._creep[tid] + (guess - prev)
-        still = (
-            ok[sel]
-            & (np.abs(guess - prev) < 0.02).all(axis=1)
-            & (np.abs(self._v[tid]) < 0.02).all(axis=1)
-            & (np.abs(creep) < 0.02).all(axis=1)
-        )
+        every = len(sel) == len(ids)  # (the usual case: no gathers)
+        tid = ids if every else ids[sel]
+        guess = (pixels if every else pixels[sel]).astype(np.float64)
+        prev = previous if every else previous[sel]
+        step = guess - prev
+        creep = self._creep[tid] + step
+        # still: KLT's step, the last frame's motion and the creep since the last alignment small
+        small = np.abs(np.concatenate([step, self._v[tid], creep], axis=1)) < 0.02
+        still = (ok if every else ok[sel]) & small.all(axis=1)
         moved = ~still
         mov = np.flatnonzero(moved)
         # the warps: a standing track keeps its last one; a moving one is aligned from its
@@ -416,7 +417,11 @@ class AffineTemplates:
                 & np.isfinite(tmv).all(axis=1)
             )
         if depth_m is not None and good.any() and any_finite(depth_m):
-            check = good if unchanged is None else good & ~(np.asarray(unchanged, bool)[sel] & still)
+            if unchanged is None:
+                check = good
+            else:
+                unchanged = np.asarray(unchanged, bool)
+                check = good & ~((unchanged if every else unchanged[sel]) & still)
             gi = np.flatnonzero(check)
             on = self._on_plane(depth_m, A[gi], t[gi], in_front=True)
             m = self._w[tid[gi]] > 0
@@ -431,15 +436,21 @@ class AffineTemplates:
                 fine = self._take(tid[retake], gray, A[retake], t[retake], self._w[tid[retake]])
                 good[retake[~fine]] = False
                 self._has[tid[retake[~fine]]] = False
-        out[sel[good]] = t[good].astype(np.float32)
-        ok[sel] = good
+        if every:
+            out[good] = t[good].astype(np.float32)
+            ok = good
+        else:
+            out[sel[good]] = t[good].astype(np.float32)
+            ok[sel] = good
         gm = np.flatnonzero(good & moved)
-        self._dA[tid[gm]] = np.matmul(A[gm], _inv2(self._A[tid[gm]]))
-        self._A[tid[gm]] = A[gm]
-        self._v[tid[gm]] = t[gm] - prev[gm]
-        self._creep[tid[gm]] = 0.0
+        tg, Ag = tid[gm], A[gm]
+        self._dA[tg] = np.matmul(Ag, _inv2(self._A[tg]))
+        self._A[tg] = Ag
+        self._v[tg] = t[gm] - prev[gm]
+        self._creep[tg] = 0.0
         gs = good & still
-        self._v[tid[gs]] = 0.0
-        self._dA[tid[gs]] = np.eye(2)
-        self._creep[tid[gs]] = creep[gs]
+        ts = tid[gs]
+        self._v[ts] = 0.0
+        self._dA[ts] = _EYE2
+        self._creep[ts] = creep[gs]
         return out, ok
