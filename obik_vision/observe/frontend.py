@@ -271,10 +271,9 @@ class ModelKeypoints:
             self._fresh = False
             self._match(tf.ids[(tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of))])
         out = np.full((self.n_keypoints, 3), np.nan)
-        for row, tid in enumerate(tf.ids.tolist()):
-            kp = self._keypoint_of.get(tid)
-            if kp is not None and np.isfinite(tf.points_cam[row]).all():
-                out[kp] = tf.points_cam[row]
+        kp = np.array([self._keypoint_of.get(t, -1) for t in tf.ids.tolist()], np.int64)
+        rows = np.flatnonzero((kp >= 0) & np.isfinite(tf.points_cam).all(axis=1))
+        out[kp[rows]] = tf.points_cam[rows]
         return out
 
     def _follow(self, tf: TrackedFrame, gray: np.ndarray) -> np.ndarray:
@@ -283,8 +282,9 @@ class ModelKeypoints:
         at them; returns (N,) bool, the keypoints of the bodies placed now."""
         kin, m = self.kinematics, self.matching
         node = kin.keypoint_nodes()
-        rows = np.array([r for r, t in enumerate(tf.ids.tolist()) if t in self._keypoint_of], np.int64)
-        kps = np.array([self._keypoint_of[int(tf.ids[r])] for r in rows], np.int64)
+        of = np.array([self._keypoint_of.get(t, -1) for t in tf.ids.tolist()], np.int64)
+        rows = np.flatnonzero(of >= 0)
+        kps = of[rows]
         ok = np.isfinite(tf.points_cam[rows]).all(axis=1) if len(rows) else np.zeros(0, bool)
         rows, kps = rows[ok], kps[ok]
         pts = tf.points_cam[rows]

@@ -141,6 +141,7 @@ class Observer:
         self.names = [j["name"] for j in model["joints"]]
         self.rng = rng or np.random.default_rng(0)
         self._last = np.full(len(self.joints), np.nan)
+        self._last_motion = None  # (joint values as bytes, _motion's answer)
         self._moving = {jt.child for jt in self.joints}
         # per keypoint: its position on its body (reference frame) and its node, for the joint fit
         self._kp_ref = np.full((self.n_keypoints, 3), np.nan)
@@ -219,6 +220,9 @@ class Observer:
         """Every node's motion from the reference configuration at joint values ``theta`` (J,):
         rotations (n_nodes, 3, 3) and translations (n_nodes, 3); and every joint's axis (J, 3)
         and a point on it (J, 3) where its parent is now."""
+        key = theta.tobytes()  # (the last answer again: a fit's final values are asked for next)
+        if self._last_motion is not None and self._last_motion[0] == key:
+            return self._last_motion[1]
         n_nodes = len(self.bodies) + 1
         R = np.tile(np.eye(3), (n_nodes, 1, 1))
         t = np.zeros((n_nodes, 3))
@@ -232,6 +236,9 @@ class Observer:
                 R[jt.child], t[jt.child] = Rp @ Rj, Rp @ (jt.pivot - Rj @ jt.pivot) + tp
             else:
                 R[jt.child], t[jt.child] = Rp, tp + theta[j] * axes[j]
+        for a in (R, t, axes, pivots):
+            a.setflags(write=False)
+        self._last_motion = (key, (R, t, axes, pivots))
         return R, t, axes, pivots
 
     def _points(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> tuple[np.ndarray, ...]:
