@@ -25,6 +25,18 @@ INLIER_SIGMAS = 4.6  # a point is an inlier within 4.6 sigma in 3D: chi-square (
 MIN_POINTS = 3
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of 3-vectors along the last axis, broadcast, with the same arithmetic in the
+    same order (its general axis handling costs more than the products on a few points)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """(3, 3) rotation by ``angle_rad`` about the unit ``axis`` (Rodrigues)."""
     k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
@@ -224,7 +236,7 @@ class Observer:
         if self._last_motion is not None and self._last_motion[0] == key:
             return self._last_motion[1]
         n_nodes = len(self.bodies) + 1
-        R = np.tile(np.eye(3), (n_nodes, 1, 1))
+        R = np.repeat(np.eye(3)[None], n_nodes, axis=0)
         t = np.zeros((n_nodes, 3))
         axes, pivots = np.empty((len(self.joints), 3)), np.zeros((len(self.joints), 3))
         for j, jt in enumerate(self.joints):
@@ -271,7 +283,7 @@ class Observer:
         for _ in range(5):
             y, axes, pivots = self._points(theta, x, node)
             ax, pv = axes[free][:, None], pivots[free][:, None]
-            jac = np.where(revolute[:, None, None], np.cross(ax, y - pv), ax) * on[..., None]  # (F, n, 3)
+            jac = np.where(revolute[:, None, None], _cross(ax, y - pv), ax) * on[..., None]  # (F, n, 3)
             A = jac.reshape(len(free), -1)
             delta = np.linalg.lstsq(A.T, (p - y).ravel(), rcond=None)[0]  # no point moved: no step
             theta[free] += delta
