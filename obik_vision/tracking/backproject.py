@@ -61,6 +61,15 @@ def _window(r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return offs, X, pinv
 
 
+@lru_cache(maxsize=8)
+def _flat_offsets(r: int, width: int) -> np.ndarray:
+    """(M,) the window's offsets in a flat image ``width`` pixels wide, row by row."""
+    offs = _window(r)[0]
+    out = (offs[:, None] * width + offs[None, :]).ravel()
+    out.setflags(write=False)
+    return out
+
+
 def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSampling = DepthSampling()) -> np.ndarray:
     """Depth at sub-pixel positions, NaN where missing or on a depth edge.
 
@@ -90,7 +99,7 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
     offs, X, pinv = _window(r)
     n = len(offs)
     if depth_m.flags.c_contiguous:  # one gather from the flat image
-        win = depth_m.reshape(-1)[(uv0[:, 1] * w + uv0[:, 0])[:, None] + (offs[:, None] * w + offs[None, :]).ravel()]
+        win = depth_m.reshape(-1)[(uv0[:, 1] * w + uv0[:, 0])[:, None] + _flat_offsets(r, w)]
     else:
         win = depth_m[uv0[:, 1, None, None] + offs[None, :, None], uv0[:, 0, None, None] + offs[None, None, :]]
     win = win.reshape(len(idx), -1).astype(np.float64)

@@ -191,6 +191,7 @@ class KeypointTracker:
         self._depth_settings, refine = s.for_depth_noise()
         self._templates = AffineTemplates(refine) if refine.enabled else None
         self._prev: np.ndarray | None = None
+        self._uv_max = ((0, 0), np.zeros(2, np.intp))  # (image shape, its last column and row)
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
         # by track id: first descriptor, last 3D point (NaN: never seen), last view, frame born
@@ -205,6 +206,8 @@ class KeypointTracker:
         self._depth_prev: np.ndarray | None = None  # last depth image, NaN as 0
         self._depth_spare: np.ndarray | None = None
         self._changed: np.ndarray | None = None  # pixels near a depth change since the last frame
+        r = s.refine.radius_px + 3  # a template's reach, and a pixel's rounding
+        self._reach = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
         self._pts_prev = np.zeros((0, 3))
         self._uv_prev = np.zeros((0, 2), np.float32)
         self._next_id = 0
@@ -380,8 +383,7 @@ class KeypointTracker:
             self._opencv_s += time.perf_counter() - t0
             return None
         changed = cv2.compare(cv2.absdiff(d, prev), 1e-6, cv2.CMP_GT)
-        r = self.settings.refine.radius_px + 3
-        changed = cv2.dilate(changed, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1)))
+        changed = cv2.dilate(changed, self._reach)
         self._opencv_s += time.perf_counter() - t0
         return changed
 
@@ -390,8 +392,11 @@ class KeypointTracker:
         if self._changed is None or len(pixels) == 0:
             return np.zeros(len(pixels), bool)
         h, w = self._changed.shape
-        uv = np.minimum(np.maximum(np.rint(pixels).astype(np.intp), 0), (w - 1, h - 1))
-        return (np.abs(pixels - previous) < 0.02).all(axis=1) & (self._changed[uv[:, 1], uv[:, 0]] == 0)
+        if self._uv_max[0] != (h, w):
+            self._uv_max = ((h, w), np.array([w - 1, h - 1], np.intp))
+        uv = np.minimum(np.maximum(np.rint(pixels).astype(np.intp), 0), self._uv_max[1])
+        still = (np.abs(pixels - previous) < 0.02).all(axis=1)
+        return still & (self._changed.reshape(-1)[uv[:, 1] * w + uv[:, 0]] == 0)
 
     def _depth_jumps(self, points: np.ndarray) -> np.ndarray:
         """(K,) bool: tracks whose depth jumped more than their image motion allows.
