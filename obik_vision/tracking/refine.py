@@ -115,7 +115,7 @@ class AffineTemplates:
         self._X = np.stack([np.ones_like(x), x, y], axis=1)  # (P, 3)
         self._plane_fit = np.linalg.pinv(self._X[self._near]).T  # (near, 3)
         self._XT = np.ascontiguousarray(self._X.T)
-        cap = 256
+        cap = 1024  # track ids (np.zeros: pages are only taken as they are written)
         p = len(self._x)
         self._xh = np.hstack([self._x, np.ones((p, 1))])  # homogeneous, (P, 3)
         self._xhT = np.ascontiguousarray(self._xh.T)  # (3, P): positions are [A | t] @ xhT
