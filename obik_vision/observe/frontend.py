@@ -431,22 +431,24 @@ class ModelKeypoints:
         out = np.full((len(pixels), self.n_keypoints), 10_000, np.int32)
         if len(pixels) == 0 or len(self.descriptors) == 0:
             return out
-        for angle in np.arange(0.0, 360.0, self.locating.angle_step_deg):
-            kps = [
-                cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, float(angle), 0, 0, i) for i, (u, v) in enumerate(pixels)
-            ]
-            kept, desc = self._orb.compute(gray, kps)
-            if desc is None or not kept:
-                continue
-            rows = np.array([k.class_id for k in kept])
-            pairs = [
-                (rows[m.queryIdx], m.trainIdx, m.distance)
-                for ms in self._bf.radiusMatch(desc, self.descriptors, max_hamming + 0.5)
-                for m in ms
-            ]
-            if pairs:
-                r, v, d = (np.array(x) for x in zip(*pairs))
-                np.minimum.at(out, (r, self.owner[v]), np.rint(d).astype(np.int32))
+        # every corner at every angle in one call: ORB describes each given keypoint on its own,
+        # and the image's pyramid and blur are then made once, not once an angle
+        angles = np.arange(0.0, 360.0, self.locating.angle_step_deg).tolist()
+        uv = np.asarray(pixels, float).tolist()
+        kps = [cv2.KeyPoint(u, v, ORB_PATCH_PX, a, 0, 0, i) for a in angles for i, (u, v) in enumerate(uv)]
+        kept, desc = self._orb.compute(gray, kps)
+        if desc is None or not kept:
+            return out
+        rows = np.array([k.class_id for k in kept])
+        pairs = [
+            (rows[i + m.queryIdx], m.trainIdx, m.distance)
+            for i in range(0, len(desc), 512)  # (the matcher slows down on many queries at once)
+            for ms in self._bf.radiusMatch(desc[i : i + 512], self.descriptors, max_hamming + 0.5)
+            for m in ms
+        ]
+        if pairs:
+            r, v, d = (np.array(x) for x in zip(*pairs))
+            np.minimum.at(out, (r, self.owner[v]), np.rint(d).astype(np.int32))
         return out
 
     def locate(self, frame: RGBDFrame, tracked: TrackedFrame) -> Located:
