@@ -8,7 +8,7 @@ from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import identify
 from obik_vision.io.frames import FramesFolder
 from obik_vision.io.model import model_dict
-from obik_vision.observe.observer import JointKalman, Observer
+from obik_vision.observe.observer import JointKalman, Observer, _cross
 from obik_vision.sim.groundtruth import groundtruth_tracks
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
@@ -66,6 +66,26 @@ def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
     assert second.observed[0]
     with pytest.raises(InputError, match="expected"):
         obs.observe(np.zeros((3, 3)), 0.1)
+
+
+def test_cross_product_is_numpys_to_the_bit():
+    rng = np.random.default_rng(3)
+    for a_shape, b_shape in (((2, 1, 3), (2, 40, 3)), ((3,), (3,)), ((5, 3), (1, 3))):
+        a, b = rng.normal(size=a_shape), rng.normal(size=b_shape) * 1e3
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
+
+
+def test_joint_fit_answers_do_not_depend_on_what_was_asked_before(identified):
+    """The node motions kept for the last joint values are the ones computed afresh."""
+    _, _, model = identified
+    obs, fresh = Observer(model), Observer(model)
+    theta = np.full(len(obs.joints), 0.3)
+    kps = np.arange(obs.n_keypoints)
+    obs.keypoints_at(theta + 0.1, kps)
+    first = obs.keypoints_at(theta, kps)
+    again = obs.keypoints_at(theta, kps)
+    assert np.array_equal(first, again, equal_nan=True)
+    assert np.array_equal(first, fresh.keypoints_at(theta, kps), equal_nan=True)
 
 
 def test_kalman_velocity_of_a_steady_joint():
