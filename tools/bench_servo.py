@@ -544,14 +544,15 @@ def section_image(seconds: float = 15.0) -> dict:
         res = _servo_attached(model, scene, start, goal_q, gains, mm, seconds, goal, q_ref)
         rows[str(mm)] = scores(scene, res, start, goal_q)
         print(f"keypoints, {mm:g} mm | {_row(rows[str(mm)])}")
-    front_s, observe_s = [], []
+    front_s, front_cpu_s, observe_s = [], [], []
 
     class TimedEyes(ImageEyes):
         def see(self, sim, hidden_bodies=()):
             frame = self._frame(sim, hidden_bodies)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             points = self.front.step(frame)
             front_s.append(time.perf_counter() - t0)
+            front_cpu_s.append(time.thread_time() - c0)  # (on a shared machine: without the waits)
             return points
 
     def image_eyes(sim, sigma, rng):
@@ -576,17 +577,21 @@ def section_image(seconds: float = 15.0) -> dict:
         observer_module.Observer.observe = real
     image = scores(scene, res, start, goal_q)
     steady = np.array(front_s[5:])  # the first frame after each reset is located (about 0.5 s)
+    steady_cpu = np.array(front_cpu_s[5:])
     image.update(
         observed_fraction=float(res.observed.all(axis=1).mean()),
         front_ms_median=1000 * float(np.median(steady)),
         front_ms_p90=1000 * float(np.percentile(steady, 90)),
+        front_cpu_ms_median=1000 * float(np.median(steady_cpu)),
+        front_cpu_ms_p90=1000 * float(np.percentile(steady_cpu, 90)),
         observer_ms_median=1000 * float(np.median(observe_s)),
         mapping=res.mapping.actuator_of_joint.tolist(),
     )
     print(f"image tracking | {_row(image)} (mapping {image['mapping']})")
     print(
         f"image tracking: joints observed in {100 * image['observed_fraction']:.0f}% of frames; per frame (one core, "
-        f"median) front end {image['front_ms_median']:.1f} ms (90%: {image['front_ms_p90']:.1f}), "
+        f"median) front end {image['front_ms_median']:.1f} ms (90%: {image['front_ms_p90']:.1f}; CPU time "
+        f"{image['front_cpu_ms_median']:.1f} ms, 90%: {image['front_cpu_ms_p90']:.1f}), "
         f"observer {image['observer_ms_median']:.2f} ms"
     )
     out["paper-2r"] = {"goal": info, "keypoints": rows, "image_tracking": image, "bodies": ident.clustering.n_bodies}
