@@ -475,10 +475,11 @@ class KeypointTracker:
         ids = np.full(len(pts), -1, np.int64)
         lost = np.sort(np.fromiter(self._lost, np.int64, len(self._lost)))
         if len(lost):
-            d = hamming(desc, self._desc[lost])
             gap = pts[:, None, :] - self._last_point[lost][None]
             near = np.sqrt((gap * gap).sum(axis=2)) < s.reid_gate_m
-            d = np.where(near, d, 10_000)
+            d = np.full(near.shape, 10_000, np.int32)  # descriptors compared within the gate only
+            i, j = np.nonzero(near)
+            d[i, j] = hamming_rows(desc[i], self._desc[lost[j]])
             best = np.argmin(d, axis=1)
             d_sorted = np.sort(d, axis=1)
             d1 = d_sorted[:, 0]
