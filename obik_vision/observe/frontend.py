@@ -213,7 +213,9 @@ class ModelKeypoints:
 
     def reset(self) -> None:
         """Forget every track (a new stream, or a jump in time): the next frame is located."""
-        self.tracker = KeypointTracker(self.intrinsics, self.tracker_settings)
+        # the tracks' later ORB views are for identification (``Tracks.views``); nothing here
+        # reads them, and taking them costs an ORB pass over every live track each few frames
+        self.tracker = KeypointTracker(self.intrinsics, replace(self.tracker_settings, view_every=0))
         self._keypoint_of: dict[int, int] = {}  # track id -> model keypoint
         self._fresh = True
         self._theta = np.full(len(self.kinematics.joints) if self.kinematics is not None else 0, np.nan)
@@ -270,7 +272,7 @@ class ModelKeypoints:
             # bodies the kinematics cannot place (no joint to them): descriptors alone
             self._match(tf.ids[unlabelled], self._unplaced)
         elif self.kinematics is not None:
-            placed = self._follow(tf, cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY))
+            placed = self._follow(tf, self.tracker.gray)
             new = (tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of) + list(self._dropped))
             # descriptors alone where the kinematics do not place the body now
             self._match(tf.ids[new], ~placed)
@@ -278,10 +280,9 @@ class ModelKeypoints:
             self._fresh = False
             self._match(tf.ids[(tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of))])
         out = np.full((self.n_keypoints, 3), np.nan)
-        for row, tid in enumerate(tf.ids.tolist()):
-            kp = self._keypoint_of.get(tid)
-            if kp is not None and np.isfinite(tf.points_cam[row]).all():
-                out[kp] = tf.points_cam[row]
+        kp = np.array([self._keypoint_of.get(t, -1) for t in tf.ids.tolist()], np.int64)
+        rows = np.flatnonzero((kp >= 0) & np.isfinite(tf.points_cam).all(axis=1))
+        out[kp[rows]] = tf.points_cam[rows]
         return out
 
     def _follow(self, tf: TrackedFrame, gray: np.ndarray) -> np.ndarray:
@@ -290,8 +291,9 @@ class ModelKeypoints:
         at them; returns (N,) bool, the keypoints of the bodies placed now."""
         kin, m = self.kinematics, self.matching
         node = kin.keypoint_nodes()
-        rows = np.array([r for r, t in enumerate(tf.ids.tolist()) if t in self._keypoint_of], np.int64)
-        kps = np.array([self._keypoint_of[int(tf.ids[r])] for r in rows], np.int64)
+        of = np.array([self._keypoint_of.get(t, -1) for t in tf.ids.tolist()], np.int64)
+        rows = np.flatnonzero(of >= 0)
+        kps = of[rows]
         ok = np.isfinite(tf.points_cam[rows]).all(axis=1) if len(rows) else np.zeros(0, bool)
         rows, kps = rows[ok], kps[ok]
         pts = tf.points_cam[rows]
@@ -438,22 +440,24 @@ class ModelKeypoints:
         out = np.full((len(pixels), self.n_keypoints), 10_000, np.int32)
         if len(pixels) == 0 or len(self.descriptors) == 0:
             return out
-        for angle in np.arange(0.0, 360.0, self.locating.angle_step_deg):
-            kps = [
-                cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, float(angle), 0, 0, i) for i, (u, v) in enumerate(pixels)
-            ]
-            kept, desc = self._orb.compute(gray, kps)
-            if desc is None or not kept:
-                continue
-            rows = np.array([k.class_id for k in kept])
-            pairs = [
-                (rows[m.queryIdx], m.trainIdx, m.distance)
-                for ms in self._bf.radiusMatch(desc, self.descriptors, max_hamming + 0.5)
-                for m in ms
-            ]
-            if pairs:
-                r, v, d = (np.array(x) for x in zip(*pairs))
-                np.minimum.at(out, (r, self.owner[v]), np.rint(d).astype(np.int32))
+        # every corner at every angle in one call: ORB describes each given keypoint on its own,
+        # and the image's pyramid and blur are then made once, not once an angle
+        angles = np.arange(0.0, 360.0, self.locating.angle_step_deg).tolist()
+        uv = np.asarray(pixels, float).tolist()
+        kps = [cv2.KeyPoint(u, v, ORB_PATCH_PX, a, 0, 0, i) for a in angles for i, (u, v) in enumerate(uv)]
+        kept, desc = self._orb.compute(gray, kps)
+        if desc is None or not kept:
+            return out
+        rows = np.array([k.class_id for k in kept])
+        pairs = [
+            (rows[i + m.queryIdx], m.trainIdx, m.distance)
+            for i in range(0, len(desc), 512)  # (the matcher slows down on many queries at once)
+            for ms in self._bf.radiusMatch(desc[i : i + 512], self.descriptors, max_hamming + 0.5)
+            for m in ms
+        ]
+        if pairs:
+            r, v, d = (np.array(x) for x in zip(*pairs))
+            np.minimum.at(out, (r, self.owner[v]), np.rint(d).astype(np.int32))
         return out
 
     def locate(self, frame: RGBDFrame, tracked: TrackedFrame) -> Located:

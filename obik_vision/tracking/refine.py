@@ -36,6 +36,7 @@ def any_finite(image: np.ndarray) -> bool:
 _ADJ = np.array([3, 2, 1, 0])
 _ADJ_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
 _ADJ_ONE = np.array([1.0, 0.0, 0.0, 1.0])
+_EYE2 = np.eye(2)
 
 
 def _positions(W: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,7 +115,7 @@ class AffineTemplates:
         self._X = np.stack([np.ones_like(x), x, y], axis=1)  # (P, 3)
         self._plane_fit = np.linalg.pinv(self._X[self._near]).T  # (near, 3)
         self._XT = np.ascontiguousarray(self._X.T)
-        cap = 256
+        cap = 1024  # track ids (np.zeros: pages are only taken as they are written)
         p = len(self._x)
         self._xh = np.hstack([self._x, np.ones((p, 1))])  # homogeneous, (P, 3)
         self._xhT = np.ascontiguousarray(self._xh.T)  # (3, P): positions are [A | t] @ xhT
@@ -303,26 +304,27 @@ class AffineTemplates:
         Returns the warps (A, t) and each track's RMS residual at its last step (as a fraction
         of the template's contrast, gain and bias removed).
         """
-        M, hs, level = self._M[tid], self._C[tid, :6], self._C[tid, 7:]
+        C = self._C[tid]
+        hs, level = C[:, :6], C[:, 7:].astype(np.float32)  # (the patch's subtraction is in float32)
         W = np.concatenate([A, t[:, :, None]], axis=2)  # (k, 2, 3) = [A | t]
         sums = np.zeros((len(tid), 9), np.float32)  # each track's at its last step
-        act = np.arange(len(tid))
+        # the working set: the warps still moving, their tables and levels, gathered again only
+        # when some stop (each step's arithmetic is the same per track whatever the set holds)
+        act = None  # all of them
+        Wa, Ma, la, ha, sa = W, self._M[tid], level, hs, sums
         for _ in range(self.settings.iterations):
-            if len(act) == 0:
-                break
-            Wa, Ma = W[act], M[act]
             maps = _positions(Wa, self._xhT)
             t0 = time.perf_counter()
             patch = cv2.remap(gray, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             self.opencv_s += time.perf_counter() - t0
-            cur = np.subtract(patch, level[act], dtype=np.float32)  # about centred: sums keep their precision
-            sa = np.empty((len(act), 9), np.float32)
+            cur = np.subtract(patch, la, dtype=np.float32)  # about centred: sums keep their precision
             np.matvec(Ma, cur, out=sa[:, :8])  # sum_p M[:, p] patch[p]
             np.vecdot(cur * cur, Ma[:, 6], out=sa[:, 8])  # the patch's mean square
-            sums[act] = sa
+            if act is not None:
+                sums[act] = sa
             mean = sa[:, 6]
             rms = np.sqrt(np.maximum(sa[:, 8] - mean * mean, 1e-12))
-            dp = sa[:, :6] / rms[:, None] - hs[act]  # H^-1 SD^T (patch_c / rms - template)
+            dp = sa[:, :6] / rms[:, None] - ha  # H^-1 SD^T (patch_c / rms - template)
             # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps:
             # A <- A B^-1 and t <- t - A B^-1 dt, with B = I + [[p0, p2], [p1, p3]]; B^-1 is
             # [[1 + p3, -p2], [-p1, 1 + p0]] / det B
@@ -331,13 +333,25 @@ class AffineTemplates:
             A = np.matmul(Wa[:, :, :2], (adj / det[:, None]).reshape(-1, 2, 2))
             Wa[:, :, :2] = A
             Wa[:, :, 2] -= np.matvec(A, dp[:, 4:])
-            W[act] = Wa
-            act = act[(np.abs(dp[:, 4:]) > 0.005).any(axis=1)]
+            moving = (np.abs(dp[:, 4:]) > 0.005).any(axis=1)
+            if moving.all():
+                continue
+            if act is not None:
+                W[act] = Wa
+            keep = np.flatnonzero(moving)
+            if len(keep) == 0:
+                break
+            act = keep if act is None else act[keep]
+            Wa, Ma, la, ha = Wa[keep], Ma[keep], la[keep], ha[keep]
+            sa = np.empty((len(act), 9), np.float32)
+        else:
+            if act is not None:
+                W[act] = Wa
         mean, msq = sums[:, 6].astype(np.float64), sums[:, 8]
         var = msq - mean * mean
         rms = np.sqrt(np.maximum(var, 1e-12))
         # sum w (patch_c / rms - template)^2 / sum w, from the sums
-        r2 = var / (rms * rms) - 2.0 * sums[:, 7] / rms + self._C[tid, 6]
+        r2 = var / (rms * rms) - 2.0 * sums[:, 7] / rms + C[:, 6]
         return W[:, :, :2].copy(), W[:, :, 2].copy(), np.sqrt(np.maximum(r2, 0.0))
 
     def align(
@@ -373,15 +387,15 @@ class AffineTemplates:
         sel = np.flatnonzero(self.has(ids))
         if len(sel) == 0:
             return out, ok
-        tid = ids[sel]
-        guess, prev = pixels[sel].astype(np.float64), previous[sel]
-        creep = self._creep[tid] + (guess - prev)
-        still = (
-            ok[sel]
-            & (np.abs(guess - prev) < 0.02).all(axis=1)
-            & (np.abs(self._v[tid]) < 0.02).all(axis=1)
-            & (np.abs(creep) < 0.02).all(axis=1)
-        )
+        every = len(sel) == len(ids)  # (the usual case: no gathers)
+        tid = ids if every else ids[sel]
+        guess = (pixels if every else pixels[sel]).astype(np.float64)
+        prev = previous if every else previous[sel]
+        step = guess - prev
+        creep = self._creep[tid] + step
+        # still: KLT's step, the last frame's motion and the creep since the last alignment small
+        small = np.abs(np.concatenate([step, self._v[tid], creep], axis=1)) < 0.02
+        still = (ok if every else ok[sel]) & small.all(axis=1)
         moved = ~still
         mov = np.flatnonzero(moved)
         # the warps: a standing track keeps its last one; a moving one is aligned from its
@@ -403,7 +417,11 @@ class AffineTemplates:
                 & np.isfinite(tmv).all(axis=1)
             )
         if depth_m is not None and good.any() and any_finite(depth_m):
-            check = good if unchanged is None else good & ~(np.asarray(unchanged, bool)[sel] & still)
+            if unchanged is None:
+                check = good
+            else:
+                unchanged = np.asarray(unchanged, bool)
+                check = good & ~((unchanged if every else unchanged[sel]) & still)
             gi = np.flatnonzero(check)
             on = self._on_plane(depth_m, A[gi], t[gi], in_front=True)
             m = self._w[tid[gi]] > 0
@@ -418,15 +436,21 @@ class AffineTemplates:
                 fine = self._take(tid[retake], gray, A[retake], t[retake], self._w[tid[retake]])
                 good[retake[~fine]] = False
                 self._has[tid[retake[~fine]]] = False
-        out[sel[good]] = t[good].astype(np.float32)
-        ok[sel] = good
+        if every:
+            out[good] = t[good].astype(np.float32)
+            ok = good
+        else:
+            out[sel[good]] = t[good].astype(np.float32)
+            ok[sel] = good
         gm = np.flatnonzero(good & moved)
-        self._dA[tid[gm]] = np.matmul(A[gm], _inv2(self._A[tid[gm]]))
-        self._A[tid[gm]] = A[gm]
-        self._v[tid[gm]] = t[gm] - prev[gm]
-        self._creep[tid[gm]] = 0.0
+        tg, Ag = tid[gm], A[gm]
+        self._dA[tg] = np.matmul(Ag, _inv2(self._A[tg]))
+        self._A[tg] = Ag
+        self._v[tg] = t[gm] - prev[gm]
+        self._creep[tg] = 0.0
         gs = good & still
-        self._v[tid[gs]] = 0.0
-        self._dA[tid[gs]] = np.eye(2)
-        self._creep[tid[gs]] = creep[gs]
+        ts = tid[gs]
+        self._v[ts] = 0.0
+        self._dA[ts] = _EYE2
+        self._creep[ts] = creep[gs]
         return out, ok
