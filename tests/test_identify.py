@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 
 from obik_vision.errors import InputError
+from obik_vision.identify.attach import FRAGMENT_RMS_M, fragments, motion_residuals
 from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
 from obik_vision.identify.noise import estimate_noise
-from obik_vision.identify.pipeline import IdentifySettings, identify
+from obik_vision.identify.pipeline import IdentifySettings, _decide_parents, identify
 from obik_vision.identify.poses import body_poses, kabsch
 from obik_vision.identify.rigidity import dissimilarities, exclude_points, pair_stats, shared_frame_counts
+from obik_vision.identify.structure import build_structure, edge, tree_edges
+from obik_vision.identify.types import Clustering, JointTrajectory, PairMotion
 from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
 from obik_vision.tracks import Tracks
 
@@ -373,3 +376,86 @@ def test_image_like_tracks_short_noisy_and_with_spikes_are_identified():
     # the paper's rules alone keep few of the short tracks (and over six seeds split bodies in five)
     plain = identify(tracks, settings=IdentifySettings(robust=False))
     assert (plain.clustering.labels[short] >= 0).mean() < 0.4
+
+
+def test_a_joint_value_resting_on_one_keypoint_is_not_reported():
+    """Where a link shows a single point, nothing checks that point (a track sliding along the
+    link moves the value unseen): its joint's value there is left out, with a note; where it
+    shows two the value is reported."""
+    w = chain_world(sigma_m=0.0005, missing=0.0, n_frames=80, points=12)
+    vis = w.tracks.visible.copy()
+    link2 = np.flatnonzero(w.body == 2)
+    vis[link2[1:], 50:60] = False  # one point of link 2 in frames 50-59
+    vis[link2[2:], 60:70] = False  # two in frames 60-69
+    tracks = replace(w.tracks, visible=vis, positions=np.where(vis[..., None], w.tracks.positions, np.nan))
+    ident = identify(tracks, 0.0005)
+    assert ident.clustering.n_bodies == 3 and len(ident.structure.joints) == 2
+    j2 = next(j for j, jt in enumerate(ident.structure.joints) if jt.parent != 0)
+    values = ident.trajectory.values
+    assert np.isnan(values[50:60, j2]).all()
+    assert np.isfinite(values[60:70, j2]).all() and np.isfinite(values[:, 1 - j2]).all()
+    assert any("show a single keypoint" in n for n in ident.notes)
+
+
+def _pair(parent, child, kind, residual=1.0):
+    nan3 = np.full(3, np.nan)
+    sv = np.array([residual, 0.0, 0.0])
+    dof = {"rigid": 0, "revolute": 1}.get(kind, 2)
+    axis = np.array([0.0, 0.0, 1.0]) if kind == "revolute" else nan3
+    pivot = np.zeros(3) if kind == "revolute" else nan3
+    return PairMotion(parent, child, kind, dof, nan3, nan3, sv, 1.0, axis, pivot, 100)
+
+
+def _three_link_pairs():
+    """3r seed 0's relations (node 0 the camera): the turret (3) turns on the camera; the upper
+    arm (1) and the forearm (2) pass as 1-DoF to each other and to the turret, the forearm's
+    relation to the turret (really two DoF) a little better than the upper arm's."""
+    kinds = {(0, 3): ("revolute", 3.1), (1, 2): ("revolute", 1.0), (1, 3): ("revolute", 7.0)}
+    kinds[(2, 3)] = ("revolute", 3.1)
+    return tuple(_pair(a, b, *kinds.get((a, b), ("more", 99.0))) for a in range(4) for b in range(a + 1, 4))
+
+
+def test_a_parent_the_whole_fit_rejects_is_ruled_out():
+    """Kruskal on the pairwise residuals picks turret -> forearm -> upper arm; fitting each
+    tree the data allow whole decides for turret -> upper arm -> forearm, and says so."""
+    pairs = _three_link_pairs()
+    first = build_structure(pairs, 3)
+    assert tree_edges(first) == {edge(0, 3), edge(3, 2), edge(2, 1)}
+    assert any(jt.alternatives for jt in first.joints)
+    truth = {edge(0, 3), edge(3, 1), edge(1, 2)}
+
+    def fit(rms_right, rms_wrong):
+        def f(s):
+            rms = rms_right if tree_edges(s) == truth else rms_wrong
+            return s, JointTrajectory(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), True, rms), None
+
+        return f
+
+    s, traj, _, notes = _decide_parents(first, pairs, 3, fit(0.00066, 0.0080))
+    assert tree_edges(s) == truth and traj.rms_residual_m == 0.00066
+    assert not any(jt.alternatives for jt in s.joints) and not any("do not rule out" in n for n in s.notes)
+    assert len(notes) == 1 and "decided by the whole fit" in notes[0]
+    # fits within PARENT_RMS_RATIO of each other decide nothing: the first tree, its doubt said
+    s, _, _, notes = _decide_parents(first, pairs, 3, fit(0.00066, 0.00070))
+    assert tree_edges(s) == tree_edges(first) and any(jt.alternatives for jt in s.joints) and notes == []
+
+
+def test_a_small_link_turning_little_near_its_axis_is_not_taken_for_a_fragment():
+    """A link whose points lie within a few centimetres of its axis and turn by a few degrees
+    follows the ground's motion to a few millimetres, as a fragment of the ground would; but
+    the ground explains it far worse than its own motion does, by one revolute DoF: a body.
+    Half of the ground's points, as a group of their own, are a fragment."""
+    rng = np.random.default_rng(3)
+    joint = SyntheticJoint(0, "revolute", np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.5]))
+    w = synthetic_world((joint,), [30, 10], 60, rng, sigma_m=0.0003, body_size_m=0.015, amplitude=(0.25, 0.0))
+    pos, vis = w.tracks.positions, w.tracks.visible
+    base = np.flatnonzero(w.body == 0)
+    labels = w.body.copy()
+    labels[base[:15]] = 2  # a fragment of the ground
+    n = len(labels)
+    clustering = Clustering(labels, np.zeros((0, 4)), np.arange(n), 2.0, np.zeros(0, np.int64), np.arange(n))
+    poses = body_poses(pos, vis, clustering, 0.0003)
+    link = np.flatnonzero(w.body == 1)
+    msr = motion_residuals(pos, vis, link, poses)[:, 0]
+    assert 0.0005 < np.median(np.sqrt(3 * msr)) < FRAGMENT_RMS_M  # within the drift allowance
+    assert fragments(pos, vis, clustering, poses, np.array([1, 2]), 0.0003).tolist() == [False, True]

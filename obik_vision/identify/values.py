@@ -448,6 +448,15 @@ def refine(
         values[model.ref, j] = 0.0
     for k, js in model.ambiguous.items():
         values[k, js] = np.nan
+    lone = np.stack(
+        [
+            visible[np.isin(clustering.labels, [n - 1 for n in model.subtree[jt.child]])].sum(axis=0) == 1
+            for jt in model.joints
+        ],
+        axis=1,
+    )
+    lone[model.ref] = False
+    values[lone] = np.nan
     joints = tuple(
         replace(jt, axis=axes[j], pivot=(pivots[j] if pivots[j] is not None else np.full(3, np.nan)))
         for j, jt in enumerate(structure.joints)
@@ -476,5 +485,12 @@ def refine(
             f"{', '.join(str(j) for j in names)} are not reported (joints in series on fewer than "
             f"{MIN_POSE_POINTS} points, or values {AMBIGUOUS_DEG:.0f} deg apart or more explaining the points "
             "seen there within the noise)",
+        )
+    if lone.any():
+        notes = notes + (
+            f"{int(lone.any(axis=1).sum())} frames where a joint's bodies show a single keypoint: its values there "
+            f"(joint(s) {', '.join(str(j) for j in np.flatnonzero(lone.any(axis=0)))}) are not reported (nothing "
+            "checks one point: its track sliding along its link moves the value unseen; 3r's forearm read 7 deg "
+            "off for 23 frames so)",
         )
     return replace(structure, joints=joints, notes=notes), traj, replace(poses, reference=reference)
