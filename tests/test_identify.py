@@ -9,6 +9,7 @@ import pytest
 from obik_vision.errors import InputError
 from obik_vision.identify.attach import FRAGMENT_RMS_M, fragments, motion_residuals
 from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
+from obik_vision.identify.joints import near_revolute
 from obik_vision.identify.noise import estimate_noise
 from obik_vision.identify.pipeline import IdentifySettings, _decide_parents, identify
 from obik_vision.identify.poses import body_poses, kabsch
@@ -459,3 +460,30 @@ def test_a_small_link_turning_little_near_its_axis_is_not_taken_for_a_fragment()
     msr = motion_residuals(pos, vis, link, poses)[:, 0]
     assert 0.0005 < np.median(np.sqrt(3 * msr)) < FRAGMENT_RMS_M  # within the drift allowance
     assert fragments(pos, vis, clustering, poses, np.array([1, 2]), 0.0003).tolist() == [False, True]
+
+
+def test_a_relation_near_a_revolute_joint_is_fitted_whole_and_taken_when_it_fits_far_better():
+    """D435 seed 5: link 1's poses, tilted by a few of link 2's points, miss a revolute joint to
+    the ground by a little (second rotation singular value 1.2 thresholds), and Kruskal hangs
+    link 2 on the ground, then link 1 on link 2. Fitted whole with the near relation as a
+    revolute joint, the chain ground -> link 1 -> link 2 fits 10 times better and is taken."""
+    near = replace(_pair(0, 1, "more"), sv_rotation=np.array([100.0, 1.2, 0.1]))
+    pairs = (near, _pair(0, 2, "revolute", 0.7), _pair(1, 2, "revolute", 0.1))
+    assert near_revolute(near) and not near_revolute(replace(near, sv_rotation=np.array([100.0, 2.5, 0.1])))
+    first = build_structure(pairs, 2)
+    assert tree_edges(first) == {edge(0, 2), edge(2, 1)}
+    truth = {edge(0, 1), edge(1, 2)}
+
+    def fit(s):
+        rms = 0.0005 if tree_edges(s) == truth else 0.005
+        return s, JointTrajectory(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), True, rms), None
+
+    def near_pair(l, m):  # noqa: E741
+        return _pair(l, m, "revolute", 0.5)
+
+    s, _, _, notes = _decide_parents(first, pairs, 2, fit, near_pair)
+    assert tree_edges(s) == truth and [(j.parent, j.child) for j in s.joints] == [(0, 1), (1, 2)]
+    assert len(notes) == 1 and "decided by the whole fit" in notes[0]
+    # without the near relation's fit, Kruskal's tree stays
+    s, _, _, _ = _decide_parents(first, pairs, 2, fit)
+    assert tree_edges(s) == tree_edges(first)

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from obik_vision.identify.types import BodyPoses, PairMotion
 
 RANK_FACTOR = 2.0  # threshold = RANK_FACTOR * (sqrt(K) + sqrt(3)) on the whitened scale
+NEAR_FACTOR = 2.0  # second rotation (and pivot) singular value within this many thresholds: near 1-DoF
 MIN_PAIR_FRAMES = 5
 
 
@@ -63,11 +64,14 @@ def analyse_pair(
     l: int,  # noqa: E741 - the paper's names
     m: int,
     body_sigma_m: np.ndarray | None = None,
+    revolute: bool = False,
 ) -> PairMotion:
     """Classify the relative motion of node m seen from node l.
 
     ``body_sigma_m`` (B,) is each body's own noise (see ``attach.body_noise``); by default every
-    body's points have ``sigma_m``.
+    body's points have ``sigma_m``. ``revolute``: the best revolute joint whatever the ranks
+    (its singular values say how far from one it is), for a relation only near 1-DoF
+    (``near_revolute``).
     """
     frames, R, u, rs_l, rs_m, c_m, c_l = relative_motion(poses, l, m)
     sig_l = sig_m = sigma_m
@@ -107,12 +111,12 @@ def analyse_pair(
     elif rot_rank == 0 and tr_rank == 1:
         kind, dof = "prismatic", 1
         axis = _canonical(lsv[:, 0])
-    elif rot_rank == 1:
+    elif rot_rank == 1 or (revolute and rot_rank > 1):
         w_axis = np.linalg.svd(W_rot - W_rot.mean(axis=1, keepdims=True))[0][:, 0]
         q, resid, sig_e = _fit_pivot(R, u, c_m, w_axis, sig_u, sig_rot)
         E = (resid / sig_e[:, None]).T
         sv_piv = np.linalg.svd(E - E.mean(axis=1, keepdims=True), compute_uv=False)
-        if (sv_piv > tau).sum() == 0:
+        if (sv_piv > tau).sum() == 0 or revolute:
             kind, dof = "revolute", 1
             axis, pivot = _canonical(w_axis), q
         else:
@@ -132,6 +136,16 @@ def _fit_pivot(R, u, c_m, axis, sig_u, sig_rot):
     resid = u - np.einsum("kij,j->ki", R - np.eye(3), c_m - q)
     sig_e = np.sqrt(sig_u**2 + (np.linalg.norm(c_m - q) * sig_rot) ** 2)
     return q, resid, sig_e
+
+
+def near_revolute(p: PairMotion) -> bool:
+    """A relation tested as 2 or more DoF that a revolute joint misses by less than NEAR_FACTOR
+    thresholds (its second rotation singular value, and its pivot's where tested): a link whose
+    few points, or a few wrong ones among them, tilt its poses by a degree or two."""
+    if p.kind != "more" or not np.isfinite(p.threshold):
+        return False
+    near = p.sv_rotation[1] < NEAR_FACTOR * p.threshold
+    return bool(near and not (np.isfinite(p.sv_pivot[0]) and p.sv_pivot[0] >= NEAR_FACTOR * p.threshold))
 
 
 def analyse_all_pairs(

@@ -18,7 +18,7 @@ from obik_vision.identify.attach import (
     relabel,
 )
 from obik_vision.identify.clustering import MIN_BODY_POINTS, MIN_CORE_FRAMES, SURPRISE_THRESHOLD, cluster_points
-from obik_vision.identify.joints import analyse_all_pairs
+from obik_vision.identify.joints import NEAR_FACTOR, analyse_all_pairs, analyse_pair, near_revolute
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats, point_noise
@@ -182,19 +182,32 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref=Non
 PARENT_RMS_RATIO = 1.2  # a tree whose whole fit leaves this much larger an RMS residual is ruled out
 
 
-def _decide_parents(structure, pairs, n_bodies, fit):
+def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None):
     """The tree among those the pairwise tests allow whose whole fit is best (see structure).
 
     Each alternative parent a joint lists is tried in turn (that relation first, the rest by
-    Kruskal); a tree whose refined RMS residual is PARENT_RMS_RATIO times the best's or more is
-    rejected, and the relations only it used are ruled out, so its parents are no longer
-    offered as alternatives. Returns the refined (structure, trajectory, poses)."""
-    fits = {tree_edges(structure): (structure, fit(structure))}
+    Kruskal), and so is each relation the tests put near a revolute joint (``near_pair(l, m)``:
+    its best revolute fit; see ``joints.near_revolute``), with as many joints; a tree whose
+    refined RMS residual is PARENT_RMS_RATIO times the best's or more is rejected, and the
+    relations only it used are ruled out, so its parents are no longer offered as alternatives.
+    Returns the refined (structure, trajectory, poses) and the notes on what was decided."""
+    fits = {tree_edges(structure): (structure, fit(structure), pairs)}
+
+    def consider(first, with_pairs):
+        alt = build_structure(with_pairs, n_bodies, first=first)
+        if tree_edges(alt) not in fits and len(alt.joints) == len(structure.joints):
+            fits[tree_edges(alt)] = (alt, fit(alt), with_pairs)
+
     for jt in structure.joints:
         for a in jt.alternatives:
-            alt = build_structure(pairs, n_bodies, first=edge(a, jt.child))
-            if tree_edges(alt) not in fits and len(alt.joints) == len(structure.joints):
-                fits[tree_edges(alt)] = (alt, fit(alt))
+            consider(edge(a, jt.child), pairs)
+    moving = {0} | {n for n in range(1, n_bodies + 1) if n - 1 not in structure.static_bodies}
+    for i, p in enumerate(pairs):
+        if near_pair is None or not near_revolute(p) or not {p.parent, p.child} <= moving:
+            continue
+        q = near_pair(p.parent, p.child)
+        if q.dof == 1 and q.sv_pivot[0] < NEAR_FACTOR * q.threshold:
+            consider(edge(p.parent, p.child), (*pairs[:i], q, *pairs[i + 1 :]))
     if len(fits) == 1:
         return (*fits[tree_edges(structure)][1], [])
     rms = {k: f[1][1].rms_residual_m for k, f in fits.items()}
@@ -202,17 +215,19 @@ def _decide_parents(structure, pairs, n_bodies, fit):
     lost = [k for k in fits if not rms[k] < PARENT_RMS_RATIO * rms[best]]
     if not lost:
         return (*fits[tree_edges(structure)][1], [])
-    ruled_out = frozenset().union(*(k - best for k in lost))
-    decided = build_structure(pairs, n_bodies, ruled_out=ruled_out)
-    if tree_edges(decided) != best:
-        decided = fits[best][0]
-    same = [a.alternatives for a in decided.joints] == [a.alternatives for a in fits[best][0].joints]
     note = (
         "parents decided by the whole fit: "
         + "; ".join(f"with {_tree_words(k)} the keypoints' RMS residual is {1000 * rms[k]:.3g} mm" for k in lost)
         + f", against {1000 * rms[best]:.3g} mm with {_tree_words(best)}"
     )
-    return (*(fits[best][1] if same else fit(decided)), [note])
+    winner, result, used = fits[best]
+    if used is not pairs:
+        return (*result, [note])
+    decided = build_structure(pairs, n_bodies, ruled_out=frozenset().union(*(k - best for k in lost)))
+    if tree_edges(decided) != best:
+        decided = winner
+    same = [a.alternatives for a in decided.joints] == [a.alternatives for a in winner.joints]
+    return (*(result if same else fit(decided)), [note])
 
 
 def _tree_words(edges) -> str:
@@ -305,7 +320,10 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
             v0 = closed_form_values(poses, s)
             return refine(s, clustering, poses, pos, vis, dis.sigma_m, v0, tracks.times, settings.max_nfev)
 
-        structure, trajectory, poses, decided = _decide_parents(structure, pairs, clustering.n_bodies, fit)
+        def near_pair(l, m):  # noqa: E741
+            return analyse_pair(poses, dis.sigma_m, l, m, noise, revolute=True)
+
+        structure, trajectory, poses, decided = _decide_parents(structure, pairs, clustering.n_bodies, fit, near_pair)
         notes.extend(decided)
     else:
         values0 = closed_form_values(poses, structure)
