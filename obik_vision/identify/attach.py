@@ -228,10 +228,11 @@ def fragments(
             continue
         pts = np.flatnonzero(clustering.labels == b)
         rms = np.sqrt(motion_residuals(positions, visible, pts, poses)[:, others])
-        if not np.median(rms.min(axis=1)) < FRAGMENT_RMS_M:
+        off = np.median(rms.min(axis=1))
+        if not off < FRAGMENT_RMS_M:
             continue
-        nearest = others[int(np.argmin(np.median(rms, axis=0)))]
-        if np.median(rms.min(axis=1)) > FRAGMENT_OWN_FACTOR * noise[b]:
+        if off > FRAGMENT_OWN_FACTOR * noise[b]:
+            nearest = others[int(np.argmin(np.median(rms, axis=0)))]
             l, m = sorted((nearest + 1, b + 1))  # noqa: E741
             if analyse_pair(poses, sigma_m, l, m, noise).dof == 1:
                 continue
@@ -282,20 +283,27 @@ def observation_outliers(
     a per-axis scale): a spike against the point's own record, not a noisier-than-usual point.
     """
     out = np.zeros(visible.shape, bool)
-    labels = clustering.labels
     for b in range(clustering.n_bodies):
-        pts = np.flatnonzero(labels == b)
-        x = poses.reference[b]
-        W = visible[pts] & poses.valid[None, :, b] & np.isfinite(x).all(axis=1)[:, None]
+        pts, W, r, typical = _residuals_on_body(positions, visible, clustering, poses, b)
         if not W.any():
             continue
-        T = np.nan_to_num(poses.T_cam_from_ref[:, b])
-        pred = np.einsum("tij,nj->nti", T[:, :3, :3], np.nan_to_num(x)) + T[None, :, :3, 3]
-        r = np.linalg.norm(np.where(W[..., None], positions[pts] - pred, 0.0), axis=2)
-        typical = np.array([np.median(r[i, W[i]]) if W[i].any() else 0.0 for i in range(len(pts))])
         scale = np.maximum(noise_m[b] * np.sqrt(3.0), typical)
         out[pts] = W & (r > OUTLIER_FACTOR * scale[:, None])
     return out
+
+
+def _residuals_on_body(positions, visible, clustering: Clustering, poses: BodyPoses, b: int):
+    """Body b's points (n,), the frames each is seen where the body has a pose (n, T), its
+    residual |p_k - T_b,k x| there (n, T; 0 elsewhere), and its typical residual, the median
+    over those frames (n,; 0 if none)."""
+    pts = np.flatnonzero(clustering.labels == b)
+    x = poses.reference[b]
+    W = visible[pts] & poses.valid[None, :, b] & np.isfinite(x).all(axis=1)[:, None]
+    T = np.nan_to_num(poses.T_cam_from_ref[:, b])
+    pred = np.einsum("tij,nj->nti", T[:, :3, :3], np.nan_to_num(x)) + T[None, :, :3, 3]
+    r = np.linalg.norm(np.where(W[..., None], positions[pts] - pred, 0.0), axis=2)
+    typical = np.array([np.median(r[i, W[i]]) if W[i].any() else 0.0 for i in range(len(pts))])
+    return pts, W, r, typical
 
 
 def off_body_members(
@@ -309,12 +317,6 @@ def off_body_members(
     frames where the body shows few points. Returns their point indices."""
     out = []
     for b in bodies:
-        pts = np.flatnonzero(clustering.labels == b)
-        x = poses.reference[b]
-        W = visible[pts] & poses.valid[None, :, b] & np.isfinite(x).all(axis=1)[:, None]
-        T = np.nan_to_num(poses.T_cam_from_ref[:, b])
-        pred = np.einsum("tij,nj->nti", T[:, :3, :3], np.nan_to_num(x)) + T[None, :, :3, 3]
-        r = np.linalg.norm(np.where(W[..., None], positions[pts] - pred, 0.0), axis=2)
-        typical = np.array([np.median(r[i, W[i]]) if W[i].any() else 0.0 for i in range(len(pts))])
+        pts, _, _, typical = _residuals_on_body(positions, visible, clustering, poses, b)
         out.extend(pts[typical > OUTLIER_FACTOR * noise_m[b] * np.sqrt(3.0)].tolist())
     return np.asarray(out, np.int64)

@@ -22,7 +22,7 @@ from obik_vision.identify.joints import NEAR_FACTOR, analyse_all_pairs, analyse_
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats, point_noise
-from obik_vision.identify.structure import build_structure, edge, tree_edges
+from obik_vision.identify.structure import build_structure, edge, tree_edges, tree_words
 from obik_vision.identify.types import Identification, JointTrajectory
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
@@ -217,8 +217,8 @@ def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None):
         return (*fits[tree_edges(structure)][1], [])
     note = (
         "parents decided by the whole fit: "
-        + "; ".join(f"with {_tree_words(k)} the keypoints' RMS residual is {1000 * rms[k]:.3g} mm" for k in lost)
-        + f", against {1000 * rms[best]:.3g} mm with {_tree_words(best)}"
+        + "; ".join(f"with {tree_words(k)} the keypoints' RMS residual is {1000 * rms[k]:.3g} mm" for k in lost)
+        + f", against {1000 * rms[best]:.3g} mm with {tree_words(best)}"
     )
     winner, result, used = fits[best]
     if used is not pairs:
@@ -228,12 +228,6 @@ def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None):
         decided = winner
     same = [a.alternatives for a in decided.joints] == [a.alternatives for a in winner.joints]
     return (*(result if same else fit(decided)), [note])
-
-
-def _tree_words(edges) -> str:
-    return ", ".join(
-        "-".join("the ground" if n == 0 else f"body {n - 1}" for n in sorted(e)) for e in sorted(edges, key=sorted)
-    )
 
 
 def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySettings | None = None) -> Identification:

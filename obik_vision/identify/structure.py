@@ -43,6 +43,11 @@ def tree_edges(structure: Structure) -> frozenset[frozenset[int]]:
     return frozenset(edge(j.parent, j.child) for j in structure.joints)
 
 
+def tree_words(edges: frozenset[frozenset[int]]) -> str:
+    """Relations in words, for notes: "the ground-body 2, body 0-body 1"."""
+    return ", ".join("-".join(_node_name(n) for n in sorted(e)) for e in sorted(edges, key=sorted))
+
+
 def build_structure(
     pairs: tuple[PairMotion, ...],
     n_bodies: int,
