@@ -191,7 +191,6 @@ class KeypointTracker:
         self._depth_settings, refine = s.for_depth_noise()
         self._templates = AffineTemplates(refine) if refine.enabled else None
         self._prev: np.ndarray | None = None
-        self._uv_max = ((0, 0), np.zeros(2, np.intp))  # (image shape, its last column and row)
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
         # by track id: first descriptor, last 3D point (NaN: never seen), last view, frame born
@@ -392,9 +391,7 @@ class KeypointTracker:
         if self._changed is None or len(pixels) == 0:
             return np.zeros(len(pixels), bool)
         h, w = self._changed.shape
-        if self._uv_max[0] != (h, w):
-            self._uv_max = ((h, w), np.array([w - 1, h - 1], np.intp))
-        uv = np.minimum(np.maximum(np.rint(pixels).astype(np.intp), 0), self._uv_max[1])
+        uv = np.minimum(np.maximum(np.rint(pixels).astype(np.intp), 0), np.array((w - 1, h - 1), np.intp))
         still = (np.abs(pixels - previous) < 0.02).all(axis=1)
         return still & (self._changed.reshape(-1)[uv[:, 1] * w + uv[:, 0]] == 0)
 
