@@ -387,15 +387,13 @@ class AffineTemplates:
         sel = np.flatnonzero(self.has(ids))
         if len(sel) == 0:
             return out, ok
-        every = len(sel) == len(ids)  # (the usual case: no gathers)
-        tid = ids if every else ids[sel]
-        guess = (pixels if every else pixels[sel]).astype(np.float64)
-        prev = previous if every else previous[sel]
+        tid = ids[sel]
+        guess, prev = pixels[sel].astype(np.float64), previous[sel]
         step = guess - prev
         creep = self._creep[tid] + step
         # still: KLT's step, the last frame's motion and the creep since the last alignment small
         small = np.abs(np.concatenate([step, self._v[tid], creep], axis=1)) < 0.02
-        still = (ok if every else ok[sel]) & small.all(axis=1)
+        still = ok[sel] & small.all(axis=1)
         moved = ~still
         mov = np.flatnonzero(moved)
         # the warps: a standing track keeps its last one; a moving one is aligned from its
@@ -421,7 +419,7 @@ class AffineTemplates:
                 check = good
             else:
                 unchanged = np.asarray(unchanged, bool)
-                check = good & ~((unchanged if every else unchanged[sel]) & still)
+                check = good & ~(unchanged[sel] & still)
             gi = np.flatnonzero(check)
             on = self._on_plane(depth_m, A[gi], t[gi], in_front=True)
             m = self._w[tid[gi]] > 0
@@ -436,12 +434,8 @@ class AffineTemplates:
                 fine = self._take(tid[retake], gray, A[retake], t[retake], self._w[tid[retake]])
                 good[retake[~fine]] = False
                 self._has[tid[retake[~fine]]] = False
-        if every:
-            out[good] = t[good].astype(np.float32)
-            ok = good
-        else:
-            out[sel[good]] = t[good].astype(np.float32)
-            ok[sel] = good
+        out[sel[good]] = t[good].astype(np.float32)
+        ok[sel] = good
         gm = np.flatnonzero(good & moved)
         tg, Ag = tid[gm], A[gm]
         self._dA[tg] = np.matmul(Ag, _inv2(self._A[tg]))
