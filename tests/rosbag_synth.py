@@ -7,9 +7,11 @@ here: device and sensor info, stream info, camera info, extrinsics, depth units 
 
 from __future__ import annotations
 
+import bz2
 import pathlib
 import struct
 
+import lz4.frame
 import numpy as np
 
 COLOUR = "/device_0/sensor_1/Color_0"
@@ -72,8 +74,11 @@ def _time(ns: int) -> bytes:
     return struct.pack("<II", ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def write_bag(path: pathlib.Path, connections: dict[str, bytes], messages: list[tuple[str, int, bytes]]) -> None:
-    """A one-chunk, uncompressed, indexed bag of ``(topic, time ns, payload)`` messages."""
+def write_bag(
+    path: pathlib.Path, connections: dict[str, bytes], messages: list[tuple[str, int, bytes]], compression: str = "none"
+) -> None:
+    """A one-chunk indexed bag of ``(topic, time ns, payload)`` messages; the chunk ``none``, ``bz2``
+    or ``lz4`` compressed (lz4's frame format, as ROS's roslz4 writes it)."""
     topics = sorted({t for t, _, _ in messages})
     conn_id = {t: i for i, t in enumerate(topics)}
 
@@ -84,7 +89,8 @@ def write_bag(path: pathlib.Path, connections: dict[str, bytes], messages: list[
     for topic, ns, payload in sorted(messages, key=lambda m: m[1]):
         index.setdefault(topic, []).append((ns, len(chunk)))
         chunk += _record({"op": b"\x02", "conn": struct.pack("<I", conn_id[topic]), "time": _time(ns)}, payload)
-    body = _record({"op": b"\x05", "compression": b"none", "size": struct.pack("<I", len(chunk))}, chunk)
+    packed = {"none": bytes, "bz2": bz2.compress, "lz4": lz4.frame.compress}[compression](chunk)
+    body = _record({"op": b"\x05", "compression": compression.encode(), "size": struct.pack("<I", len(chunk))}, packed)
     for topic, entries in index.items():
         fields = {"op": b"\x04", "ver": struct.pack("<I", 1), "conn": struct.pack("<I", conn_id[topic])}
         fields["count"] = struct.pack("<I", len(entries))
@@ -150,10 +156,13 @@ def synthetic_bag(
     height: int = 24,
     fps: int = 30,
     colour: bool = True,
+    compression: str = "none",
+    depth_missing: tuple[int, ...] = (),
 ) -> pathlib.Path:
     """A RealSense bag of ``len(times_s)`` frames recorded at ``times_s`` (seconds from the start).
 
-    Frame k: colour (k, 2k, 3k) everywhere (RGB), depth 1000 + k units of 1 mm everywhere.
+    Frame k: colour (k, 2k, 3k) everywhere (RGB), depth 1000 + k units of 1 mm everywhere (none
+    recorded for the frames in ``depth_missing``).
     """
     connections = real_connections(real_bag)
     K = [0.9 * width, 0.0, width / 2 - 0.5, 0.0, 0.9 * width, height / 2 - 0.5, 0.0, 0.0, 1.0]
@@ -177,12 +186,12 @@ def synthetic_bag(
         ]
     for k, t in enumerate(times_s):
         ns = 1_000_000 + round(t * 1e9)
-        msgs.append(
-            (f"{DEPTH}/image/data", ns, _image(200 + k, ns, "mono16", np.full((height, width), 1000 + k, "<u2")))
-        )
+        if k not in depth_missing:
+            depth = np.full((height, width), 1000 + k, "<u2")
+            msgs.append((f"{DEPTH}/image/data", ns, _image(200 + k, ns, "mono16", depth)))
         if colour:
             rgb = np.empty((height, width, 3), np.uint8)
             rgb[:] = (k, 2 * k, 3 * k)
             msgs.append((f"{COLOUR}/image/data", ns, _image(100 + k, ns, "rgb8", rgb)))
-    write_bag(path, connections, msgs)
+    write_bag(path, connections, msgs, compression)
     return path

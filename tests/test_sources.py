@@ -28,9 +28,11 @@ from obik_vision.sources import (
     TUMSource,
     detect_kind,
     open_source,
+    rosbag,
 )
-from obik_vision.sources.common import find_gaps, register_depth
-from obik_vision.sources.tum import TUM_CAMERAS, TUM_DEFAULT_CAMERA, associate
+from obik_vision.sources.align import DepthToColour, StreamCamera
+from obik_vision.sources.common import associate, depth_to_metres, find_gaps, register_depth
+from obik_vision.sources.tum import TUM_CAMERAS, TUM_DEFAULT_CAMERA
 
 from .rosbag_synth import synthetic_bag
 
@@ -86,17 +88,33 @@ def test_real_bag_yields_an_aligned_metric_frame_with_colour_intrinsics(bag_read
     assert 1.4 < float(np.median(frame.depth_m[valid])) < 1.6
 
 
-def test_real_bag_frame_is_open3ds_aligned_frame_in_metres(bag_read, open3d_bag_frame):
-    _, frames = bag_read
-    metadata, rgbd = open3d_bag_frame
-    raw = rgbd.depth.as_tensor().numpy()[..., 0]
+def test_real_bag_alignment_is_librealsenses_bit_for_bit(bag_read, open3d_bag_frame):
+    """Open3D (librealsense's pipeline) played this bag's one colour frame with its second depth
+    frame; aligning that depth frame here gives librealsense's aligned depth exactly."""
+    source, frames = bag_read
+    _, rgbd = open3d_bag_frame
     np.testing.assert_array_equal(frames[0].rgb, rgbd.color.as_tensor().numpy())  # RGB8 stream, kept as is
-    np.testing.assert_array_equal(np.isnan(frames[0].depth_m), raw == 0)
-    np.testing.assert_allclose(frames[0].depth_m[raw > 0], raw[raw > 0] / metadata.depth_scale, rtol=1e-6)
+    with rosbag.Bag(_need(BAG)) as bag:
+        second = rosbag.image(bag.message(source.depth_topic, 1), "depth frame 1").pixels
+    assert source.align.boxes  # D435 depth is the coarser image: a depth pixel covers a box of colour pixels
+    np.testing.assert_array_equal(source.align(second), rgbd.depth.as_tensor().numpy()[..., 0])
+
+
+def test_real_bag_colour_is_paired_with_the_depth_frame_recorded_nearest(bag_read):
+    source, frames = bag_read
+    with rosbag.Bag(_need(BAG)) as bag:
+        depth_ns = bag.index.message_times_ns[source.depth_topic]
+        colour_ns = bag.index.message_times_ns[source.colour_topic]
+        nearest = int(np.argmin(np.abs(depth_ns - colour_ns[0])))
+        raw = rosbag.image(bag.message(source.depth_topic, nearest), "nearest depth frame").pixels
+    assert nearest == 0  # 54 ms before the colour frame; the other is 114 ms after it
+    aligned = source.align(raw)
+    np.testing.assert_array_equal(np.isnan(frames[0].depth_m), aligned == 0)
+    np.testing.assert_allclose(frames[0].depth_m[aligned > 0], aligned[aligned > 0] / 1000.0, rtol=1e-6)
 
 
 def test_bag_backprojection_matches_open3ds_point_cloud(bag_read, open3d_bag_frame):
-    source, frames = bag_read
+    source, _ = bag_read
     metadata, rgbd = open3d_bag_frame
     K = source.intrinsics
     pinhole = o3d.camera.PinholeCameraIntrinsic(K.width, K.height, K.fx, K.fy, K.cx, K.cy)
@@ -112,7 +130,8 @@ def test_bag_backprojection_matches_open3ds_point_cloud(bag_read, open3d_bag_fra
     theirs = np.asarray(cloud.points).reshape(K.height, K.width, 3)
     rng = np.random.default_rng(0)
     v, u = rng.integers(0, K.height, 2000), rng.integers(0, K.width, 2000)
-    ours = K.backproject(np.stack([u, v], axis=-1), frames[0].depth_m[v, u])
+    depth_m = depth_to_metres(rgbd.depth.as_tensor().numpy()[..., 0], source.depth_units_per_m)
+    ours = K.backproject(np.stack([u, v], axis=-1), depth_m[v, u])
     np.testing.assert_array_equal(np.isnan(ours), np.isnan(theirs[v, u]))
     both = np.isfinite(ours).all(axis=1)
     assert both.mean() > 0.9
@@ -139,6 +158,67 @@ def test_bag_times_are_the_recorded_ones_and_gaps_are_reported(tmp_path, caplog)
     again = list(source)  # a second pass replays the file from the start
     assert [f.time_s for f in again] == [f.time_s for f in frames]
     np.testing.assert_array_equal(again[-1].rgb, frames[-1].rgb)
+
+
+def _camera(width: int = 64, height: int = 48, f: float = 100.0) -> StreamCamera:
+    K = np.array([[f, 0, width / 2 - 0.5], [0, f, height / 2 - 0.5], [0, 0, 1.0]])
+    return StreamCamera(width, height, K, "Brown Conrady", np.zeros(5))
+
+
+def test_alignment_of_identical_cameras_is_the_identity():
+    align = DepthToColour(_camera(), _camera(), np.eye(4), 1000.0)
+    raw = np.random.default_rng(0).integers(0, 5000, (48, 64)).astype(np.uint16)
+    assert not align.boxes
+    np.testing.assert_array_equal(align(raw), raw)
+
+
+def test_alignment_moves_depth_by_the_baseline_parallax_and_the_nearest_surface_wins():
+    """Colour camera 5 cm to the right of depth (f = 100 px): a point at z moves 5 px / z (m) left."""
+    to_colour = np.eye(4)
+    to_colour[0, 3] = -0.05
+    align = DepthToColour(_camera(), _camera(), to_colour, 1000.0)
+    raw = np.full((48, 64), 1000, np.uint16)  # a wall at 1 m: 5 px
+    raw[:, 20:30] = 500  # a post at 0.5 m in front of it: 10 px
+    raw[0, :] = 0  # no reading on the top row
+    out = align(raw)
+    assert (out[0] == 0).all()
+    np.testing.assert_array_equal(out[1:, 10:20], 500)  # the post hides the wall's columns 15-24
+    np.testing.assert_array_equal(out[1:, :10], 1000)
+    np.testing.assert_array_equal(out[1:, 20:25], 0)  # the wall behind the post, which depth never saw
+    np.testing.assert_array_equal(out[1:, 25:59], 1000)
+    np.testing.assert_array_equal(out[1:, 59:], 0)  # beyond what depth sees at the right edge
+
+
+def test_a_coarser_depth_image_covers_every_colour_pixel_of_its_footprint():
+    """Depth at half the colour's resolution: each depth pixel fills a 2x2 box, no holes."""
+    align = DepthToColour(_camera(32, 24, 50.0), _camera(64, 48, 100.0), np.eye(4), 1000.0)
+    raw = np.full((24, 32), 1500, np.uint16)
+    assert align.boxes
+    np.testing.assert_array_equal(align(raw), 1500)
+
+
+@pytest.mark.parametrize("compression", ["lz4", "bz2"])
+def test_compressed_bags_read_as_the_uncompressed_one(tmp_path, compression):
+    times = [0.0, 1 / 30, 2 / 30]
+    plain = list(RSBagSource(synthetic_bag(tmp_path / "plain.bag", _need(BAG), times)))
+    packed = list(RSBagSource(synthetic_bag(tmp_path / "packed.bag", _need(BAG), times, compression=compression)))
+    assert len(packed) == len(plain) == 3
+    for a, b in zip(plain, packed, strict=True):
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+        np.testing.assert_array_equal(a.depth_m, b.depth_m)
+
+
+def test_colour_without_depth_near_it_is_left_out_and_said(tmp_path, caplog):
+    """Depth recorded for frames 0 and 2 only: those depth frames are paired with their own colour frames."""
+    bag = synthetic_bag(tmp_path / "holes.bag", _need(BAG), [0.0, 1 / 30, 2 / 30], depth_missing=(1,))
+    with caplog.at_level(logging.WARNING, logger="obik_vision.sources"):
+        source = RSBagSource(bag)
+    frames = list(source)
+    assert source.unpaired_colour == 1 and len(frames) == source.frame_count == 2
+    np.testing.assert_allclose([f.time_s for f in frames], [0.0, 2 / 30], atol=1e-6)
+    assert [int(f.rgb[0, 0, 0]) for f in frames] == [0, 2]  # each colour frame with its own depth
+    np.testing.assert_allclose([float(f.depth_m[0, 0]) for f in frames], [1.000, 1.002], rtol=1e-6)
+    assert "1 of 3 colour frames have no depth frame within one frame period" in caplog.text
 
 
 def test_bag_without_a_colour_stream_is_refused(tmp_path):
@@ -188,20 +268,6 @@ def test_random_bytes_named_bag_are_refused_quickly(tmp_path):
     out, elapsed = _run_isolated(f"from obik_vision.sources import open_source\nopen_source({str(junk)!r})")
     assert f"InputError: {junk}: " in out and "not a ROS bag" in out
     assert elapsed < 20
-
-
-def test_open3d_alone_only_returns_false_on_a_bad_bag(tmp_path):
-    """Why the index is read first: Open3D 0.20 neither raises nor says why (its metadata is garbage)."""
-    junk = tmp_path / "junk.bag"
-    junk.write_bytes(b"#ROSBAG V2.0\n" + bytes(100))
-    out, _ = _run_isolated(
-        f"""
-        import open3d as o3d
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            print('opened:', o3d.t.io.RSBagReader().open({str(junk)!r}))
-        """
-    )
-    assert "opened: False" in out
 
 
 def test_live_realsense_without_a_device_fails_quickly():
@@ -262,9 +328,9 @@ def test_tum_pairs_within_20_ms_closest_first_each_depth_once(tmp_path, caplog):
 
 
 def test_associate_matches_the_benchmarks_greedy_rule():
-    pairs = associate(np.array([0.000, 0.012, 0.05]), np.array([0.010, 0.011, 0.5]))
+    pairs = associate(np.array([0.000, 0.012, 0.05]), np.array([0.010, 0.011, 0.5]), 0.02)
     assert pairs == [(0, 0), (1, 1)]  # 0.012-0.011 is closest, then 0.000-0.010; 0.05 and 0.5 unmatched
-    assert associate(np.array([0.0]), np.array([0.02])) == []  # strictly within the tolerance
+    assert associate(np.array([0.0]), np.array([0.02]), 0.02) == []  # strictly within the tolerance
 
 
 def test_tum_with_intrinsics_file(tmp_path):

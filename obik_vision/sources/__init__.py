@@ -1,6 +1,6 @@
 """Frame sources for real cameras and public recordings, all behind :class:`~obik_vision.camera.FrameSource`.
 
-- :class:`RSBagSource`: a RealSense ``.bag`` recording (through Open3D).
+- :class:`RSBagSource`: a RealSense ``.bag`` recording (read directly, depth aligned as librealsense does).
 - :class:`RealSenseSource`: a live RealSense camera (through Open3D).
 - :class:`TUMSource`: a TUM RGB-D benchmark sequence.
 - :class:`Open3DRecorderFolder`: a folder written by Open3D's RealSense recorder.

@@ -96,6 +96,42 @@ def relative_times(times_s: npt.ArrayLike, what: str) -> np.ndarray:
     return t - t[0]
 
 
+def associate(colour_times: np.ndarray, depth_times: np.ndarray, max_difference: float) -> list[tuple[int, int]]:
+    """Pair colour and depth timestamps as the TUM RGB-D benchmark's ``associate.py`` does.
+
+    Parameters
+    ----------
+    colour_times : (N,) float, seconds
+    depth_times : (M,) float, seconds
+    max_difference : float
+        Pairs must be closer than this, seconds.
+
+    Returns
+    -------
+    list of (colour index, depth index), in colour-time order: the closest candidate pairs
+    taken first, each image at most once.
+    """
+    order = np.argsort(depth_times, kind="stable")
+    sorted_depth = depth_times[order]
+    candidates = []
+    for i, t in enumerate(colour_times):
+        lo = np.searchsorted(sorted_depth, t - max_difference, side="left")
+        hi = np.searchsorted(sorted_depth, t + max_difference, side="right")
+        for j in order[lo:hi]:
+            diff = abs(t - depth_times[j])
+            if diff < max_difference:
+                candidates.append((diff, i, int(j)))
+    candidates.sort()
+    used_c, used_d, pairs = set(), set(), []
+    for _, i, j in candidates:
+        if i not in used_c and j not in used_d:
+            used_c.add(i)
+            used_d.add(j)
+            pairs.append((i, j))
+    pairs.sort(key=lambda p: (colour_times[p[0]], p[0]))
+    return pairs
+
+
 def depth_to_metres(raw: np.ndarray, units_per_m: float) -> np.ndarray:
     """Raw integer depth to metres.
 

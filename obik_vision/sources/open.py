@@ -10,7 +10,7 @@ from obik_vision.errors import InputError
 from obik_vision.io.frames import FramesFolder
 from obik_vision.sources.o3d_recorder import INTRINSIC_NAMES, Open3DRecorderFolder
 from obik_vision.sources.realsense import RealSenseSource, RSBagSource
-from obik_vision.sources.rosbag_index import MAGIC
+from obik_vision.sources.rosbag import MAGIC
 from obik_vision.sources.tum import TUMSource
 
 SOURCE_KINDS = ("bag", "tum", "o3d-recorder", "frames", "realsense")

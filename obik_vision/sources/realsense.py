@@ -1,16 +1,17 @@
-"""Intel RealSense cameras through Open3D: recorded ``.bag`` files and live devices.
+"""Intel RealSense cameras: recorded ``.bag`` files and live devices.
 
-Both go through librealsense as Open3D ships it (``open3d.t.io.RSBagReader``,
-``open3d.t.io.RealSenseSensor``), which aligns depth to the colour image (``rs2::align``), so a
-frame's depth is registered to its colour image and shares the colour stream's intrinsics.
+A recording is read directly: a RealSense ``.bag`` is a ROS bag (:mod:`obik_vision.sources.rosbag`)
+holding each stream as the camera took it, with its intrinsics and the transform between the
+streams, and depth is aligned to colour here as librealsense does it
+(:mod:`obik_vision.sources.align`), bit for bit. Reading it ourselves rather than through Open3D's
+``RSBagReader`` makes a pass deterministic and as fast as the disk: that reader plays the file in
+real time and drops frames whenever its thread falls behind, without saying which; it also names
+no fault of a file it cannot open, and hides the frames' times.
 
-What Open3D 0.20 does not say is checked here: a ``.bag`` it cannot open only makes it print a
-warning, return False and leave its metadata uninitialised (the width is then whatever was in
-memory), so the file's ROS-bag index is read first (:mod:`obik_vision.sources.rosbag_index`) to
-name the fault (not a bag, truncated, no colour stream) and to give every colour frame its
-recorded time; Open3D's own playback position is not a frame's time (it runs about one frame
-ahead and reads 0 at the end). Open3D's console messages are silenced around its calls: the
-errors raised here say what went wrong.
+A live camera goes through librealsense as Open3D ships it (``open3d.t.io.RealSenseSensor``),
+which aligns depth to colour (``rs2::align``), so a frame's depth is registered to its colour image
+and shares the colour stream's intrinsics. Open3D's console messages are silenced around its
+calls: the errors raised here say what went wrong.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import logging
 import math
 import pathlib
 import re
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -29,18 +29,19 @@ import open3d as o3d
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError
+from obik_vision.sources import rosbag
+from obik_vision.sources.align import DepthToColour, StreamCamera
 from obik_vision.sources.common import (
     FrameGap,
+    associate,
     depth_to_metres,
     find_gaps,
     log_gaps,
     register_depth,
     relative_times,
 )
-from obik_vision.sources.rosbag_index import read_bag_index
 
 log = logging.getLogger(__name__)
-_EMPTY_RETRIES = 10
 
 # RealSense bag topics (librealsense's rosbag format 3): /device_<d>/sensor_<s>/<Stream>_<n>/image/data
 _COLOUR_TOPIC = re.compile(r"^/device_\d+/sensor_\d+/Color_\d+/image/data$")
@@ -144,30 +145,98 @@ def _bag_streams(path: pathlib.Path, topics: tuple[str, ...]) -> tuple[str, str]
     raise InputError(f"{path}: the recording has no {missing} stream (it has: {found}); record colour and depth")
 
 
-def _open_bag(path: pathlib.Path) -> o3d.t.io.RSBagReader:
-    """An opened Open3D reader, or one clear error (Open3D itself only returns False)."""
-    reader = o3d.t.io.RSBagReader()
-    try:
-        with _quiet():
-            opened = reader.open(str(path))
-    except RuntimeError as exc:
-        raise InputError(f"{path}: Open3D could not play the recording: {_o3d_message(exc)}") from exc
-    if not opened:
+def _stream_prefix(topic: str) -> str:
+    """``/device_0/sensor_1/Color_0`` of ``/device_0/sensor_1/Color_0/image/data``."""
+    return topic[: -len("/image/data")]
+
+
+def _sensor_prefix(topic: str) -> str:
+    """``/device_0/sensor_1`` of ``/device_0/sensor_1/Color_0/image/data``."""
+    return _stream_prefix(topic).rsplit("/", 1)[0]
+
+
+@dataclass(frozen=True)
+class _BagStreams:
+    """What a RealSense bag records about its colour and depth streams."""
+
+    info: StreamInfo
+    depth_fps: float
+    align: DepthToColour
+
+
+def _first(bag: rosbag.Bag, topic: str, what: str) -> memoryview:
+    """The first message of ``topic``, serialised, or an error saying what the recording lacks."""
+    if bag.count(topic) == 0:
+        raise InputError(f"{bag.path}: the recording has no {what} (topic {topic})")
+    return bag.message(topic)
+
+
+def _extrinsics(bag: rosbag.Bag, stream: str, what: str) -> np.ndarray:
+    """The stream's transform to the recording's reference stream (its first ``tf/<group>`` topic)."""
+    topics = sorted(t for t in bag.index.topics if t.startswith(f"{stream}/tf/") and bag.count(t))
+    if not topics:
+        raise InputError(f"{bag.path}: the recording has no {what} extrinsics (topic {stream}/tf/0)")
+    return rosbag.transform(bag.message(topics[0]), f"{bag.path}: {topics[0]}")
+
+
+def _camera(info: rosbag.CameraInfo) -> StreamCamera:
+    coeffs = np.zeros(5)
+    coeffs[: min(5, info.coeffs.size)] = info.coeffs[:5]
+    return StreamCamera(info.width, info.height, info.K, info.model, coeffs)
+
+
+def _bag_metadata(bag: rosbag.Bag, colour_topic: str, depth_topic: str) -> _BagStreams:
+    """Intrinsics, rates, depth units, device and the depth-to-colour transform, from the bag's messages."""
+    path = bag.path
+    colour, depth = _stream_prefix(colour_topic), _stream_prefix(depth_topic)
+    c_info = rosbag.camera_info(_first(bag, f"{colour}/info/camera_info", "colour intrinsics"), f"{path}: colour")
+    d_info = rosbag.camera_info(_first(bag, f"{depth}/info/camera_info", "depth intrinsics"), f"{path}: depth")
+    c_fps, c_encoding = rosbag.stream_info(_first(bag, f"{colour}/info", "colour stream description"), str(path))
+    d_fps, d_encoding = rosbag.stream_info(_first(bag, f"{depth}/info", "depth stream description"), str(path))
+    units_topic = f"{_sensor_prefix(depth_topic)}/option/Depth Units/value"
+    metres_per_unit = rosbag.float32(_first(bag, units_topic, "depth units"), f"{path}: depth units")
+    colour_format = c_encoding.upper()
+    if colour_format not in _COLOUR_CHANNELS:
         raise InputError(
-            f"{path}: librealsense (through Open3D) could not play the recording: its data is corrupt, or its "
-            "streams are in a form librealsense does not read (the file's index itself is intact)"
+            f"{path}: colour stream format {c_encoding!r} is not supported "
+            f"(need one of {', '.join(f.lower() for f in _COLOUR_CHANNELS)})"
         )
-    return reader
-
-
-def _close(reader: o3d.t.io.RSBagReader) -> None:
-    with _quiet():
-        if reader.is_opened():
-            reader.close()
+    if d_encoding != "mono16":
+        raise InputError(f"{path}: depth stream format {d_encoding!r} is not supported (need mono16, RealSense Z16)")
+    if not (c_fps > 0 and d_fps > 0 and math.isfinite(metres_per_unit) and metres_per_unit > 0):
+        raise InputError(f"{path}: implausible stream metadata ({metres_per_unit} m per depth unit, {c_fps} fps)")
+    for name, info in (("colour", c_info), ("depth", d_info)):
+        if not (0 < info.width < 100_000 and 0 < info.height < 100_000):
+            raise InputError(f"{path}: the {name} stream's camera_info gives a {info.width}x{info.height} image")
+    # Each stream's tf is the transform from the reference stream into it (the reference's is the
+    # identity), so depth -> colour goes through the reference.
+    depth_to_colour = _extrinsics(bag, colour, "colour") @ np.linalg.inv(_extrinsics(bag, depth, "depth"))
+    device = {}
+    for k in range(bag.count("/device_0/info")):
+        key, value = rosbag.key_value(bag.message("/device_0/info", k), f"{path}: device info")
+        device[key] = value
+    units_per_m = 1.0 / metres_per_unit
+    intrinsics = CameraIntrinsics.from_K(c_info.K, c_info.width, c_info.height)
+    info = StreamInfo(
+        intrinsics, units_per_m, float(c_fps), colour_format, device.get("Name", ""), device.get("Serial Number", "")
+    )
+    return _BagStreams(
+        info, float(d_fps), DepthToColour(_camera(d_info), _camera(c_info), depth_to_colour, units_per_m)
+    )
 
 
 class RSBagSource:
     """A RealSense ``.bag`` recording as a :class:`~obik_vision.camera.FrameSource`.
+
+    The bag is read directly (:mod:`obik_vision.sources.rosbag`), every frame in order and at the
+    speed of the disk, and depth is aligned to colour as librealsense does it
+    (:mod:`obik_vision.sources.align`). Open3D's reader is not used: it plays the bag in real time
+    and drops frames whenever its reading thread falls behind (on a loaded machine, or on a second
+    pass over the file), and it does not say which frames it dropped.
+
+    Each colour frame is paired with the depth frame recorded nearest to it, closest pairs first
+    and each depth frame at most once, within one colour frame period; a colour frame left without
+    depth is not yielded (a warning says how many).
 
     Parameters
     ----------
@@ -177,44 +246,65 @@ class RSBagSource:
     Attributes
     ----------
     frame_count : int
-        Colour frames in the recording. Open3D yields one per colour frame that pairs with a
-        depth frame, so iteration may yield fewer (a warning says so).
+        Frames yielded: colour frames with a depth partner.
     times : (frame_count,) float64
-        Each colour frame's recording time, seconds from the first.
+        Each frame's colour recording time, seconds from the first.
     fps : float
-        The streams' nominal rate, Hz.
+        The colour stream's nominal rate, Hz.
     depth_units_per_m : float
         The device's raw depth units per metre.
     dropped_frames : tuple of FrameGap
-        Gaps longer than 1.5 frame periods between recorded colour frames.
+        Gaps longer than 1.5 frame periods between yielded frames.
     colour_topic, depth_topic : str
-        The bag's streams Open3D plays (the first colour and the first depth stream).
+        The bag's streams read (the first colour and the first depth stream).
+    unpaired_colour : int
+        Colour frames left out for want of a depth frame.
+    align : DepthToColour
+        The recording's depth-to-colour alignment (raw depth in, raw depth on the colour grid out).
 
     Raises
     ------
     InputError
-        A missing file, not a bag, a truncated or corrupt bag, a bag without colour or depth.
+        A missing file, not a bag, a truncated or corrupt bag, a bag without colour or depth or
+        their intrinsics, an unsupported format; the first frame is decoded here, so a bag whose
+        frame data is corrupt is refused before any work.
     """
 
     def __init__(self, path: pathlib.Path | str) -> None:
         self.path = pathlib.Path(path)
         if not self.path.is_file():
             raise InputError(f"{self.path}: no such file (a RealSense .bag recording)")
-        index = read_bag_index(self.path)
-        self.colour_topic, self.depth_topic = _bag_streams(self.path, index.topics)
-        stamps_ns = index.message_times_ns[self.colour_topic]
-        if stamps_ns.size == 0 or index.message_times_ns[self.depth_topic].size == 0:
-            raise InputError(f"{self.path}: the recording has colour and depth streams but no frames in one of them")
-        self._reader: o3d.t.io.RSBagReader | None = _open_bag(self.path)
-        try:
-            self.info = _stream_info(self._reader.metadata, str(self.path))
-        except InputError:
-            _close(self._reader)
-            raise
-        self.fps = self.info.fps
-        self.depth_units_per_m = self.info.depth_units_per_m
-        self.frame_count = int(stamps_ns.size)
-        self.times = relative_times(stamps_ns * 1e-9, str(self.path))
+        with rosbag.Bag(self.path) as bag:
+            self.colour_topic, self.depth_topic = _bag_streams(self.path, bag.index.topics)
+            colour_ns = bag.index.message_times_ns[self.colour_topic]
+            depth_ns = bag.index.message_times_ns[self.depth_topic]
+            if colour_ns.size == 0 or depth_ns.size == 0:
+                raise InputError(
+                    f"{self.path}: the recording has colour and depth streams but no frames in one of them"
+                )
+            streams = _bag_metadata(bag, self.colour_topic, self.depth_topic)
+            self.info, self.align = streams.info, streams.align
+            self.fps = self.info.fps
+            self.depth_units_per_m = self.info.depth_units_per_m
+            colour_s, depth_s = relative_times(colour_ns * 1e-9, str(self.path)), (depth_ns - colour_ns[0]) * 1e-9
+            self._pairs = associate(colour_s, depth_s, 1.0 / self.fps)
+            if not self._pairs:
+                raise InputError(
+                    f"{self.path}: no colour frame has a depth frame within one frame period "
+                    f"({colour_ns.size} colour, {depth_ns.size} depth frames)"
+                )
+            self.unpaired_colour = int(colour_ns.size) - len(self._pairs)
+            if self.unpaired_colour:
+                log.warning(
+                    "%s: %d of %d colour frames have no depth frame within one frame period and are left out",
+                    self.path,
+                    self.unpaired_colour,
+                    colour_ns.size,
+                )
+            self.frame_count = len(self._pairs)
+            first = colour_s[self._pairs[0][0]]
+            self.times = np.array([colour_s[c] - first for c, _ in self._pairs])
+            self._frame(bag, 0)  # the first frame decodes, or the bag is refused now
         self.dropped_frames: tuple[FrameGap, ...] = find_gaps(self.times, 1.0 / self.fps)
         log_gaps(str(self.path), self.dropped_frames, 1.0 / self.fps)
         self.real_timestamps = True
@@ -227,51 +317,31 @@ class RSBagSource:
     def __len__(self) -> int:
         return self.frame_count
 
-    def close(self) -> None:
-        """Stop Open3D's playback thread (iteration does it at its end)."""
-        if self._reader is not None:
-            _close(self._reader)
-            self._reader = None
-
     def __iter__(self) -> Iterator[RGBDFrame]:
-        reader = self._reader if self._reader is not None else _open_bag(self.path)
-        self._reader = None
-        try:
-            yield from self._frames(reader)
-        finally:
-            _close(reader)
+        with rosbag.Bag(self.path) as bag:
+            for k in range(self.frame_count):
+                yield self._frame(bag, k)
 
-    def _frames(self, reader: o3d.t.io.RSBagReader) -> Iterator[RGBDFrame]:
-        k = 0
-        while k < self.frame_count:  # stop at the last frame: Open3D waits 10 frame periods for EOF
-            try:
-                with _quiet():
-                    rgbd = reader.next_frame()
-            except RuntimeError as exc:
-                raise InputError(f"{self.path}: frame {k}: Open3D could not read it: {_o3d_message(exc)}") from exc
-            retries = 0
-            while rgbd.is_empty() and retries < _EMPTY_RETRIES:
-                # Open3D's reader thread can hand back an empty frame before it has decoded the
-                # last ones (seen on a second pass over a bag, about one run in five): ask again
-                time.sleep(0.02)
-                with _quiet():
-                    rgbd = reader.next_frame()
-                retries += 1
-            if rgbd.is_empty():
-                break
-            rgb, depth_m = _to_frame_arrays(rgbd, self.info, f"{self.path}: frame {k}")
-            yield RGBDFrame(k, float(self.times[k]), rgb, depth_m, self.intrinsics)
-            k += 1
-        if k == 0:
-            raise InputError(f"{self.path}: Open3D played no frame (no colour frame paired with a depth frame)")
-        if k < self.frame_count:
-            log.warning(
-                "%s: Open3D yielded %d of %d colour frames (it drops those without a depth partner); "
-                "times were given in order, so those after the first one dropped may be too early",
-                self.path,
-                k,
-                self.frame_count,
+    def _frame(self, bag: rosbag.Bag, k: int) -> RGBDFrame:
+        what = f"{self.path}: frame {k}"
+        colour_k, depth_k = self._pairs[k]
+        colour = rosbag.image(bag.message(self.colour_topic, colour_k), f"{what} (colour)")
+        depth = rosbag.image(bag.message(self.depth_topic, depth_k), f"{what} (depth)")
+        K, camera = self.intrinsics, self.align.depth
+        if colour.encoding.upper() not in _COLOUR_CHANNELS or colour.pixels.shape[:2] != (K.height, K.width):
+            raise InputError(
+                f"{what}: a {colour.encoding} colour image of shape {colour.pixels.shape}, expected "
+                f"({K.height}, {K.width}) {self.info.colour_format.lower()}"
             )
+        if depth.encoding != "mono16" or depth.pixels.shape != (camera.height, camera.width):
+            raise InputError(
+                f"{what}: a {depth.encoding} depth image of shape {depth.pixels.shape}, expected "
+                f"({camera.height}, {camera.width}) mono16"
+            )
+        # RealSense colour formats to RGB (and an alpha channel dropped), once, here.
+        rgb = np.ascontiguousarray(colour.pixels[..., _COLOUR_CHANNELS[colour.encoding.upper()]])
+        depth_m = depth_to_metres(self.align(depth.pixels), self.depth_units_per_m)
+        return RGBDFrame(k, float(self.times[k]), rgb, depth_m, K)
 
 
 @dataclass(frozen=True)

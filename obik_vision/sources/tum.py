@@ -25,6 +25,7 @@ from obik_vision.errors import InputError
 from obik_vision.io.intrinsics import read_intrinsics
 from obik_vision.sources.common import (
     FrameGap,
+    associate,
     check_colour_size,
     depth_to_metres,
     find_gaps,
@@ -81,44 +82,6 @@ def read_tum_list(path: pathlib.Path) -> tuple[np.ndarray, list[str]]:
     return np.asarray(times, dtype=np.float64), names
 
 
-def associate(
-    colour_times: np.ndarray, depth_times: np.ndarray, max_difference: float = MAX_DIFFERENCE_S
-) -> list[tuple[int, int]]:
-    """Pair colour and depth timestamps as the benchmark's ``associate.py`` does.
-
-    Parameters
-    ----------
-    colour_times : (N,) float, seconds
-    depth_times : (M,) float, seconds
-    max_difference : float
-        Pairs must be closer than this, seconds.
-
-    Returns
-    -------
-    list of (colour index, depth index), in colour-time order: the closest candidate pairs
-    taken first, each image at most once.
-    """
-    order = np.argsort(depth_times, kind="stable")
-    sorted_depth = depth_times[order]
-    candidates = []
-    for i, t in enumerate(colour_times):
-        lo = np.searchsorted(sorted_depth, t - max_difference, side="left")
-        hi = np.searchsorted(sorted_depth, t + max_difference, side="right")
-        for j in order[lo:hi]:
-            diff = abs(t - depth_times[j])
-            if diff < max_difference:
-                candidates.append((diff, i, int(j)))
-    candidates.sort()
-    used_c, used_d, pairs = set(), set(), []
-    for _, i, j in candidates:
-        if i not in used_c and j not in used_d:
-            used_c.add(i)
-            used_d.add(j)
-            pairs.append((i, j))
-    pairs.sort(key=lambda p: (colour_times[p[0]], p[0]))
-    return pairs
-
-
 def default_tum_intrinsics(folder: pathlib.Path) -> CameraIntrinsics:
     """The benchmark's camera for a sequence folder named ``..._freiburgN_...``, else its generic default."""
     match = re.search(r"freiburg([123])", folder.resolve().name.lower())
@@ -170,7 +133,7 @@ class TUMSource(IndexedSource):
         require_folder(self.folder, "a TUM RGB-D sequence with rgb.txt and depth.txt")
         colour_times, colour_names = read_tum_list(self.folder / "rgb.txt")
         depth_times, depth_names = read_tum_list(self.folder / "depth.txt")
-        pairs = associate(colour_times, depth_times)
+        pairs = associate(colour_times, depth_times, MAX_DIFFERENCE_S)
         if not pairs:
             raise InputError(self._no_pairs_message(colour_times, depth_times))
         self.colour_files = [self.folder / colour_names[i] for i, _ in pairs]
