@@ -83,6 +83,9 @@ class RefineSettings:
         its inverse: its surface is turning edge-on, and alignment drifts on the squeezed patch.
     update_residual : float
         Above this residual (same scale) the template is taken again at the aligned position.
+    inner_radius_px : int
+        A new track whose template fails on the whole window tries the centre's window of this
+        half-size (0: no second try), needing the same fraction of it unmasked.
     """
 
     enabled: bool = True
@@ -95,6 +98,7 @@ class RefineSettings:
     min_area: float = 0.5
     max_off_plane: float = 0.1
     update_residual: float = 0.35
+    inner_radius_px: int = 4
 
 
 class AffineTemplates:
@@ -134,6 +138,11 @@ class AffineTemplates:
         self._v = np.zeros((cap, 2))  # the last frame's image motion, px
         self._creep = np.zeros((cap, 2))  # KLT's motion of a standing track since its last alignment
         self._has = np.zeros(cap, bool)
+        self._need = np.zeros(cap, np.float32)  # fewest unmasked pixels (weight sum) its template needs
+        # a patch over a silhouette fails on the whole window; its centre's window of the inner
+        # radius may still pin a warp (small links, thin parts)
+        ri = self.settings.inner_radius_px
+        self._inner = ((np.abs(x) <= ri) & (np.abs(y) <= ri)).astype(np.float32)
         self.opencv_s = 0.0  # time inside OpenCV calls, cumulative (the speed benchmark's floor)
 
     def _grow(self, n: int) -> None:
@@ -141,7 +150,7 @@ class AffineTemplates:
         if n <= cap:
             return
         new = max(n, 2 * cap)
-        for name in ("_w", "_M", "_C", "_A", "_dA", "_v", "_creep", "_has"):
+        for name in ("_w", "_M", "_C", "_A", "_dA", "_v", "_creep", "_has", "_need"):
             a = getattr(self, name)
             b = np.zeros((new,) + a.shape[1:], a.dtype)
             b[:cap] = a
@@ -162,15 +171,15 @@ class AffineTemplates:
         if len(ids) == 0:
             return np.zeros(0, bool)
         self._grow(int(ids.max()) + 1)
-        c = np.asarray(pixels, np.float32).reshape(-1, 1, 2)
-        # mask: the template's pixels on the centre's plane (fitted to the depths within two
-        # pixels of it); a patch over a box's edge spans two faces, which no affine warp follows
-        w = self._on_plane(depth_m, np.broadcast_to(np.eye(2), (len(ids), 2, 2)), c[:, 0].astype(np.float64))
-        w = w.astype(np.float32)
-        if not any_finite(depth_m):
-            w[:] = 1.0
+        c = np.asarray(pixels, np.float32).reshape(-1, 2).astype(np.float64)
+        w = self._birth_weights(depth_m, c)
         eye = np.broadcast_to(np.eye(2), (len(ids), 2, 2))
-        ok = self._take(ids, gray, eye, c[:, 0].astype(np.float64), w)
+        p = len(self._x)
+        ok = self._take(ids, gray, eye, c, w, np.full(len(ids), self.settings.min_weight * p))
+        retry = np.flatnonzero(~ok)
+        if len(retry) and self.settings.inner_radius_px > 0:
+            need = np.full(len(retry), self.settings.min_weight * self._inner.sum())
+            ok[retry] = self._take(ids[retry], gray, eye[retry], c[retry], w[retry] * self._inner, need)
         self._A[ids] = np.eye(2)
         self._dA[ids] = np.eye(2)
         self._v[ids] = 0.0
@@ -196,8 +205,20 @@ class AffineTemplates:
             return ~(dz < plane - tol) & okc[:, None]
         return (np.abs(dz - plane) <= tol) & okc[:, None]
 
-    def _take(self, ids: np.ndarray, gray: np.ndarray, A: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """Sample the templates of ``ids`` from ``gray`` through the warps (A, t); (K,) bool usable.
+    def _birth_weights(self, depth_m: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """(K, P) float32 template mask of tracks born at pixels ``c`` (K, 2)."""
+        # mask: the template's pixels on the centre's plane (fitted to the depths within two
+        # pixels of it); a patch over a box's edge spans two faces, which no affine warp follows
+        w = self._on_plane(depth_m, np.broadcast_to(np.eye(2), (len(c), 2, 2)), c).astype(np.float32)
+        if not any_finite(depth_m):
+            w[:] = 1.0
+        return w
+
+    def _take(
+        self, ids: np.ndarray, gray: np.ndarray, A: np.ndarray, t: np.ndarray, w: np.ndarray, need: np.ndarray
+    ) -> np.ndarray:
+        """Sample the templates of ``ids`` from ``gray`` through the warps (A, t) with the masks
+        ``w`` (K, P); (K,) bool usable (among others, the mask's weights sum to ``need`` (K,) or more).
 
         The template lives in its own coordinates (the first sighting's pixel grid): a template
         retaken later is the current image pulled back through the current warp, so the warp
@@ -230,7 +251,7 @@ class AffineTemplates:
         sd[:, 7] = 1.0
         sdw = sd[:, :6] * w[:, None, :]
         Hs = np.matmul(sdw, sd.transpose(0, 2, 1)).astype(np.float64)  # (K, 6, 8)
-        ok = (wsum[:, 0] >= s.min_weight * p) & (rms[:, 0] > 2.0)
+        ok = (wsum[:, 0] >= need) & (rms[:, 0] > 2.0)
         hinv = np.zeros((k, 6, 6))
         if ok.any():  # a patch that cannot pin all six warp parameters (an edge, flat texture)
             idx = np.flatnonzero(ok)
@@ -243,6 +264,7 @@ class AffineTemplates:
             if len(idx):
                 hinv[idx] = np.linalg.inv(H)
         self._w[ids] = w
+        self._need[ids] = need
         # the table: H^-1 SD^T with the patch's mean taken out (sum_p M6[p] patch[p] is then
         # H^-1 SD^T (patch - mean)), the weight over the weights' sum (the patch's mean), and
         # the weighted template likewise centred, over the weights' sum
@@ -431,7 +453,8 @@ class AffineTemplates:
         if len(mov):
             retake = mov[good[mov] & (resid > s.update_residual)]
             if len(retake):
-                fine = self._take(tid[retake], gray, A[retake], t[retake], self._w[tid[retake]])
+                tr = tid[retake]
+                fine = self._take(tr, gray, A[retake], t[retake], self._w[tr], self._need[tr])
                 good[retake[~fine]] = False
                 self._has[tid[retake[~fine]]] = False
         out[sel[good]] = t[good].astype(np.float32)
