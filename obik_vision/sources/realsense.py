@@ -160,7 +160,6 @@ class _BagStreams:
     """What a RealSense bag records about its colour and depth streams."""
 
     info: StreamInfo
-    depth_fps: float
     align: DepthToColour
 
 
@@ -220,9 +219,7 @@ def _bag_metadata(bag: rosbag.Bag, colour_topic: str, depth_topic: str) -> _BagS
     info = StreamInfo(
         intrinsics, units_per_m, float(c_fps), colour_format, device.get("Name", ""), device.get("Serial Number", "")
     )
-    return _BagStreams(
-        info, float(d_fps), DepthToColour(_camera(d_info), _camera(c_info), depth_to_colour, units_per_m)
-    )
+    return _BagStreams(info, DepthToColour(_camera(d_info), _camera(c_info), depth_to_colour, units_per_m))
 
 
 class RSBagSource:
@@ -286,7 +283,9 @@ class RSBagSource:
             self.info, self.align = streams.info, streams.align
             self.fps = self.info.fps
             self.depth_units_per_m = self.info.depth_units_per_m
-            colour_s, depth_s = relative_times(colour_ns * 1e-9, str(self.path)), (depth_ns - colour_ns[0]) * 1e-9
+            # both streams in seconds from the first colour frame
+            colour_s = relative_times((colour_ns - colour_ns[0]) * 1e-9, str(self.path))
+            depth_s = (depth_ns - colour_ns[0]) * 1e-9
             self._pairs = associate(colour_s, depth_s, 1.0 / self.fps)
             if not self._pairs:
                 raise InputError(
