@@ -197,6 +197,17 @@ def test_a_coarser_depth_image_covers_every_colour_pixel_of_its_footprint():
     np.testing.assert_array_equal(align(raw), 1500)
 
 
+def test_a_depth_pixel_across_the_colour_cameras_plane_fills_no_box():
+    """A colour camera looking sideways, its image plane through one depth pixel: that pixel's
+    corners project to opposite infinities. librealsense fills the box between them (the whole
+    image); nothing is written here."""
+    to_colour = np.array([[0, 0, 1, 0], [0, -1, 0, 0], [1, 0, 0, -0.005], [0, 0, 0, 1.0]])
+    align = DepthToColour(_camera(32, 24, 50.0), _camera(64, 48, 100.0), to_colour, 1000.0)
+    raw = np.zeros((24, 32), np.uint16)
+    raw[10, 16] = 1000  # its corners 5 mm behind and 15 mm in front of the colour camera
+    assert align.boxes and (align(raw) == 0).all()
+
+
 @pytest.mark.parametrize("compression", ["lz4", "bz2"])
 def test_compressed_bags_read_as_the_uncompressed_one(tmp_path, compression):
     times = [0.0, 1 / 30, 2 / 30]

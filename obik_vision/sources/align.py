@@ -19,6 +19,7 @@ import numpy as np
 # librealsense's distortion model names, as its recorder writes them into camera_info.
 _INVERSE_BROWN_CONRADY = "Inverse Brown Conrady"
 _MODIFIED_BROWN_CONRADY = "Modified Brown Conrady"
+MAX_BOX_PX = 32  # widest box of colour pixels one depth pixel fills (a 6x coarser depth image: 10)
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,9 @@ class DepthToColour:
         out = np.full((H + 2) * (W + 2), none, np.uint32)  # the image with a one-pixel margin
         span_u, span_v = u1 - u0, v1 - v0
         first = (v0 + 1) * (W + 2) + (u0 + 1)
-        boxed = np.flatnonzero((span_u >= 0) & (span_v >= 0))  # a box whose corners cross covers nothing
+        # a box whose corners cross covers nothing; one wider than MAX_BOX_PX comes from a point
+        # near the colour camera's plane, whose projection means nothing (librealsense smears it)
+        boxed = np.flatnonzero((span_u >= 0) & (span_v >= 0) & (span_u <= MAX_BOX_PX) & (span_v <= MAX_BOX_PX))
         for dv in range(int(span_v.max(initial=0)) + 1):
             rows = boxed[span_v[boxed] >= dv] if dv else boxed
             for du in range(int(span_u[rows].max(initial=0)) + 1):
