@@ -84,8 +84,9 @@ class RefineSettings:
     update_residual : float
         Above this residual (same scale) the template is taken again at the aligned position.
     inner_radius_px : int
-        A new track whose template fails on the whole window tries the centre's window of this
-        half-size (0: no second try), needing the same fraction of it unmasked.
+        A new track with too little of its window on the centre's surface (``min_weight``) takes
+        the centre's window of this half-size instead, needing the same fraction of it unmasked
+        (0: none; the track then runs without a template, as bare KLT).
     """
 
     enabled: bool = True
@@ -174,12 +175,13 @@ class AffineTemplates:
         c = np.asarray(pixels, np.float32).reshape(-1, 2).astype(np.float64)
         w = self._birth_weights(depth_m, c)
         eye = np.broadcast_to(np.eye(2), (len(ids), 2, 2))
-        p = len(self._x)
-        ok = self._take(ids, gray, eye, c, w, np.full(len(ids), self.settings.min_weight * p))
-        retry = np.flatnonzero(~ok)
-        if len(retry) and self.settings.inner_radius_px > 0:
-            need = np.full(len(retry), self.settings.min_weight * self._inner.sum())
-            ok[retry] = self._take(ids[retry], gray, eye[retry], c[retry], w[retry] * self._inner, need)
+        s = self.settings
+        need = np.full(len(ids), s.min_weight * len(self._x), np.float32)
+        if s.inner_radius_px > 0:  # too little of the window on the centre's surface: its middle
+            small = np.flatnonzero(w.sum(axis=1) < need)
+            w[small] *= self._inner
+            need[small] = s.min_weight * self._inner.sum()
+        ok = self._take(ids, gray, eye, c, w, need)
         self._A[ids] = np.eye(2)
         self._dA[ids] = np.eye(2)
         self._v[ids] = 0.0
