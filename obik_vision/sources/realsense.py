@@ -94,20 +94,30 @@ class StreamInfo:
     serial: str
 
 
+def _check_stream(what: str, width: int, height: int, colour_format: str, units_per_m: float, fps: float) -> None:
+    """The stream facts both a live camera and a recording must give (one error naming the fault)."""
+    if not (0 < width < 100_000 and 0 < height < 100_000):
+        raise InputError(f"{what}: a colour image of {width}x{height} (not a usable stream)")
+    if colour_format not in _COLOUR_CHANNELS:
+        raise InputError(
+            f"{what}: colour stream format {colour_format!r} is not supported "
+            f"(need one of {', '.join(_COLOUR_CHANNELS)})"
+        )
+    if not (math.isfinite(units_per_m) and units_per_m > 0 and math.isfinite(fps) and fps > 0):
+        raise InputError(f"{what}: implausible stream metadata (depth scale {units_per_m} units/m, {fps} fps)")
+
+
+def _to_rgb(colour: np.ndarray, colour_format: str) -> np.ndarray:
+    """RealSense colour formats to RGB (and an alpha channel dropped), once, here."""
+    return np.ascontiguousarray(colour[..., _COLOUR_CHANNELS[colour_format]])
+
+
 def _stream_info(metadata: o3d.t.io.RGBDVideoMetadata, what: str) -> StreamInfo:
     """Check Open3D's metadata and convert it; ``what`` names the file or device in messages."""
     width, height, fps, scale = metadata.width, metadata.height, metadata.fps, metadata.depth_scale
-    if not (0 < width < 100_000 and 0 < height < 100_000):
-        raise InputError(f"{what}: Open3D reports a colour image of {width}x{height} (not a usable stream)")
-    if metadata.color_format not in _COLOUR_CHANNELS:
-        raise InputError(
-            f"{what}: colour stream format {metadata.color_format!r} is not supported "
-            f"(need one of {', '.join(_COLOUR_CHANNELS)})"
-        )
+    _check_stream(what, width, height, metadata.color_format, scale, fps)
     if metadata.depth_format != "Z16":
         raise InputError(f"{what}: depth stream format {metadata.depth_format!r} is not supported (need Z16)")
-    if not (math.isfinite(scale) and scale > 0 and math.isfinite(fps) and fps > 0):
-        raise InputError(f"{what}: implausible stream metadata (depth scale {scale} units/m, {fps} fps)")
     K = np.asarray(metadata.intrinsics.intrinsic_matrix, dtype=np.float64)
     intrinsics = CameraIntrinsics.from_K(K, width, height)
     return StreamInfo(
@@ -122,8 +132,7 @@ def _to_frame_arrays(rgbd: o3d.t.geometry.RGBDImage, info: StreamInfo, what: str
     h, w = info.intrinsics.image_size
     if colour.ndim != 3 or colour.shape[:2] != (h, w) or colour.dtype != np.uint8:
         raise InputError(f"{what}: colour frame of shape {colour.shape} ({colour.dtype}), expected ({h}, {w}, 3) uint8")
-    # RealSense colour formats to RGB (and an alpha channel dropped), once, here.
-    rgb = np.ascontiguousarray(colour[..., _COLOUR_CHANNELS[info.colour_format]])
+    rgb = _to_rgb(colour, info.colour_format)
     raw = raw.reshape(raw.shape[:2]) if raw.ndim == 3 and raw.shape[2] == 1 else raw
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise InputError(f"{what}: depth frame of shape {raw.shape} ({raw.dtype}), expected 16-bit single-channel")
@@ -194,19 +203,13 @@ def _bag_metadata(bag: rosbag.Bag, colour_topic: str, depth_topic: str) -> _BagS
     d_fps, d_encoding = rosbag.stream_info(_first(bag, f"{depth}/info", "depth stream description"), str(path))
     units_topic = f"{_sensor_prefix(depth_topic)}/option/Depth Units/value"
     metres_per_unit = rosbag.float32(_first(bag, units_topic, "depth units"), f"{path}: depth units")
-    colour_format = c_encoding.upper()
-    if colour_format not in _COLOUR_CHANNELS:
-        raise InputError(
-            f"{path}: colour stream format {c_encoding!r} is not supported "
-            f"(need one of {', '.join(f.lower() for f in _COLOUR_CHANNELS)})"
-        )
-    if d_encoding != "mono16":
-        raise InputError(f"{path}: depth stream format {d_encoding!r} is not supported (need mono16, RealSense Z16)")
-    if not (c_fps > 0 and d_fps > 0 and math.isfinite(metres_per_unit) and metres_per_unit > 0):
-        raise InputError(f"{path}: implausible stream metadata ({metres_per_unit} m per depth unit, {c_fps} fps)")
-    for name, info in (("colour", c_info), ("depth", d_info)):
-        if not (0 < info.width < 100_000 and 0 < info.height < 100_000):
-            raise InputError(f"{path}: the {name} stream's camera_info gives a {info.width}x{info.height} image")
+    colour_format = c_encoding.upper()  # rosbag encodings (rgb8, ...) as Open3D names them (RGB8, ...)
+    units_per_m = 1.0 / metres_per_unit if metres_per_unit > 0 else float("nan")
+    _check_stream(str(path), c_info.width, c_info.height, colour_format, units_per_m, c_fps)
+    if d_encoding != "mono16" or not d_fps > 0:
+        raise InputError(f"{path}: a depth stream of {d_encoding!r} at {d_fps} fps (need mono16, RealSense Z16)")
+    if not (0 < d_info.width < 100_000 and 0 < d_info.height < 100_000):
+        raise InputError(f"{path}: the depth stream's camera_info gives a {d_info.width}x{d_info.height} image")
     # Each stream's tf is the transform from the reference stream into it (the reference's is the
     # identity), so depth -> colour goes through the reference.
     depth_to_colour = _extrinsics(bag, colour, "colour") @ np.linalg.inv(_extrinsics(bag, depth, "depth"))
@@ -214,7 +217,6 @@ def _bag_metadata(bag: rosbag.Bag, colour_topic: str, depth_topic: str) -> _BagS
     for k in range(bag.count("/device_0/info")):
         key, value = rosbag.key_value(bag.message("/device_0/info", k), f"{path}: device info")
         device[key] = value
-    units_per_m = 1.0 / metres_per_unit
     intrinsics = CameraIntrinsics.from_K(c_info.K, c_info.width, c_info.height)
     info = StreamInfo(
         intrinsics, units_per_m, float(c_fps), colour_format, device.get("Name", ""), device.get("Serial Number", "")
@@ -337,8 +339,7 @@ class RSBagSource:
                 f"{what}: a {depth.encoding} depth image of shape {depth.pixels.shape}, expected "
                 f"({camera.height}, {camera.width}) mono16"
             )
-        # RealSense colour formats to RGB (and an alpha channel dropped), once, here.
-        rgb = np.ascontiguousarray(colour.pixels[..., _COLOUR_CHANNELS[colour.encoding.upper()]])
+        rgb = _to_rgb(colour.pixels, colour.encoding.upper())
         depth_m = depth_to_metres(self.align(depth.pixels), self.depth_units_per_m)
         return RGBDFrame(k, float(self.times[k]), rgb, depth_m, K)
 
