@@ -241,8 +241,8 @@ class Bag:
         times = self.index.message_times_ns.get(topic)
         return 0 if times is None else int(times.size)
 
-    def message(self, topic: str, k: int = 0) -> bytes:
-        """The serialised ``k``-th message of ``topic`` in time order."""
+    def message(self, topic: str, k: int = 0) -> memoryview:
+        """The serialised ``k``-th message of ``topic`` in time order (a view into its decompressed chunk)."""
         chunk_pos, offset = (int(v) for v in self.index.places[topic][k])
         try:
             chunk = self._chunk(chunk_pos)
