@@ -7,11 +7,19 @@ import numpy as np
 import pytest
 
 from obik_vision.errors import InputError
-from obik_vision.identify.attach import FRAGMENT_RMS_M, fragments, motion_residuals
+from obik_vision.identify.attach import (
+    FRAGMENT_RMS_M,
+    OUTLIER_FACTOR,
+    _residuals_on_body,
+    body_noise,
+    fragments,
+    motion_residuals,
+    off_body_members,
+)
 from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
 from obik_vision.identify.joints import near_revolute
 from obik_vision.identify.noise import estimate_noise
-from obik_vision.identify.pipeline import IdentifySettings, _decide_parents, identify
+from obik_vision.identify.pipeline import IdentifySettings, _decide_parents, _spanning_trees, identify
 from obik_vision.identify.poses import body_poses, kabsch
 from obik_vision.identify.rigidity import dissimilarities, exclude_points, pair_stats, shared_frame_counts
 from obik_vision.identify.structure import build_structure, edge, tree_edges
@@ -487,3 +495,91 @@ def test_a_relation_near_a_revolute_joint_is_fitted_whole_and_taken_when_it_fits
     # without the near relation's fit, Kruskal's tree stays
     s, _, _, _ = _decide_parents(first, pairs, 2, fit)
     assert tree_edges(s) == tree_edges(first)
+
+
+def test_a_chain_built_upside_down_is_found_again_among_the_spanning_trees():
+    """3r (a variant of the tracker, seed 13): the forearm's relation to the turret passes as
+    1-DoF and fits better than the upper arm's, so Kruskal hangs the forearm on the turret and
+    the upper arm on the forearm. The one alternative offered (the upper arm on the turret) makes
+    a star, no better; only the chain turret -> upper arm -> forearm fits, and it is among the
+    spanning trees of the single-DoF relations."""
+    kinds = {(0, 3): ("revolute", 3.1), (2, 3): ("revolute", 3.1), (1, 2): ("revolute", 5.0), (1, 3): ("revolute", 7.0)}
+    pairs = tuple(_pair(a, b, *kinds.get((a, b), ("more", 99.0))) for a in range(4) for b in range(a + 1, 4))
+    first = build_structure(pairs, 3)
+    assert tree_edges(first) == {edge(0, 3), edge(3, 2), edge(2, 1)}
+    assert [jt.alternatives for jt in first.joints] == [(), (), (3,)]
+    truth = {edge(0, 3), edge(3, 1), edge(1, 2)}
+    fitted = []
+
+    def fit(s):
+        fitted.append(tree_edges(s))
+        rms = 0.0002 if tree_edges(s) == truth else 0.007
+        return s, JointTrajectory(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), True, rms), None
+
+    s, traj, _, notes = _decide_parents(first, pairs, 3, fit)
+    assert tree_edges(s) == truth and traj.rms_residual_m == 0.0002
+    assert [(j.parent, j.child) for j in s.joints] == [(0, 3), (3, 1), (1, 2)]
+    assert len(notes) == 1 and "decided by the whole fit" in notes[0]
+    assert len(set(fitted)) == 3  # the relations' three spanning trees, each fitted once
+
+
+def test_the_spanning_trees_are_those_of_the_single_dof_relations_and_none_beyond_the_limit():
+    kinds = {(0, 3): ("revolute", 3.1), (2, 3): ("revolute", 3.1), (1, 2): ("revolute", 5.0), (1, 3): ("revolute", 7.0)}
+    pairs = tuple(_pair(a, b, *kinds.get((a, b), ("more", 99.0))) for a in range(4) for b in range(a + 1, 4))
+    s = build_structure(pairs, 3)
+    trees = _spanning_trees(s, pairs)
+    assert sorted(sorted(map(sorted, t)) for t in trees) == [
+        [[0, 3], [1, 2], [1, 3]],
+        [[0, 3], [1, 2], [2, 3]],
+        [[0, 3], [1, 3], [2, 3]],
+    ]
+    assert _spanning_trees(s, pairs, limit=2) == []
+    chain = tuple(p if (p.parent, p.child) != (1, 3) else _pair(1, 3, "more", 99.0) for p in pairs)
+    assert _spanning_trees(build_structure(chain, 3), chain) == []  # one tree: nothing to try
+
+
+def test_a_track_of_another_body_near_a_small_links_axis_is_set_aside_on_the_motion_fitted_without_it():
+    """3r seed 11 (a variant of the tracker): a ground corner near the turret's axis joined the
+    turret's 13 points. It dragged the turret's poses and inflated the noise its bound is made
+    of, so it passed the test on the body's own fit; fitted without it, it fails by far."""
+    rng = np.random.default_rng(5)
+    joint = SyntheticJoint(0, "revolute", np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.5]))
+    w = synthetic_world((joint,), [30, 8], 60, rng, sigma_m=0.0002, body_size_m=0.02, amplitude=(0.6, 0.0))
+    pos, vis = w.tracks.positions.copy(), w.tracks.visible.copy()
+    ground = np.flatnonzero(w.body == 0)
+    link = np.flatnonzero(w.body == 1)
+    # a ground point beside the link, seen a third of the time
+    stray = ground[0]
+    pos[stray] = np.mean(pos[link, 0], axis=0) + np.array([0.01, 0.0, 0.0])
+    pos[stray] += rng.normal(0.0, 0.0002, pos[stray].shape)
+    vis[stray, 20:] = False
+    pos[stray, 20:] = np.nan
+    labels = w.body.copy()
+    labels[stray] = 1
+    n = len(labels)
+    clustering = Clustering(labels, np.zeros((0, 4)), np.arange(n), 2.0, np.zeros(0, np.int64), np.arange(n))
+    poses = body_poses(pos, vis, clustering, 0.0002)
+    noise = body_noise(poses, 0.0002)
+    assert _first_test_misses(pos, vis, clustering, poses, noise, stray)
+    off = off_body_members(pos, vis, clustering, poses, noise, [1], 0.0002)
+    assert off.tolist() == [stray]
+    # the link's own points stay
+    assert (
+        off_body_members(
+            pos,
+            vis,
+            replace(clustering, labels=w.body),
+            body_poses(pos, vis, replace(clustering, labels=w.body), 0.0002),
+            noise,
+            [1],
+            0.0002,
+        ).tolist()
+        == []
+    )
+
+
+def _first_test_misses(pos, vis, clustering, poses, noise, point) -> bool:
+    """Whether the stray point passes the test on the body's own fit (its typical residual
+    within the outlier bound of the noise it inflated)."""
+    pts, _, _, typical = _residuals_on_body(pos, vis, clustering, poses, 1)
+    return bool(typical[pts == point][0] <= OUTLIER_FACTOR * noise[1] * np.sqrt(3.0))

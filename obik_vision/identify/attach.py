@@ -37,6 +37,8 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from obik_vision.identify.clustering import MIN_BODY_POINTS
+from obik_vision.identify.poses import body_poses
 from obik_vision.identify.types import BodyPoses, Clustering, PairMotion
 
 MIN_ATTACH_FRAMES = 5
@@ -170,6 +172,23 @@ def merge_rigid(clustering: Clustering, poses: BodyPoses, pairs: tuple[PairMotio
     return relabel(clustering, labels)
 
 
+def _free_point_residuals(
+    positions: np.ndarray, visible: np.ndarray, points: np.ndarray, poses: BodyPoses, b: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals of ``points`` under body b's motion, each at its best reference position: the
+    frames each is seen where b has a pose, W (C, T), and |p_k - T_b,k x| there (C, T; 0
+    elsewhere), with x = mean_k T_b,k^-1 p_k over those frames."""
+    T = poses.T_cam_from_ref[:, b]
+    Rb, tb = np.nan_to_num(T[:, :3, :3]), np.nan_to_num(T[:, :3, 3])
+    W = visible[points] & poses.valid[None, :, b]  # (C, T)
+    cnt = W.sum(axis=1)
+    P = np.where(W[..., None], positions[points], 0.0)
+    back = np.einsum("tji,ctj->cti", Rb, P - tb[None])  # R^T (p - t)
+    x = (back * W[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    pred = np.einsum("tij,cj->cti", Rb, x) + tb[None]
+    return W, np.sqrt(((P - pred) ** 2).sum(axis=2)) * W
+
+
 def motion_residuals(positions: np.ndarray, visible: np.ndarray, points: np.ndarray, poses: BodyPoses) -> np.ndarray:
     """(len(points), B) mean squared residual per axis of each point under each body's motion
     (inf where they share fewer than MIN_ATTACH_FRAMES frames).
@@ -177,22 +196,14 @@ def motion_residuals(positions: np.ndarray, visible: np.ndarray, points: np.ndar
     For body b with poses T_b,k (from its reference), a point seen in frames k at p_k has the
     best reference position x = mean_k T_b,k^-1 p_k and residuals p_k - T_b,k x.
     """
-    T = poses.T_cam_from_ref  # (T, B, 4, 4)
-    R, t = T[..., :3, :3], T[..., :3, 3]
     n_b = poses.valid.shape[1]
     msr = np.full((len(points), n_b), np.inf)
     for b in range(n_b):
-        W = visible[points] & poses.valid[None, :, b]  # (C, T)
+        W, r = _free_point_residuals(positions, visible, points, poses, b)
         cnt = W.sum(axis=1)
-        Rb, tb = np.nan_to_num(R[:, b]), np.nan_to_num(t[:, b])
-        P = np.where(W[..., None], positions[points], 0.0)
-        back = np.einsum("tji,ctj->cti", Rb, P - tb[None])  # R^T (p - t)
-        x = (back * W[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
-        pred = np.einsum("tij,cj->cti", Rb, x) + tb[None]
-        r2 = (((P - pred) ** 2).sum(axis=2) * W).sum(axis=1)
         ok = cnt >= MIN_ATTACH_FRAMES
         # 3 (n - 1) residual degrees of freedom: x took three
-        msr[ok, b] = r2[ok] / (3 * (cnt[ok] - 1))
+        msr[ok, b] = (r[ok] ** 2).sum(axis=1) / (3 * (cnt[ok] - 1))
     return msr
 
 
@@ -306,17 +317,55 @@ def _residuals_on_body(positions, visible, clustering: Clustering, poses: BodyPo
     return pts, W, r, typical
 
 
+LEAVE_OUT_ROUNDS = 3
+
+
 def off_body_members(
-    positions: np.ndarray, visible: np.ndarray, clustering: Clustering, poses: BodyPoses, noise_m: np.ndarray, bodies
+    positions: np.ndarray,
+    visible: np.ndarray,
+    clustering: Clustering,
+    poses: BodyPoses,
+    noise_m: np.ndarray,
+    bodies,
+    sigma_m: float,
 ) -> np.ndarray:
-    """Members of ``bodies`` whose typical residual, |p_k - T_b,k x| over their frames (median),
-    is itself beyond the outlier bound of :func:`observation_outliers` (OUTLIER_FACTOR times the
-    body's noise per point): a track on no body (sliding along an edge, at an occlusion
-    boundary) that the clustering let in on its own large noise. Short, it escapes the
-    per-observation test (its own record is its scale), yet it pulls the body's poses in the
-    frames where the body shows few points. Returns their point indices."""
+    """Members of ``bodies`` on no body's motion: a track sliding along an edge or at an
+    occlusion boundary, or on another body, that the clustering let in (on its own large noise,
+    or near the joint where the two bodies barely move apart). Returns their point indices.
+
+    First, those whose typical residual, |p_k - T_b,k x| over their frames (median), is beyond
+    the outlier bound of :func:`observation_outliers` (OUTLIER_FACTOR times the body's noise
+    per point). Short, such a track escapes the per-observation test (its own record is its
+    scale), yet it pulls the body's poses in the frames where the body shows few points.
+
+    Then, up to LEAVE_OUT_ROUNDS times, the member with the largest typical residual is judged
+    against the body's poses and noise fitted without it, by the same bound. A member drags
+    the poses it is judged by and inflates the noise its bound is made of: 3r seed 11's turret,
+    13 points, took in a ground corner near its axis, 6.6 mm off against a bound of 8.3 mm on
+    the 0.96 mm noise it caused; without it the turret's noise is 0.55 mm.
+    """
     out = []
+    sqrt3 = np.sqrt(3.0)
     for b in bodies:
         pts, _, _, typical = _residuals_on_body(positions, visible, clustering, poses, b)
-        out.extend(pts[typical > OUTLIER_FACTOR * noise_m[b] * np.sqrt(3.0)].tolist())
+        off = typical > OUTLIER_FACTOR * noise_m[b] * sqrt3
+        out.extend(pts[off].tolist())
+        rest, typ = pts[~off], typical[~off]
+        for _ in range(LEAVE_OUT_ROUNDS):
+            if len(rest) <= MIN_BODY_POINTS:
+                break
+            i = int(np.argmax(typ))
+            worst, others = rest[i], np.delete(rest, i)
+            labels = np.full(len(clustering.labels), -1, np.int64)
+            labels[others] = 0
+            alone = replace(clustering, labels=labels)
+            without = body_poses(positions, visible, alone, sigma_m, poses.reference_frame)
+            W, r = _free_point_residuals(positions, visible, np.array([worst]), without, 0)
+            if W.sum() < MIN_ATTACH_FRAMES:
+                break
+            bound = OUTLIER_FACTOR * body_noise(without, sigma_m)[0] * sqrt3
+            if not np.median(r[W]) > bound:
+                break
+            out.append(int(worst))
+            rest, _, _, typ = _residuals_on_body(positions, visible, alone, without, 0)
     return np.asarray(out, np.int64)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -180,27 +181,70 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref=Non
 
 
 PARENT_RMS_RATIO = 1.2  # a tree whose whole fit leaves this much larger an RMS residual is ruled out
+MAX_TREES = 8  # the single-DoF relations' spanning trees fitted one by one when there are no more
+
+
+def _connects(edges, nodes) -> bool:
+    """Whether ``edges`` (len(nodes) - 1 of them) join ``nodes`` into one tree (no cycle)."""
+    root = {n: n for n in nodes}
+
+    def find(n: int) -> int:
+        while root[n] != n:
+            n = root[n]
+        return n
+
+    for e in edges:
+        a, b = (find(n) for n in e)
+        if a == b:
+            return False
+        root[a] = b
+    return True
+
+
+def _spanning_trees(structure, pairs, limit: int = MAX_TREES) -> list[frozenset[frozenset[int]]]:
+    """Every tree of single-DoF relations over the nodes ``structure`` places, when there are at
+    most ``limit`` of them (none otherwise, and none when the relations form no cycle)."""
+    nodes = {0} | {j.child for j in structure.joints}
+    rel = sorted({edge(p.parent, p.child) for p in pairs if p.dof == 1 and {p.parent, p.child} <= nodes}, key=sorted)
+    if len(rel) < len(nodes):
+        return []
+    out = []
+    for combo in itertools.combinations(rel, len(nodes) - 1):
+        if _connects(combo, nodes):
+            out.append(frozenset(combo))
+            if len(out) > limit:
+                return []
+    return out
 
 
 def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None):
     """The tree among those the pairwise tests allow whose whole fit is best (see structure).
 
-    Each alternative parent a joint lists is tried in turn (that relation first, the rest by
-    Kruskal), and so is each relation the tests put near a revolute joint (``near_pair(l, m)``:
-    its best revolute fit; see ``joints.near_revolute``), with as many joints; a tree whose
-    refined RMS residual is PARENT_RMS_RATIO times the best's or more is rejected, and the
-    relations only it used are ruled out, so its parents are no longer offered as alternatives.
+    Tried, with as many joints: each alternative parent a joint lists (that relation first, the
+    rest by Kruskal); every spanning tree of the single-DoF relations, when they form cycles and
+    there are at most MAX_TREES trees (an alternative is a parent not below the child, so a
+    chain built upside down offers none: 3r's forearm hung from the turret and the upper arm
+    from the forearm, 7 mm RMS, where the right order leaves 0.2 mm); and each relation the
+    tests put near a revolute joint (``near_pair(l, m)``: its best revolute fit; see
+    ``joints.near_revolute``). A tree whose refined RMS residual is PARENT_RMS_RATIO
+    times the best's or more is rejected, and the relations only it used are ruled out, so its
+    parents are no longer offered as alternatives.
+
     Returns the refined (structure, trajectory, poses) and the notes on what was decided."""
     fits = {tree_edges(structure): (structure, fit(structure), pairs)}
 
-    def consider(first, with_pairs):
-        alt = build_structure(with_pairs, n_bodies, first=first)
+    def consider(first, with_pairs, ruled_out=frozenset()):
+        alt = build_structure(with_pairs, n_bodies, first=first, ruled_out=ruled_out)
         if tree_edges(alt) not in fits and len(alt.joints) == len(structure.joints):
             fits[tree_edges(alt)] = (alt, fit(alt), with_pairs)
 
     for jt in structure.joints:
         for a in jt.alternatives:
             consider(edge(a, jt.child), pairs)
+    trees = _spanning_trees(structure, pairs)
+    relations = frozenset().union(*trees)
+    for tree in trees:
+        consider(None, pairs, relations - tree)
     moving = {0} | {n for n in range(1, n_bodies + 1) if n - 1 not in structure.static_bodies}
     for i, p in enumerate(pairs):
         if near_pair is None or not near_revolute(p) or not {p.parent, p.child} <= moving:
@@ -292,20 +336,23 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         if peeled:
             found.append(f"{peeled} bodies found among the points left over by the first clustering")
     structure = build_structure(pairs, clustering.n_bodies)
-    if settings.robust and structure.unidentified:
-        # a body no joint explains: its members on no body set aside, and its relations tested again
-        off = off_body_members(pos, vis, clustering, poses, noise, structure.unidentified)
+    if settings.robust:
+        # members on no body's motion set aside (a track that slid along an edge, one on another
+        # body near the joint), and the relations tested again: taken unless a body is lost or
+        # fewer are explained (a sliding track on the ground of rp seed 13 made it turn, 0.15
+        # mm noise where the ground shows 0.07, and a joint of its own)
+        off = off_body_members(pos, vis, clustering, poses, noise, range(clustering.n_bodies), dis.sigma_m)
         if len(off):
             labels = clustering.labels.copy()
             labels[off] = -1
             trial = relabel(clustering, labels)
             t_poses, t_noise, t_pairs = _motions(pos, vis, trial, dis.sigma_m)
             t_structure = build_structure(t_pairs, trial.n_bodies)
-            if trial.n_bodies == clustering.n_bodies and len(t_structure.unidentified) < len(structure.unidentified):
+            if trial.n_bodies == clustering.n_bodies and len(t_structure.unidentified) <= len(structure.unidentified):
                 clustering, poses, noise, pairs, structure = trial, t_poses, t_noise, t_pairs, t_structure
                 found.append(
-                    f"{len(off)} points set aside from the bodies no joint explained: their typical residual is "
-                    "beyond the outlier bound of the body's noise"
+                    f"{len(off)} points set aside from their bodies: their typical residual is beyond the outlier "
+                    "bound of the body's noise"
                 )
     notes.extend(found)
     if settings.refine and structure.joints:
