@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from obik_vision.errors import InputError
-from obik_vision.sim.excitation import make_policy
+from obik_vision.sim.excitation import MAX_TURN_PER_FRAME_RAD, make_policy
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 
@@ -30,7 +30,7 @@ def test_paper_policy_turns_each_joint_about_once_in_100_frames():
 
 
 @pytest.mark.parametrize("name", ["paper-2r", "3r", "rp", "gantry", "tree"])
-def test_multisine_moves_every_joint_within_its_limits(name):
+def test_multisine_moves_every_joint_within_its_limits_and_its_speed(name):
     scene = load_scene(name)
     sim = Simulator(scene, 16, 16)
     policy = make_policy("multisine", sim, 150, np.random.default_rng(1))
@@ -43,6 +43,8 @@ def test_multisine_moves_every_joint_within_its_limits(name):
             assert swing > 0.1 * (hi - lo), (joint.name, swing)
         else:
             assert swing > 0.3, (joint.name, swing)
+        if joint.type == "revolute":  # no faster than the camera can follow (5% of calibration slack)
+            assert np.abs(np.diff(q[:, j])).max() <= 1.05 * MAX_TURN_PER_FRAME_RAD, joint.name
     # the actuators' inputs are uncorrelated, so that their effects can be told apart
     if u.shape[1] > 1:
         corr = np.corrcoef(u.T)

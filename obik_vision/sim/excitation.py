@@ -11,7 +11,8 @@ moves well.
 - ``still``: no input at all: a static scene (for noise calibration).
 - ``multisine``: per actuator, a sum of sinusoids (harmonics of the recording's length, random
   amplitudes and phases, disjoint frequency sets across actuators) shaped so that the joint
-  oscillates about its start without drifting, within its limits; prismatic joints included.
+  oscillates about its start without drifting, within its limits; prismatic joints included;
+  no revolute joint turning faster than the camera can follow (MAX_TURN_PER_FRAME_RAD).
 """
 
 from __future__ import annotations
@@ -140,19 +141,42 @@ def _targets(sim: Simulator, policy: str) -> np.ndarray:
     return out
 
 
-def _excursion(sim: Simulator, policy, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Run without rendering; per actuator's joint: (final q - start q, largest |q - start q|)."""
+# Fastest a revolute joint may turn between two frames. A patch turned further than this is
+# beyond KLT's window and the templates' predicted warp: the gantry's light tool, driven to
+# 29 degrees a frame, turned edge-on and back within a few frames, its tracks lived 1 or 2
+# frames, and it carried 8 tracks in 79% of the frames (92% at 20 degrees, 99% at 12).
+MAX_TURN_PER_FRAME_RAD = np.radians(20.0)
+
+
+def _speed_caps(sim: Simulator) -> np.ndarray:
+    """(A,) fastest change a frame of each actuator's joint: MAX_TURN_PER_FRAME_RAD for a
+    revolute joint, none (inf) otherwise."""
+    out = np.full(sim.model.nu, np.inf)
+    for a in range(sim.model.nu):
+        j = _driven_joint(sim, a)
+        if j is not None and sim.scene.joints[j].type == "revolute":
+            out[a] = MAX_TURN_PER_FRAME_RAD
+    return out
+
+
+def _excursion(sim: Simulator, policy, n_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run without rendering; per actuator's joint: (final q - start q, largest |q - start q|,
+    largest change of q from one frame to the next)."""
     sim.reset()
     q0 = sim.joint_values()
     worst = np.zeros(len(q0))
+    fastest = np.zeros(len(q0))
+    q = q0
     for k in range(n_frames):
         sim.step_frame(policy(k, k / sim.fps))
-        worst = np.maximum(worst, np.abs(sim.joint_values() - q0))
-    final = sim.joint_values() - q0
+        q, last = sim.joint_values(), q
+        worst = np.maximum(worst, np.abs(q - q0))
+        fastest = np.maximum(fastest, np.abs(q - last))
+    final = q - q0
     joint = [_driven_joint(sim, a) for a in range(sim.model.nu)]
     pick = [j if j is not None else 0 for j in joint]
     missing = np.array([j is None for j in joint])
-    return np.where(missing, np.nan, final[pick]), np.where(missing, np.nan, worst[pick])
+    return tuple(np.where(missing, np.nan, x[pick]) for x in (final, worst, fastest))
 
 
 def _calibrate_each(sim: Simulator, n_frames: int, gains0: np.ndarray, build, targets: np.ndarray) -> np.ndarray:
@@ -189,7 +213,23 @@ def _calibrate_each(sim: Simulator, n_frames: int, gains0: np.ndarray, build, ta
             # a joint overshoots, perhaps pushed by a neighbour's reaction: all come down
             gains = gains * ratio.min()
     gains = feasible if feasible is not None else gains
+    gains = _slow_down(sim, n_frames, build, gains, targets)
     sim.reset()
+    return gains
+
+
+def _slow_down(sim: Simulator, n_frames: int, build, gains: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """``gains`` with each actuator whose revolute joint turns faster than the camera can follow
+    (MAX_TURN_PER_FRAME_RAD between frames) brought down, alone first, then all of them with it
+    (a joint flung by its neighbour); the others keep theirs, so a mechanism that never turns
+    so fast is excited as before."""
+    cap = _speed_caps(sim)
+    for cut in range(8):
+        fastest = _excursion(sim, build(gains), n_frames)[2]
+        speed = np.where(np.isfinite(targets), cap / np.maximum(fastest, 1e-12), np.inf)
+        if speed.min() >= 1 / 1.05:
+            break
+        gains = gains * (np.minimum(speed, 1.0) if cut < 4 else speed.min())
     return gains
 
 
@@ -211,7 +251,7 @@ def _calibrate(sim: Simulator, n_frames: int, gains0: np.ndarray, build, targets
         return sign * g
 
     def residual(x: np.ndarray) -> np.ndarray:
-        final, _ = _excursion(sim, build(gains_of(x)), n_frames)
+        final = _excursion(sim, build(gains_of(x)), n_frames)[0]
         return (sign * final - targets)[free] / np.maximum(targets[free], 1e-6)
 
     if free.any():
