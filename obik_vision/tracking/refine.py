@@ -53,6 +53,38 @@ def _inv2(A: np.ndarray) -> np.ndarray:
     return adj / det[:, None, None]
 
 
+def _conditioned_inverses(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of the (K, 6, 6) Hessians ``H`` and (K,) bool: well conditioned (the smallest
+    eigenvalue at least 1e-7 of the largest, as ``eigvalsh`` finds them; the others' rows unused).
+
+    Eigenvalues cost twice an inverse in the tracker's loop (some 65 us a frame), and nearly
+    every Hessian is far from the limit: its inverse, needed anyway, vouches for it. Every
+    eigenvalue's size is at least 1 / ||H^-1||_F, and H, a weighted sum of outer products, is
+    positive semi-definite but for the float32 rounding of its sums (under 1e-5 of its trace);
+    so when trace(H) ||H^-1||_F <= 1e4 every eigenvalue is positive, the largest at most the
+    trace and the smallest at least 1e-4 of it, a thousand times the limit. Only the others (a
+    few in a thousand, and all of a batch with a singular one) get their eigenvalues: the
+    verdicts are the eigenvalues' own.
+    """
+    try:
+        inv = np.linalg.inv(H)
+    except np.linalg.LinAlgError:  # a singular Hessian in the batch
+        inv = None
+    fine = np.zeros(len(H), bool)
+    if inv is not None:
+        bound = np.trace(H, axis1=1, axis2=2) * np.sqrt(np.square(inv).sum(axis=(1, 2)))
+        fine = (bound > 0) & (bound <= 1e4)
+        if fine.all():
+            return inv, fine
+    rest = np.flatnonzero(~fine)
+    ev = np.linalg.eigvalsh(H[rest])
+    fine[rest] = ~(ev[:, 0] < 1e-7 * ev[:, -1])
+    if inv is None:
+        inv = np.zeros_like(H)
+        inv[fine] = np.linalg.inv(H[fine])
+    return inv, fine
+
+
 @dataclass(frozen=True)
 class RefineSettings:
     """Settings of the template alignment.
@@ -257,14 +289,9 @@ class AffineTemplates:
         hinv = np.zeros((k, 6, 6))
         if ok.any():  # a patch that cannot pin all six warp parameters (an edge, flat texture)
             idx = np.flatnonzero(ok)
-            H = np.ascontiguousarray(Hs[idx, :, :6])
-            ev = np.linalg.eigvalsh(H)
-            fine = ~(ev[:, 0] < 1e-7 * ev[:, -1])
-            if not fine.all():
-                ok[idx[~fine]] = False
-                idx, H = idx[fine], H[fine]
-            if len(idx):
-                hinv[idx] = np.linalg.inv(H)
+            H, fine = _conditioned_inverses(np.ascontiguousarray(Hs[idx, :, :6]))
+            ok[idx[~fine]] = False
+            hinv[idx[fine]] = H[fine]
         self._w[ids] = w
         self._need[ids] = need
         # the table: H^-1 SD^T with the patch's mean taken out (sum_p M6[p] patch[p] is then
