@@ -91,18 +91,19 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
     r = settings.radius_px
     # (NaN fails every comparison)
     ok = ((pixels >= r) & (pixels <= (w - 1 - r - 1, h - 1 - r - 1))).all(axis=1)
-    idx = np.flatnonzero(ok)
-    if len(idx) == 0:
+    every = bool(ok.all())  # (the usual case: no selection to gather and scatter)
+    idx = None if every else np.flatnonzero(ok)
+    if not every and len(idx) == 0:
         return out
-    uv = pixels[idx]
+    uv = pixels if every else pixels[idx]
     uv0 = np.floor(uv).astype(np.intp)
     offs, X, pinv = _window(r)
     n = len(offs)
     if depth_m.flags.c_contiguous:  # one gather from the flat image
-        win = depth_m.reshape(-1)[(uv0[:, 1] * w + uv0[:, 0])[:, None] + _flat_offsets(r, w)]
+        win = depth_m.reshape(-1)[(uv0 @ (1, w))[:, None] + _flat_offsets(r, w)]
     else:
         win = depth_m[uv0[:, 1, None, None] + offs[None, :, None], uv0[:, 0, None, None] + offs[None, None, :]]
-    win = win.reshape(len(idx), -1).astype(np.float64)
+    win = win.reshape(len(uv), -1).astype(np.float64)
     valid = (win > 0) & (win < np.inf)
     frac = valid.sum(axis=1) / valid.shape[1]
     # one surface: a plane z = a + b du + c dv fits the window's valid depths (a sloped table is
@@ -134,8 +135,11 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
         cell = [c, c + 1, c + n, c + n + 1]
         d00, d01, d10, d11 = win[:, cell].T
         cell_ok = valid[:, cell].all(axis=1)
-        z = (1 - fv) * ((1 - fu) * d00 + fu * d01) + fv * ((1 - fu) * d10 + fu * d11)
+        gu = 1 - fu
+        z = (1 - fv) * (gu * d00 + fu * d01) + fv * (gu * d10 + fu * d11)
         good = one_surface & cell_ok
+    if every:
+        return np.where(good, z, np.nan)
     out[idx[good]] = z[good]
     return out
 

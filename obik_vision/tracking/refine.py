@@ -36,7 +36,10 @@ def any_finite(image: np.ndarray) -> bool:
 _ADJ = np.array([3, 2, 1, 0])
 _ADJ_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
 _ADJ_ONE = np.array([1.0, 0.0, 0.0, 1.0])
+_ADJ_ROWS = np.array([3, 1, 2, 0])  # the adjugate of a 2 x 2 matrix, row by row: [a11, -a01, -a10, a00]
 _EYE2 = np.eye(2)
+# a track's H^-1 SD^T template and its template's mean grey level, in its row of the table C
+_STEP_LEVEL = np.array([0, 1, 2, 3, 4, 5, 7])
 
 
 def _positions(W: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,10 +50,11 @@ def _positions(W: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _inv2(A: np.ndarray) -> np.ndarray:
-    """(K, 2, 2) inverses of (K, 2, 2) matrices, in closed form."""
-    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
-    adj = np.stack([A[:, 1, 1], -A[:, 0, 1], -A[:, 1, 0], A[:, 0, 0]], axis=1).reshape(-1, 2, 2)
-    return adj / det[:, None, None]
+    """(K, 2, 2) inverses of (K, 2, 2) matrices, in closed form: the adjugate
+    [[a11, -a01], [-a10, a00]] over the determinant."""
+    a = A.reshape(-1, 4)
+    det = a[:, 0] * a[:, 3] - a[:, 1] * a[:, 2]
+    return (a[:, _ADJ_ROWS] * _ADJ_SIGN / det[:, None]).reshape(-1, 2, 2)
 
 
 def _conditioned_inverses(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -356,26 +360,27 @@ class AffineTemplates:
         of the template's contrast, gain and bias removed).
         """
         C = self._C[tid]
-        hs, level = C[:, :6], C[:, 7:].astype(np.float32)  # (the patch's subtraction is in float32)
         W = np.concatenate([A, t[:, :, None]], axis=2)  # (k, 2, 3) = [A | t]
         sums = np.zeros((len(tid), 9), np.float32)  # each track's at its last step
-        # the working set: the warps still moving, their tables and levels, gathered again only
-        # when some stop (each step's arithmetic is the same per track whatever the set holds)
+        # the working set: the warps still moving, their tables, and H^-1 SD^T template beside
+        # the template's level (one gather), gathered again only when some stop (each step's
+        # arithmetic is the same per track whatever the set holds)
         act = None  # all of them
-        Wa, Ma, la, ha, sa = W, self._M[tid], level, hs, sums
+        Wa, Ma, ca, sa = W, self._M[tid], C[:, _STEP_LEVEL], sums
         for _ in range(self.settings.iterations):
             maps = _positions(Wa, self._xhT)
             t0 = time.perf_counter()
             patch = cv2.remap(gray, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             self.opencv_s += time.perf_counter() - t0
-            cur = np.subtract(patch, la, dtype=np.float32)  # about centred: sums keep their precision
+            # about centred, in float32 (the level rounded to it): the sums keep their precision
+            cur = np.subtract(patch, ca[:, 6:], dtype=np.float32)
             np.matvec(Ma, cur, out=sa[:, :8])  # sum_p M[:, p] patch[p]
             np.vecdot(cur * cur, Ma[:, 6], out=sa[:, 8])  # the patch's mean square
             if act is not None:
                 sums[act] = sa
             mean = sa[:, 6]
             rms = np.sqrt(np.maximum(sa[:, 8] - mean * mean, 1e-12))
-            dp = sa[:, :6] / rms[:, None] - ha  # H^-1 SD^T (patch_c / rms - template)
+            dp = sa[:, :6] / rms[:, None] - ca[:, :6]  # H^-1 SD^T (patch_c / rms - template)
             # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps:
             # A <- A B^-1 and t <- t - A B^-1 dt, with B = I + [[p0, p2], [p1, p3]]; B^-1 is
             # [[1 + p3, -p2], [-p1, 1 + p0]] / det B
@@ -384,16 +389,15 @@ class AffineTemplates:
             A = np.matmul(Wa[:, :, :2], (adj / det[:, None]).reshape(-1, 2, 2))
             Wa[:, :, :2] = A
             Wa[:, :, 2] -= np.matvec(A, dp[:, 4:])
-            moving = (np.abs(dp[:, 4:]) > 0.005).any(axis=1)
-            if moving.all():
+            keep = np.flatnonzero((np.abs(dp[:, 4:]) > 0.005).any(axis=1))  # still moving
+            if len(keep) == len(Wa):
                 continue
             if act is not None:
                 W[act] = Wa
-            keep = np.flatnonzero(moving)
             if len(keep) == 0:
                 break
             act = keep if act is None else act[keep]
-            Wa, Ma, la, ha = Wa[keep], Ma[keep], la[keep], ha[keep]
+            Wa, Ma, ca = Wa[keep], Ma[keep], ca[keep]
             sa = np.empty((len(act), 9), np.float32)
         else:
             if act is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
+from operator import attrgetter
 
 import cv2
 import numpy as np
@@ -22,6 +23,8 @@ from obik_vision.features import ORB_PATCH_PX
 from obik_vision.tracking.backproject import DepthSampling, sample_depth
 from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
+
+_RESPONSE = attrgetter("response")  # a keypoint's score (in C: a fifth faster than a generator)
 
 
 @dataclass(frozen=True)
@@ -209,6 +212,7 @@ class KeypointTracker:
         self._reach = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
         self._pts_prev = np.zeros((0, 3))
         self._uv_prev = np.zeros((0, 2), np.float32)
+        self._pred = np.zeros((0, 2), np.float32)  # where the live tracks will be next frame
         self._next_id = 0
         self._frame = -1
         self._last_detect = -(10**9)
@@ -311,6 +315,10 @@ class KeypointTracker:
         if s.view_every > 0 and self._frame % s.view_every == 0:
             self._take_views(gray, seen & ~born & ~reid)
         self._pts = points.copy()  # aligned with self.ids, for the next frame's jump test
+        # the next frame's first guesses, taken now: after the next frame's depth images have
+        # been through OpenCV, numpy's code and data are out of the caches and the same few
+        # operations take three times as long (some 40 us)
+        self._pred = self._templates.predict(self.ids, self.pixels) if self._templates is not None else self.pixels
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
 
     def _track(self, gray: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
@@ -321,8 +329,7 @@ class KeypointTracker:
             return np.zeros(0, np.int64)
         p0 = self.pixels.reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-        pred = self._templates.predict(self.ids, self.pixels) if self._templates is not None else self.pixels
-        pred = pred.reshape(-1, 1, 2).copy()
+        pred = self._pred.reshape(-1, 1, 2).copy()
         t0 = time.perf_counter()
         p1, st, err = cv2.calcOpticalFlowPyrLK(
             self._prev,
@@ -439,7 +446,7 @@ class KeypointTracker:
         if not kps:
             return empty
         px = px.astype(np.float64)
-        resp = np.fromiter((k.response for k in kps), np.float64, len(kps))
+        resp = np.fromiter(map(_RESPONSE, kps), np.float64, len(kps))
         cell = max(1, s.min_distance_px)
         h, w = gray.shape
         gw = w // cell + 2
