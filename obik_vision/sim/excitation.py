@@ -144,7 +144,7 @@ def _targets(sim: Simulator, policy: str) -> np.ndarray:
 # Fastest a revolute joint may turn between two frames. A patch turned further than this is
 # beyond KLT's window and the templates' predicted warp: the gantry's light tool, driven to
 # 29 degrees a frame, turned edge-on and back within a few frames, its tracks lived 1 or 2
-# frames, and it carried 8 tracks in 79% of the frames (92% at 20 degrees, 99% at 12).
+# frames, and it carried 8 tracks in 79% of the frames (90% at 20 degrees, 99% at 12).
 MAX_TURN_PER_FRAME_RAD = np.radians(20.0)
 
 
