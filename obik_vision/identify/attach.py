@@ -318,6 +318,7 @@ def _residuals_on_body(positions, visible, clustering: Clustering, poses: BodyPo
 
 
 LEAVE_OUT_ROUNDS = 3
+LEAVE_OUT_GATE = 3.0  # a member is refitted without only when this many times its peers' median off
 
 
 def off_body_members(
@@ -352,9 +353,9 @@ def off_body_members(
         out.extend(pts[off].tolist())
         rest, typ = pts[~off], typical[~off]
         for _ in range(LEAVE_OUT_ROUNDS):
-            if len(rest) <= MIN_BODY_POINTS:
-                break
-            i = int(np.argmax(typ))
+            i = int(np.argmax(typ)) if len(rest) > MIN_BODY_POINTS else -1
+            if i < 0 or not typ[i] > LEAVE_OUT_GATE * np.median(typ):
+                break  # (nothing stands out from its peers: no refit)
             worst, others = rest[i], np.delete(rest, i)
             labels = np.full(len(clustering.labels), -1, np.int64)
             labels[others] = 0
