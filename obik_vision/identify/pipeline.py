@@ -23,7 +23,7 @@ from obik_vision.identify.joints import NEAR_FACTOR, analyse_all_pairs, analyse_
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats, point_noise
-from obik_vision.identify.structure import build_structure, edge, tree_edges, tree_words
+from obik_vision.identify.structure import build_structure, edge, is_tree, tree_edges, tree_words
 from obik_vision.identify.types import Identification, JointTrajectory
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
@@ -184,23 +184,6 @@ PARENT_RMS_RATIO = 1.2  # a tree whose whole fit leaves this much larger an RMS 
 MAX_TREES = 8  # the single-DoF relations' spanning trees fitted one by one when there are no more
 
 
-def _connects(edges, nodes) -> bool:
-    """Whether ``edges`` (len(nodes) - 1 of them) join ``nodes`` into one tree (no cycle)."""
-    root = {n: n for n in nodes}
-
-    def find(n: int) -> int:
-        while root[n] != n:
-            n = root[n]
-        return n
-
-    for e in edges:
-        a, b = (find(n) for n in e)
-        if a == b:
-            return False
-        root[a] = b
-    return True
-
-
 def _spanning_trees(structure, pairs, limit: int = MAX_TREES) -> list[frozenset[frozenset[int]]]:
     """Every tree of single-DoF relations over the nodes ``structure`` places, when there are at
     most ``limit`` of them (none otherwise, and none when the relations form no cycle)."""
@@ -210,7 +193,7 @@ def _spanning_trees(structure, pairs, limit: int = MAX_TREES) -> list[frozenset[
         return []
     out = []
     for combo in itertools.combinations(rel, len(nodes) - 1):
-        if _connects(combo, nodes):
+        if is_tree(combo, nodes):
             out.append(frozenset(combo))
             if len(out) > limit:
                 return []

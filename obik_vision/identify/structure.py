@@ -48,6 +48,29 @@ def tree_words(edges: frozenset[frozenset[int]]) -> str:
     return ", ".join("-".join(_node_name(n) for n in sorted(e)) for e in sorted(edges, key=sorted))
 
 
+def _join(root: dict[int, int], a: int, b: int) -> bool:
+    """Union-find over ``root`` (node -> parent): join the sets of a and b; False if they were
+    one set already (the edge a-b would close a cycle)."""
+
+    def find(n: int) -> int:
+        while root[n] != n:
+            root[n] = root[root[n]]
+            n = root[n]
+        return n
+
+    ra, rb = find(a), find(b)
+    if ra == rb:
+        return False
+    root[ra] = rb
+    return True
+
+
+def is_tree(edges, nodes) -> bool:
+    """Whether ``edges`` (frozensets of two nodes, len(nodes) - 1 of them) join ``nodes`` with no cycle."""
+    root = {n: n for n in nodes}
+    return all(_join(root, *sorted(e)) for e in edges)
+
+
 def build_structure(
     pairs: tuple[PairMotion, ...],
     n_bodies: int,
@@ -74,18 +97,9 @@ def build_structure(
     )
     # Kruskal: the spanning forest of least residual
     root = {n: n for n in nodes}
-
-    def find(n: int) -> int:
-        while root[n] != n:
-            root[n] = root[root[n]]
-            n = root[n]
-        return n
-
     tree: dict[int, list[PairMotion]] = {n: [] for n in nodes}
     for _, p in edges:
-        a, b = find(p.parent), find(p.child)
-        if a != b:
-            root[a] = b
+        if _join(root, p.parent, p.child):
             tree[p.parent].append(p)
             tree[p.child].append(p)
     # orient away from the ground, breadth first (parents before children)
