@@ -563,19 +563,10 @@ def test_a_track_of_another_body_near_a_small_links_axis_is_set_aside_on_the_mot
     assert _first_test_misses(pos, vis, clustering, poses, noise, stray)
     off = off_body_members(pos, vis, clustering, poses, noise, [1], 0.0002)
     assert off.tolist() == [stray]
-    # the link's own points stay
-    assert (
-        off_body_members(
-            pos,
-            vis,
-            replace(clustering, labels=w.body),
-            body_poses(pos, vis, replace(clustering, labels=w.body), 0.0002),
-            noise,
-            [1],
-            0.0002,
-        ).tolist()
-        == []
-    )
+    # the link's own points stay, judged on its own poses and noise
+    clean = replace(clustering, labels=w.body)
+    clean_poses = body_poses(pos, vis, clean, 0.0002)
+    assert off_body_members(pos, vis, clean, clean_poses, body_noise(clean_poses, 0.0002), [1], 0.0002).tolist() == []
 
 
 def _first_test_misses(pos, vis, clustering, poses, noise, point) -> bool:
