@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from obik_vision.tracking.kernels import gauss_newton_step, warp_positions
+
 
 def any_finite(image: np.ndarray) -> bool:
     """Whether ``image`` has any finite value (its middle row first: a depth image with readings
@@ -32,14 +34,9 @@ def any_finite(image: np.ndarray) -> bool:
     return bool(np.isfinite(image[len(image) // 2]).any() or np.isfinite(image).any())
 
 
-# B^-1 det B from the step dp = (p0 .. p5), B = I + [[p0, p2], [p1, p3]]: [p3, p2, p1, p0] * sign + I
-_ADJ = np.array([3, 2, 1, 0])
 _ADJ_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
-_ADJ_ONE = np.array([1.0, 0.0, 0.0, 1.0])
 _ADJ_ROWS = np.array([3, 1, 2, 0])  # the adjugate of a 2 x 2 matrix, row by row: [a11, -a01, -a10, a00]
 _EYE2 = np.eye(2)
-# a track's H^-1 SD^T template and its template's mean grey level, in its row of the table C
-_STEP_LEVEL = np.array([0, 1, 2, 3, 4, 5, 7])
 
 
 def _positions(W: np.ndarray, grid_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -354,55 +351,27 @@ class AffineTemplates:
         square, its product with the centred weighted template), all of them but the mean
         square one product of each patch with the track's (8, P) table, whose first rows are
         H^-1 SD^T with the mean's share taken out. A warp stops when its translation step is
-        below 0.005 px.
+        below 0.005 px. OpenCV samples the patches; the rest of each step is one compiled loop
+        over the warps still moving (:func:`obik_vision.tracking.kernels.gauss_newton_step`).
 
         Returns the warps (A, t) and each track's RMS residual at its last step (as a fraction
         of the template's contrast, gain and bias removed).
         """
         C = self._C[tid]
         W = np.concatenate([A, t[:, :, None]], axis=2)  # (k, 2, 3) = [A | t]
-        sums = np.zeros((len(tid), 9), np.float32)  # each track's at its last step
-        # the working set: the warps still moving, their tables, and H^-1 SD^T template beside
-        # the template's level (one gather), gathered again only when some stop (each step's
-        # arithmetic is the same per track whatever the set holds)
-        act = None  # all of them
-        Wa, Ma, ca, sa = W, self._M[tid], C[:, _STEP_LEVEL], sums
+        k = len(tid)
+        sums = np.zeros((k, 9))  # each warp's at its last step
+        rows = np.arange(k)  # the warps still moving (compacted in place by each step)
+        mx, my = np.empty((k, self._xhT.shape[1]), np.float32), np.empty((k, self._xhT.shape[1]), np.float32)
+        warp_positions(W, self._xhT, mx, my)
         for _ in range(self.settings.iterations):
-            maps = _positions(Wa, self._xhT)
             t0 = time.perf_counter()
-            patch = cv2.remap(gray, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            patch = cv2.remap(gray, mx[:k], my[:k], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             self.opencv_s += time.perf_counter() - t0
-            # about centred, in float32 (the level rounded to it): the sums keep their precision
-            cur = np.subtract(patch, ca[:, 6:], dtype=np.float32)
-            np.matvec(Ma, cur, out=sa[:, :8])  # sum_p M[:, p] patch[p]
-            np.vecdot(cur * cur, Ma[:, 6], out=sa[:, 8])  # the patch's mean square
-            if act is not None:
-                sums[act] = sa
-            mean = sa[:, 6]
-            rms = np.sqrt(np.maximum(sa[:, 8] - mean * mean, 1e-12))
-            dp = sa[:, :6] / rms[:, None] - ca[:, :6]  # H^-1 SD^T (patch_c / rms - template)
-            # inverse compositional update W <- W o W(dp)^-1, in closed form for affine warps:
-            # A <- A B^-1 and t <- t - A B^-1 dt, with B = I + [[p0, p2], [p1, p3]]; B^-1 is
-            # [[1 + p3, -p2], [-p1, 1 + p0]] / det B
-            adj = dp[:, _ADJ] * _ADJ_SIGN + _ADJ_ONE
-            det = adj[:, 0] * adj[:, 3] - adj[:, 1] * adj[:, 2]
-            A = np.matmul(Wa[:, :, :2], (adj / det[:, None]).reshape(-1, 2, 2))
-            Wa[:, :, :2] = A
-            Wa[:, :, 2] -= np.matvec(A, dp[:, 4:])
-            keep = np.flatnonzero((np.abs(dp[:, 4:]) > 0.005).any(axis=1))  # still moving
-            if len(keep) == len(Wa):
-                continue
-            if act is not None:
-                W[act] = Wa
-            if len(keep) == 0:
+            k = gauss_newton_step(patch, self._M, self._C, tid, rows[:k], W, sums, self._xhT, mx, my, 0.005)
+            if k == 0:
                 break
-            act = keep if act is None else act[keep]
-            Wa, Ma, ca = Wa[keep], Ma[keep], ca[keep]
-            sa = np.empty((len(act), 9), np.float32)
-        else:
-            if act is not None:
-                W[act] = Wa
-        mean, msq = sums[:, 6].astype(np.float64), sums[:, 8]
+        mean, msq = sums[:, 6], sums[:, 8]
         var = msq - mean * mean
         rms = np.sqrt(np.maximum(var, 1e-12))
         # sum w (patch_c / rms - template)^2 / sum w, from the sums
