@@ -14,6 +14,7 @@ from obik_vision.identify.attach import (
     body_noise,
     fragments,
     motion_residuals,
+    moving_noise,
     off_body_members,
 )
 from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
@@ -121,6 +122,22 @@ def test_poses_follow_the_true_motion():
         true_b = int(np.bincount(w.body[c.labels == b]).argmax())
         for k in (5, 30, 59):
             np.testing.assert_allclose(poses.T_cam_from_ref[k, b], _motion_at(w, true_b, k), atol=1e-9)
+
+
+def test_the_noise_of_a_typical_moving_body_is_the_median_over_those_that_moved():
+    """The floor of the leftover points' noise: the bodies that moved relative to the camera,
+    their median noise; the static background does not count, nor does one noisy body alone."""
+    w = chain_world(sigma_m=0.0, missing=0.0, points=[40, 30, 30, 30], types=("revolute",) * 3)
+    ps = pair_stats(w.tracks.positions, w.tracks.visible)
+    c = cluster_points(ps, dissimilarities(ps, 0.0))
+    poses = body_poses(w.tracks.positions, w.tracks.visible, c, 0.0, ref=0)
+    static = [b for b in range(c.n_bodies) if np.bincount(w.body[c.labels == b]).argmax() == 0]
+    assert len(static) == 1 and c.n_bodies == 4
+    noise = np.array([0.2e-3, 0.3e-3, 5e-3, 0.4e-3])
+    noise[static[0]] = 1e-2  # the static body's, however large, is not a moving one's
+    moving = np.delete(noise, static[0])
+    assert moving_noise(poses, noise) == np.median(moving)
+    assert moving_noise(poses, np.where(np.arange(4) == static[0], 1e-2, 0.0)) == 0.0
 
 
 def test_revolute_axis_and_pivot_are_found():

@@ -67,6 +67,13 @@ def body_noise(poses: BodyPoses, sigma_m: float) -> np.ndarray:
     return out
 
 
+def moving_noise(poses: BodyPoses, noise: np.ndarray) -> float:
+    """The median noise (:func:`body_noise`) of the bodies that moved relative to the camera
+    (0 if none did): a typical moving link's tracks, which jitter more than the background's."""
+    moving = [noise[b] for b in range(len(noise)) if poses.valid[:, b].any() and _moved(poses, b, poses.valid[:, b])]
+    return float(np.median(moving)) if moving else 0.0
+
+
 def _moved(poses: BodyPoses, b: int, frames: np.ndarray) -> bool:
     """Whether body b moved relative to the camera over ``frames`` (rotation or centroid)."""
     T = poses.T_cam_from_ref[frames, b]

@@ -14,6 +14,7 @@ from obik_vision.identify.attach import (
     drop_unposed,
     fragments,
     merge_rigid,
+    moving_noise,
     observation_outliers,
     off_body_members,
     relabel,
@@ -127,10 +128,16 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
         if sub.used.sum() < settings.min_body_points:
             break
         # their own noise: the points left over are mostly on moving links, noisier than the
-        # static background that dominates the global estimate
+        # static background that dominates the global estimate, and at least as noisy as a
+        # typical moving body found (the median over them, measured on their poses over every
+        # frame: a high quantile of a few dozen leftover points alone moved by 1.7x between two
+        # sets that differed by one point, paper-2r seed 0 at 0.14 mm against 0.24, and its
+        # second link then fell apart into groups under 4; the noisiest body instead, a
+        # mixture at 0.65 mm, let 3r seed 4's leftovers join two links)
         used = np.flatnonzero(sub.used)
         try:
-            sig = max(sigma_m, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)]))
+            floor = max(sigma_m, moving_noise(poses, noise))
+            sig = max(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)]))
         except InputError:
             break
         dis = dissimilarities(sub, sig, point_noise(sub, sig))
