@@ -8,7 +8,7 @@ from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import identify
 from obik_vision.io.frames import FramesFolder
 from obik_vision.io.model import model_dict
-from obik_vision.observe.observer import JointKalman, Observer, _cross
+from obik_vision.observe.observer import JointKalman, Observer
 from obik_vision.sim.groundtruth import groundtruth_tracks
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
@@ -68,11 +68,94 @@ def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
         obs.observe(np.zeros((3, 3)), 0.1)
 
 
-def test_cross_product_is_numpys_to_the_bit():
-    rng = np.random.default_rng(3)
-    for a_shape, b_shape in (((2, 1, 3), (2, 40, 3)), ((3,), (3,)), ((5, 3), (1, 3))):
-        a, b = rng.normal(size=a_shape), rng.normal(size=b_shape) * 1e3
-        assert np.array_equal(_cross(a, b), np.cross(a, b))
+def _chain_model(rng):
+    """A revolute-prismatic-revolute chain on a static base, 6 keypoints a body."""
+    axes = [[0.0, 0.6, 0.8], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    pivots = [[0.0, 0.0, 1.5], None, [0.3, 0.1, 1.4]]
+    bodies = [
+        {
+            "keypoints": list(range(6 * b, 6 * b + 6)),
+            "reference_positions_m": (rng.normal(0, 0.15, (6, 3)) + [0, 0, 1.5]).tolist(),
+        }
+        for b in range(4)
+    ]
+    links = ((0, 2, "revolute"), (2, 3, "prismatic"), (3, 4, "revolute"))
+    joints = [
+        {"name": f"j{j}", "parent": p, "child": c, "type": t, "axis": axes[j], "pivot_m": pivots[j]}
+        for j, (p, c, t) in enumerate(links)
+    ]
+    return {
+        "n_keypoints": 24,
+        "bodies": bodies,
+        "joints": joints,
+        "noise": {"sigma_m": 1e-3},
+        "structure": {"static_bodies": [0]},
+    }
+
+
+def _numpy_fit(obs, theta, free, x, p, node):
+    """The joint fit in plain numpy (the arithmetic the compiled one replaced): Gauss-Newton,
+    each step numpy's least-norm least squares."""
+    theta = theta.copy()
+    revolute = np.array([obs.joints[j].type == "revolute" for j in free])
+    on = obs._moves[free][:, node]
+    for _ in range(5):
+        y, axes, pivots = obs._points(theta, x, node)
+        ax, pv = axes[free][:, None], pivots[free][:, None]
+        jac = np.where(revolute[:, None, None], np.cross(ax, y - pv), ax) * on[..., None]
+        delta = np.linalg.lstsq(jac.reshape(len(free), -1).T, (p - y).ravel(), rcond=None)[0]
+        theta[free] += delta
+        if np.abs(delta).max() < 1e-7:
+            break
+    return theta
+
+
+def test_the_compiled_kinematics_are_the_reference_arithmetic(identified):
+    """The compiled chain (obik_vision.observe.chain) puts points where the observer's numpy
+    kinematics put them, to rounding, and its joint fit lands where numpy's least squares does,
+    on a revolute-prismatic-revolute chain and on the identified model; a joint that moves none
+    of the points does not move."""
+    rng = np.random.default_rng(8)
+    for model in (_chain_model(rng), identified[2]):
+        obs = Observer(model)
+        J = len(obs.joints)
+        kps = np.flatnonzero(np.isfinite(obs._kp_ref).all(axis=1) & (obs._kp_node > 0))
+        x, node = obs._kp_ref[kps], obs._kp_node[kps]
+        for _ in range(5):
+            theta = rng.uniform(-1.0, 1.0, J) * np.where([j.type == "revolute" for j in obs.joints], 1.0, 0.1)
+            np.testing.assert_allclose(obs._where(theta, x, node), obs._points(theta, x, node)[0], rtol=0, atol=1e-12)
+            target = obs._points(theta, x, node)[0] + rng.normal(0, 1e-3, x.shape)
+            start = theta + rng.normal(0, 0.05, J)
+            free = np.arange(J)
+            np.testing.assert_allclose(
+                obs._fit(start, free, x, target, node), _numpy_fit(obs, start, free, x, target, node), rtol=0, atol=1e-9
+            )
+        last = np.flatnonzero(node != obs.joints[-1].child)  # none of the last joint's points
+        fitted = obs._fit(start, free, x[last], target[last], node[last])
+        assert fitted[-1] == start[-1]
+
+
+def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
+    """The compiled MSAC scoring picks the hypothesis the batched numpy Kabsch picks, on bodies
+    with a fifth of their matches wrong."""
+    from obik_vision.identify.poses import kabsch
+    from obik_vision.observe.chain import msac_inliers
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        n = int(rng.integers(5, 40))
+        src = rng.normal(0, 0.1, (n, 3))
+        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        R *= np.sign(np.linalg.det(R))
+        dst = src @ R.T + rng.normal(0, 0.5, 3) + rng.normal(0, 1e-3, (n, 3))
+        wrong = rng.random(n) < 0.2
+        dst[wrong] += rng.normal(0, 0.05, (wrong.sum(), 3))
+        pick = np.argpartition(rng.random((32, n)), 3, axis=1)[:, :3]
+        Rs, ts = kabsch(src[pick], dst[pick])
+        r2 = ((src @ np.swapaxes(Rs, 1, 2) + ts[:, None] - dst) ** 2).sum(axis=2)
+        tol2 = (4.6e-3) ** 2
+        expected = r2[np.argmin(np.minimum(r2, tol2).sum(axis=1))] < tol2
+        np.testing.assert_array_equal(msac_inliers(src, dst, pick, tol2), expected)
 
 
 def test_joint_fit_answers_do_not_depend_on_what_was_asked_before(identified):
@@ -329,3 +412,75 @@ def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
     assert obs.body_pose(1, points)[0] is None  # the first link has no pose of its own
     goal = goal_from_points(obs, points)
     assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < 0.5, np.degrees(goal - (q_goal - q_ref))
+
+
+def test_the_front_end_follows_only_the_bodies_the_joints_need():
+    """At run time the static base, which no joint hangs from (the first joint's axis is fixed
+    to the camera), feeds nothing: the front end follows the links' keypoints only, and looks
+    for new corners only around them. The base's keypoints come out missing, the tracker holds
+    a fraction of the tracks, and the joints read as with every track followed."""
+    from obik_vision.camera import RGBDFrame
+    from obik_vision.observe.frontend import FocusSettings, ModelKeypoints
+
+    sim = Simulator(load_scene("paper-2r"), 640, 480)
+    q_ref = np.array([0.3, 0.5])
+    model = _one_frame_model(sim, q_ref)
+    fronts = {on: ModelKeypoints(model, sim.intrinsics, focus=FocusSettings(enabled=on)) for on in (True, False)}
+    observers = {on: Observer(model, sigma_m=1e-3) for on in fronts}
+    base = np.asarray(model["bodies"][0]["keypoints"])
+    live, values = {True: [], False: []}, {True: [], False: []}
+    truth = []
+    for k in range(12):
+        q = q_ref + np.radians([1.5, -2.0]) * k
+        sim.reset(q)
+        rgb, depth, _ = sim.render()
+        frame = RGBDFrame(k, k / 30.0, rgb, depth, sim.intrinsics)
+        truth.append(q - q_ref)
+        for on, front in fronts.items():
+            points = front.step(frame)
+            if on:
+                assert not np.isfinite(points[base]).any()
+                region = front.tracker.region
+                if k > 0:  # every live track carries a link's keypoint or lies in the region
+                    x0, y0, x1, y1 = region
+                    u, v = front.tracker.pixels.T
+                    inside = (u >= x0) & (v >= y0) & (u < x1) & (v < y1)
+                    carried = np.isin(front.tracker.ids, list(front._keypoint_of))
+                    assert (inside | carried).all()
+            live[on].append(len(front.tracker.ids))
+            values[on].append(observers[on].observe(points, k / 30.0).joint_values)
+    sim.close()
+    assert np.mean(live[True]) < 0.5 * np.mean(live[False]), (np.mean(live[True]), np.mean(live[False]))
+    for on in fronts:
+        err = np.degrees(np.array(values[on]) - np.array(truth))
+        assert np.isfinite(err).all() and np.abs(err).max() < 0.5, (on, err)
+
+
+def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
+    """paper-2r's second link hidden (its pixels painted out) while the joints turn 12
+    and 36 degrees: its joint is missing, and once it is back the front end looks for it as in a frame
+    with no history and follows it again (the last value it was seen at is too far by then)."""
+    from obik_vision.control.servo import ImageEyes
+    from obik_vision.observe.frontend import RELOCATE_EVERY, ModelKeypoints
+
+    sim = Simulator(load_scene("paper-2r"), 640, 480)
+    q_ref = np.array([0.3, 0.5])
+    model = _one_frame_model(sim, q_ref)
+    eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
+    obs = Observer(model, sigma_m=1e-3)
+    link2 = sim.scene.body_names.index("link2")
+    errors, seen = [], []
+    for k in range(24):
+        q = q_ref + np.radians([1.0, -3.0]) * min(k, 12)
+        sim.reset(q)
+        hidden = (link2,) if 3 <= k < 12 else ()
+        o = obs.observe(eyes.see(sim, hidden), k / 30.0)
+        seen.append(o.observed.copy())
+        errors.append(np.degrees(o.joint_values - (q - q_ref)))
+    sim.close()
+    seen, errors = np.array(seen), np.array(errors)
+    assert seen[:3].all() and not seen[4:12, 1].any() and seen[:12, 0].all()
+    back = 12 + RELOCATE_EVERY + 1  # (the next search once it is back)
+    assert back < 22
+    assert seen[back:].all(), seen[12:]
+    assert np.abs(errors[back:]).max() < 0.5, errors[back:]

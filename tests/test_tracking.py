@@ -55,6 +55,60 @@ def test_a_point_on_a_depth_edge_is_rejected():
     assert np.isnan(sample_depth(holes, np.array([[20.0, 30.0]]))[0])
 
 
+def _sample_depth_reference(depth, pixels, r, edge_tol_m, min_tol_m, min_valid_fraction, fit_depth):
+    """sample_depth's rule written out plainly, one window at a time (least squares by lstsq)."""
+    out = np.full(len(pixels), np.nan)
+    h, w = depth.shape
+    offs = np.arange(-r, r + 2)
+    du, dv = np.meshgrid(offs, offs)
+    for i, (u, v) in enumerate(pixels):
+        if not (r <= u <= w - 2 - r and r <= v <= h - 2 - r):
+            continue
+        u0, v0 = int(np.floor(u)), int(np.floor(v))
+        win = depth[v0 + dv, u0 + du].astype(float)
+        ok = (win > 0) & np.isfinite(win)
+        if ok.mean() < min_valid_fraction:
+            continue
+        X = np.stack([np.ones(ok.sum()), du[ok], dv[ok]], axis=1)
+        c = np.linalg.lstsq(X, win[ok], rcond=None)[0]
+        if np.abs(win[ok] - X @ c).max() > max(edge_tol_m * c[0] ** 2, min_tol_m) / 2:
+            continue
+        fu, fv = u - u0, v - v0
+        if fit_depth:
+            out[i] = c[0] + c[1] * fu + c[2] * fv
+        elif ok[r : r + 2, r : r + 2].all():
+            cell = win[r : r + 2, r : r + 2]
+            out[i] = (1 - fv) * ((1 - fu) * cell[0, 0] + fu * cell[0, 1]) + fv * (
+                (1 - fu) * cell[1, 0] + fu * cell[1, 1]
+            )
+    return out
+
+
+def test_depth_sampling_follows_its_rule_on_slopes_edges_holes_and_noise():
+    """The compiled depth sampling against the rule written out plainly: sloped planes, a step
+    (a link over the background), holes, noise, pixels beyond the border; both ways of taking
+    the depth."""
+    from obik_vision.tracking.backproject import DepthSampling
+
+    rng = np.random.default_rng(5)
+    v, u = np.mgrid[0:60, 0:80]
+    depth = (1.2 + 0.004 * u - 0.003 * v).astype(np.float32)
+    depth[:, 50:] += 0.3  # a step
+    depth[rng.random(depth.shape) < 0.08] = np.nan  # holes
+    depth[10:14, 10:14] = 0.0  # no reading
+    noisy = depth + rng.normal(0, 0.0035, depth.shape).astype(np.float32)  # spreads about the tolerance
+    px = rng.uniform(-3, [83, 63], (3000, 2))
+    for d in (depth, noisy):
+        for s in (DepthSampling(), DepthSampling(fit_depth=True, edge_tol_m=0.01)):
+            z = sample_depth(d, px, s)
+            ref = _sample_depth_reference(
+                d, px, s.radius_px, s.edge_tol_m, s.min_tol_m, s.min_valid_fraction, s.fit_depth
+            )
+            assert (np.isfinite(z) == np.isfinite(ref)).all()
+            assert 0.2 < np.isfinite(z).mean() < 0.9  # the cases are all there
+            np.testing.assert_allclose(z[np.isfinite(z)], ref[np.isfinite(ref)], atol=1e-9)
+
+
 def test_a_track_through_an_occlusion_keeps_its_index():
     rng = np.random.default_rng(0)
     background = _texture(rng)
@@ -293,3 +347,38 @@ def test_record_from_a_live_camera_without_one(tmp_path):
     proc = run_cli("obik-record", "--source", "realsense", "--frames", "5", "--out", str(tmp_path / "live"))
     assert not (tmp_path / "live").exists()
     assert "no RealSense device connected" in one_error_line(proc, "obik-record")
+
+
+def test_a_tracker_told_where_to_look_detects_only_there_and_ends_what_it_is_told():
+    """The run-time front end's controls: retired tracks end for good (no re-identification),
+    new corners come only within the seeds' squares, and depth changes are looked for in the
+    region only (outside it every pixel counts as changed: no track there stands still)."""
+    rng = np.random.default_rng(4)
+    img = np.full((240, 320, 3), 128, np.uint8)
+    for _ in range(1500):  # dense small squares: corners everywhere
+        x, y, s = rng.integers(0, 320), rng.integers(0, 240), rng.integers(3, 9)
+        color = tuple(int(c) for c in rng.integers(0, 256, 3))
+        cv2.rectangle(img, (int(x), int(y)), (int(x + s), int(y + s)), color, -1)
+    depth = np.full((240, 320), 1.0, np.float32)
+    frame = lambda k: RGBDFrame(k, k / 30.0, img, depth, INTR)  # noqa: E731
+    tr = KeypointTracker(INTR, TrackerSettings(max_tracks=400, detect_every=1))
+    first = tr.step(frame(0))
+    retired = first.ids[::2]
+    tr.retire(retired)
+    assert not np.isin(tr.ids, retired).any()
+    kept = tr.ids.copy()
+    # free some room near two seeds, then look only there
+    seeds = np.array([[80.0, 60.0], [240.0, 180.0]])
+    near = (np.abs(tr.pixels[:, None, :] - seeds[None]).max(axis=2) <= 30).any(axis=1)
+    tr.retire(tr.ids[near])
+    tr.region, tr.seeds, tr.seed_radius_px = (40, 20, 300, 220), seeds, 16
+    out = tr.step(frame(1))
+    new = out.born | out.reidentified
+    assert new.sum() >= 2
+    assert not out.reidentified.any() and not np.isin(out.ids[new], retired).any()
+    gap = np.abs(out.pixels[new, None, :] - seeds[None]).max(axis=2).min(axis=1)
+    assert (gap <= 16.5).all(), gap
+    assert np.isin(kept[~near], out.ids).mean() > 0.95  # the others carried on
+    changed = tr._depth_change(depth)  # (a third frame, the same depth)
+    assert (changed[:10] == 255).all() and (changed[:, :30] == 255).all()
+    assert (changed[60:180, 80:260] == 0).all()

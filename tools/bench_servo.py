@@ -19,7 +19,8 @@ latency: the observer's time per frame with ~100 keypoints (one core), against t
 own numpy linear algebra replayed bare.
 image: the same experiment from pixels: paper-2r identified from image tracks, the goal shown as
 a rendered colour+depth image (keypoints found by descriptor alone), and in the loop each frame
-rendered at 640x480, its keypoints followed by KLT and found again by descriptor.
+rendered at 640x480, its keypoints followed by KLT and found again by descriptor; then with a
+link hidden for 1 s in the images (painted out), how soon it is found again.
 Then paper-2r identified from recordings with other excitation seeds and servoed from other
 starts (10 s each), or refused before any motion where a body is not found at the start.
 Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
@@ -595,6 +596,7 @@ def section_image(seconds: float = 15.0) -> dict:
         f"observer {image['observer_ms_median']:.2f} ms"
     )
     out["paper-2r"] = {"goal": info, "keypoints": rows, "image_tracking": image, "bodies": ident.clustering.n_bodies}
+    out["paper-2r"]["image_occlusion"] = section_image_occlusion(model, scene, start, goal_q, gains, goal)
     out["paper-2r"]["other_cases"] = section_image_cases(model, q_ref, goal_q, gains)
 
     print("\nother mechanisms, goal from an image, servoed 15 s on the true keypoints with 1 mm noise (GAINS):")
@@ -622,6 +624,45 @@ def section_image(seconds: float = 15.0) -> dict:
             f"{name} | {row['bodies']} ({row['structure']}) | {info['keypoints_found']} | "
             f"{_join(info['goal_error'], '+.2f')} | {_row(row)}"
         )
+    return out
+
+
+def section_image_occlusion(model, scene, start, goal_q, gains, goal, seconds: float = 10.0) -> dict:
+    """Image tracking in the loop with a link hidden (its pixels painted out) from 1.0 to 2.0 s:
+    its joints missing while hidden (or observed through the link below it), and how soon the
+    front end finds it again once it is back."""
+    from obik_vision.control.servo import ImageEyes, Occlusion
+    from obik_vision.observe.frontend import ModelKeypoints
+
+    print("\nimage tracking with a link hidden from 1.0 to 2.0 s (paper-2r, PD, 10 s):")
+    print("hidden | frames without a value while hidden | after it is back | final error | settling to 1 deg")
+    out = {}
+    for body in ("link2", "link1"):
+        occ = Occlusion(scene.body_names.index(body), 1.0, 1.0)
+        res, _ = servo_case(
+            model,
+            scene,
+            start,
+            goal_q,
+            gains,
+            0.0,
+            seconds,
+            occlusions=(occ,),
+            make_eyes=lambda sim, sigma, rng: ImageEyes(ModelKeypoints(model, sim.intrinsics)),
+            goal=goal,
+            size=IMAGE_SIZE,
+        )
+        during, after = (res.times >= 1.0) & (res.times < 2.0), res.times >= 2.0
+        row = {
+            "missing_hidden": (~res.observed[during]).sum(axis=0).tolist(),
+            "missing_after": (~res.observed[after]).sum(axis=0).tolist(),
+            **scores(scene, res, start, goal_q),
+        }
+        out[body] = row
+        settle = " / ".join(f"{v:.1f}" if np.isfinite(v) else "not settled" for v in row["settle_s"])
+        hidden_n, after_n = _join(row["missing_hidden"], "d"), _join(row["missing_after"], "d")
+        final = _join(row["final"], "+.2f")
+        print(f"{body} | {hidden_n} of {int(during.sum())} | {after_n} | {final} deg | {settle} s")
     return out
 
 

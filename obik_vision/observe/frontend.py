@@ -35,6 +35,10 @@ from obik_vision.observe.observer import Observer
 from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings, hamming
 
 MIN_FOLLOWED = 3  # keypoints of a body followed for the kinematics to place it
+# a body not placed is looked for where it was last placed; after this many frames, corners
+# are taken over the whole image and the body is searched for as in a frame with no history
+# (locating near where it could be, some 50 ms), and again every so many frames while it is not found
+RELOCATE_AFTER, RELOCATE_EVERY = 5, 6
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,39 @@ class MatchSettings:
     gate_px: float = 4.0
     near_hamming: int = 64
     drop_px: float = 8.0
+
+
+@dataclass(frozen=True)
+class FocusSettings:
+    """Following only what the joints need.
+
+    The joints' values come from the bodies they join; a static body no joint hangs from (the
+    table, a base the first joint's axis is fixed to the camera through) feeds nothing at run
+    time, yet its corners are most of the image's. So the tracker follows the keypoints of the
+    bodies the joints need, and looks for new corners only around them.
+
+    A track takes a keypoint by descriptor alone only for a body the kinematics do not place,
+    and otherwise only within ``MatchSettings.gate_px`` of where they predict a keypoint no
+    track carries; so once every needed body is placed, new corners are looked for only near
+    those predictions, and a track that carries no keypoint and has none predicted near it
+    ends.
+
+    Attributes
+    ----------
+    enabled : bool
+    pad_px : int
+        Depth changes are tested in the box around where the model's kinematics put the needed
+        bodies' keypoints at the last frame's joint values, this far beyond it (the whole image
+        while a needed body is not placed, and new corners anywhere).
+    seed_radius_px : int
+        New corners within this many pixels (a square) of where the kinematics put a keypoint no
+        track carries, at the last frame's joint values; and a track that carries no keypoint
+        ends when no such keypoint is predicted this near it at this frame's.
+    """
+
+    enabled: bool = True
+    pad_px: int = 32
+    seed_radius_px: int = 8
 
 
 @dataclass(frozen=True)
@@ -185,6 +222,7 @@ class ModelKeypoints:
         tracker: TrackerSettings | None = None,
         matching: MatchSettings | None = None,
         locate: LocateSettings | None = None,
+        focus: FocusSettings | None = None,
     ) -> None:
         cam = model.get("camera") or {}
         if (cam.get("width"), cam.get("height")) != (intrinsics.width, intrinsics.height):
@@ -198,9 +236,16 @@ class ModelKeypoints:
         self.tracker_settings = tracker or TrackerSettings()
         self.matching = matching or MatchSettings()
         self.locating = locate or LocateSettings()
+        self.focus = focus or FocusSettings()
         # the kinematics that place the bodies (a model without joints: descriptors alone)
         self.kinematics = Observer(model) if model.get("joints") else None
         self.static_nodes = {int(b) + 1 for b in (model.get("structure") or {}).get("static_bodies", [])}
+        # the keypoints of the bodies a joint joins (without joints: every keypoint)
+        if self.kinematics is not None:
+            needed = {jt.child for jt in self.kinematics.joints} | {jt.parent for jt in self.kinematics.joints}
+            self._needed = np.isin(self.kinematics.keypoint_nodes(), list(needed - {0}))
+        else:
+            self._needed = np.ones(self.n_keypoints, bool)
         self._prismatic_range = {
             j: tuple(jt.get("observed_range") or (-0.1, 0.1))
             for j, jt in enumerate(model.get("joints") or [])
@@ -219,6 +264,10 @@ class ModelKeypoints:
         self._keypoint_of: dict[int, int] = {}  # track id -> model keypoint
         self._fresh = True
         self._theta = np.full(len(self.kinematics.joints) if self.kinematics is not None else 0, np.nan)
+        # each joint's last value placed: where a hidden body's keypoints are looked for again
+        # (the controller holds a joint it does not see), never reported
+        self._held = self._theta.copy()
+        self._unplaced_for = 0  # frames since every joint was placed
         self._near: dict[int, np.ndarray] = {}  # track id -> (N,) bool, keypoints near by descriptor
         self._dropped: set[int] = set()  # track ids that carry no keypoint again
 
@@ -253,6 +302,10 @@ class ModelKeypoints:
         tracks, fit the model's joint values to the keypoints followed, give tracks that carry
         no keypoint the one the kinematics predict there (:class:`MatchSettings`), and match
         the other new tracks by descriptor."""
+        focus = self.focus.enabled and self.kinematics is not None
+        region, free_uv = self._focus_region() if focus and not self._fresh else (None, None)
+        self.tracker.region, self.tracker.seeds = region, free_uv
+        self.tracker.seed_radius_px = self.focus.seed_radius_px
         tf = self.tracker.step(frame)
         for i in tf.lost:
             self._keypoint_of.pop(int(i), None)
@@ -268,22 +321,137 @@ class ModelKeypoints:
             for kp in np.flatnonzero(found.corner_of_keypoint >= 0):
                 self._keypoint_of[int(tf.ids[found.corner_of_keypoint[kp]])] = int(kp)
             self._theta = found.joint_values.copy()
-            unlabelled = ~np.isin(tf.ids, list(self._keypoint_of))
+            self._held = self._theta.copy()
+            unlabelled = ~_member(tf.ids, self._keypoint_of)
             # bodies the kinematics cannot place (no joint to them): descriptors alone
-            self._match(tf.ids[unlabelled], self._unplaced)
+            self._match(tf.ids[unlabelled], self._unplaced & self._wanted)
         elif self.kinematics is not None:
             placed = self._follow(tf, self.tracker.gray)
-            new = (tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of) + list(self._dropped))
+            self._unplaced_for = 0 if np.isfinite(self._theta).all() else self._unplaced_for + 1
+            k = self._unplaced_for - RELOCATE_AFTER - 1  # (a frame of corners over the whole image first)
+            if k >= 0 and k % RELOCATE_EVERY == 0:
+                placed = self._relocate(frame, tf)
+            new = (tf.born | tf.reidentified) & ~_member(tf.ids, self._keypoint_of, self._dropped)
             # descriptors alone where the kinematics do not place the body now
-            self._match(tf.ids[new], ~placed)
+            self._match(tf.ids[new], ~placed & self._wanted)
         else:
             self._fresh = False
-            self._match(tf.ids[(tf.born | tf.reidentified) & ~np.isin(tf.ids, list(self._keypoint_of))])
+            self._match(tf.ids[(tf.born | tf.reidentified) & ~_member(tf.ids, self._keypoint_of)])
         out = np.full((self.n_keypoints, 3), np.nan)
         kp = np.array([self._keypoint_of.get(t, -1) for t in tf.ids.tolist()], np.int64)
+        if focus:
+            kp = self._unfocus(tf, kp)
         rows = np.flatnonzero((kp >= 0) & np.isfinite(tf.points_cam).all(axis=1))
         out[kp[rows]] = tf.points_cam[rows]
         return out
+
+    def _relocate(self, frame: RGBDFrame, tf: TrackedFrame) -> np.ndarray:
+        """Locate the bodies the joints do not place now (a body that was hidden, and moved
+        meanwhile) as in a frame with no history (:meth:`locate`, the joints placed now taken
+        as they are), on the corners that carry no keypoint within the reach of the missing
+        joints, and take the joints it finds clearly; their keypoints go to the corners
+        locating gave them. Returns (N,) bool, the keypoints of the bodies placed now."""
+        kin = self.kinematics
+        node = kin.keypoint_nodes()
+        rows = np.flatnonzero(~_member(tf.ids, self._keypoint_of, self._dropped) & self._within_reach(tf.pixels))
+        sub = replace(tf, ids=tf.ids[rows], pixels=tf.pixels[rows], points_cam=tf.points_cam[rows])
+        found = self.locate(frame, sub, given=self._theta)
+        missing = ~np.isfinite(self._theta) & np.isfinite(found.joint_values)
+        if missing.any():
+            self._theta = np.where(missing, found.joint_values, self._theta)
+            self._held = np.where(np.isfinite(self._theta), self._theta, self._held)
+            bodies = {kin.joints[j].child for j in np.flatnonzero(missing)}
+            carried = self._carried()
+            for kp in np.flatnonzero(found.corner_of_keypoint >= 0):
+                if node[kp] in bodies and not carried[kp]:
+                    self._keypoint_of[int(sub.ids[found.corner_of_keypoint[kp]])] = int(kp)
+        known = {0} | self.static_nodes
+        for j, jt in enumerate(self.kinematics.joints):
+            if jt.parent in known and np.isfinite(self._theta[j]):
+                known.add(jt.child)
+        return _nodes_in(node, known - {0})
+
+    def _within_reach(self, pixels: np.ndarray) -> np.ndarray:
+        """(K,) bool, the ``pixels`` (K, 2) a body not placed now could show at: within the disc
+        (a square) about each missing joint whose parent is placed, as wide as that joint's
+        keypoints below it reach from its axis (a prismatic joint: and its observed travel), at
+        the nearest depth they could have, plus the gate."""
+        kin, theta = self.kinematics, self._theta
+        node = kin.keypoint_nodes()
+        guess = np.where(np.isfinite(theta), theta, np.where(np.isfinite(self._held), self._held, 0.0))
+        known = {0} | self.static_nodes
+        for j, jt in enumerate(kin.joints):
+            if jt.parent in known and np.isfinite(theta[j]):
+                known.add(jt.child)
+        out = np.zeros(len(pixels), bool)
+        for j, jt in enumerate(kin.joints):
+            if jt.parent not in known or np.isfinite(theta[j]):
+                continue
+            _, pivot = kin.joint_axis_at(guess, j)
+            kps = np.flatnonzero(kin._moves[j][node])
+            if len(kps) == 0:
+                continue
+            r = np.linalg.norm(kin.keypoints_at(guess, kps) - pivot, axis=1).max()
+            if jt.type == "prismatic":
+                lo, hi = self._prismatic_range[j]
+                r += 2 * (hi - lo)
+            z = max(float(pivot[2]) - r, 0.05)
+            c = self.intrinsics.project(pivot)
+            half = self.intrinsics.fx * r / z + 2 * self.matching.gate_px
+            out |= (np.abs(pixels - c) <= half).all(axis=1)
+        return out
+
+    def _carried(self) -> np.ndarray:
+        """(N,) bool, the keypoints a track carries."""
+        out = np.zeros(self.n_keypoints, bool)
+        out[list(self._keypoint_of.values())] = True
+        return out
+
+    @property
+    def _wanted(self) -> np.ndarray:
+        """(N,) bool, the keypoints this front end follows (:class:`FocusSettings`)."""
+        return self._needed if self.focus.enabled else np.ones(self.n_keypoints, bool)
+
+    def _focus_region(self) -> tuple[tuple[int, int, int, int] | None, np.ndarray | None]:
+        """Where the kinematics put the needed bodies' keypoints at the current joint values:
+        the box around them, padded (:class:`FocusSettings`), and (S, 2) the pixels of those no
+        track carries; (None, None) while a joint's value is unknown."""
+        guess = np.where(np.isfinite(self._theta), self._theta, self._held)
+        if not np.isfinite(guess).all() or not self._needed.any() or self._unplaced_for >= RELOCATE_AFTER:
+            return None, None
+        kps = np.flatnonzero(self._needed)
+        uv = self.intrinsics.project(self.kinematics.keypoints_at(guess, kps))
+        seen = np.isfinite(uv).all(axis=1)
+        if not seen.any():
+            return None, None
+        pad = self.focus.pad_px
+        lo, hi = np.floor(uv[seen].min(axis=0)) - pad, np.ceil(uv[seen].max(axis=0)) + pad + 1
+        free = seen & ~self._carried()[kps]
+        return (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])), uv[free]
+
+    def _unfocus(self, tf: TrackedFrame, kp: np.ndarray) -> np.ndarray:
+        """End the tracks that feed nothing: those carrying a keypoint no joint needs, and,
+        once the joints place every needed body, those that carry none and have no free
+        keypoint predicted within ``FocusSettings.seed_radius_px``. Returns ``kp`` (each
+        track's keypoint, -1: none) with the ended tracks' set to -1."""
+        end = (kp >= 0) & ~self._needed[np.maximum(kp, 0)]
+        _, free_uv = self._focus_region()
+        if free_uv is not None:
+            loose = np.flatnonzero(kp < 0)
+            r = self.focus.seed_radius_px
+            if len(free_uv) and len(loose):
+                gap = np.abs(tf.pixels[loose, None, :] - free_uv[None]).max(axis=2)  # (square)
+                end[loose[(gap > r).all(axis=1)]] = True
+            else:
+                end[loose] = True
+        if end.any():
+            ids = tf.ids[end]
+            self.tracker.retire(ids)
+            for t in ids.tolist():
+                self._keypoint_of.pop(t, None)
+                self._near.pop(t, None)
+            kp = np.where(end, -1, kp)
+        return kp
 
     def _follow(self, tf: TrackedFrame, gray: np.ndarray) -> np.ndarray:
         """Fit the joint values to this frame's followed keypoints, drop the tracks far from
@@ -306,7 +474,7 @@ class ModelKeypoints:
             if jt.parent not in known or on.sum() < MIN_FOLLOWED:
                 theta[j] = np.nan
                 continue
-            if not np.isfinite(theta[j]):  # lost, and found again by descriptors: from a few starts
+            if not np.isfinite(theta[j]):  # lost, and found again: from a few starts and the last value
                 theta[j] = self._restart(theta, j, kps[on], pts[on], tol)
             use = on.copy()
             for _ in range(3):  # fit, keep the keypoints within the gate of the fit, again
@@ -323,7 +491,8 @@ class ModelKeypoints:
             else:
                 theta[j] = np.nan
         self._theta = theta
-        placed = np.isin(node, list(known - {0}))
+        self._held = np.where(np.isfinite(theta), theta, self._held)
+        placed = _nodes_in(node, known - {0})
         if len(kps):
             # the tracks far from where the fit puts their keypoint carry it no longer
             safe = np.where(np.isfinite(theta), theta, 0.0)
@@ -332,7 +501,13 @@ class ModelKeypoints:
             for tid in tf.ids[rows[far]].tolist():
                 del self._keypoint_of[int(tid)]
                 self._dropped.add(int(tid))
-        self._label_predicted(tf, theta, placed, gray)
+        # a body not placed now is looked for where it was last placed (its joint held there)
+        guess = np.where(np.isfinite(theta), theta, self._held)
+        hoped = set(known)
+        for j, jt in enumerate(kin.joints):
+            if jt.parent in hoped and np.isfinite(guess[j]):
+                hoped.add(jt.child)
+        self._label_predicted(tf, guess, _nodes_in(node, hoped - {0}), gray)
         return placed
 
     def _restart(self, theta: np.ndarray, j: int, kps: np.ndarray, pts: np.ndarray, tol: float) -> float:
@@ -344,6 +519,8 @@ class ModelKeypoints:
         else:
             lo, hi = self._prismatic_range[j]
             starts = np.linspace(lo, hi, 10)
+        if np.isfinite(self._held[j]):
+            starts = np.concatenate([[self._held[j]], starts])
         best, cost = np.nan, np.inf
         gate2 = (tol * pts[:, 2]) ** 2
         for v in starts:
@@ -370,10 +547,9 @@ class ModelKeypoints:
         """Tracks without a keypoint take the free keypoint of a placed body predicted nearest
         them, within ``MatchSettings.gate_px`` and with a near descriptor; one each way."""
         m = self.matching
-        taken = set(self._keypoint_of.values())
-        free_kp = np.flatnonzero(placed & ~np.isin(np.arange(self.n_keypoints), list(taken)))
+        free_kp = np.flatnonzero(placed & self._wanted & ~self._carried())
         cand = np.flatnonzero(
-            ~np.isin(tf.ids, list(self._keypoint_of) + list(self._dropped)) & np.isfinite(tf.points_cam).all(axis=1)
+            ~_member(tf.ids, self._keypoint_of, self._dropped) & np.isfinite(tf.points_cam).all(axis=1)
         )
         if len(free_kp) == 0 or len(cand) == 0 or len(self.descriptors) == 0:
             return
@@ -384,7 +560,7 @@ class ModelKeypoints:
         inside = d2 < gate2[:, None]
         # descriptors swept over angles (as in locating), once a track, for the tracks with a
         # free keypoint predicted near them
-        fresh = np.flatnonzero(inside.any(axis=1) & ~np.isin(tf.ids[cand], list(self._near)))
+        fresh = np.flatnonzero(inside.any(axis=1) & ~_member(tf.ids[cand], self._near))
         if len(fresh):
             d = self._swept_distances(gray, tf.pixels[cand[fresh]])
             for t, row in zip(tf.ids[cand[fresh]].tolist(), d <= m.near_hamming):
@@ -460,7 +636,7 @@ class ModelKeypoints:
             np.minimum.at(out, (r, self.owner[v]), np.rint(d).astype(np.int32))
         return out
 
-    def locate(self, frame: RGBDFrame, tracked: TrackedFrame) -> Located:
+    def locate(self, frame: RGBDFrame, tracked: TrackedFrame, given: np.ndarray | None = None) -> Located:
         """Which of ``tracked``'s corners (the tracker's first step on ``frame``) are which model
         keypoints, by the model's kinematics and descriptors.
 
@@ -472,7 +648,8 @@ class ModelKeypoints:
         A joint whose child is not found so (fewer than ``min_keypoints``, or a runner-up too
         near) is searched again together with a joint below it (:meth:`_locate_pair`, the same
         rule on the pair); failing that it is left unknown, and so is all below it. Each keypoint
-        then takes the nearest agreeing corner, each corner one keypoint.
+        then takes the nearest agreeing corner, each corner one keypoint. Joints with a finite
+        value in ``given`` (J,) are taken at it, not searched.
         """
         kin, s = self.kinematics, self.locating
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
@@ -514,6 +691,10 @@ class ModelKeypoints:
                 continue
             if jt.parent not in known:
                 theta[j] = np.nan
+                continue
+            if given is not None and np.isfinite(given[j]):  # placed already: taken as it is
+                theta[j] = given[j]
+                known.add(jt.child)
                 continue
             kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
             if len(kps) >= s.min_keypoints:
@@ -676,6 +857,19 @@ class ModelKeypoints:
         lo, hi = self._prismatic_range[j]
         pad = s.prismatic_margin * (hi - lo)
         return np.arange(lo - pad, hi + pad + s.prismatic_step_m, s.prismatic_step_m)
+
+
+def _member(ids: np.ndarray, *keys) -> np.ndarray:
+    """(K,) bool, which of the track ``ids`` are keys of one of ``keys`` (dicts or sets): a
+    lookup each (``np.isin`` sorts both sides, some 50 us on a few dozen)."""
+    return np.fromiter((any(i in k for k in keys) for i in ids.tolist()), bool, len(ids))
+
+
+def _nodes_in(node: np.ndarray, nodes: set[int]) -> np.ndarray:
+    """(N,) bool, which entries of ``node`` (N,) are among ``nodes``."""
+    table = np.zeros(int(node.max(initial=0)) + 1, bool)
+    table[[n for n in nodes if n < len(table)]] = True
+    return table[node]
 
 
 def _distinct_hits(inside: np.ndarray, keypoint: np.ndarray, n: int) -> np.ndarray:

@@ -18,24 +18,13 @@ import numpy as np
 from obik_vision.errors import InputError
 from obik_vision.identify.poses import kabsch
 from obik_vision.identify.values import AMBIGUOUS_CHI2, AMBIGUOUS_DEG, relative_joint_value
+from obik_vision.observe.chain import chain_fit, chain_points, msac_inliers
 
 RANSAC_ROUNDS = 32
 ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
 INLIER_SIGMAS = 4.6  # a point is an inlier within 4.6 sigma in 3D: chi-square (3 dof) at 99.99%
 MIN_POINTS = 3
 AMBIGUOUS_M = 0.02  # a prismatic joint's AMBIGUOUS_DEG (identification's rule for values not decided)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` of 3-vectors along the last axis, broadcast, with the same arithmetic in the
-    same order (its general axis handling costs more than the products on a few points)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
 
 
 def _rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -162,6 +151,7 @@ class Observer:
         self._kp_node = np.zeros(self.n_keypoints, np.int64)
         for b, (idx, ref) in enumerate(self.bodies):
             self._kp_ref[idx], self._kp_node[idx] = ref, b + 1
+        self._kp_moving = np.isin(self._kp_node, list(self._moving))
         # which nodes each joint moves: its child and everything below it
         n_nodes = len(self.bodies) + 1
         self._moves = np.zeros((len(self.joints), n_nodes), bool)
@@ -170,6 +160,14 @@ class Observer:
             for k in range(j + 1, len(self.joints)):  # chain order: parents come first
                 if self._moves[j, self.joints[k].parent]:
                     self._moves[j, self.joints[k].child] = True
+        # the chain as arrays, for the compiled kinematics (obik_vision.observe.chain)
+        self._chain = (
+            np.array([jt.parent for jt in self.joints], np.int64),
+            np.array([jt.child for jt in self.joints], np.int64),
+            np.array([jt.type == "revolute" for jt in self.joints], bool),
+            np.array([jt.axis for jt in self.joints], float).reshape(-1, 3),
+            np.array([jt.pivot for jt in self.joints], float).reshape(-1, 3),
+        )
         kinds = np.array([int(j.type == "prismatic") for j in self.joints], int)
         self.filter = JointKalman(len(self.joints), self.measurement_std(), ACCEL_STD[kinds])
 
@@ -206,11 +204,9 @@ class Observer:
         if n >= 4 and not best.all():  # with four points one wrong match can already be outvoted
             # every round's minimal sample at once: 3 of the n points, without replacement
             pick = np.argpartition(self.rng.random((RANSAC_ROUNDS, n)), 3, axis=1)[:, :3]
-            Rs, ts = kabsch(src[pick], dst[pick])
-            r2 = ((src @ np.swapaxes(Rs, 1, 2) + ts[:, None] - dst) ** 2).sum(axis=2)
             # MSAC: the sample whose truncated squared residuals sum least (a tie in inlier
             # counts between the true pose and one that fits a wrong match goes to the closer fit)
-            best = r2[np.argmin(np.minimum(r2, tol**2).sum(axis=1))] < tol**2
+            best = msac_inliers(np.ascontiguousarray(src), np.ascontiguousarray(dst), pick, tol**2)
             if best.sum() < MIN_POINTS:
                 return None, int(best.sum()), np.nan, none
             fitted = False  # (R, t) is the fit to the points in best
@@ -255,6 +251,12 @@ class Observer:
         self._last_motion = (key, (R, t, axes, pivots))
         return R, t, axes, pivots
 
+    def _where(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """(n, 3) where points at ``x`` (n, 3) on nodes ``node`` (n,) are at joint values ``theta``
+        (the compiled :meth:`_points`)."""
+        x = np.ascontiguousarray(x, float).reshape(-1, 3)
+        return chain_points(np.asarray(theta, float), x, np.asarray(node, np.int64), *self._chain, self._moves.shape[1])
+
     def _points(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> tuple[np.ndarray, ...]:
         """Where points at ``x`` (n, 3) on nodes ``node`` (n,) are at joint values ``theta``:
         (n, 3), and each joint's axis and pivot there."""
@@ -265,7 +267,7 @@ class Observer:
         """(n, 3) where the model puts its ``keypoints`` (default all; NaN for a keypoint on no
         body) at joint values ``theta`` (J,), camera frame, metres."""
         idx = np.arange(self.n_keypoints) if keypoints is None else np.asarray(keypoints, int)
-        return self._points(np.asarray(theta, float), self._kp_ref[idx], self._kp_node[idx])[0]
+        return self._where(theta, self._kp_ref[idx], self._kp_node[idx])
 
     def keypoints_along(self, theta: np.ndarray, joint: int, values: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
         """(G, n, 3) where the model puts its ``keypoints`` (n,) when joint ``joint`` takes each of
@@ -307,20 +309,22 @@ class Observer:
         return self._fit(np.asarray(theta, float), np.asarray(free, int), self._kp_ref[idx], points, self._kp_node[idx])
 
     def _fit(self, theta: np.ndarray, free: np.ndarray, x: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
-        """Gauss-Newton on joints ``free`` from ``theta``: points ``x`` on nodes ``node`` to ``p``."""
-        theta = theta.copy()
-        revolute = np.array([self.joints[j].type == "revolute" for j in free])
-        on = self._moves[free][:, node]  # (F, n): the joint moves the point
-        for _ in range(5):
-            y, axes, pivots = self._points(theta, x, node)
-            ax, pv = axes[free][:, None], pivots[free][:, None]
-            jac = np.where(revolute[:, None, None], _cross(ax, y - pv), ax) * on[..., None]  # (F, n, 3)
-            A = jac.reshape(len(free), -1)
-            delta = np.linalg.lstsq(A.T, (p - y).ravel(), rcond=None)[0]  # no point moved: no step
-            theta[free] += delta
-            if np.abs(delta).max() < 1e-7:
-                break
-        return theta
+        """Gauss-Newton on joints ``free`` from ``theta``: points ``x`` on nodes ``node`` to ``p``
+        (at most 5 steps, each the least-norm solution of the linearised problem; compiled,
+        :func:`obik_vision.observe.chain.chain_fit`). The Jacobian is exact: a point y moves by
+        axis x (y - pivot) per radian of a revolute joint above it, by the axis per metre of a
+        prismatic one."""
+        return chain_fit(
+            np.asarray(theta, float),
+            np.asarray(free, np.int64),
+            np.ascontiguousarray(x, float).reshape(-1, 3),
+            np.ascontiguousarray(p, float).reshape(-1, 3),
+            np.asarray(node, np.int64),
+            *self._chain,
+            self._moves,
+            5,
+            1e-7,
+        )
 
     def _bridge(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
         """Values of the two joints on either side of a body with no pose (too few of its points
@@ -354,7 +358,7 @@ class Observer:
                     theta[[j, k]] = start
                     theta = self._fit(theta, np.array([j, k]), x, p, node)
                     fits.append(theta[[j, k]])
-                    r2 = ((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1)
+                    r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
                     costs.append(np.minimum(r2, self.tol_m**2).sum())
                 fits, costs = np.array(fits), np.array(costs)
                 best = int(np.argmin(costs))
@@ -404,19 +408,21 @@ class Observer:
         seen = np.isfinite(values)
         if not seen.any() or not inliers:
             return values
-        cand = np.flatnonzero(np.isin(self._kp_node, list(self._moving)) & np.isfinite(points_cam).all(axis=1))
+        cand = np.flatnonzero(self._kp_moving & np.isfinite(points_cam).all(axis=1))
         x, p, node = self._kp_ref[cand], points_cam[cand], self._kp_node[cand]
-        first = np.isin(cand, np.concatenate(list(inliers.values())))
+        first = np.zeros(self.n_keypoints, bool)
+        first[np.concatenate(list(inliers.values()))] = True
+        first = first[cand]
         free = np.flatnonzero(seen)
         tol2 = self.tol_m**2
 
         def robust_fit(theta: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
             theta = self._fit(theta, free, x[use], p[use], node[use])
-            r2 = ((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1)
+            r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
             again = r2 < tol2
             if (again != use).any() and again.sum() >= MIN_POINTS:
                 theta = self._fit(theta, free, x[again], p[again], node[again])
-                r2 = ((self._points(theta, x, node)[0] - p) ** 2).sum(axis=1)
+                r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
                 use = r2 < tol2
             return theta, float(np.minimum(r2, tol2).sum()), use
 
@@ -424,7 +430,7 @@ class Observer:
         last = self._last
         if np.isfinite(last[free]).all():
             start = np.where(seen, last, 0.0)
-            r2 = ((self._points(start, x, node)[0] - p) ** 2).sum(axis=1)
+            r2 = ((self._where(start, x, node) - p) ** 2).sum(axis=1)
             if np.minimum(r2, tol2).sum() < cost and (r2 < tol2).sum() >= MIN_POINTS:
                 other = robust_fit(start, r2 < tol2)
                 if other[1] < cost:

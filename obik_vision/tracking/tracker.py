@@ -24,6 +24,9 @@ from obik_vision.tracking.backproject import DepthSampling, sample_depth
 from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
 
+# around the tracks, for KLT within a region: its 11 px window fits at pyramid levels 0 to 3 (48
+# px at 1/8); the coarsest sees OpenCV's reflected border there, the constant-rate prediction the start
+KLT_MARGIN_PX = 48
 _RESPONSE = attrgetter("response")  # a keypoint's score (in C: a fifth faster than a generator)
 
 
@@ -205,8 +208,16 @@ class KeypointTracker:
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
         self._lost: dict[int, int] = {}  # id -> frame lost
         self._pts = np.zeros((0, 3))  # last 3D point of each live track (NaN: none)
-        self._depth_prev: np.ndarray | None = None  # last depth image, NaN as 0
+        self._depth_prev: np.ndarray | None = None  # last depth image (within its region), NaN as 0
         self._depth_spare: np.ndarray | None = None
+        self._depth_rect: tuple[int, int, int, int] | None = None  # the region _depth_prev holds
+        # set by the caller before a step (the run-time front end follows the moving bodies only):
+        # (x0, y0, x1, y1), pixels, where new corners are detected and depth changes looked for
+        # (None: the whole image); and (S, 2) pixels with a radius, new corners only within the
+        # radius (a square) of one of them (None: anywhere in the region)
+        self.region: tuple[int, int, int, int] | None = None
+        self.seeds: np.ndarray | None = None
+        self.seed_radius_px: int = 8
         self._changed: np.ndarray | None = None  # pixels near a depth change since the last frame
         r = s.refine.radius_px + 3  # a template's reach, and a pixel's rounding
         self._reach = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
@@ -292,7 +303,9 @@ class KeypointTracker:
         born = np.zeros(len(self.ids), bool)
         reid = np.zeros(len(self.ids), bool)
         due = self._frame - self._last_detect >= s.detect_every
-        if len(self.ids) < s.redetect_fraction * s.max_tracks and (due or len(self.ids) < 0.5 * s.max_tracks):
+        # (near seeds the count says nothing: only the few corners there are wanted)
+        urgent = len(self.ids) < 0.5 * s.max_tracks and self.seeds is None
+        if len(self.ids) < s.redetect_fraction * s.max_tracks and (due or urgent):
             self._last_detect = self._frame
             new_px, new_pts, new_desc = self._detect(gray, frame.depth_m)
             if len(new_px):
@@ -330,10 +343,21 @@ class KeypointTracker:
         p0 = self.pixels.reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         pred = self._pred.reshape(-1, 1, 2).copy()
+        # within a region, KLT on the images cut to the tracks (with room for the pyramid's
+        # windows): its pyramids, most of KLT's cost with few tracks, are then theirs
+        prev, cur, off = self._prev, gray, None
+        if self.region is not None:
+            h, w = gray.shape
+            both = np.concatenate([p0.reshape(-1, 2), pred.reshape(-1, 2)])
+            x0, y0 = np.clip(np.floor(both.min(axis=0)).astype(int) - KLT_MARGIN_PX, 0, (w, h))
+            x1, y1 = np.clip(np.ceil(both.max(axis=0)).astype(int) + KLT_MARGIN_PX + 1, 0, (w, h))
+            prev, cur = self._prev[y0:y1, x0:x1], gray[y0:y1, x0:x1]
+            off = np.array([x0, y0], np.float32)
+            p0, pred = p0 - off, pred - off
         t0 = time.perf_counter()
         p1, st, err = cv2.calcOpticalFlowPyrLK(
-            self._prev,
-            gray,
+            prev,
+            cur,
             p0,
             pred,
             winSize=self._win,
@@ -342,8 +366,8 @@ class KeypointTracker:
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         p0b, st_b, _ = cv2.calcOpticalFlowPyrLK(
-            gray,
-            self._prev,
+            cur,
+            prev,
             p1,
             p0.copy(),
             winSize=self._win,
@@ -353,6 +377,8 @@ class KeypointTracker:
         )
         self._opencv_s += time.perf_counter() - t0
         dfb = (p0b - p0).reshape(-1, 2)
+        if off is not None:
+            p1, pred = p1 + off, pred + off
         fb = np.sqrt((dfb * dfb).sum(axis=1))
         h, w = self.intrinsics.image_size
         q = p1.reshape(-1, 2)
@@ -372,24 +398,64 @@ class KeypointTracker:
         self.ids, self.pixels = self.ids[keep], q[keep].astype(np.float32)
         return lost
 
+    def retire(self, ids: np.ndarray) -> None:
+        """End the live tracks ``ids`` now (not lost: no re-identification for them)."""
+        keep = ~np.isin(self.ids, ids)
+        if keep.all():
+            return
+        self.ids, self.pixels, self._pts, self._pred = (
+            self.ids[keep],
+            self.pixels[keep],
+            self._pts[keep],
+            self._pred[keep],
+        )
+
+    def _clip_region(self, shape: tuple[int, int], margin: int = 0) -> tuple[int, int, int, int]:
+        """:attr:`region` widened by ``margin`` and clipped to an image of ``shape`` (H, W)."""
+        h, w = shape
+        if self.region is None:
+            return 0, 0, w, h
+        x0, y0, x1, y1 = (int(v) for v in self.region)
+        x0, y0, x1, y1 = x0 - margin, y0 - margin, x1 + margin, y1 + margin
+        x0, y0 = min(max(x0, 0), w), min(max(y0, 0), h)
+        return x0, y0, max(min(x1, w), x0), max(min(y1, h), y0)
+
     def _depth_change(self, depth_m: np.ndarray) -> np.ndarray | None:
         """(H, W) uint8, non-zero within a template's reach of a depth that changed since the
         last frame (None on the first frame). The static background's tracks skip their depth
         and occlusion checks where nothing changed: the same pixel over the same depth is the
-        same point."""
+        same point. Within :attr:`region` only: outside it, and where the last frame's region
+        did not reach, everything counts as changed."""
+        x0, y0, x1, y1 = rect = self._clip_region(depth_m.shape)
+        shape = (y1 - y0, x1 - x0)
         d = self._depth_spare  # last frame but one's buffer (no new allocation each frame)
-        if d is None or d.shape != depth_m.shape:
-            d = np.empty(depth_m.shape, np.float32)
-        np.copyto(d, depth_m, casting="unsafe")
+        if d is None or d.shape != shape:
+            d = np.empty(shape, np.float32)
+        np.copyto(d, depth_m[y0:y1, x0:x1], casting="unsafe")
         t0 = time.perf_counter()
         cv2.patchNaNs(d, 0.0)
-        prev, self._depth_prev = self._depth_prev, d
-        self._depth_spare = prev
-        if prev is None or prev.shape != d.shape:
+        prev, prev_rect = self._depth_prev, self._depth_rect
+        self._depth_prev, self._depth_rect, self._depth_spare = d, rect, prev
+        if prev is None or d.size == 0:
             self._opencv_s += time.perf_counter() - t0
             return None
-        changed = cv2.compare(cv2.absdiff(d, prev), 1e-6, cv2.CMP_GT)
-        changed = cv2.dilate(changed, self._reach)
+        if prev_rect == rect:  # (always so for the whole image)
+            changed = cv2.dilate(cv2.compare(cv2.absdiff(d, prev), 1e-6, cv2.CMP_GT), self._reach)
+            full = rect == (0, 0, depth_m.shape[1], depth_m.shape[0])
+        else:
+            full = False
+            changed = np.full(shape, 255, np.uint8)
+            px0, py0, px1, py1 = prev_rect
+            ix0, iy0, ix1, iy1 = max(x0, px0), max(y0, py0), min(x1, px1), min(y1, py1)
+            if ix1 > ix0 and iy1 > iy0:
+                cur = d[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
+                old = prev[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0]
+                changed[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0] = cv2.compare(cv2.absdiff(cur, old), 1e-6, cv2.CMP_GT)
+            changed = cv2.dilate(changed, self._reach, borderType=cv2.BORDER_CONSTANT, borderValue=255)
+        if not full:  # outside the region: changed
+            out = np.full(depth_m.shape, 255, np.uint8)
+            out[y0:y1, x0:x1] = changed
+            changed = out
         self._opencv_s += time.perf_counter() - t0
         return changed
 
@@ -439,14 +505,37 @@ class KeypointTracker:
         s = self.settings
         empty = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         need = s.max_tracks - len(self.ids)
+        x0, y0, x1, y1 = self._clip_region(gray.shape)
+        near_seed = None
+        if self.seeds is not None:  # the seeds' squares, in the box around them
+            seeds = np.rint(np.asarray(self.seeds, float).reshape(-1, 2)).astype(np.intp)
+            seeds = seeds[(seeds >= (x0, y0)).all(axis=1) & (seeds < (x1, y1)).all(axis=1)]
+            if len(seeds) == 0:
+                return empty
+            r = int(self.seed_radius_px)
+            x0, y0 = np.maximum(seeds.min(axis=0) - r, (x0, y0))
+            x1, y1 = np.minimum(seeds.max(axis=0) + r + 1, (x1, y1))
+            near_seed = np.zeros((y1 - y0, x1 - x0), bool)
+            span = np.arange(-r, r + 1)
+            rows = np.clip(seeds[:, 1:2] - y0 + span, 0, y1 - y0 - 1)
+            cols = np.clip(seeds[:, 0:1] - x0 + span, 0, x1 - x0 - 1)
+            near_seed[rows[:, :, None], cols[:, None, :]] = True
         t0 = time.perf_counter()
-        kps = self._fast.detect(gray, None)
+        kps = self._fast.detect(gray[y0:y1, x0:x1], None) if x1 > x0 and y1 > y0 else ()
         px = cv2.KeyPoint_convert(kps) if kps else None
         self._opencv_s += time.perf_counter() - t0
         if not kps:
             return empty
-        px = px.astype(np.float64)
         resp = np.fromiter(map(_RESPONSE, kps), np.float64, len(kps))
+        if near_seed is not None:
+            q = px.astype(np.intp)
+            near = near_seed[q[:, 1], q[:, 0]]
+            px, resp = px[near], resp[near]
+            if len(px) == 0:
+                return empty
+        px = px.astype(np.float64)
+        if x0 or y0:
+            px += (x0, y0)
         cell = max(1, s.min_distance_px)
         h, w = gray.shape
         gw = w // cell + 2
@@ -517,9 +606,17 @@ class KeypointTracker:
         r = np.rint(px)
         rows = np.flatnonzero((r[:, 0] >= b) & (r[:, 1] >= b) & (r[:, 0] < w - b) & (r[:, 1] < h - b))
         pts = np.ascontiguousarray(px[rows], np.float32)
+        image = gray
+        if self.region is not None and len(pts):
+            # the part of the image around the points: ORB blurs the image it is given whole (a
+            # corner's descriptor is the same where its patch and the blur's reach are inside)
+            pad = 2 * ORB_PATCH_PX
+            x0, y0 = np.maximum(np.floor(pts.min(axis=0)).astype(int) - pad, 0)
+            x1, y1 = np.minimum(np.ceil(pts.max(axis=0)).astype(int) + pad + 1, (w, h))
+            image, pts = gray[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32)
         t0 = time.perf_counter()
         kps = cv2.KeyPoint_convert(pts, size=ORB_PATCH_PX)
-        kept, desc = self._orb.compute(gray, kps)
+        kept, desc = self._orb.compute(image, kps)
         self._opencv_s += time.perf_counter() - t0
         if desc is None or not kept:
             return np.zeros(0, np.int64), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
