@@ -64,7 +64,7 @@ def test_wrong_matches_at_most_double_the_joint_error(model_2r):
     model, gt = model_2r
     sim_joint, sign = model_joints_truth(model, gt, load_scene("paper-2r"))
     truth = sign * (gt.joint_values[:, sim_joint] - gt.joint_values[model["reference_frame"], sim_joint])
-    for mm in (1.0, 5.0):
+    for mm in (1.0, 5.0, 10.0):
         err = {0.0: [], 0.2: []}
         for seed in range(3):
             rng = np.random.default_rng(seed)
@@ -212,3 +212,27 @@ def test_a_start_that_skips_the_probe_says_what_is_not_found(model_2r):
     message = unobserved_at_start(sim, Observer(model), Blind())
     sim.close()
     assert message is not None and "cannot find body" in message and "not observed" in message
+
+
+def test_a_second_answer_a_frame_does_not_rule_out_does_not_make_a_joint_jump(model_2r):
+    """Half of the second link's points moved, consistently, to where a pose 40 degrees on would
+    put them, and fitting that pose a little better than the true points fit theirs: the frame
+    alone does not decide (within 9 sigma^2), and the observer keeps the answer that continues
+    the last frame's, not the jump."""
+    model, gt = model_2r
+    obs = Observer(model, np.random.default_rng(0), sigma_m=1e-3)
+    first = obs.observe(np.where(gt.keypoints_visible[:, 0, None], gt.keypoints_cam[:, 0], np.nan), 0.0)
+    assert first.observed.all()
+    pts = np.where(gt.keypoints_visible[:, 1, None], gt.keypoints_cam[:, 1], np.nan)
+    child = obs.joints[-1].child
+    link = np.flatnonzero((obs._kp_node == child) & np.isfinite(pts).all(axis=1))
+    assert len(link) >= 6
+    moved = link[len(link) // 2 :]
+    jump = first.joint_values + np.array([0.0, np.radians(40.0)])
+    pts[moved] = obs.keypoints_at(jump, moved)
+    pts[link[: len(link) // 2]] += np.random.default_rng(1).normal(0, 3e-4, (len(link) // 2, 3))
+    second = obs.observe(pts, 1 / 30)
+    sim_joint, sign = model_joints_truth(model, gt, load_scene("paper-2r"))
+    truth = sign * (gt.joint_values[1, sim_joint] - gt.joint_values[model["reference_frame"], sim_joint])
+    err = np.degrees(np.angle(np.exp(1j * (second.joint_values - truth))))
+    assert np.abs(err).max() < 1.0, err

@@ -431,13 +431,27 @@ class Observer:
         if np.isfinite(last[free]).all():
             start = np.where(seen, last, 0.0)
             r2 = ((self._where(start, x, node) - p) ** 2).sum(axis=1)
-            if np.minimum(r2, tol2).sum() < cost and (r2 < tol2).sum() >= MIN_POINTS:
+            if (r2 < tol2).sum() >= MIN_POINTS:
                 other = robust_fit(start, r2 < tol2)
-                if other[1] < cost:
+                # the fit that continues the last values when it explains the points as well as
+                # the other, within AMBIGUOUS_CHI2 sigma^2, and the other jumped from them: one
+                # frame's points do not decide between the two (a few wrong matches on a link of
+                # six points, at 10 mm, made a second answer 44 degrees off), and a joint does
+                # not turn 10 degrees between frames unseen
+                margin = AMBIGUOUS_CHI2 * self.sigma_m**2 if self._jumped(theta[free], last[free], free) else 0.0
+                if other[1] < cost + margin:
                     theta, cost, use = other
         # a joint that moves no inlier point is not observed in this frame
         seen &= self._moves[:, node[use]].any(axis=1)
         return np.where(seen, theta, np.nan)
+
+    def _jumped(self, values: np.ndarray, last: np.ndarray, joints: np.ndarray) -> bool:
+        """Whether ``values`` of ``joints`` are AMBIGUOUS_DEG (revolute) or AMBIGUOUS_M (prismatic)
+        or more from ``last`` in some joint."""
+        revolute = np.array([self.joints[j].type == "revolute" for j in joints])
+        d = values - last
+        d = np.where(revolute, np.abs(np.angle(np.exp(1j * d))), np.abs(d))
+        return bool((d > np.where(revolute, np.radians(AMBIGUOUS_DEG), AMBIGUOUS_M)).any())
 
     def observe(self, points_cam: np.ndarray, time_s: float) -> Observation:
         """Joint values of one frame.
