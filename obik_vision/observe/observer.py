@@ -431,14 +431,15 @@ class Observer:
         if np.isfinite(last[free]).all():
             start = np.where(seen, last, 0.0)
             r2 = ((self._where(start, x, node) - p) ** 2).sum(axis=1)
-            if (r2 < tol2).sum() >= MIN_POINTS:
+            # when the fit jumped from the last values, the fit that continues them is taken if
+            # it explains the points as well, within AMBIGUOUS_CHI2 sigma^2: one frame's points
+            # do not decide between the two (a few wrong matches on a link of six points, at 10
+            # mm, made a second answer 44 degrees off), and a joint does not turn 10 degrees
+            # between frames unseen; otherwise only if it explains them better
+            jumped = self._jumped(theta[free], last[free], free)
+            margin = AMBIGUOUS_CHI2 * self.sigma_m**2 if jumped else 0.0
+            if (jumped or np.minimum(r2, tol2).sum() < cost) and (r2 < tol2).sum() >= MIN_POINTS:
                 other = robust_fit(start, r2 < tol2)
-                # the fit that continues the last values when it explains the points as well as
-                # the other, within AMBIGUOUS_CHI2 sigma^2, and the other jumped from them: one
-                # frame's points do not decide between the two (a few wrong matches on a link of
-                # six points, at 10 mm, made a second answer 44 degrees off), and a joint does
-                # not turn 10 degrees between frames unseen
-                margin = AMBIGUOUS_CHI2 * self.sigma_m**2 if self._jumped(theta[free], last[free], free) else 0.0
                 if other[1] < cost + margin:
                     theta, cost, use = other
         # a joint that moves no inlier point is not observed in this frame
