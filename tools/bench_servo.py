@@ -118,16 +118,17 @@ def servo_case(
     return res, goal
 
 
-def scores(scene, res, start, goal_q) -> dict:
+def scores(scene, res, start, goal_q, tol_deg: float = 1.0) -> dict:
     """Per simulator joint: final error, largest in the last 2 s, overshoot past the goal and the
-    settling time to 1 degree (revolute) or 5 mm (prismatic), in degrees or millimetres."""
+    settling time (from then on within the tolerance to the end) to ``tol_deg`` (revolute) or 5
+    mm (prismatic), in degrees or millimetres."""
     revolute = np.array([j.type == "revolute" for j in scene.joints])
     err = res.true_joints - goal_q
     # unlimited revolute joints: a full turn away is the same pose
     err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
     scale = np.where(revolute, 180 / np.pi, 1000.0)
     over = (np.maximum(0, -err * np.sign(start - goal_q)) * scale).max(axis=0)
-    tol = np.where(revolute, np.radians(1.0), 0.005)
+    tol = np.where(revolute, np.radians(tol_deg), 0.005)
     settle = []
     for j in range(len(goal_q)):
         bad = np.flatnonzero(np.abs(err[:, j]) >= tol[j])
@@ -158,6 +159,7 @@ def run(model: dict, noise_mm: float):
         "last2s_max_deg": s["last2s_max"],
         "overshoot_deg": s["overshoot"],
         "settle_1deg_s": s["settle_s"],
+        "settle_3deg_s": scores(scene, res, start, goal_q, tol_deg=3.0)["settle_s"],
         "mapping": res.mapping.actuator_of_joint.tolist(),
     }
     return out, res
@@ -732,7 +734,7 @@ def main() -> None:
     if args.only in (None, "fig7"):
         rows, trajectories = {}, {}
         print("## paper-2r PBVS from (pi/4, pi/4) to (-pi/4, -pi/4), PD Kp 1, Kd 1 / 0.5, 15 s")
-        print("noise | final error (deg) | max |error| in the last 2 s | overshoot | settling to 1 deg (s)")
+        print("noise | final error (deg) | max |error| in the last 2 s | overshoot | settling to 1 deg | to 3 deg (s)")
         for mm in NOISE_MM:
             r, res = run(model, mm)
             rows[str(mm)] = r
@@ -741,7 +743,8 @@ def main() -> None:
                 f"{mm:4.0f} mm | {r['final_deg'][0]:+.2f} {r['final_deg'][1]:+.2f} | "
                 f"{r['last2s_max_deg'][0]:.2f} {r['last2s_max_deg'][1]:.2f} | "
                 f"{r['overshoot_deg'][0]:.2f} {r['overshoot_deg'][1]:.2f} | "
-                f"{r['settle_1deg_s'][0]:.1f} {r['settle_1deg_s'][1]:.1f}"
+                f"{r['settle_1deg_s'][0]:.1f} {r['settle_1deg_s'][1]:.1f} | "
+                f"{r['settle_3deg_s'][0]:.1f} {r['settle_3deg_s'][1]:.1f}"
             )
         _plot(trajectories)
         results["servo"] = rows
