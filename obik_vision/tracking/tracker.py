@@ -439,11 +439,12 @@ class KeypointTracker:
         if prev is None or d.size == 0:
             self._opencv_s += time.perf_counter() - t0
             return None
+        full = rect == (0, 0, depth_m.shape[1], depth_m.shape[0])
+        # beyond a region's edge every pixel counts as changed, so the dilation brings that in
+        border = {} if full else {"borderType": cv2.BORDER_CONSTANT, "borderValue": 255}
         if prev_rect == rect:  # (always so for the whole image)
-            changed = cv2.dilate(cv2.compare(cv2.absdiff(d, prev), 1e-6, cv2.CMP_GT), self._reach)
-            full = rect == (0, 0, depth_m.shape[1], depth_m.shape[0])
+            changed = cv2.dilate(cv2.compare(cv2.absdiff(d, prev), 1e-6, cv2.CMP_GT), self._reach, **border)
         else:
-            full = False
             changed = np.full(shape, 255, np.uint8)
             px0, py0, px1, py1 = prev_rect
             ix0, iy0, ix1, iy1 = max(x0, px0), max(y0, py0), min(x1, px1), min(y1, py1)
@@ -451,7 +452,7 @@ class KeypointTracker:
                 cur = d[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0]
                 old = prev[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0]
                 changed[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0] = cv2.compare(cv2.absdiff(cur, old), 1e-6, cv2.CMP_GT)
-            changed = cv2.dilate(changed, self._reach, borderType=cv2.BORDER_CONSTANT, borderValue=255)
+            changed = cv2.dilate(changed, self._reach, **border)
         if not full:  # outside the region: changed
             out = np.full(depth_m.shape, 255, np.uint8)
             out[y0:y1, x0:x1] = changed
