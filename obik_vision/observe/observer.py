@@ -373,11 +373,16 @@ class Observer:
         explains the points within AMBIGUOUS_CHI2 sigma^2 of the best's cost ``costs`` (S,), as in
         identification (a few points of the lower link can fit two ways: no value rather than a
         wrong one)."""
-        revolute = np.array([self.joints[j].type == "revolute" for j in joints])
-        d = fits - fits[best]
-        d = np.where(revolute, np.abs(np.angle(np.exp(1j * d))), np.abs(d))
-        far = (d > np.where(revolute, np.radians(AMBIGUOUS_DEG), AMBIGUOUS_M)).any(axis=1)
+        far = self._apart(fits, fits[best], joints)
         return bool((far & (costs < costs[best] + AMBIGUOUS_CHI2 * self.sigma_m**2)).any())
+
+    def _apart(self, values: np.ndarray, other: np.ndarray, joints) -> np.ndarray:
+        """(...,) bool, whether ``values`` (..., F) of ``joints`` (F,) are more than AMBIGUOUS_DEG
+        (revolute, a turn apart the same) or AMBIGUOUS_M (prismatic) from ``other`` in a joint."""
+        revolute = np.array([self.joints[j].type == "revolute" for j in joints])
+        d = values - other
+        d = np.where(revolute, np.abs(np.angle(np.exp(1j * d))), np.abs(d))
+        return (d > np.where(revolute, np.radians(AMBIGUOUS_DEG), AMBIGUOUS_M)).any(axis=-1)
 
     def _starts(self, j: int) -> np.ndarray:
         """Starting values of joint ``j`` for a fit with no estimate: every eighth of a turn, or
@@ -436,7 +441,7 @@ class Observer:
             # do not decide between the two (a few wrong matches on a link of six points, at 10
             # mm, made a second answer 44 degrees off), and a joint does not turn 10 degrees
             # between frames unseen; otherwise only if it explains them better
-            jumped = self._jumped(theta[free], last[free], free)
+            jumped = bool(self._apart(theta[free], last[free], free))
             margin = AMBIGUOUS_CHI2 * self.sigma_m**2 if jumped else 0.0
             if (jumped or np.minimum(r2, tol2).sum() < cost) and (r2 < tol2).sum() >= MIN_POINTS:
                 other = robust_fit(start, r2 < tol2)
@@ -445,14 +450,6 @@ class Observer:
         # a joint that moves no inlier point is not observed in this frame
         seen &= self._moves[:, node[use]].any(axis=1)
         return np.where(seen, theta, np.nan)
-
-    def _jumped(self, values: np.ndarray, last: np.ndarray, joints: np.ndarray) -> bool:
-        """Whether ``values`` of ``joints`` are AMBIGUOUS_DEG (revolute) or AMBIGUOUS_M (prismatic)
-        or more from ``last`` in some joint."""
-        revolute = np.array([self.joints[j].type == "revolute" for j in joints])
-        d = values - last
-        d = np.where(revolute, np.abs(np.angle(np.exp(1j * d))), np.abs(d))
-        return bool((d > np.where(revolute, np.radians(AMBIGUOUS_DEG), AMBIGUOUS_M)).any())
 
     def observe(self, points_cam: np.ndarray, time_s: float) -> Observation:
         """Joint values of one frame.
