@@ -388,7 +388,7 @@ class ModelKeypoints:
             if jt.parent not in known or np.isfinite(theta[j]):
                 continue
             _, pivot = kin.joint_axis_at(guess, j)
-            kps = np.flatnonzero(kin._moves[j][node])
+            kps = np.flatnonzero(kin.moved_by(j)[node])
             if len(kps) == 0:
                 continue
             r = np.linalg.norm(kin.keypoints_at(guess, kps) - pivot, axis=1).max()

@@ -298,6 +298,10 @@ class Observer:
         point = pivots[joint] if self.joints[joint].type == "revolute" else t[self.joints[joint].parent]
         return axes[joint] / np.linalg.norm(axes[joint]), point
 
+    def moved_by(self, joint: int) -> np.ndarray:
+        """(nodes,) bool, the nodes joint ``joint`` moves: its child and everything below it."""
+        return self._moves[joint].copy()
+
     def keypoint_nodes(self) -> np.ndarray:
         """(N,) the node each keypoint is on (0: on no body; b + 1: body b)."""
         return self._kp_node.copy()
