@@ -268,6 +268,8 @@ class ModelKeypoints:
         # (the controller holds a joint it does not see), never reported
         self._held = self._theta.copy()
         self._unplaced_for = 0  # frames since every joint was placed
+        # the focus this frame ended with (:meth:`_unfocus`): the next frame's region and seeds
+        self._next_focus: tuple[tuple[int, int, int, int] | None, np.ndarray | None] = (None, None)
         self._near: dict[int, np.ndarray] = {}  # track id -> (N,) bool, keypoints near by descriptor
         self._dropped: set[int] = set()  # track ids that carry no keypoint again
 
@@ -303,7 +305,7 @@ class ModelKeypoints:
         no keypoint the one the kinematics predict there (:class:`MatchSettings`), and match
         the other new tracks by descriptor."""
         focus = self.focus.enabled and self.kinematics is not None
-        region, free_uv = self._focus_region() if focus and not self._fresh else (None, None)
+        region, free_uv = self._next_focus if focus and not self._fresh else (None, None)
         self.tracker.region, self.tracker.seeds = region, free_uv
         self.tracker.seed_radius_px = self.focus.seed_radius_px
         tf = self.tracker.step(frame)
@@ -435,7 +437,8 @@ class ModelKeypoints:
         keypoint predicted within ``FocusSettings.seed_radius_px``. Returns ``kp`` (each
         track's keypoint, -1: none) with the ended tracks' set to -1."""
         end = (kp >= 0) & ~self._needed[np.maximum(kp, 0)]
-        _, free_uv = self._focus_region()
+        self._next_focus = self._focus_region()  # (retiring below changes no keypoint's carrier)
+        free_uv = self._next_focus[1]
         if free_uv is not None:
             loose = np.flatnonzero(kp < 0)
             r = self.focus.seed_radius_px
