@@ -17,6 +17,7 @@ import numpy as np
 
 from obik_vision.identify.clustering import adjusted_rand_index
 from obik_vision.identify.types import Identification
+from obik_vision.mechanism import Mechanism
 from obik_vision.sim.groundtruth import GroundTruth
 from obik_vision.sim.scene import Scene
 
@@ -79,8 +80,8 @@ def _true_nodes(labels: np.ndarray, true_group: np.ndarray, n_bodies: int) -> di
     return node_true
 
 
-def model_joints_truth(model: dict, gt: GroundTruth, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Which simulator joint each joint of an identified ``model`` (a ``model.json`` dict) is.
+def model_joints_truth(model: Mechanism, gt: GroundTruth, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Which simulator joint each joint of an identified ``model`` is.
 
     Each model joint is the simulator joint with the same parent and child bodies (each model
     body being the true body most of its points sit on) and type; its sign is that of its axis
@@ -94,22 +95,21 @@ def model_joints_truth(model: dict, gt: GroundTruth, scene: Scene) -> tuple[np.n
     """
     ground = _ground_bodies(scene)
     true_group = np.array([-1 if b in ground else b for b in gt.keypoint_body])
-    labels = np.asarray(model["keypoint_body"], int)
-    node_true = _true_nodes(labels, true_group, len(model["bodies"]))
+    node_true = _true_nodes(model.keypoint_body, true_group, model.n_bodies)
     truth = true_joints(scene)
-    ref = int(model["reference_frame"])
-    sim_joint = np.full(len(model["joints"]), -1)
-    sign = np.zeros(len(model["joints"]))
-    for j, jt in enumerate(model["joints"]):
-        key = (node_true[jt["parent"]], node_true[jt["child"]], jt["type"])
+    ref = model.reference_frame
+    sim_joint = np.full(len(model.joints), -1)
+    sign = np.zeros(len(model.joints))
+    for j, jt in enumerate(model.joints):
+        key = (node_true[jt.parent], node_true[jt.child], jt.type)
         if key in truth:
             sim_joint[j] = truth.index(key)
-            sign[j] = np.sign(np.asarray(jt["axis"], float) @ gt.joint_axes_cam[ref, sim_joint[j]]) or 1.0
+            sign[j] = np.sign(jt.axis @ gt.joint_axes_cam[ref, sim_joint[j]]) or 1.0
     return sim_joint, sign
 
 
-def true_actuator_mapping(model: dict, gt: GroundTruth, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """What the actuator mapping of an identified ``model`` (a ``model.json`` dict) should be.
+def true_actuator_mapping(model: Mechanism, gt: GroundTruth, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """What the actuator mapping of an identified ``model`` should be.
 
     Actuator a drives the joint it is attached to (MuJoCo's transmission) in the sense of its
     gear; a positive torque on model joint j is then sign = axis sign (see

@@ -80,3 +80,26 @@ def chain_world(rng_seed=0, sigma_m=0.0005, missing=0.1, n_frames=60, points=10,
     return synthetic_world(
         tuple(joints), points, n_frames, np.random.default_rng(rng_seed), sigma_m=sigma_m, missing=missing
     )
+
+
+def mechanism_doc(
+    n_keypoints: int,
+    bodies: list[dict],
+    joints: list[dict],
+    sigma_m: float,
+    static_bodies: tuple[int, ...] = (),
+    camera: dict | None = None,
+) -> dict:
+    """A model.json document of a hand-built mechanism (the fields identification also writes
+    given plain defaults), for :func:`obik_vision.io.model.parse_model`."""
+    cam = camera or {"width": 640, "height": 480, "K": [[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]]}
+    return {
+        "schema": "obik.model/1",
+        "n_keypoints": n_keypoints,
+        "bodies": [{"static": b in static_bodies, **body} for b, body in enumerate(bodies)],
+        "joints": joints,
+        "noise": {"sigma_m": sigma_m, "source": "given"},
+        "camera": cam,
+        "reference_frame": 0,
+        "structure": {"kind": "chain", "static_bodies": list(static_bodies)},
+    }

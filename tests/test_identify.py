@@ -317,9 +317,9 @@ def test_cli_end_to_end(tmp_path, small_recording):
     )
     assert proc.returncode == 0, proc.stderr
     model = read_model(out / "model.json")
-    assert model["structure"]["kind"] == "chain"
-    assert [j["type"] for j in model["joints"]] == ["revolute", "revolute"]
-    assert model["noise"] == {"sigma_m": 0.001, "source": "given"}
+    assert model.structure.kind == "chain"
+    assert model.joint_types == ["revolute", "revolute"]
+    assert (model.noise.sigma_m, model.noise.source) == (0.001, "given")
     joints = read_joints(out / "joints.npz")
     assert joints["values"].shape == (24, 2)
     assert (out / "report.md").is_file() and (tmp_path / "id.rrd").is_file()

@@ -7,11 +7,14 @@ from obik_vision.control.pid import PID
 from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import identify
 from obik_vision.io.frames import FramesFolder
-from obik_vision.io.model import model_dict
+from obik_vision.io.model import mechanism_from, model_dict, parse_model
+from obik_vision.kinematics import KinematicModel
 from obik_vision.observe.observer import JointKalman, Observer
 from obik_vision.sim.groundtruth import groundtruth_tracks
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
+
+from .helpers import mechanism_doc
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +22,7 @@ def identified(small_recording):
     folder, result = small_recording
     tracks = groundtruth_tracks(result.groundtruth, FramesFolder(folder).intrinsics, 0.001, np.random.default_rng(0))
     ident = identify(tracks, 0.001)
-    return tracks, ident, model_dict(ident, tracks)
+    return tracks, ident, mechanism_from(ident, tracks)
 
 
 def _observe_all(model, positions, times, seed=0):
@@ -84,23 +87,17 @@ def _chain_model(rng):
         {"name": f"j{j}", "parent": p, "child": c, "type": t, "axis": axes[j], "pivot_m": pivots[j]}
         for j, (p, c, t) in enumerate(links)
     ]
-    return {
-        "n_keypoints": 24,
-        "bodies": bodies,
-        "joints": joints,
-        "noise": {"sigma_m": 1e-3},
-        "structure": {"static_bodies": [0]},
-    }
+    return parse_model(mechanism_doc(24, bodies, joints, 1e-3, static_bodies=(0,)))
 
 
-def _numpy_fit(obs, theta, free, x, p, node):
+def _numpy_fit(kin: KinematicModel, theta, free, x, p, node):
     """The joint fit in plain numpy (the arithmetic the compiled one replaced): Gauss-Newton,
     each step numpy's least-norm least squares."""
     theta = theta.copy()
-    revolute = np.array([obs.joints[j].type == "revolute" for j in free])
-    on = obs._moves[free][:, node]
+    revolute = kin.revolute[free]
+    on = kin.moves[free][:, node]
     for _ in range(5):
-        y, axes, pivots = obs._points(theta, x, node)
+        y, axes, pivots = kin.points_and_axes(theta, x, node)
         ax, pv = axes[free][:, None], pivots[free][:, None]
         jac = np.where(revolute[:, None, None], np.cross(ax, y - pv), ax) * on[..., None]
         delta = np.linalg.lstsq(jac.reshape(len(free), -1).T, (p - y).ravel(), rcond=None)[0]
@@ -111,27 +108,33 @@ def _numpy_fit(obs, theta, free, x, p, node):
 
 
 def test_the_compiled_kinematics_are_the_reference_arithmetic(identified):
-    """The compiled chain (obik_vision.observe.chain) puts points where the observer's numpy
+    """The compiled chain (obik_vision.kinematics.compiled) puts points where the numpy
     kinematics put them, to rounding, and its joint fit lands where numpy's least squares does,
     on a revolute-prismatic-revolute chain and on the identified model; a joint that moves none
     of the points does not move."""
     rng = np.random.default_rng(8)
     for model in (_chain_model(rng), identified[2]):
-        obs = Observer(model)
-        J = len(obs.joints)
-        kps = np.flatnonzero(np.isfinite(obs._kp_ref).all(axis=1) & (obs._kp_node > 0))
-        x, node = obs._kp_ref[kps], obs._kp_node[kps]
+        kin = model.kinematics()
+        J = kin.n_joints
+        kps = np.flatnonzero(np.isfinite(kin.keypoint_ref).all(axis=1) & (kin.keypoint_node > 0))
+        x, node = kin.keypoint_ref[kps], kin.keypoint_node[kps]
         for _ in range(5):
-            theta = rng.uniform(-1.0, 1.0, J) * np.where([j.type == "revolute" for j in obs.joints], 1.0, 0.1)
-            np.testing.assert_allclose(obs._where(theta, x, node), obs._points(theta, x, node)[0], rtol=0, atol=1e-12)
-            target = obs._points(theta, x, node)[0] + rng.normal(0, 1e-3, x.shape)
+            theta = rng.uniform(-1.0, 1.0, J) * np.where(kin.revolute, 1.0, 0.1)
+            np.testing.assert_allclose(
+                kin.points(theta, x, node), kin.points_and_axes(theta, x, node)[0], rtol=0, atol=1e-12
+            )
+            R, t, _, _ = kin.motions(theta[None])  # the batched form, as identification's refinement asks it
+            np.testing.assert_allclose(
+                np.einsum("nij,nj->ni", R[0][node], x) + t[0][node], kin.points(theta, x, node), rtol=0, atol=1e-12
+            )
+            target = kin.points_and_axes(theta, x, node)[0] + rng.normal(0, 1e-3, x.shape)
             start = theta + rng.normal(0, 0.05, J)
             free = np.arange(J)
             np.testing.assert_allclose(
-                obs._fit(start, free, x, target, node), _numpy_fit(obs, start, free, x, target, node), rtol=0, atol=1e-9
+                kin.fit(start, free, x, target, node), _numpy_fit(kin, start, free, x, target, node), rtol=0, atol=1e-9
             )
-        last = np.flatnonzero(node != obs.joints[-1].child)  # none of the last joint's points
-        fitted = obs._fit(start, free, x[last], target[last], node[last])
+        last = np.flatnonzero(node != model.joints[-1].child)  # none of the last joint's points
+        fitted = kin.fit(start, free, x[last], target[last], node[last])
         assert fitted[-1] == start[-1]
 
 
@@ -139,7 +142,7 @@ def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
     """The compiled MSAC scoring picks the hypothesis the batched numpy Kabsch picks, on bodies
     with a fifth of their matches wrong."""
     from obik_vision.identify.poses import kabsch
-    from obik_vision.observe.chain import msac_inliers
+    from obik_vision.observe.msac import msac_inliers
 
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -161,14 +164,16 @@ def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
 def test_joint_fit_answers_do_not_depend_on_what_was_asked_before(identified):
     """The node motions kept for the last joint values are the ones computed afresh."""
     _, _, model = identified
-    obs, fresh = Observer(model), Observer(model)
-    theta = np.full(len(obs.joints), 0.3)
-    kps = np.arange(obs.n_keypoints)
-    obs.keypoints_at(theta + 0.1, kps)
-    first = obs.keypoints_at(theta, kps)
-    again = obs.keypoints_at(theta, kps)
+    kin, fresh = model.kinematics(), KinematicModel.from_mechanism(model)
+    theta = np.full(kin.n_joints, 0.3)
+    kps = np.arange(kin.n_keypoints)
+    values = np.linspace(-1.0, 1.0, 5)
+    kin.keypoints_along(theta + 0.1, 0, values, kps)
+    first = kin.keypoints_along(theta, 0, values, kps)
+    again = kin.keypoints_along(theta, 0, values, kps)
     assert np.array_equal(first, again, equal_nan=True)
-    assert np.array_equal(first, fresh.keypoints_at(theta, kps), equal_nan=True)
+    assert np.array_equal(first, fresh.keypoints_along(theta, 0, values, kps), equal_nan=True)
+    assert np.array_equal(kin.joint_axis_at(theta, 1)[1], fresh.joint_axis_at(theta, 1)[1])
 
 
 def test_kalman_velocity_of_a_steady_joint():
@@ -203,7 +208,7 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
 
     from .helpers import one_error_line, run_cli
 
-    _, _, model = identified
+    model = model_dict(identified[2])
     (tmp_path / "model.json").write_text(json.dumps(model))
     out = tmp_path / "servo"
     proc = run_cli(
@@ -280,11 +285,12 @@ def test_model_keypoints_are_found_by_descriptor_and_followed_by_klt():
 
     tracks = track_source([frame(0, 0.0)], intr)
     n = tracks.n_points
-    model = {
-        "n_keypoints": n,
-        "camera": {"width": 320, "height": 240},
-        "bodies": [{"keypoints": list(range(n)), "descriptors": [bytes(d).hex() for d in tracks.descriptors]}],
+    body = {
+        "keypoints": list(range(n)),
+        "reference_positions_m": tracks.positions[:, 0].tolist(),
+        "descriptors": [bytes(d).hex() for d in tracks.descriptors],
     }
+    model = parse_model(mechanism_doc(n, [body], [], 1e-3, camera={"width": 320, "height": 240, "K": intr.K.tolist()}))
     mk = ModelKeypoints(model, intr)
     found = mk.find(frame(0, 0.0))
     ok = np.isfinite(found).all(axis=1)
@@ -304,13 +310,18 @@ def test_model_keypoints_refuse_another_camera_size():
     from obik_vision.camera import CameraIntrinsics
     from obik_vision.observe.frontend import ModelKeypoints
 
-    model = {"n_keypoints": 0, "camera": {"width": 640, "height": 480}, "bodies": []}
+    model = parse_model(mechanism_doc(0, [], [], 1e-3))  # a 640x480 camera
     with pytest.raises(InputError, match="640x480"):
         ModelKeypoints(model, CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5))
 
 
 def _one_frame_model(sim, q_ref):
-    """A model of paper-2r from one rendered frame at ``q_ref``: the tracker's corners as
+    """:func:`_one_frame_doc`'s mechanism."""
+    return parse_model(_one_frame_doc(sim, q_ref))
+
+
+def _one_frame_doc(sim, q_ref):
+    """A model.json document of paper-2r from one rendered frame at ``q_ref``: the tracker's corners as
     keypoints (bodies from the segmentation, one descriptor each) and the simulator's joints."""
     from obik_vision.camera import RGBDFrame
     from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
@@ -345,14 +356,8 @@ def _one_frame_model(sim, q_ref):
         for j, (parent, child) in enumerate(((0, 2), (2, 3)))
     ]
     intr = sim.intrinsics
-    return {
-        "n_keypoints": len(tf.ids),
-        "bodies": bodies,
-        "joints": joints,
-        "noise": {"sigma_m": 1e-4},
-        "structure": {"static_bodies": [0]},
-        "camera": {"width": intr.width, "height": intr.height, "K": intr.K.tolist()},
-    }
+    cam = {"width": intr.width, "height": intr.height, "K": intr.K.tolist()}
+    return mechanism_doc(len(tf.ids), bodies, joints, 1e-4, static_bodies=(0,), camera=cam)
 
 
 def test_goal_from_one_rendered_image_of_a_known_pose():
@@ -396,10 +401,11 @@ def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
-    model = _one_frame_model(sim, q_ref)
-    link1 = model["bodies"][1]
+    doc = _one_frame_doc(sim, q_ref)
+    link1 = doc["bodies"][1]
     for key in ("keypoints", "reference_positions_m", "descriptors"):
         link1[key] = link1[key][:2]
+    model = parse_model(doc)
     sim.reset(q_goal)
     rgb, depth, _ = sim.render()
     sim.close()
@@ -427,7 +433,7 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
     model = _one_frame_model(sim, q_ref)
     fronts = {on: ModelKeypoints(model, sim.intrinsics, focus=FocusSettings(enabled=on)) for on in (True, False)}
     observers = {on: Observer(model, sigma_m=1e-3) for on in fronts}
-    base = np.asarray(model["bodies"][0]["keypoints"])
+    base = model.bodies[0].keypoints
     live, values = {True: [], False: []}, {True: [], False: []}
     truth = []
     for k in range(12):

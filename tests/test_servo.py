@@ -11,7 +11,7 @@ from obik_vision.errors import InputError
 from obik_vision.evaluate import model_joints_truth, true_actuator_mapping
 from obik_vision.identify.pipeline import identify
 from obik_vision.io.frames import FramesFolder
-from obik_vision.io.model import model_dict, read_actuation, with_actuation
+from obik_vision.io.model import mechanism_from, model_dict, read_actuation, read_model, with_actuation
 from obik_vision.observe.observer import Observer
 from obik_vision.sim.groundtruth import groundtruth_tracks, with_wrong_matches
 from obik_vision.sim.scene import load_scene, permuted_actuators
@@ -24,7 +24,7 @@ from .helpers import SMALL, one_error_line, run_cli
 def model_2r(small_recording):
     folder, result = small_recording
     tracks = groundtruth_tracks(result.groundtruth, FramesFolder(folder).intrinsics, 0.001, np.random.default_rng(0))
-    return model_dict(identify(tracks, 0.001), tracks), result.groundtruth
+    return mechanism_from(identify(tracks, 0.001), tracks), result.groundtruth
 
 
 def test_mapping_and_servo_on_a_reversed_paper_2r(model_2r):
@@ -52,10 +52,10 @@ def test_mapping_and_servo_on_a_reversed_paper_2r(model_2r):
     assert np.abs(np.degrees(res.true_joints[-1] - [0.2, 0.3])).max() < 1.0
     # the mapping goes into the model and comes back out
     stored = read_actuation(
-        "m.json", with_actuation(model, mapping, list(scene.actuator_names), "probing"), list(scene.actuator_names)
+        with_actuation(model, mapping, list(scene.actuator_names), "probing"), list(scene.actuator_names)
     )
     np.testing.assert_array_equal(stored.actuator_of_joint, act)
-    assert read_actuation("m.json", model, list(scene.actuator_names)) is None
+    assert read_actuation(model, list(scene.actuator_names)) is None
 
 
 def test_wrong_matches_at_most_double_the_joint_error(model_2r):
@@ -63,7 +63,7 @@ def test_wrong_matches_at_most_double_the_joint_error(model_2r):
     the scene): the RMS joint error against the truth at most doubles."""
     model, gt = model_2r
     sim_joint, sign = model_joints_truth(model, gt, load_scene("paper-2r"))
-    truth = sign * (gt.joint_values[:, sim_joint] - gt.joint_values[model["reference_frame"], sim_joint])
+    truth = sign * (gt.joint_values[:, sim_joint] - gt.joint_values[model.reference_frame, sim_joint])
     for mm in (1.0, 5.0, 10.0):
         err = {0.0: [], 0.2: []}
         for seed in range(3):
@@ -96,8 +96,8 @@ def test_an_occluded_body_is_missing_gets_no_command_and_the_servo_recovers(mode
     hidden = (res.times >= 0.5) & (res.times < 1.5)
     elbow = [
         j
-        for j, jt in enumerate(model["joints"])
-        if jt["child"] - 1 == model["keypoint_body"][scene.keypoint_names.index("kp_link2_0")]
+        for j, jt in enumerate(model.joints)
+        if jt.child_body == model.keypoint_body[scene.keypoint_names.index("kp_link2_0")]
     ]
     assert len(elbow) == 1
     e = elbow[0]
@@ -143,12 +143,12 @@ def rp_model(tmp_path_factory):
     tracks = groundtruth_tracks(gt, sim.intrinsics, 0.001, np.random.default_rng(0))
     sim.close()
     path = tmp_path_factory.mktemp("rp") / "model.json"
-    path.write_text(json.dumps(model_dict(identify(tracks, 0.001), tracks)))
+    path.write_text(json.dumps(model_dict(mechanism_from(identify(tracks, 0.001), tracks))))
     return path
 
 
 def test_servo_refuses_a_goal_that_hides_a_body_before_any_motion(tmp_path, rp_model):
-    model = json.loads(rp_model.read_text())
+    model = read_model(rp_model)
     sim = Simulator(load_scene("rp"), 320, 240)
     with pytest.raises(InputError, match="cannot find body"):
         goal_from_pose(sim, Observer(model), np.array([-1.7, 0.3]))  # the jib behind the boom
@@ -203,7 +203,7 @@ def test_a_start_that_skips_the_probe_says_what_is_not_found(model_2r):
     sim = Simulator(scene, **SMALL)
     sim.reset(np.array([0.5, 0.5]))
     assert unobserved_at_start(sim, Observer(model)) is None
-    link2 = np.asarray(model["keypoint_body"]) == model["joints"][-1]["child"] - 1
+    link2 = model.keypoint_body == model.joints[-1].child_body
 
     class Blind(GroundTruthEyes):
         def see(self, sim, hidden_bodies=()):
@@ -225,14 +225,14 @@ def test_a_second_answer_a_frame_does_not_rule_out_does_not_make_a_joint_jump(mo
     assert first.observed.all()
     pts = np.where(gt.keypoints_visible[:, 1, None], gt.keypoints_cam[:, 1], np.nan)
     child = obs.joints[-1].child
-    link = np.flatnonzero((obs._kp_node == child) & np.isfinite(pts).all(axis=1))
+    link = np.flatnonzero((model.kinematics().keypoint_node == child) & np.isfinite(pts).all(axis=1))
     assert len(link) >= 6
     moved = link[len(link) // 2 :]
     jump = first.joint_values + np.array([0.0, np.radians(40.0)])
-    pts[moved] = obs.keypoints_at(jump, moved)
+    pts[moved] = model.kinematics().keypoints_at(jump, moved)
     pts[link[: len(link) // 2]] += np.random.default_rng(1).normal(0, 3e-4, (len(link) // 2, 3))
     second = obs.observe(pts, 1 / 30)
     sim_joint, sign = model_joints_truth(model, gt, load_scene("paper-2r"))
-    truth = sign * (gt.joint_values[1, sim_joint] - gt.joint_values[model["reference_frame"], sim_joint])
+    truth = sign * (gt.joint_values[1, sim_joint] - gt.joint_values[model.reference_frame, sim_joint])
     err = np.degrees(np.angle(np.exp(1j * (second.joint_values - truth))))
     assert np.abs(err).max() < 1.0, err

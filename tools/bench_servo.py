@@ -47,7 +47,7 @@ def identified_model(scene_name: str = "paper-2r", scene=None, frames: int | Non
     excitation at 640x480 (the paper's 100 frames for paper-2r, else 150 of multisine), identified
     from its ground-truth keypoints with 1 mm noise."""
     from obik_vision.identify.pipeline import identify
-    from obik_vision.io.model import model_dict
+    from obik_vision.io.model import mechanism_from
     from obik_vision.sim.excitation import make_policy
     from obik_vision.sim.groundtruth import groundtruth_tracks, simulate_groundtruth
     from obik_vision.sim.scene import load_scene
@@ -60,7 +60,7 @@ def identified_model(scene_name: str = "paper-2r", scene=None, frames: int | Non
     gt = simulate_groundtruth(sim, make_policy(excitation, sim, frames, np.random.default_rng(seed)), frames)
     tracks = groundtruth_tracks(gt, sim.intrinsics, 0.001, np.random.default_rng(seed))
     sim.close()
-    return model_dict(identify(tracks, 0.001), tracks), gt, scene
+    return mechanism_from(identify(tracks, 0.001), tracks), gt, scene
 
 
 def servo_case(
@@ -210,7 +210,7 @@ def section_mechanisms(noise_mm: float = 1.0) -> dict:
         model, gt, scene = identified_model(scene=scene)
         truth_act, truth_sign = true_actuator_mapping(model, gt, scene)
         start, goal_q = start_goal(scene)
-        types = [j["type"] for j in model["joints"]]
+        types = model.joint_types
         gains = [np.array([GAINS[gains_of][t][g] for t in types]) for g in range(4)]
         res, _ = servo_case(model, scene, start, goal_q, gains, noise_mm)
         m = res.mapping
@@ -260,9 +260,9 @@ def section_wrong_matches(model, gt_ident, scene, noise_mm=(1.0, 2.0, 5.0, 10.0)
     gt = simulate_groundtruth(sim, make_policy(scene.default_excitation, sim, 100, np.random.default_rng(1)), 100)
     sim.close()
     sim_joint, sign = model_joints_truth(model, gt_ident, scene)
-    ref = int(model["reference_frame"])
+    ref = model.reference_frame
     truth = sign * (gt.joint_values[:, sim_joint] - gt_ident.joint_values[ref, sim_joint])
-    revolute = np.array([j["type"] == "revolute" for j in model["joints"]])
+    revolute = np.array([j.revolute for j in model.joints])
     scale = np.where(revolute, 180 / np.pi, 1000.0)
     print(f"\n## wrong matches: {scene.name}, 20% of the seen keypoints per frame replaced (half by another body's")
     print(f"point, half at random in the frame's box), RMS joint error over 100 frames x {seeds} seeds")
@@ -277,7 +277,7 @@ def section_wrong_matches(model, gt_ident, scene, noise_mm=(1.0, 2.0, 5.0, 10.0)
             clean = clean + rng.normal(0, mm / 1000, clean.shape)
             bad, _ = with_wrong_matches(clean, gt.keypoint_body, 0.2, rng)
             for frac, pts in ((0.0, clean), (0.2, bad)):
-                obs = Observer(model, np.random.default_rng(seed), sigma_m=max(mm / 1000, model["noise"]["sigma_m"]))
+                obs = Observer(model, np.random.default_rng(seed), sigma_m=max(mm / 1000, model.noise.sigma_m))
                 est = np.stack([obs.observe(pts[:, k], gt.times[k]).joint_values for k in range(pts.shape[1])])
                 err = est - truth
                 err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
@@ -318,7 +318,7 @@ def section_occlusion(model, scene) -> dict:
         first, last = np.flatnonzero(during)[[0, -1]]
         drift = np.abs(res.integral[last, lost] - res.integral[first - 1, lost])
         row = {
-            "joints_missing": [model["joints"][j]["name"] for j in np.flatnonzero(lost)],
+            "joints_missing": [model.joints[j].name for j in np.flatnonzero(lost)],
             "frames_hidden": int(during.sum()),
             "missing_frames": (~res.observed[during]).sum(axis=0).tolist(),
             "max_command_hidden": float(np.abs(res.commands[during][:, acts]).max()) if len(acts) else 0.0,
@@ -337,7 +337,7 @@ def section_occlusion(model, scene) -> dict:
 def hundred_point_model(points_per_body: int = 34):
     """An identified 3-body chain (two revolute joints) with about 100 keypoints, and its tracks."""
     from obik_vision.identify.pipeline import identify
-    from obik_vision.io.model import model_dict
+    from obik_vision.io.model import mechanism_from
     from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
 
     y = np.array([0.0, 1.0, 0.0])
@@ -346,7 +346,7 @@ def hundred_point_model(points_per_body: int = 34):
         SyntheticJoint(1, "revolute", y, np.array([0.3, 0.0, 1.5])),
     )
     world = synthetic_world(joints, points_per_body, 200, np.random.default_rng(0), sigma_m=0.001, missing=0.1)
-    return model_dict(identify(world.tracks, 0.001), world.tracks), world
+    return mechanism_from(identify(world.tracks, 0.001), world.tracks), world
 
 
 def _time_observer(model, pts, rounds=3) -> float:
@@ -406,10 +406,10 @@ def section_latency(model_2r) -> dict:
     model, world = hundred_point_model()
     clean = world.tracks.positions
     bad, _ = with_wrong_matches(clean, world.body, 0.2, np.random.default_rng(1))
-    print(f"\n## observer latency, one core: a {model['n_keypoints']}-keypoint 3-body chain (two revolute joints),")
+    print(f"\n## observer latency, one core: a {model.n_keypoints}-keypoint 3-body chain (two revolute joints),")
     print("200 frames, 10% of the points hidden, 1 mm; best of three passes")
     print("input | ms per frame | floor (its numpy linear algebra, replayed) | ratio | linear-algebra calls per frame")
-    out = {"keypoints": int(model["n_keypoints"])}
+    out = {"keypoints": model.n_keypoints}
     for name, pts in (("no wrong matches", clean), ("20% wrong matches", bad)):
         t = _time_observer(model, pts)
         floor, counts = _linalg_floor(model, pts)
@@ -443,7 +443,7 @@ def image_model(scene_name: str, seed: int = 0):
     frames, else 150 of multisine; excitation seed ``seed``), tracked in the images and
     identified from those tracks."""
     from obik_vision.identify.pipeline import identify
-    from obik_vision.io.model import model_dict
+    from obik_vision.io.model import mechanism_from
     from obik_vision.sim.excitation import make_policy
     from obik_vision.sim.groundtruth import simulate_groundtruth
     from obik_vision.sim.scene import load_scene
@@ -456,13 +456,13 @@ def image_model(scene_name: str, seed: int = 0):
     policy = make_policy(scene.default_excitation, sim, frames, np.random.default_rng(seed))
     tracks = track_source(SimulatedSource(sim, policy, frames), sim.intrinsics)
     ident = identify(tracks)
-    model = model_dict(ident, tracks)
+    model = mechanism_from(ident, tracks)
     # the same excitation again, for the joints at the reference frame (the physics is deterministic)
     gt = simulate_groundtruth(
         sim, make_policy(scene.default_excitation, sim, frames, np.random.default_rng(seed)), frames
     )
     sim.close()
-    return model, ident, scene, gt.joint_values[int(model["reference_frame"])]
+    return model, ident, scene, gt.joint_values[model.reference_frame]
 
 
 def image_goal(model, scene, goal_q, q_ref) -> tuple[np.ndarray, dict]:
@@ -491,7 +491,7 @@ def image_goal(model, scene, goal_q, q_ref) -> tuple[np.ndarray, dict]:
         raise InputError("the model has no joints to locate its bodies by")
     info = {"find_s": seconds, "keypoints_found": found.keypoints_found.tolist(), "support": found.support.tolist()}
     goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points, "the goal image")
-    revolute = np.array([j["type"] == "revolute" for j in model["joints"]])
+    revolute = np.array([j.revolute for j in model.joints])
     err = goal - exact
     err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
     info["goal_error"] = (err * np.where(revolute, 180 / np.pi, 1000.0)).tolist()
@@ -612,7 +612,7 @@ def section_image(seconds: float = 15.0) -> dict:
     for name in IMAGE_SCENES:
         model, ident, scene, q_ref = image_model(name)
         start, goal_q = start_goal(load_scene(name))
-        types = [j["type"] for j in model["joints"]]
+        types = model.joint_types
         row = {"bodies": ident.clustering.n_bodies, "structure": ident.structure.kind}
         try:
             gains = [np.array([GAINS[name][t][g] for t in types]) for g in range(4)]

@@ -16,7 +16,7 @@ from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.types import Identification
 from obik_vision.io.common import staged_dir
-from obik_vision.io.model import joint_names, read_noise_calibration, write_joints, write_model
+from obik_vision.io.model import joint_names, mechanism_from, read_noise_calibration, write_joints, write_model
 from obik_vision.io.tracks import read_tracks
 
 log = logging.getLogger("obik_vision.identify")
@@ -57,7 +57,7 @@ def identify_and_write(args: argparse.Namespace) -> Identification:
         raise InputError(f"{args.tracks}: {exc}") from exc
     names = joint_names(ident)
     with viz_from_args(args, "obik-identify") as viz, staged_dir(args.out, args.overwrite) as stage:
-        write_model(stage / "model.json", ident, tracks, str(args.tracks))
+        write_model(stage / "model.json", mechanism_from(ident, tracks, str(args.tracks)))
         write_joints(stage / "joints.npz", ident)
         if not args.no_report:
             from obik_vision.report.identify_report import write_identify_report

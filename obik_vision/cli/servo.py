@@ -38,8 +38,9 @@ from obik_vision.control.servo import (
     unobserved_at_start,
 )
 from obik_vision.errors import InputError
-from obik_vision.io.common import check_output_dir, staged_dir, write_json, write_npz
-from obik_vision.io.model import read_actuation, read_model, with_actuation
+from obik_vision.io.common import check_output_dir, staged_dir, write_npz
+from obik_vision.io.model import read_actuation, read_model, with_actuation, write_model
+from obik_vision.mechanism import Mechanism
 from obik_vision.observe.observer import Observer
 from obik_vision.sim.scene import load_scene, scene_names
 from obik_vision.sim.simulator import Simulator
@@ -106,12 +107,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _goal_frame(args: argparse.Namespace, model: dict):
+def _goal_frame(args: argparse.Namespace, model: Mechanism):
     """The goal image of ``--goal-image`` as a frame, refused unless the model's camera size."""
     from obik_vision.camera import CameraIntrinsics
     from obik_vision.io.frames import FramesFolder, read_rgbd
 
-    cam = model["camera"]
+    cam = model.camera
     path = pathlib.Path(args.goal_image)
     if path.is_dir():
         frames = FramesFolder(path)
@@ -123,15 +124,15 @@ def _goal_frame(args: argparse.Namespace, model: dict):
             raise InputError("--goal-image: a colour image needs its depth image (--goal-depth)")
         if not args.goal_depth_scale > 0:
             raise InputError(f"--goal-depth-scale must be positive, got {args.goal_depth_scale}")
-        intr = CameraIntrinsics.from_K(cam["K"], cam["width"], cam["height"])
+        intr = CameraIntrinsics.from_K(cam.K, cam.width, cam.height)
         frame = read_rgbd(
             path, pathlib.Path(args.goal_depth), intr, args.goal_depth_scale, expected="the model's camera is"
         )
     w, h = frame.intrinsics.width, frame.intrinsics.height
-    if (w, h) != (cam["width"], cam["height"]):
+    if (w, h) != (cam.width, cam.height):
         raise InputError(
             f"--goal-image {path}: the goal image is {w}x{h}, the model was identified from "
-            f"{cam['width']}x{cam['height']} images"
+            f"{cam.width}x{cam.height} images"
         )
     return frame
 
@@ -141,12 +142,12 @@ def servo_cmd(args: argparse.Namespace) -> int:
 
     model = read_model(args.model_file)
     scene = load_scene(args.scene)
-    if args.eyes == "keypoints" and model["n_keypoints"] != len(scene.keypoint_names):
+    if args.eyes == "keypoints" and model.n_keypoints != len(scene.keypoint_names):
         raise InputError(
-            f"{args.model_file}: the model has {model['n_keypoints']} keypoints, scene {args.scene} "
+            f"{args.model_file}: the model has {model.n_keypoints} keypoints, scene {args.scene} "
             f"{len(scene.keypoint_names)}: identify this scene's recording first (or servo with --eyes image)"
         )
-    n_sim, n_j = len(scene.joints), len(model["joints"])
+    n_sim, n_j = len(scene.joints), len(model.joints)
     start = _floats(args.start, n_sim, "start")
     goal_q = None if args.goal is None else _floats(args.goal, n_sim, "goal")
     gains = [_floats(getattr(args, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]
@@ -156,15 +157,15 @@ def servo_cmd(args: argparse.Namespace) -> int:
     goal_frame = _goal_frame(args, model) if args.goal_image is not None else None
     check_output_dir(args.out, args.overwrite)  # before anything moves
     sigma = args.noise_mm / 1000.0
-    cam = model["camera"]
-    size = (cam["width"], cam["height"]) if args.eyes == "image" or goal_frame is not None else (320, 240)
+    cam = model.camera
+    size = (cam.width, cam.height) if args.eyes == "image" or goal_frame is not None else (320, 240)
     sim = Simulator(scene, *size)
     if args.eyes == "image":
         eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
         observer_sigma = 1e-3
     else:
         eyes = GroundTruthEyes(sigma, np.random.default_rng(args.seed + 1))
-        observer_sigma = max(sigma, model["noise"]["sigma_m"])
+        observer_sigma = max(sigma, model.noise.sigma_m)
     if args.observer_sigma_mm is not None:
         observer_sigma = args.observer_sigma_mm / 1000.0
     what = f"--goal-image {args.goal_image}"
@@ -190,7 +191,7 @@ def servo_cmd(args: argparse.Namespace) -> int:
         goal = goal_from_pose(sim, Observer(model), goal_q)
     sim.reset(start)
     eyes.restart()
-    mapping = read_actuation(args.model_file, model, list(scene.actuator_names))
+    mapping = read_actuation(model, list(scene.actuator_names))
     if mapping is None:
         # the probe's observer expects the eyes' noise too (the model's own, from its tracks, can be
         # far tighter than keypoints found again in an image: then no probe moves a joint clearly)
@@ -209,7 +210,7 @@ def servo_cmd(args: argparse.Namespace) -> int:
     pid = PID(*gains)
     frames = int(round(args.seconds * sim.fps))
     with viz_from_args(args, "obik-servo") as viz, staged_dir(args.out, args.overwrite) as stage:
-        names = [j["name"] for j in model["joints"]]
+        names = model.joint_names
         bar = progress(iter(range(frames)), frames, "servoing")
         ticks = iter(bar)
 
@@ -249,8 +250,8 @@ def servo_cmd(args: argparse.Namespace) -> int:
             clarity=mapping.clarity,
         )
         _plot(stage / "servo.png", result, goal_q, scene, args.noise_mm)
-        source = model.get("actuation", {}).get("source", "probing")
-        write_json(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
+        source = model.actuation.source if model.actuation is not None else "probing"
+        write_model(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
     if np.isfinite(goal_q).all():
         err = np.degrees(result.true_joints[-1] - goal_q)
         log.info(

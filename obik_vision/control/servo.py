@@ -19,6 +19,7 @@ import numpy as np
 from obik_vision.control.mapping import ActuatorMapping, mapping_from_response
 from obik_vision.control.pid import PID
 from obik_vision.errors import InputError
+from obik_vision.mechanism import Mechanism
 from obik_vision.observe.observer import Observation, Observer
 from obik_vision.sim.simulator import Simulator
 
@@ -136,15 +137,13 @@ class AttachedEyes:
         self.rng = rng or np.random.default_rng(0)
 
     @classmethod
-    def from_model(cls, model: dict, sim: Simulator, reference_q: np.ndarray, **kwargs) -> AttachedEyes:
+    def from_model(cls, mechanism: Mechanism, sim: Simulator, reference_q: np.ndarray, **kwargs) -> AttachedEyes:
         """Each model keypoint attached to the body it lay on at the model's reference frame
         (simulator joint values ``reference_q``): the body the segmentation shows at its pixel."""
         sim.reset(reference_q)
         _, depth, seg = sim.render(segmentation=True)
         T = sim.truth(depth).T_cam_from_body
-        ref = np.full((int(model["n_keypoints"]), 3), np.nan)
-        for b in model["bodies"]:
-            ref[np.asarray(b["keypoints"], int)] = np.asarray(b["reference_positions_m"], float)
+        ref = np.array(mechanism.kinematics().keypoint_ref)
         ok = np.isfinite(ref).all(axis=1)
         uv = np.rint(sim.intrinsics.project(np.where(ok[:, None], ref, 1.0))).astype(int)
         h, w = seg.shape
@@ -218,7 +217,8 @@ def not_found(observer: Observer, obs: Observation) -> tuple[str, str]:
     """The bodies ``obs`` has no pose of (with the keypoints of each it could use), and the joints
     it did not observe, for a message."""
     lost = sorted(
-        {n - 1 for j, jt in enumerate(observer.joints) if not obs.observed[j] for n in (jt.parent, jt.child) if n > 0}
+        {b for j, jt in enumerate(observer.joints) if not obs.observed[j] for b in (jt.parent_body, jt.child_body)}
+        - {None}
     )
     lost = [b for b in lost if not np.isfinite(obs.T_cam_from_ref[b]).all()]
     bodies = ", ".join(

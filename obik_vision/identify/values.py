@@ -20,28 +20,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.sparse import csr_matrix, diags
 from scipy.sparse.linalg import spsolve
-from scipy.spatial.transform import Rotation
 
 from obik_vision.identify.joints import node_poses
 from obik_vision.identify.poses import MIN_POSE_POINTS
 from obik_vision.identify.types import BodyPoses, Clustering, JointTrajectory, Structure
+from obik_vision.kinematics import KinematicModel, relative_joint_value
 
 MAX_REFINE_POINTS = 32  # per body; the best-seen points carry the joints, the rest follow in closed form
 AMBIGUOUS_DEG = 10.0  # a gap frame's other joint values this far from its best ...
 AMBIGUOUS_CHI2 = 9.0  # ... that fit its points within this many sigma^2 of the best: not decided
-
-
-def relative_joint_value(M: np.ndarray, joint_type: str, axis: np.ndarray, child_centroid: np.ndarray) -> np.ndarray:
-    """Joint values from relative motions ``M`` (..., 4, 4) of the child seen from its parent.
-
-    Revolute: the angle of the rotation about ``axis``, in (-pi, pi]. Prismatic: the displacement
-    of the child's own centroid along ``axis``; a translation taken at the camera's origin would
-    add the rotation noise times 1-2 m of lever arm.
-    """
-    if joint_type == "revolute":
-        q = Rotation.from_matrix(M[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(*M.shape[:-2], 4)  # x y z w
-        return 2 * np.arctan2(q[..., :3] @ axis, q[..., 3])
-    return (M[..., :3, :3] @ child_centroid + M[..., :3, 3] - child_centroid) @ axis
 
 
 def closed_form_values(poses: BodyPoses, structure: Structure) -> np.ndarray:
@@ -81,13 +68,6 @@ def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(a, e1)
 
 
-def _rodrigues(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """(K, 3, 3) rotations by angles ``theta`` (K,) about unit ``axis``."""
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    return np.eye(3) + s * k + (1 - c) * (k @ k)
-
-
 class _Model:
     """Parameter layout and forward kinematics of the refinement problem."""
 
@@ -101,6 +81,7 @@ class _Model:
         self.parent_of = {jt.child: jt.parent for jt in self.joints}
         self.joint_of = {jt.child: j for j, jt in enumerate(self.joints)}
         self.basis = [_perp_basis(jt.axis) for jt in self.joints]
+        self.kinematics = KinematicModel.from_joints(self.joints, clustering.n_bodies + 1)
         # points of attached (moving) bodies, with their reference positions as the start
         self.pt_node, self.pt_index, x0 = [], [], []
         for node in self.order:
@@ -190,24 +171,12 @@ class _Model:
                 cand = np.repeat(theta[None], steps * steps, axis=0)
                 cand[:, todo[0]], cand[:, todo[1]] = a.ravel(), b.ravel()
             cand = np.concatenate([theta[None], cand])  # the interpolated start competes too
-            # motions of every node for every candidate (G, 4, 4), parents first
-            G = len(cand)
-            motion = {0: np.tile(np.eye(4), (G, 1, 1))}
-            for n in self.order:
-                j = self.joint_of[n]
-                jt = self.joints[j]
-                J = np.tile(np.eye(4), (G, 1, 1))
-                if jt.type == "revolute":
-                    R = _rodrigues(jt.axis, cand[:, j])
-                    J[:, :3, :3], J[:, :3, 3] = R, jt.pivot - R @ jt.pivot
-                else:
-                    J[:, :3, 3] = cand[:, j, None] * jt.axis
-                motion[n] = motion[self.parent_of[n]] @ J
-            cost = np.zeros(G)
+            # motions of every node for every candidate (G, nodes, ...), at the start geometry
+            R, t, _, _ = self.kinematics.motions(cand)
+            cost = np.zeros(len(cand))
             for n in set(self.obs_node[sel].tolist()):
                 o = sel[self.obs_node[sel] == n]
-                M = motion[n]
-                pred = np.einsum("gij,oj->goi", M[:, :3, :3], pts0[self.obs_p[o]]) + M[:, None, :3, 3]
+                pred = np.einsum("gij,oj->goi", R[:, n], pts0[self.obs_p[o]]) + t[:, None, n]
                 cost += ((pred - self.obs[o][None]) ** 2).sum(axis=(1, 2))
             i_best = int(np.argmin(cost))
             best = cand[i_best]
@@ -255,20 +224,14 @@ class _Model:
         return axes, pivots, thetas, pts
 
     def node_motion(self, x):
-        """{node: (T, 4, 4) motion from the reference configuration}."""
+        """{node: (T, 4, 4) motion from the reference configuration} at parameters ``x``."""
         axes, pivots, thetas, _ = self.unpack(x)
-        motion = {0: np.tile(np.eye(4), (self.n_frames, 1, 1))}
-        for n in self.order:
-            j = self.joint_of[n]
-            J = np.tile(np.eye(4), (self.n_frames, 1, 1))
-            if self.joints[j].type == "revolute":
-                R = _rodrigues(axes[j], thetas[j])
-                J[:, :3, :3] = R
-                J[:, :3, 3] = pivots[j] - R @ pivots[j]
-            else:
-                J[:, :3, 3] = thetas[j][:, None] * axes[j]
-            motion[n] = motion[self.parent_of[n]] @ J
-        return motion
+        pivots = [np.full(3, np.nan) if p is None else p for p in pivots]
+        kin = self.kinematics.with_geometry(np.array(axes).reshape(-1, 3), np.array(pivots).reshape(-1, 3))
+        R, t, _, _ = kin.motions(np.array(thetas).reshape(len(self.joints), self.n_frames).T)
+        M = np.zeros((self.n_frames, kin.n_nodes, 4, 4))
+        M[..., :3, :3], M[..., :3, 3], M[..., 3, 3] = R, t, 1.0
+        return {n: M[:, n] for n in range(kin.n_nodes)}
 
     def schur_solve(self, A, b):
         """Solve A x = b by eliminating the joint values, whose blocks are per frame (J x J).

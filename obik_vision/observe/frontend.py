@@ -31,7 +31,8 @@ import numpy as np
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError
 from obik_vision.features import ORB_PATCH_PX
-from obik_vision.observe.observer import Observer
+from obik_vision.kinematics import KinematicModel
+from obik_vision.mechanism import Mechanism
 from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings, hamming
 
 MIN_FOLLOWED = 3  # keypoints of a body followed for the kinematics to place it
@@ -186,21 +187,16 @@ class Located:
     support: np.ndarray
 
 
-def model_descriptors(model: dict) -> tuple[np.ndarray, np.ndarray]:
+def model_descriptors(mechanism: Mechanism) -> tuple[np.ndarray, np.ndarray]:
     """Every ORB view of the model's keypoints: (V, 32) uint8 descriptors and (V,) keypoint of
-    each (a keypoint's first descriptor, then the views taken along its track)."""
+    each (a keypoint's first descriptor where it has one, then the views taken along its track)."""
     desc, owner = [], []
-    for b in model["bodies"]:
-        for i, hexd in zip(b["keypoints"], b.get("descriptors") or []):
-            if hexd and any(c != "0" for c in hexd):
-                desc.append(np.frombuffer(bytes.fromhex(hexd), np.uint8))
-                owner.append(int(i))
-        for i, hexd in b.get("descriptor_views") or []:
-            desc.append(np.frombuffer(bytes.fromhex(hexd), np.uint8))
-            owner.append(int(i))
-    if not desc:
-        return np.zeros((0, 32), np.uint8), np.zeros(0, np.int64)
-    return np.stack(desc), np.asarray(owner, np.int64)
+    for b in mechanism.bodies:
+        has = b.descriptors.any(axis=1)
+        desc += [b.descriptors[has], b.view_descriptors]
+        owner += [b.keypoints[has], b.view_keypoint]
+    desc, owner = np.concatenate(desc).reshape(-1, 32), np.concatenate(owner).astype(np.int64)
+    return np.ascontiguousarray(desc, np.uint8), owner
 
 
 class ModelKeypoints:
@@ -208,7 +204,7 @@ class ModelKeypoints:
 
     Parameters
     ----------
-    model : dict, from ``model.json``
+    mechanism : Mechanism, from ``model.json``
     intrinsics : CameraIntrinsics, the stream's (its size must be the model's camera's)
     tracker : TrackerSettings, optional
     matching : MatchSettings, optional
@@ -217,39 +213,39 @@ class ModelKeypoints:
 
     def __init__(
         self,
-        model: dict,
+        mechanism: Mechanism,
         intrinsics: CameraIntrinsics,
         tracker: TrackerSettings | None = None,
         matching: MatchSettings | None = None,
         locate: LocateSettings | None = None,
         focus: FocusSettings | None = None,
     ) -> None:
-        cam = model.get("camera") or {}
-        if (cam.get("width"), cam.get("height")) != (intrinsics.width, intrinsics.height):
+        cam = mechanism.camera
+        if (cam.width, cam.height) != (intrinsics.width, intrinsics.height):
             raise InputError(
-                f"the model was identified from {cam.get('width')}x{cam.get('height')} images, "
+                f"the model was identified from {cam.width}x{cam.height} images, "
                 f"these are {intrinsics.width}x{intrinsics.height}"
             )
-        self.n_keypoints = int(model["n_keypoints"])
-        self.descriptors, self.owner = model_descriptors(model)
+        self.mechanism = mechanism
+        self.joints = mechanism.joints
+        self.n_keypoints = mechanism.n_keypoints
+        self.descriptors, self.owner = model_descriptors(mechanism)
         self.intrinsics = intrinsics
         self.tracker_settings = tracker or TrackerSettings()
         self.matching = matching or MatchSettings()
         self.locating = locate or LocateSettings()
         self.focus = focus or FocusSettings()
         # the kinematics that place the bodies (a model without joints: descriptors alone)
-        self.kinematics = Observer(model) if model.get("joints") else None
-        self.static_nodes = {int(b) + 1 for b in (model.get("structure") or {}).get("static_bodies", [])}
+        self.kinematics: KinematicModel | None = mechanism.kinematics() if mechanism.joints else None
+        self.static_nodes = mechanism.static_nodes
         # the keypoints of the bodies a joint joins (without joints: every keypoint)
         if self.kinematics is not None:
-            needed = {jt.child for jt in self.kinematics.joints} | {jt.parent for jt in self.kinematics.joints}
-            self._needed = np.isin(self.kinematics.keypoint_nodes(), list(needed - {0}))
+            needed = {jt.child for jt in self.joints} | {jt.parent for jt in self.joints}
+            self._needed = np.isin(self.kinematics.keypoint_node, list(needed - {0}))
         else:
             self._needed = np.ones(self.n_keypoints, bool)
         self._prismatic_range = {
-            j: tuple(jt.get("observed_range") or (-0.1, 0.1))
-            for j, jt in enumerate(model.get("joints") or [])
-            if jt["type"] == "prismatic"
+            j: jt.observed_range or (-0.1, 0.1) for j, jt in enumerate(self.joints) if jt.type == "prismatic"
         }
         self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
         self._bf = cv2.BFMatcher(cv2.NORM_HAMMING)
@@ -263,7 +259,7 @@ class ModelKeypoints:
         self.tracker = KeypointTracker(self.intrinsics, replace(self.tracker_settings, view_every=0))
         self._keypoint_of: dict[int, int] = {}  # track id -> model keypoint
         self._fresh = True
-        self._theta = np.full(len(self.kinematics.joints) if self.kinematics is not None else 0, np.nan)
+        self._theta = np.full(len(self.joints) if self.kinematics is not None else 0, np.nan)
         # each joint's last value placed: where a hidden body's keypoints are looked for again
         # (the controller holds a joint it does not see), never reported
         self._held = self._theta.copy()
@@ -354,7 +350,7 @@ class ModelKeypoints:
         joints, and take the joints it finds clearly; their keypoints go to the corners
         locating gave them. Returns (N,) bool, the keypoints of the bodies placed now."""
         kin = self.kinematics
-        node = kin.keypoint_nodes()
+        node = kin.keypoint_node
         rows = np.flatnonzero(~_member(tf.ids, self._keypoint_of, self._dropped) & self._within_reach(tf.pixels))
         sub = replace(tf, ids=tf.ids[rows], pixels=tf.pixels[rows], points_cam=tf.points_cam[rows])
         found = self.locate(frame, sub, given=self._theta)
@@ -362,13 +358,13 @@ class ModelKeypoints:
         if missing.any():
             self._theta = np.where(missing, found.joint_values, self._theta)
             self._held = np.where(np.isfinite(self._theta), self._theta, self._held)
-            bodies = {kin.joints[j].child for j in np.flatnonzero(missing)}
+            bodies = {self.joints[j].child for j in np.flatnonzero(missing)}
             carried = self._carried()
             for kp in np.flatnonzero(found.corner_of_keypoint >= 0):
                 if node[kp] in bodies and not carried[kp]:
                     self._keypoint_of[int(sub.ids[found.corner_of_keypoint[kp]])] = int(kp)
         known = {0} | self.static_nodes
-        for j, jt in enumerate(self.kinematics.joints):
+        for j, jt in enumerate(self.joints):
             if jt.parent in known and np.isfinite(self._theta[j]):
                 known.add(jt.child)
         return _nodes_in(node, known - {0})
@@ -379,14 +375,14 @@ class ModelKeypoints:
         keypoints below it reach from its axis (a prismatic joint: and its observed travel), at
         the nearest depth they could have, plus the gate."""
         kin, theta = self.kinematics, self._theta
-        node = kin.keypoint_nodes()
+        node = kin.keypoint_node
         guess = np.where(np.isfinite(theta), theta, np.where(np.isfinite(self._held), self._held, 0.0))
         known = {0} | self.static_nodes
-        for j, jt in enumerate(kin.joints):
+        for j, jt in enumerate(self.joints):
             if jt.parent in known and np.isfinite(theta[j]):
                 known.add(jt.child)
         out = np.zeros(len(pixels), bool)
-        for j, jt in enumerate(kin.joints):
+        for j, jt in enumerate(self.joints):
             if jt.parent not in known or np.isfinite(theta[j]):
                 continue
             _, pivot = kin.joint_axis_at(guess, j)
@@ -461,7 +457,7 @@ class ModelKeypoints:
         where the fit puts their keypoint, and give tracks without a keypoint the one predicted
         at them; returns (N,) bool, the keypoints of the bodies placed now."""
         kin, m = self.kinematics, self.matching
-        node = kin.keypoint_nodes()
+        node = kin.keypoint_node
         of = np.array([self._keypoint_of.get(t, -1) for t in tf.ids.tolist()], np.int64)
         rows = np.flatnonzero(of >= 0)
         kps = of[rows]
@@ -472,7 +468,7 @@ class ModelKeypoints:
         known = {0} | self.static_nodes
         tol = m.gate_px / self.intrinsics.fx  # metres per metre of depth
         # joint by joint, parents first: the child's keypoints followed fit the joint
-        for j, jt in enumerate(kin.joints):
+        for j, jt in enumerate(self.joints):
             on = node[kps] == jt.child
             if jt.parent not in known or on.sum() < MIN_FOLLOWED:
                 theta[j] = np.nan
@@ -507,7 +503,7 @@ class ModelKeypoints:
         # a body not placed now is looked for where it was last placed (its joint held there)
         guess = np.where(np.isfinite(theta), theta, self._held)
         hoped = set(known)
-        for j, jt in enumerate(kin.joints):
+        for j, jt in enumerate(self.joints):
             if jt.parent in hoped and np.isfinite(guess[j]):
                 hoped.add(jt.child)
         self._label_predicted(tf, guess, _nodes_in(node, hoped - {0}), gray)
@@ -516,7 +512,7 @@ class ModelKeypoints:
     def _restart(self, theta: np.ndarray, j: int, kps: np.ndarray, pts: np.ndarray, tol: float) -> float:
         """Joint ``j``'s value that best fits its child's keypoints ``kps`` at ``pts`` (robust cost,
         Gauss-Newton from every eighth of a turn, or a tenth of the observed range)."""
-        kin, jt = self.kinematics, self.kinematics.joints[j]
+        kin, jt = self.kinematics, self.joints[j]
         if jt.type == "revolute":
             starts = np.radians(np.arange(-180.0, 180.0, 45.0))
         else:
@@ -609,8 +605,8 @@ class ModelKeypoints:
         child of a joint): all of them without kinematics."""
         if self.kinematics is None:
             return np.ones(self.n_keypoints, bool)
-        placed = self.static_nodes | {jt.child for jt in self.kinematics.joints}
-        return ~np.isin(self.kinematics.keypoint_nodes(), list(placed))
+        placed = self.static_nodes | {jt.child for jt in self.joints}
+        return ~np.isin(self.kinematics.keypoint_node, list(placed))
 
     def corner_distances(self, gray: np.ndarray, pixels: np.ndarray, max_hamming: int) -> np.ndarray:
         """(K, N) ORB distance of each corner at ``pixels`` (K, 2) to each model keypoint, the
@@ -659,9 +655,9 @@ class ModelKeypoints:
         points = tracked.points_cam
         near = self.corner_distances(gray, tracked.pixels, s.max_hamming) <= s.max_hamming
         near &= np.isfinite(points).all(axis=1)[:, None]
-        node = kin.keypoint_nodes()
-        theta = np.zeros(len(kin.joints))
-        support = np.zeros((len(kin.joints), 2), np.int64)
+        node = kin.keypoint_node
+        theta = np.zeros(len(self.joints))
+        support = np.zeros((len(self.joints), 2), np.int64)
         known = {0} | self.static_nodes
         gate2 = (s.gate_px * points[:, 2] / self.intrinsics.fx) ** 2  # (K,), NaN where no point
 
@@ -689,7 +685,7 @@ class ModelKeypoints:
             return best - runner_up >= s.min_margin and runner_up <= s.max_runner_up * best
 
         paired: set[int] = set()  # joints placed together with their parent joint
-        for j, jt in enumerate(kin.joints):
+        for j, jt in enumerate(self.joints):
             if j in paired:
                 continue
             if jt.parent not in known:
@@ -713,18 +709,18 @@ class ModelKeypoints:
                     continue
             # a small link (a turret, a wrist) shows too few keypoints to be placed alone: placed
             # with a link below it, whose keypoints both joints move
-            for k in [k for k, kt in enumerate(kin.joints) if kt.parent == jt.child and k > j]:
+            for k in [k for k, kt in enumerate(self.joints) if kt.parent == jt.child and k > j]:
                 pair = self._locate_pair(theta, j, k, near, points, gate2)
                 if pair is None:
                     continue
                 th, sup = pair
-                both = np.flatnonzero(np.isin(node, [jt.child, kin.joints[k].child]) & near.any(axis=0))
-                below = np.flatnonzero((node == kin.joints[k].child) & near.any(axis=0))
+                both = np.flatnonzero(np.isin(node, [jt.child, self.joints[k].child]) & near.any(axis=0))
+                below = np.flatnonzero((node == self.joints[k].child) & near.any(axis=0))
                 th, _ = refine(th, [j, k], both)
                 support[j] = support[k] = sup
                 if clear(*sup) and (hits(th, below)[0] >= 0).sum() >= s.min_keypoints:
                     theta = th
-                    known |= {jt.child, kin.joints[k].child}
+                    known |= {jt.child, self.joints[k].child}
                     paired.add(k)
                     break
             else:
@@ -740,9 +736,9 @@ class ModelKeypoints:
         out = np.full(self.n_keypoints, -1, np.int64)
         out[placed[keep]] = corner[keep]
         found = (
-            np.bincount(node[out >= 0] - 1, minlength=len(kin.bodies))
+            np.bincount(node[out >= 0] - 1, minlength=self.mechanism.n_bodies)
             if (out >= 0).any()
-            else np.zeros(len(kin.bodies), int)
+            else np.zeros(self.mechanism.n_bodies, int)
         )
         self.last_located = Located(out, theta, found.astype(np.int64), support)
         return self.last_located
@@ -770,7 +766,7 @@ class ModelKeypoints:
     def _apart(self, j: int, values: np.ndarray, value: float) -> np.ndarray:
         """(G,) bool, the ``values`` of joint ``j`` more than ``distinct_deg`` / ``distinct_m`` from ``value``."""
         s = self.locating
-        if self.kinematics.joints[j].type == "revolute":
+        if self.joints[j].type == "revolute":
             return np.abs(np.angle(np.exp(1j * (values - value)))) > np.radians(s.distinct_deg)
         return np.abs(values - value) > s.distinct_m
 
@@ -782,7 +778,7 @@ class ModelKeypoints:
         same answer, not a second one)."""
         s, kin = self.locating, self.kinematics
         gate_m = s.gate_px / self.intrinsics.fx * np.median(kin.keypoints_at(theta, kps)[:, 2]) if len(kps) else 0.0
-        if kin.joints[j].type == "revolute":
+        if self.joints[j].type == "revolute":
             axis, point = kin.joint_axis_at(theta, j)
             r = kin.keypoints_at(theta, kps) - point
             radius = np.sqrt(np.mean(np.sum(np.cross(r, axis) ** 2, axis=1))) if len(kps) else np.inf
@@ -803,9 +799,9 @@ class ModelKeypoints:
         within the gate of the circle (revolute ``k``; line, prismatic) the keypoint sweeps as
         ``k`` moves: an exact test, and few pass it."""
         kin, s = self.kinematics, self.locating
-        node = kin.keypoint_nodes()
-        kj = np.flatnonzero((node == kin.joints[j].child) & near.any(axis=0))
-        kk = np.flatnonzero((node == kin.joints[k].child) & near.any(axis=0))
+        node = kin.keypoint_node
+        kj = np.flatnonzero((node == self.joints[j].child) & near.any(axis=0))
+        kk = np.flatnonzero((node == self.joints[k].child) & near.any(axis=0))
         if len(kj) + len(kk) < s.min_keypoints or len(kk) == 0:
             return None
         grid_j, grid_k = self._grid(j), self._grid(k)
@@ -814,7 +810,7 @@ class ModelKeypoints:
         score_j = self._scores(theta, j, grid_j, kj, cj, points[dj], gate2[dj])
         ck, dk = np.nonzero(near[:, kk].T)
         gate = np.sqrt(gate2[dk])
-        revolute = kin.joints[k].type == "revolute"
+        revolute = self.joints[k].type == "revolute"
         score = np.zeros((len(grid_j), len(grid_k)), np.int64)
         th = theta.copy()
         for g, value in enumerate(grid_j):
@@ -854,7 +850,7 @@ class ModelKeypoints:
 
     def _grid(self, j: int) -> np.ndarray:
         """The values of joint ``j`` the search tries."""
-        s, jt = self.locating, self.kinematics.joints[j]
+        s, jt = self.locating, self.joints[j]
         if jt.type == "revolute":
             return np.radians(np.arange(-180.0, 180.0, s.revolute_step_deg))
         lo, hi = self._prismatic_range[j]

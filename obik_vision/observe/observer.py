@@ -17,29 +17,16 @@ import numpy as np
 
 from obik_vision.errors import InputError
 from obik_vision.identify.poses import kabsch
-from obik_vision.identify.values import AMBIGUOUS_CHI2, AMBIGUOUS_DEG, relative_joint_value
-from obik_vision.observe.chain import chain_fit, chain_points, msac_inliers
+from obik_vision.identify.values import AMBIGUOUS_CHI2, AMBIGUOUS_DEG
+from obik_vision.kinematics import KinematicModel, relative_joint_value
+from obik_vision.mechanism import Mechanism
+from obik_vision.observe.msac import msac_inliers
 
 RANSAC_ROUNDS = 32
 ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
 INLIER_SIGMAS = 4.6  # a point is an inlier within 4.6 sigma in 3D: chi-square (3 dof) at 99.99%
 MIN_POINTS = 3
 AMBIGUOUS_M = 0.02  # a prismatic joint's AMBIGUOUS_DEG (identification's rule for values not decided)
-
-
-def _rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle_rad`` about the unit ``axis`` (Rodrigues)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle_rad) * k + (1.0 - np.cos(angle_rad)) * (k @ k)
-
-
-@dataclass(frozen=True)
-class ModelJoint:
-    parent: int  # node: 0 camera, b + 1 body b
-    child: int
-    type: str
-    axis: np.ndarray
-    pivot: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -109,12 +96,12 @@ class JointKalman:
 
 
 class Observer:
-    """Joint values of new frames, from an identified model.
+    """Joint values of new frames, from an identified mechanism.
 
     Parameters
     ----------
-    model : dict
-        A ``model.json`` as read by :func:`obik_vision.io.model.read_model`.
+    mechanism : Mechanism
+        As read by :func:`obik_vision.io.model.read_model`.
     rng : numpy.random.Generator, optional
         For RANSAC's samples (seeded: a run is reproducible).
     sigma_m : float, optional
@@ -122,52 +109,26 @@ class Observer:
         calibration): it sets RANSAC's inlier tolerance and the filter's measurement noise.
     """
 
-    def __init__(self, model: dict, rng: np.random.Generator | None = None, sigma_m: float | None = None) -> None:
-        sigma = float(model["noise"]["sigma_m"]) if sigma_m is None else float(sigma_m)
+    def __init__(
+        self, mechanism: Mechanism, rng: np.random.Generator | None = None, sigma_m: float | None = None
+    ) -> None:
+        self.mechanism = mechanism
+        sigma = mechanism.noise.sigma_m if sigma_m is None else float(sigma_m)
         self.sigma_m = max(sigma, 1e-4)
         self.tol_m = INLIER_SIGMAS * self.sigma_m
-        self.n_keypoints = int(model["n_keypoints"])
-        self.bodies = [
-            (np.asarray(b["keypoints"], int), np.asarray(b["reference_positions_m"], float)) for b in model["bodies"]
-        ]
-        self.joints = [
-            ModelJoint(
-                int(j["parent"]),
-                int(j["child"]),
-                j["type"],
-                np.asarray(j["axis"], float),
-                np.asarray(j["pivot_m"] if j["pivot_m"] is not None else [np.nan] * 3, float),
-            )
-            for j in model["joints"]
-        ]
-        self.names = [j["name"] for j in model["joints"]]
-        self._ranges = [tuple(j.get("observed_range") or (-0.1, 0.1)) for j in model["joints"]]
+        self.n_keypoints = mechanism.n_keypoints
+        self.bodies = [(b.keypoints, b.reference_positions_m) for b in mechanism.bodies]
+        self.joints = mechanism.joints
+        self.names = mechanism.joint_names
+        self._ranges = [j.observed_range or (-0.1, 0.1) for j in mechanism.joints]
+        self.kinematics: KinematicModel = mechanism.kinematics()
         self.rng = rng or np.random.default_rng(0)
         self._last = np.full(len(self.joints), np.nan)
-        self._last_motion = None  # (joint values as bytes, _motion's answer)
         self._moving = {jt.child for jt in self.joints}
-        # per keypoint: its position on its body (reference frame) and its node, for the joint fit
-        self._kp_ref = np.full((self.n_keypoints, 3), np.nan)
-        self._kp_node = np.zeros(self.n_keypoints, np.int64)
-        for b, (idx, ref) in enumerate(self.bodies):
-            self._kp_ref[idx], self._kp_node[idx] = ref, b + 1
+        kin = self.kinematics
+        self._kp_ref, self._kp_node = kin.keypoint_ref, kin.keypoint_node
         self._kp_moving = np.isin(self._kp_node, list(self._moving))
-        # which nodes each joint moves: its child and everything below it
-        n_nodes = len(self.bodies) + 1
-        self._moves = np.zeros((len(self.joints), n_nodes), bool)
-        for j, jt in enumerate(self.joints):
-            self._moves[j, jt.child] = True
-            for k in range(j + 1, len(self.joints)):  # chain order: parents come first
-                if self._moves[j, self.joints[k].parent]:
-                    self._moves[j, self.joints[k].child] = True
-        # the chain as arrays, for the compiled kinematics (obik_vision.observe.chain)
-        self._chain = (
-            np.array([jt.parent for jt in self.joints], np.int64),
-            np.array([jt.child for jt in self.joints], np.int64),
-            np.array([jt.type == "revolute" for jt in self.joints], bool),
-            np.array([jt.axis for jt in self.joints], float).reshape(-1, 3),
-            np.array([jt.pivot for jt in self.joints], float).reshape(-1, 3),
-        )
+        self._moves = kin.moves
         kinds = np.array([int(j.type == "prismatic") for j in self.joints], int)
         self.filter = JointKalman(len(self.joints), self.measurement_std(), ACCEL_STD[kinds])
 
@@ -177,10 +138,10 @@ class Observer:
         (prismatic)."""
         out = np.empty(len(self.joints))
         for j, jt in enumerate(self.joints):
-            ref = self.bodies[jt.child - 1][1]
+            ref = self.bodies[jt.child_body][1]
             ref = ref[np.isfinite(ref).all(axis=1)]
             if jt.type == "revolute":
-                lever = np.cross(ref - jt.pivot, jt.axis)
+                lever = np.cross(ref - jt.pivot_m, jt.axis)
                 out[j] = self.sigma_m / np.sqrt(max((lever**2).sum(), 1e-12))
             else:
                 out[j] = self.sigma_m / np.sqrt(max(len(ref), 1))
@@ -226,109 +187,11 @@ class Observer:
         T[:3, :3], T[:3, 3] = R, t
         return T, int(best.sum()), float(np.sqrt(np.mean(res**2))), idx[ok][best]
 
-    def _motion(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Every node's motion from the reference configuration at joint values ``theta`` (J,):
-        rotations (n_nodes, 3, 3) and translations (n_nodes, 3); and every joint's axis (J, 3)
-        and a point on it (J, 3) where its parent is now."""
-        key = theta.tobytes()  # (the last answer again: a fit's final values are asked for next)
-        if self._last_motion is not None and self._last_motion[0] == key:
-            return self._last_motion[1]
-        n_nodes = len(self.bodies) + 1
-        R = np.repeat(np.eye(3)[None], n_nodes, axis=0)
-        t = np.zeros((n_nodes, 3))
-        axes, pivots = np.empty((len(self.joints), 3)), np.zeros((len(self.joints), 3))
-        for j, jt in enumerate(self.joints):
-            Rp, tp = R[jt.parent], t[jt.parent]
-            axes[j] = Rp @ jt.axis
-            if jt.type == "revolute":
-                Rj = _rotation_about(jt.axis, theta[j])
-                pivots[j] = Rp @ jt.pivot + tp
-                R[jt.child], t[jt.child] = Rp @ Rj, Rp @ (jt.pivot - Rj @ jt.pivot) + tp
-            else:
-                R[jt.child], t[jt.child] = Rp, tp + theta[j] * axes[j]
-        for a in (R, t, axes, pivots):
-            a.setflags(write=False)
-        self._last_motion = (key, (R, t, axes, pivots))
-        return R, t, axes, pivots
-
     def _where(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> np.ndarray:
-        """(n, 3) where points at ``x`` (n, 3) on nodes ``node`` (n,) are at joint values ``theta``
-        (the compiled :meth:`_points`)."""
-        x = np.ascontiguousarray(x, float).reshape(-1, 3)
-        return chain_points(np.asarray(theta, float), x, np.asarray(node, np.int64), *self._chain, self._moves.shape[1])
-
-    def _points(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Where points at ``x`` (n, 3) on nodes ``node`` (n,) are at joint values ``theta``:
-        (n, 3), and each joint's axis and pivot there."""
-        R, t, axes, pivots = self._motion(theta)
-        return np.einsum("nij,nj->ni", R[node], x) + t[node], axes, pivots
-
-    def keypoints_at(self, theta: np.ndarray, keypoints: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3) where the model puts its ``keypoints`` (default all; NaN for a keypoint on no
-        body) at joint values ``theta`` (J,), camera frame, metres."""
-        idx = np.arange(self.n_keypoints) if keypoints is None else np.asarray(keypoints, int)
-        return self._where(theta, self._kp_ref[idx], self._kp_node[idx])
-
-    def keypoints_along(self, theta: np.ndarray, joint: int, values: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
-        """(G, n, 3) where the model puts its ``keypoints`` (n,) when joint ``joint`` takes each of
-        ``values`` (G,) (rad or m) and the others their values in ``theta`` (J,), camera frame,
-        metres (one pass of the kinematics: the joint turns, or slides, what is below it about its
-        axis where its parent is)."""
-        idx = np.asarray(keypoints, int)
-        th = np.asarray(theta, float).copy()
-        th[joint] = 0.0
-        y, axes, pivots = self._points(th, self._kp_ref[idx], self._kp_node[idx])
-        moved = self._moves[joint, self._kp_node[idx]]
-        values = np.asarray(values, float)
-        out = np.broadcast_to(y, (len(values), *y.shape)).copy()
-        a = axes[joint] / np.linalg.norm(axes[joint])
-        if self.joints[joint].type == "revolute":
-            r = y[moved] - pivots[joint]
-            c, s = np.cos(values)[:, None, None], np.sin(values)[:, None, None]
-            along = (r @ a)[None, :, None] * a
-            out[:, moved] = pivots[joint] + c * r + s * np.cross(a, r) + (1.0 - c) * along  # Rodrigues
-        else:
-            out[:, moved] += values[:, None, None] * axes[joint]
-        return out
-
-    def joint_axis_at(self, theta: np.ndarray, joint: int) -> tuple[np.ndarray, np.ndarray]:
-        """Joint ``joint``'s unit axis (3,) and a point on it (3,) (metres; for a prismatic joint
-        where its parent's origin is), camera frame, at joint values ``theta`` (J,)."""
-        _, t, axes, pivots = self._motion(np.asarray(theta, float))
-        point = pivots[joint] if self.joints[joint].type == "revolute" else t[self.joints[joint].parent]
-        return axes[joint] / np.linalg.norm(axes[joint]), point
-
-    def moved_by(self, joint: int) -> np.ndarray:
-        """(nodes,) bool, the nodes joint ``joint`` moves: its child and everything below it."""
-        return self._moves[joint].copy()
-
-    def keypoint_nodes(self) -> np.ndarray:
-        """(N,) the node each keypoint is on (0: on no body; b + 1: body b)."""
-        return self._kp_node.copy()
-
-    def fit_joints(self, theta: np.ndarray, free: np.ndarray, keypoints: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """Joint values ``theta`` (J,) with joints ``free`` moved (Gauss-Newton) so that the model's
-        ``keypoints`` (n,) come to ``points`` (n, 3); the others as given."""
-        idx = np.asarray(keypoints, int)
-        return self._fit(np.asarray(theta, float), np.asarray(free, int), self._kp_ref[idx], points, self._kp_node[idx])
+        return self.kinematics.points(theta, x, node)
 
     def _fit(self, theta: np.ndarray, free: np.ndarray, x: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
-        """Gauss-Newton on joints ``free`` from ``theta``: points ``x`` on nodes ``node`` to ``p``
-        (at most 5 steps, each the least-norm solution of the linearised problem; compiled,
-        :func:`obik_vision.observe.chain.chain_fit`). The Jacobian is exact: a point y moves by
-        axis x (y - pivot) per radian of a revolute joint above it, by the axis per metre of a
-        prismatic one."""
-        return chain_fit(
-            np.asarray(theta, float),
-            np.asarray(free, np.int64),
-            np.ascontiguousarray(x, float).reshape(-1, 3),
-            np.ascontiguousarray(p, float).reshape(-1, 3),
-            np.asarray(node, np.int64),
-            *self._chain,
-            self._moves,
-            5,
-            1e-7,
-        )
+        return self.kinematics.fit(theta, free, x, p, node)
 
     def _bridge(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
         """Values of the two joints on either side of a body with no pose (too few of its points
@@ -349,7 +212,7 @@ class Observer:
             for k, kt in enumerate(self.joints):
                 if kt.parent != jt.child or kt.child not in posed or np.isfinite(out[k]):
                     continue
-                use = np.concatenate([inliers[kt.child - 1], np.flatnonzero(self._kp_node == jt.child)])
+                use = np.concatenate([inliers[kt.child_body], np.flatnonzero(self._kp_node == jt.child)])
                 use = use[np.isfinite(points_cam[use]).all(axis=1)]
                 x, p, node = self._kp_ref[use], points_cam[use], self._kp_node[use]
                 starts = [self._starts(j), self._starts(k)]
@@ -482,7 +345,7 @@ class Observer:
             Tp, Tc = nodes[jt.parent], nodes[jt.child]
             if not (np.isfinite(Tp).all() and np.isfinite(Tc).all()):
                 continue
-            ref = self.bodies[jt.child - 1][1]
+            ref = self.bodies[jt.child_body][1]
             value = float(
                 relative_joint_value(
                     np.linalg.inv(Tp) @ Tc, jt.type, jt.axis, ref[np.isfinite(ref).all(axis=1)].mean(0)

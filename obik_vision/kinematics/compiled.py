@@ -1,10 +1,11 @@
-"""Compiled kinematics of a model's chain (numba): points at joint values, and the joint fit.
+"""Compiled kinematics of a chain (numba): points at joint values, and the joint fit.
 
 The observer and the image front end fit joint values to a few dozen points several times a
 frame (Gauss-Newton, a handful of steps each). In numpy every step is some twenty calls on
 arrays of a few dozen numbers, and their fixed cost is the step; here a whole fit is one call.
-The arithmetic is :class:`obik_vision.observe.observer.Observer`'s (``_motion``, ``_points``,
-``_fit``), which stay the reference; compiled once per machine and cached beside the module.
+The arithmetic is :mod:`obik_vision.kinematics.chain`'s (``motions``, ``KinematicModel.points``),
+which stays the reference the tests tie these to; compiled once per machine and cached beside
+the module.
 
 The chain is given as arrays, joints in chain order (parents first): ``parent``, ``child``
 (J,) int64 nodes (0: the camera, b + 1: body b), ``revolute`` (J,) bool, ``axis``, ``pivot``
@@ -135,49 +136,3 @@ def chain_fit(theta, free, x, p, node, parent, child, revolute, axis, pivot, mov
         if biggest < stop:
             break
     return theta
-
-
-@njit(cache=True)
-def msac_inliers(src, dst, pick, tol2):
-    """RANSAC's hypotheses for one body, scored by MSAC: a Kabsch fit of ``src`` to ``dst`` (n, 3)
-    on each row of ``pick`` (rounds, 3) point indices; returns the inliers (n,) bool (squared
-    residual under ``tol2``) of the hypothesis whose truncated squared residuals sum least
-    (the first of equals)."""
-    n = len(src)
-    best_cost = np.inf
-    best = np.zeros(n, np.bool_)
-    r2 = np.empty(n)
-    H = np.empty((3, 3))
-    for k in range(len(pick)):
-        cs = np.zeros(3)
-        cd = np.zeros(3)
-        for m in range(3):
-            for i in range(3):
-                cs[i] += src[pick[k, m], i] / 3.0
-                cd[i] += dst[pick[k, m], i] / 3.0
-        H[:] = 0.0
-        for m in range(3):
-            a, b = pick[k, m], pick[k, m]
-            for i in range(3):
-                for j in range(3):
-                    H[i, j] += (src[a, i] - cs[i]) * (dst[b, j] - cd[j])
-        u, _, vt = np.linalg.svd(H)
-        R = vt.T @ u.T
-        if np.linalg.det(R) < 0:  # a reflection: flip the least axis
-            v = vt.T.copy()
-            v[:, 2] = -v[:, 2]
-            R = v @ u.T
-        t = cd - R @ cs
-        cost = 0.0
-        for m in range(n):
-            e = 0.0
-            for i in range(3):
-                d = R[i, 0] * src[m, 0] + R[i, 1] * src[m, 1] + R[i, 2] * src[m, 2] + t[i] - dst[m, i]
-                e += d * d
-            r2[m] = e
-            cost += min(e, tol2)
-        if cost < best_cost:
-            best_cost = cost
-            for m in range(n):
-                best[m] = r2[m] < tol2
-    return best
