@@ -50,6 +50,7 @@ def run_cli(*args: str, cwd: pathlib.Path | None = None) -> subprocess.Completed
         "obik-track": "obik_vision.cli.track",
         "obik-calibrate-noise": "obik_vision.cli.calibrate_noise",
         "obik-servo": "obik_vision.cli.servo",
+        "obik-observe": "obik_vision.cli.observe",
         "obik-run": "obik_vision.cli.run",
     }[args[0]]
     return subprocess.run(

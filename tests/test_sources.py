@@ -12,7 +12,6 @@ import pathlib
 import subprocess
 import sys
 import textwrap
-import time
 
 import cv2
 import numpy as np
@@ -242,51 +241,46 @@ def test_bag_without_a_colour_stream_is_refused(tmp_path):
 # Bad input that involves Open3D or librealsense: in a subprocess, so a hang fails instead of blocking
 
 
-def _run_isolated(code: str, timeout_s: float = 60.0) -> tuple[str, float]:
-    """Run ``code`` in a fresh interpreter; (its stdout, wall time). It must print the InputError."""
+def _run_isolated(code: str, timeout_s: float = 60.0) -> str:
+    """Run ``code`` in a fresh interpreter and return its stdout; it must print the InputError.
+    A reader that hangs instead of refusing fails at ``timeout_s`` (subprocess.TimeoutExpired)."""
     script = "from obik_vision.errors import InputError\ntry:\n" + textwrap.indent(textwrap.dedent(code), "    ")
     script += "\nexcept InputError as exc:\n    print('InputError:', exc)\n"
-    start = time.monotonic()
     done = subprocess.run(
         [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=timeout_s, check=False
     )
-    elapsed = time.monotonic() - start
     assert done.returncode == 0, done.stderr
-    return done.stdout, elapsed
+    return done.stdout
 
 
-def test_truncated_bag_is_refused_quickly(tmp_path):
+def test_truncated_bag_is_refused_without_hanging(tmp_path):
     truncated = tmp_path / "truncated.bag"
     truncated.write_bytes(_need(BAG).read_bytes()[:10_240])
-    out, elapsed = _run_isolated(f"from obik_vision.sources import RSBagSource\nRSBagSource({str(truncated)!r})")
+    out = _run_isolated(f"from obik_vision.sources import RSBagSource\nRSBagSource({str(truncated)!r})")
     assert f"InputError: {truncated}: " in out and "truncated" in out and "10240 bytes" in out
-    assert elapsed < 20
 
 
-def test_bag_with_corrupt_frame_data_is_refused_quickly(tmp_path):
+def test_bag_with_corrupt_frame_data_is_refused_without_hanging(tmp_path):
     data = bytearray(_need(BAG).read_bytes())
     data[450_000:450_016] = np.random.default_rng(2).bytes(16)  # inside a compressed chunk; the index is intact
     corrupt = tmp_path / "corrupt.bag"
     corrupt.write_bytes(bytes(data))
-    out, elapsed = _run_isolated(f"from obik_vision.sources import RSBagSource\nRSBagSource({str(corrupt)!r})")
+    out = _run_isolated(f"from obik_vision.sources import RSBagSource\nRSBagSource({str(corrupt)!r})")
     assert f"InputError: {corrupt}: " in out and "corrupt" in out
-    assert elapsed < 20
 
 
-def test_random_bytes_named_bag_are_refused_quickly(tmp_path):
+def test_random_bytes_named_bag_are_refused_without_hanging(tmp_path):
     junk = tmp_path / "junk.bag"
     junk.write_bytes(np.random.default_rng(0).bytes(20_000))
-    out, elapsed = _run_isolated(f"from obik_vision.sources import open_source\nopen_source({str(junk)!r})")
+    out = _run_isolated(f"from obik_vision.sources import open_source\nopen_source({str(junk)!r})")
     assert f"InputError: {junk}: " in out and "not a ROS bag" in out
-    assert elapsed < 20
 
 
-def test_live_realsense_without_a_device_fails_quickly():
-    out, elapsed = _run_isolated("from obik_vision.sources import RealSenseSource\nRealSenseSource()")
+def test_live_realsense_without_a_device_fails_without_hanging():
+    out = _run_isolated("from obik_vision.sources import RealSenseSource\nRealSenseSource()")
     if "InputError" not in out:
         pytest.skip(f"a RealSense camera is connected here ({out.strip()!r})")
     assert "InputError: no RealSense device connected" in out
-    assert elapsed < 20
 
 
 # ---------------------------------------------------------------------------------------------

@@ -323,6 +323,33 @@ class Viz:
         for a, u in enumerate(command):
             self.rec.log(f"plot/servo/command/actuator{a}", rr.Scalars(float(u)))
 
+    def observed(self, mechanism, kinematics, observed, intrinsics: CameraIntrinsics) -> None:
+        """One frame of obik-observe: the model's keypoints found (image and 3D, coloured by
+        body), the bodies' poses, the joint axes where the joint values put them, the joint
+        values (degrees or millimetres) and the frame's latency."""
+        if self.rec is None:
+            return
+        pts = observed.points_cam
+        seen = np.isfinite(pts).all(axis=1)
+        pixels = np.full((len(pts), 2), np.nan)
+        pixels[seen] = intrinsics.project(pts[seen])
+        body = np.where(mechanism.keypoint_body >= 0, mechanism.keypoint_body, 0)
+        self.keypoints("model", pts, pixels, seen, body)
+        obs = observed.observation
+        posed = np.isfinite(obs.T_cam_from_ref).all(axis=(1, 2))
+        self.body_poses(tuple(f"body{b}" for b in np.flatnonzero(posed)), obs.T_cam_from_ref[posed])
+        theta = np.where(obs.observed, obs.joint_values, np.nan)
+        for j, jt in enumerate(mechanism.joints):
+            path = f"world/joints/{jt.name}"
+            if not obs.observed[j]:
+                self.rec.log(path, rr.Clear(recursive=False))
+                continue
+            axis, point = kinematics.joint_axis_at(np.nan_to_num(theta), j)
+            self.rec.log(path, rr.Arrows3D(origins=[point - 0.1 * axis], vectors=[0.2 * axis], labels=[jt.name]))
+            value = np.degrees(obs.joint_values[j]) if jt.revolute else 1000.0 * obs.joint_values[j]
+            self.rec.log(f"plot/joints/observed/{jt.name}_{'deg' if jt.revolute else 'mm'}", rr.Scalars(float(value)))
+        self.rec.log("plot/latency_ms", rr.Scalars(1000.0 * observed.latency_s))
+
     def document(self, path: str, markdown: str) -> None:
         """A static Markdown document (a report)."""
         if self.rec is None:
