@@ -357,6 +357,9 @@ def main() -> None:
         results["mechanisms"] = section_mechanisms(args.mechanism_seeds, args.workers)
     if args.only in (None, "speed"):
         results["speed"] = section_speed()
+    from bench_meta import provenance  # (tools/ is on the path of a script run from it)
+
+    results["meta"] = provenance(time.time() - t0)
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"identify{'-' + args.only if args.only else ''}.json").write_text(json.dumps(results, indent=1))
