@@ -4,11 +4,14 @@
     .venv/bin/python tools/screenshot_rerun.py           # runs/demo/run.rrd -> docs/figures/rerun-view.png
     .venv/bin/python tools/screenshot_rerun.py RRD --out PNG --raw full.png   # another recording
 
-Serves the recording with the rerun CLI (``rerun --serve-web RRD``: the web viewer over HTTP and
-the recording over gRPC), opens the viewer in headless Chromium (Debian: ``apt-get install
-chromium``) rendering WebGL on the CPU (SwiftShader), waits for the viewer to load and lay out the
-recording's blueprint, takes the screenshot over the DevTools protocol, and scales it down with
-PIL. Needs the ``websockets`` package (in the venv through MuJoCo's dependencies).
+Compacts a copy of the recording into few chunks (``rerun rrd optimize``), serves it with the
+rerun CLI (``rerun --serve-web RRD``: the web viewer over HTTP, the recording over gRPC), opens
+the viewer in headless Chromium (Debian: ``apt-get install chromium``) rendering WebGL on the CPU
+(SwiftShader, through ANGLE), and takes screenshots over the DevTools protocol until two in a
+row are alike: the viewer ingests a few chunks per rendered frame, and on the CPU renderer a
+frame of this layout takes seconds, so loading takes minutes. The last one is cropped to the
+views (no side or time panels) and scaled down with PIL. Needs the ``websockets`` package (in
+the venv: mujoco-studio, a dependency of MuJoCo, requires it).
 """
 
 from __future__ import annotations
