@@ -8,8 +8,6 @@ import pytest
 
 from obik_vision.errors import InputError
 from obik_vision.identify.attach import (
-    FRAGMENT_RMS_M,
-    OUTLIER_FACTOR,
     _residuals_on_body,
     body_noise,
     fragments,
@@ -23,6 +21,7 @@ from obik_vision.identify.noise import estimate_noise
 from obik_vision.identify.pipeline import IdentifySettings, _decide_parents, _spanning_trees, identify
 from obik_vision.identify.poses import body_poses, kabsch
 from obik_vision.identify.rigidity import dissimilarities, exclude_points, pair_stats, shared_frame_counts
+from obik_vision.identify.settings import DEFAULT_SETTINGS, ClusteringSettings, ValueSettings
 from obik_vision.identify.structure import build_structure, edge, tree_edges
 from obik_vision.identify.types import Clustering, JointTrajectory, PairMotion
 from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
@@ -423,6 +422,22 @@ def test_a_joint_value_resting_on_one_keypoint_is_not_reported():
     assert any("show a single keypoint" in n for n in ident.notes)
 
 
+def test_a_changed_setting_reaches_its_stage():
+    """Every tuned number is a setting: changed, it takes effect in its stage without editing
+    the package; not given, the stages use the defaults."""
+    w = chain_world(points=[10, 10, 3])
+    ps = pair_stats(w.tracks.positions, w.tracks.visible)
+    dis = dissimilarities(ps, 0.0005)
+    three = IdentifySettings(clustering=ClusteringSettings(min_body_points=3))
+    assert cluster_points(ps, dis).n_bodies == 2 and cluster_points(ps, dis, three).n_bodies == 3
+    with pytest.raises(InputError, match="needs at least 40"):
+        identify(w.tracks, 0.0005, IdentifySettings(clustering=ClusteringSettings(min_body_points=40)))
+    plain = identify(w.tracks, 0.0005)
+    assert np.array_equal(identify(w.tracks, 0.0005, DEFAULT_SETTINGS).trajectory.values, plain.trajectory.values)
+    short = identify(w.tracks, 0.0005, replace(DEFAULT_SETTINGS, values=ValueSettings(max_nfev=1)))
+    assert not np.array_equal(short.trajectory.values, plain.trajectory.values, equal_nan=True)
+
+
 def _pair(parent, child, kind, residual=1.0):
     nan3 = np.full(3, np.nan)
     sv = np.array([residual, 0.0, 0.0])
@@ -461,7 +476,7 @@ def test_a_parent_the_whole_fit_rejects_is_ruled_out():
     assert tree_edges(s) == truth and traj.rms_residual_m == 0.00066
     assert not any(jt.alternatives for jt in s.joints) and not any("do not rule out" in n for n in s.notes)
     assert len(notes) == 1 and "decided by the whole fit" in notes[0]
-    # fits within PARENT_RMS_RATIO of each other decide nothing: the first tree, its doubt said
+    # fits within structure.parent_rms_ratio of each other decide nothing: the first tree, its doubt said
     s, _, _, notes = _decide_parents(first, pairs, 3, fit(0.00066, 0.00070))
     assert tree_edges(s) == tree_edges(first) and any(jt.alternatives for jt in s.joints) and notes == []
 
@@ -483,7 +498,7 @@ def test_a_small_link_turning_little_near_its_axis_is_not_taken_for_a_fragment()
     poses = body_poses(pos, vis, clustering, 0.0003)
     link = np.flatnonzero(w.body == 1)
     msr = motion_residuals(pos, vis, link, poses)[:, 0]
-    assert 0.0005 < np.median(np.sqrt(3 * msr)) < FRAGMENT_RMS_M  # within the drift allowance
+    assert 0.0005 < np.median(np.sqrt(3 * msr)) < DEFAULT_SETTINGS.attach.fragment_rms_m  # within the drift allowance
     assert fragments(pos, vis, clustering, poses, np.array([1, 2]), 0.0003).tolist() == [False, True]
 
 
@@ -590,4 +605,4 @@ def _first_test_misses(pos, vis, clustering, poses, noise, point) -> bool:
     """Whether the stray point passes the test on the body's own fit (its typical residual
     within the outlier bound of the noise it inflated)."""
     pts, _, _, typical = _residuals_on_body(pos, vis, clustering, poses, 1)
-    return bool(typical[pts == point][0] <= OUTLIER_FACTOR * noise[1] * np.sqrt(3.0))
+    return bool(typical[pts == point][0] <= DEFAULT_SETTINGS.attach.outlier_factor * noise[1] * np.sqrt(3.0))

@@ -2,10 +2,10 @@
 
 Image tracks differ from the paper's keypoints in three ways that pairwise tests handle badly:
 
-- they are not equally noisy (a corner on the static background sits still to a micrometre in
-  simulation, one on a turning link jitters by a few tenths of a millimetre), so one global sigma
-  splits a noisy body into fragments under complete linkage, and calls their relative motion a
-  joint;
+- they are not equally noisy (a corner on the static background holds still, one on a turning
+  link jitters with the link's motion and its depth), so one global sigma, which the many still
+  points set, splits a noisy body into fragments under complete linkage, and calls their
+  relative motion a joint;
 - a few observations are wrong (a track in the frame where an occluder reaches it), and one bad
   pair keeps two halves of a body apart;
 - many tracks are short (a face of a link turning edge-on ends its tracks within a second), and
@@ -37,23 +37,14 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from obik_vision.identify.clustering import MIN_BODY_POINTS
 from obik_vision.identify.poses import body_poses
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, Clustering, PairMotion
 
-MIN_ATTACH_FRAMES = 5
-BODY_NOISE_QUANTILE = 0.75  # of the per-frame variances: image tracks have heavier tails than Gaussian
-ATTACH_NOISE_FACTOR = 3.0  # a point's RMS residual within this many times its body's noise
-ATTACH_DECISIVE = 10.0  # the next body's mean squared residual at least this many times larger
-MERGE_MIN_ROTATION_RAD = np.radians(5.0)  # motion while both were seen, for a rigid verdict to count
-MERGE_MIN_TRANSLATION_M = 0.02
-MERGE_MAX_DISPLACEMENT_M = 0.003  # relative motion this small over the recording: one body
-MERGE_MIN_FRAMES = 10
-MERGE_QUANTILE = 0.8  # of the frames: a few poses of a small fragment are off
 
-
-def body_noise(poses: BodyPoses, sigma_m: float) -> np.ndarray:
-    """(B,) noise per axis of each body's points, from its pose fits; at least ``sigma_m``."""
+def body_noise(poses: BodyPoses, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
+    """(B,) noise per axis of each body's points, from its pose fits (``attach.body_noise_quantile``
+    of the per-frame variances); at least ``sigma_m``."""
     n = poses.n_visible.astype(float)
     dof = 3 * n - 6
     ok = poses.valid & (dof > 0) & np.isfinite(poses.rms_residual_m)
@@ -63,36 +54,42 @@ def body_noise(poses: BodyPoses, sigma_m: float) -> np.ndarray:
     for b in range(var.shape[1]):
         v = var[ok[:, b], b]
         if len(v):
-            out[b] = max(float(sigma_m), float(np.sqrt(np.quantile(v, BODY_NOISE_QUANTILE))))
+            out[b] = max(float(sigma_m), float(np.sqrt(np.quantile(v, settings.attach.body_noise_quantile))))
     return out
 
 
-def moving_noise(poses: BodyPoses, noise: np.ndarray) -> float:
+def moving_noise(poses: BodyPoses, noise: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> float:
     """The median noise (:func:`body_noise`) of the bodies that moved relative to the camera
     (0 if none did): a typical moving link's tracks, which jitter more than the background's."""
-    moving = [noise[b] for b in range(len(noise)) if poses.valid[:, b].any() and _moved(poses, b, poses.valid[:, b])]
+    moving = [
+        noise[b] for b in range(len(noise)) if poses.valid[:, b].any() and _moved(poses, b, poses.valid[:, b], settings)
+    ]
     return float(np.median(moving)) if moving else 0.0
 
 
-def _moved(poses: BodyPoses, b: int, frames: np.ndarray) -> bool:
-    """Whether body b moved relative to the camera over ``frames`` (rotation or centroid)."""
+def _moved(poses: BodyPoses, b: int, frames: np.ndarray, settings: IdentifySettings) -> bool:
+    """Whether body b moved relative to the camera over ``frames`` (rotation or centroid beyond
+    ``attach.merge_min_rotation_rad`` or ``attach.merge_min_translation_m``)."""
     T = poses.T_cam_from_ref[frames, b]
     rot = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
     shape = poses.reference[b]
     c = shape[np.isfinite(shape).all(axis=1)].mean(axis=0)
     u = T[:, :3, :3] @ c + T[:, :3, 3]
-    return bool(np.ptp(rot, axis=0).max() > MERGE_MIN_ROTATION_RAD or np.ptp(u, axis=0).max() > MERGE_MIN_TRANSLATION_M)
+    s = settings.attach
+    turned = np.ptp(rot, axis=0).max() > s.merge_min_rotation_rad
+    return bool(turned or np.ptp(u, axis=0).max() > s.merge_min_translation_m)
 
 
-def _small_relative_motion(poses: BodyPoses, l: int, m: int) -> bool:  # noqa: E741
+def _small_relative_motion(poses: BodyPoses, l: int, m: int, settings: IdentifySettings) -> bool:  # noqa: E741
     """Node m's points never moved relative to node l (0 = camera) by more than a tracker's
-    drift, 3 mm RMS in 80% of the frames both were seen (a fragment of one body whose tracks
-    drift by a millimetre looks jointed to a test on white noise). Only the displacement at
-    its points counts: a few points close together fix a rotation loosely, but not where they
-    are."""
+    drift, ``attach.merge_max_displacement_m`` RMS in ``attach.merge_quantile`` of the frames
+    both were seen (a fragment of one body whose tracks drift by a millimetre looks jointed to
+    a test on white noise). Only the displacement at its points counts: a few points close
+    together fix a rotation loosely, but not where they are."""
+    s = settings.attach
     valid = poses.valid[:, m - 1] & (poses.valid[:, l - 1] if l else True)
     frames = np.flatnonzero(valid)
-    if len(frames) < MERGE_MIN_FRAMES:
+    if len(frames) < s.merge_min_frames:
         return False
     Tm = poses.T_cam_from_ref[frames, m - 1]
     M = Tm if l == 0 else np.linalg.inv(poses.T_cam_from_ref[frames, l - 1]) @ Tm
@@ -103,7 +100,7 @@ def _small_relative_motion(poses: BodyPoses, l: int, m: int) -> bool:  # noqa: E
         .sum(axis=2)
         .mean(axis=1)
     )
-    return bool(np.quantile(disp, MERGE_QUANTILE) < MERGE_MAX_DISPLACEMENT_M)
+    return bool(np.quantile(disp, s.merge_quantile) < s.merge_max_displacement_m)
 
 
 def relabel(clustering: Clustering, labels: np.ndarray) -> Clustering:
@@ -118,13 +115,12 @@ def relabel(clustering: Clustering, labels: np.ndarray) -> Clustering:
     return replace(clustering, labels=out, discarded=used[out[used] < 0])
 
 
-MIN_POSE_FRAMES = 5
-
-
-def drop_unposed(clustering: Clustering, poses: BodyPoses) -> Clustering | None:
-    """Bodies with a pose in fewer than MIN_POSE_FRAMES frames (points never seen enough at once
-    to fix a pose) dissolved; None when every body has its poses."""
-    bad = poses.valid.sum(axis=0) < MIN_POSE_FRAMES
+def drop_unposed(
+    clustering: Clustering, poses: BodyPoses, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> Clustering | None:
+    """Bodies with a pose in fewer than ``attach.min_pose_frames`` frames (points never seen
+    enough at once to fix a pose) dissolved; None when every body has its poses."""
+    bad = poses.valid.sum(axis=0) < settings.attach.min_pose_frames
     if not bad.any():
         return None
     labels = clustering.labels.copy()
@@ -132,7 +128,12 @@ def drop_unposed(clustering: Clustering, poses: BodyPoses) -> Clustering | None:
     return relabel(clustering, labels)
 
 
-def merge_rigid(clustering: Clustering, poses: BodyPoses, pairs: tuple[PairMotion, ...]) -> Clustering | None:
+def merge_rigid(
+    clustering: Clustering,
+    poses: BodyPoses,
+    pairs: tuple[PairMotion, ...],
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> Clustering | None:
     """Join fragments of one body; returns the new clustering, or None when nothing changes.
 
     Two clusters are compatible when their relative motion is rigid (over frames where they
@@ -148,9 +149,9 @@ def merge_rigid(clustering: Clustering, poses: BodyPoses, pairs: tuple[PairMotio
         if p.kind == "rigid":
             if p.parent != 0:
                 frames = np.flatnonzero(poses.valid[:, p.parent - 1] & poses.valid[:, p.child - 1])
-                if not (_moved(poses, p.parent - 1, frames) or _moved(poses, p.child - 1, frames)):
+                if not (_moved(poses, p.parent - 1, frames, settings) or _moved(poses, p.child - 1, frames, settings)):
                     continue  # rigid while neither moved: no evidence
-        elif not _small_relative_motion(poses, p.parent, p.child):
+        elif not _small_relative_motion(poses, p.parent, p.child, settings):
             continue
         compat[p.parent, p.child] = compat[p.child, p.parent] = True
     size = np.bincount(clustering.labels[clustering.labels >= 0], minlength=n)
@@ -196,9 +197,15 @@ def _free_point_residuals(
     return W, np.sqrt(((P - pred) ** 2).sum(axis=2)) * W
 
 
-def motion_residuals(positions: np.ndarray, visible: np.ndarray, points: np.ndarray, poses: BodyPoses) -> np.ndarray:
+def motion_residuals(
+    positions: np.ndarray,
+    visible: np.ndarray,
+    points: np.ndarray,
+    poses: BodyPoses,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> np.ndarray:
     """(len(points), B) mean squared residual per axis of each point under each body's motion
-    (inf where they share fewer than MIN_ATTACH_FRAMES frames).
+    (inf where they share fewer than ``attach.min_attach_frames`` frames).
 
     For body b with poses T_b,k (from its reference), a point seen in frames k at p_k has the
     best reference position x = mean_k T_b,k^-1 p_k and residuals p_k - T_b,k x.
@@ -208,14 +215,10 @@ def motion_residuals(positions: np.ndarray, visible: np.ndarray, points: np.ndar
     for b in range(n_b):
         W, r = _free_point_residuals(positions, visible, points, poses, b)
         cnt = W.sum(axis=1)
-        ok = cnt >= MIN_ATTACH_FRAMES
+        ok = cnt >= settings.attach.min_attach_frames
         # 3 (n - 1) residual degrees of freedom: x took three
         msr[ok, b] = (r[ok] ** 2).sum(axis=1) / (3 * (cnt[ok] - 1))
     return msr
-
-
-FRAGMENT_RMS_M = 0.005
-FRAGMENT_OWN_FACTOR = 3.0
 
 
 def fragments(
@@ -225,34 +228,38 @@ def fragments(
     poses: BodyPoses,
     new: np.ndarray,
     sigma_m: float,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> np.ndarray:
     """Which of the bodies ``new`` are fragments of another: most of their points follow an
-    older or a larger body's motion to within FRAGMENT_RMS_M (tracks drifting by a millimetre or
-    two on a face that turns away), where a body of its own would be centimetres off every other.
+    older or a larger body's motion to within ``attach.fragment_rms_m`` (tracks drifting by a
+    millimetre or two on a face that turns away), where a body of its own would be centimetres
+    off every other.
 
-    Unless that body's motion explains them FRAGMENT_OWN_FACTOR times worse than their own (the
-    group's noise, from its own pose fits) and the two are joined by a single DoF: a small link
-    turning little about an axis near its points (3r's turret, 11 points within about 3 cm of its
-    axis, 24 degrees of travel: 3.2 mm off the ground's motion and 0.4 mm off its own) is a body
-    of its own, which a fragment, drifting with its body, is not."""
+    Unless that body's motion explains them ``attach.fragment_own_factor`` times worse than
+    their own (the group's noise, from its own pose fits) and the two are joined by a single
+    DoF: a small link whose points lie close to its axis and which turns little moves them by
+    only millimetres off its parent's motion, within the fragment bound, yet its own motion
+    explains them to its noise; it is a body of its own, which a fragment, drifting with its
+    body, is not."""
     from obik_vision.identify.joints import analyse_pair
 
+    s = settings.attach
     size = np.bincount(clustering.labels[clustering.labels >= 0], minlength=clustering.n_bodies)
-    noise = body_noise(poses, sigma_m)
+    noise = body_noise(poses, sigma_m, settings)
     out = np.zeros(len(new), bool)
     for i, b in enumerate(new):
         others = [o for o in range(clustering.n_bodies) if o != b and (o not in new or size[o] > size[b])]
         if not others:
             continue
         pts = np.flatnonzero(clustering.labels == b)
-        rms = np.sqrt(motion_residuals(positions, visible, pts, poses)[:, others])
+        rms = np.sqrt(motion_residuals(positions, visible, pts, poses, settings)[:, others])
         off = np.median(rms.min(axis=1))
-        if not off < FRAGMENT_RMS_M:
+        if not off < s.fragment_rms_m:
             continue
-        if off > FRAGMENT_OWN_FACTOR * noise[b]:
+        if off > s.fragment_own_factor * noise[b]:
             nearest = others[int(np.argmin(np.median(rms, axis=0)))]
             l, m = sorted((nearest + 1, b + 1))  # noqa: E741
-            if analyse_pair(poses, sigma_m, l, m, noise).dof == 1:
+            if analyse_pair(poses, sigma_m, l, m, noise, settings=settings).dof == 1:
                 continue
         out[i] = True
     return out
@@ -264,21 +271,24 @@ def attach_by_motion(
     clustering: Clustering,
     poses: BodyPoses,
     noise_m: np.ndarray,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> Clustering | None:
     """Points in no body join the one body whose motion explains them (``motion_residuals``)
-    within its noise, every other body decisively worse; None if none joins."""
+    within ``attach.attach_noise_factor`` times its noise, every other body decisively worse
+    (``attach.attach_decisive``); None if none joins."""
+    s = settings.attach
     labels = clustering.labels
-    cand = np.flatnonzero((labels < 0) & (visible.sum(axis=1) >= MIN_ATTACH_FRAMES))
+    cand = np.flatnonzero((labels < 0) & (visible.sum(axis=1) >= s.min_attach_frames))
     n_b = clustering.n_bodies
     if len(cand) == 0 or n_b == 0:
         return None
-    msr = motion_residuals(positions, visible, cand, poses)
+    msr = motion_residuals(positions, visible, cand, poses, settings)
     order = np.argsort(msr, axis=1)
     best = order[:, 0]
     m1 = msr[np.arange(len(cand)), best]
     m2 = msr[np.arange(len(cand)), order[:, 1]] if n_b > 1 else np.full(len(cand), np.inf)
-    fits = m1 <= (ATTACH_NOISE_FACTOR * noise_m[best]) ** 2
-    decisive = m2 >= ATTACH_DECISIVE * np.maximum(m1, noise_m[best] ** 2)
+    fits = m1 <= (s.attach_noise_factor * noise_m[best]) ** 2
+    decisive = m2 >= s.attach_decisive * np.maximum(m1, noise_m[best] ** 2)
     join = fits & decisive & np.isfinite(m1)
     if not join.any():
         return None
@@ -287,18 +297,21 @@ def attach_by_motion(
     return relabel(clustering, new)
 
 
-OUTLIER_FACTOR = 5.0
-
-
 def observation_outliers(
-    positions: np.ndarray, visible: np.ndarray, clustering: Clustering, poses: BodyPoses, noise_m: np.ndarray
+    positions: np.ndarray,
+    visible: np.ndarray,
+    clustering: Clustering,
+    poses: BodyPoses,
+    noise_m: np.ndarray,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> np.ndarray:
     """(N, T) bool: observations far off their body's motion (a frame where an occluder reached
     the track, a jump onto the body behind).
 
-    A point's residual in a frame, |p_k - T_b,k x|, is an outlier beyond OUTLIER_FACTOR times the
-    larger of its body's noise and the point's own typical residual (its median over frames, as
-    a per-axis scale): a spike against the point's own record, not a noisier-than-usual point.
+    A point's residual in a frame, |p_k - T_b,k x|, is an outlier beyond ``attach.outlier_factor``
+    times the larger of its body's noise and the point's own typical residual (its median over
+    frames, as a per-axis scale): a spike against the point's own record, not a noisier-than-usual
+    point.
     """
     out = np.zeros(visible.shape, bool)
     for b in range(clustering.n_bodies):
@@ -306,7 +319,7 @@ def observation_outliers(
         if not W.any():
             continue
         scale = np.maximum(noise_m[b] * np.sqrt(3.0), typical)
-        out[pts] = W & (r > OUTLIER_FACTOR * scale[:, None])
+        out[pts] = W & (r > settings.attach.outlier_factor * scale[:, None])
     return out
 
 
@@ -324,10 +337,6 @@ def _residuals_on_body(positions, visible, clustering: Clustering, poses: BodyPo
     return pts, W, r, typical
 
 
-LEAVE_OUT_ROUNDS = 3
-LEAVE_OUT_GATE = 3.0  # a member is refitted without only when this many times its peers' median off
-
-
 def off_body_members(
     positions: np.ndarray,
     visible: np.ndarray,
@@ -336,42 +345,44 @@ def off_body_members(
     noise_m: np.ndarray,
     bodies,
     sigma_m: float,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> np.ndarray:
     """Members of ``bodies`` on no body's motion: a track sliding along an edge or at an
     occlusion boundary, or on another body, that the clustering let in (on its own large noise,
     or near the joint where the two bodies barely move apart). Returns their point indices.
 
     First, those whose typical residual, |p_k - T_b,k x| over their frames (median), is beyond
-    the outlier bound of :func:`observation_outliers` (OUTLIER_FACTOR times the body's noise
-    per point). Short, such a track escapes the per-observation test (its own record is its
-    scale), yet it pulls the body's poses in the frames where the body shows few points.
+    the outlier bound of :func:`observation_outliers` (``attach.outlier_factor`` times the body's
+    noise per point). Short, such a track escapes the per-observation test (its own record is
+    its scale), yet it pulls the body's poses in the frames where the body shows few points.
 
-    Then, up to LEAVE_OUT_ROUNDS times, the member with the largest typical residual is judged
-    against the body's poses and noise fitted without it, by the same bound. A member drags
-    the poses it is judged by and inflates the noise its bound is made of: 3r seed 11's turret,
-    13 points, took in a ground corner near its axis, 6.6 mm off against a bound of 8.3 mm on
-    the 0.96 mm noise it caused; without it the turret's noise is 0.55 mm.
+    Then, up to ``attach.leave_out_rounds`` times, the member with the largest typical residual
+    is judged against the body's poses and noise fitted without it, by the same bound. A member
+    drags the poses it is judged by and inflates the noise its bound is made of, the more so the
+    fewer points the body has: a point of another body near a small link's axis can pass the
+    bound it has itself widened, and fail the one the body sets without it.
     """
+    s = settings.attach
     out = []
     sqrt3 = np.sqrt(3.0)
     for b in bodies:
         pts, _, _, typical = _residuals_on_body(positions, visible, clustering, poses, b)
-        off = typical > OUTLIER_FACTOR * noise_m[b] * sqrt3
+        off = typical > s.outlier_factor * noise_m[b] * sqrt3
         out.extend(pts[off].tolist())
         rest, typ = pts[~off], typical[~off]
-        for _ in range(LEAVE_OUT_ROUNDS):
-            i = int(np.argmax(typ)) if len(rest) > MIN_BODY_POINTS else -1
-            if i < 0 or not typ[i] > LEAVE_OUT_GATE * np.median(typ):
+        for _ in range(s.leave_out_rounds):
+            i = int(np.argmax(typ)) if len(rest) > settings.clustering.min_body_points else -1
+            if i < 0 or not typ[i] > s.leave_out_gate * np.median(typ):
                 break  # (nothing stands out from its peers: no refit)
             worst, others = rest[i], np.delete(rest, i)
             labels = np.full(len(clustering.labels), -1, np.int64)
             labels[others] = 0
             alone = replace(clustering, labels=labels)
-            without = body_poses(positions, visible, alone, sigma_m, poses.reference_frame)
+            without = body_poses(positions, visible, alone, sigma_m, poses.reference_frame, settings)
             W, r = _free_point_residuals(positions, visible, np.array([worst]), without, 0)
-            if W.sum() < MIN_ATTACH_FRAMES:
+            if W.sum() < s.min_attach_frames:
                 break
-            bound = OUTLIER_FACTOR * body_noise(without, sigma_m)[0] * sqrt3
+            bound = s.outlier_factor * body_noise(without, sigma_m, settings)[0] * sqrt3
             if not np.median(r[W]) > bound:
                 break
             out.append(int(worst))

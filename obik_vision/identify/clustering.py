@@ -12,38 +12,36 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import Clustering, Dissimilarity, PairStats
 
-SURPRISE_THRESHOLD = 2.0  # family-wise: a same-body pair crosses it with probability 1%
-MIN_BODY_POINTS = 4  # fewer cannot give a reliable pose (the paper's rule)
-MIN_CORE_FRAMES = 10  # points seen in fewer frames join a body after clustering, not during it
-MIN_ATTACH_PAIRS = 3  # tested pairs with a body's points that a late point needs to join it
-CORE_FRACTION = 0.2
+# The stand-in for an infinite surprise (a pair that is certainly not rigid), so that linkage
+# gets finite distances: any value far above every threshold cuts the same clusters, so it is
+# a numerical device, not a setting.
 _SURPRISE_CAP = 1e6
 
 
-def cluster_points(
-    ps: PairStats,
-    dis: Dissimilarity,
-    threshold: float = SURPRISE_THRESHOLD,
-    min_points: int = MIN_BODY_POINTS,
-) -> Clustering:
-    """Cut the complete-linkage dendrogram at ``threshold``; drop clusters under ``min_points``.
+def cluster_points(ps: PairStats, dis: Dissimilarity, settings: IdentifySettings = DEFAULT_SETTINGS) -> Clustering:
+    """Cut the complete-linkage dendrogram at ``clustering.threshold``; drop clusters under
+    ``clustering.min_body_points``.
 
     Points seen in few frames carry little evidence: a pair seen together in five frames barely
     moves, so it passes the rigidity test whichever bodies the points are on, and under complete
     linkage such a point can join the wrong group and split its true body apart. So the
-    dendrogram is built over the well-seen points (at least a fifth of the frames, and 10), and
-    each other point then joins the one body it is consistent with, if exactly one; a point
-    consistent with several bodies is left out as ambiguous. Bodies are numbered by decreasing
-    size (ties: lowest point index first).
+    dendrogram is built over the well-seen points (at least ``clustering.core_fraction`` of the
+    best-seen point's frames, and ``clustering.min_core_frames``), and each other point then
+    joins the one body it is consistent with, if exactly one; a point consistent with several
+    bodies is left out as ambiguous. Bodies are numbered by decreasing size (ties: lowest point
+    index first).
     """
+    s = settings.clustering
+    threshold, min_points = s.threshold, s.min_body_points
     used = np.flatnonzero(ps.used)
     labels = np.full(len(ps.used), -1, np.int64)
     if len(used) < 2:
         return Clustering(labels, np.zeros((0, 4)), used, threshold, used.copy(), used.copy())
     seen = np.diag(ps.counts)[used]
-    core = seen >= max(MIN_CORE_FRAMES, CORE_FRACTION * seen.max())
+    core = seen >= max(s.min_core_frames, s.core_fraction * seen.max())
     if core.sum() < min_points:
         core[:] = True
     # linkage needs non-negative finite distances: shift the scale (order and cut are unchanged);
@@ -71,7 +69,7 @@ def cluster_points(
         fits = [
             b
             for b in range(len(order))
-            if not clash[i, core_label == b].any() and tested[i, core_label == b].sum() >= MIN_ATTACH_PAIRS
+            if not clash[i, core_label == b].any() and tested[i, core_label == b].sum() >= s.min_attach_pairs
         ]
         if len(fits) == 1:
             core_label[i] = fits[0]

@@ -20,11 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, PairMotion
-
-RANK_FACTOR = 2.0  # threshold = RANK_FACTOR * (sqrt(K) + sqrt(3)) on the whitened scale
-NEAR_FACTOR = 2.0  # second rotation (and pivot) singular value within this many thresholds: near 1-DoF
-MIN_PAIR_FRAMES = 5
 
 
 def node_poses(poses: BodyPoses) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -65,13 +62,14 @@ def analyse_pair(
     m: int,
     body_sigma_m: np.ndarray | None = None,
     revolute: bool = False,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> PairMotion:
     """Classify the relative motion of node m seen from node l.
 
     ``body_sigma_m`` (B,) is each body's own noise (see ``attach.body_noise``); by default every
     body's points have ``sigma_m``. ``revolute``: the best revolute joint whatever the ranks
     (its singular values say how far from one it is), for a relation only near 1-DoF
-    (``near_revolute``).
+    (``near_revolute``). ``settings.joints``: the rank threshold and the frames a test needs.
     """
     frames, R, u, rs_l, rs_m, c_m, c_l = relative_motion(poses, l, m)
     sig_l = sig_m = sigma_m
@@ -83,7 +81,7 @@ def analyse_pair(
             rs_l = rs_l * sig_l / max(sigma_m, 1e-12)
     K = len(frames)
     nan3 = np.full(3, np.nan)
-    if K < MIN_PAIR_FRAMES:
+    if K < settings.joints.min_pair_frames:
         return PairMotion(l, m, "more", 2, nan3, nan3, nan3, np.nan, nan3, nan3, K)
     n_m = poses.n_visible[frames, m - 1]
     n_l = np.full(K, np.inf) if l == 0 else poses.n_visible[frames, l - 1]
@@ -94,7 +92,7 @@ def analyse_pair(
     lever = np.linalg.norm(c_m - c_l) if l != 0 else 0.0
     sig_u = np.sqrt(sig_m**2 / n_m + sig_l**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)
     rotvec = Rotation.from_matrix(R).as_rotvec()
-    tau = RANK_FACTOR * (np.sqrt(K) + np.sqrt(3))
+    tau = settings.joints.rank_factor * (np.sqrt(K) + np.sqrt(3))
     # Centred over frames: the reference shapes carry the reference frame's own pose error, a
     # constant offset in every column that would otherwise read as one more rank. A line through
     # the origin (a joint) stays a line when centred.
@@ -138,23 +136,28 @@ def _fit_pivot(R, u, c_m, axis, sig_u, sig_rot):
     return q, resid, sig_e
 
 
-def near_revolute(p: PairMotion) -> bool:
-    """A relation tested as 2 or more DoF that a revolute joint misses by less than NEAR_FACTOR
-    thresholds (its second rotation singular value, and its pivot's where tested): a link whose
-    few points, or a few wrong ones among them, tilt its poses by a degree or two."""
+def near_revolute(p: PairMotion, settings: IdentifySettings = DEFAULT_SETTINGS) -> bool:
+    """A relation tested as 2 or more DoF that a revolute joint misses by less than
+    ``joints.near_factor`` thresholds (its second rotation singular value, and its pivot's where
+    tested): a link whose few points, or a few wrong ones among them, tilt its poses by a degree
+    or two."""
     if p.kind != "more" or not np.isfinite(p.threshold):
         return False
-    near = p.sv_rotation[1] < NEAR_FACTOR * p.threshold
-    return bool(near and not (np.isfinite(p.sv_pivot[0]) and p.sv_pivot[0] >= NEAR_FACTOR * p.threshold))
+    near_factor = settings.joints.near_factor
+    near = p.sv_rotation[1] < near_factor * p.threshold
+    return bool(near and not (np.isfinite(p.sv_pivot[0]) and p.sv_pivot[0] >= near_factor * p.threshold))
 
 
 def analyse_all_pairs(
-    poses: BodyPoses, sigma_m: float, body_sigma_m: np.ndarray | None = None
+    poses: BodyPoses,
+    sigma_m: float,
+    body_sigma_m: np.ndarray | None = None,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> tuple[PairMotion, ...]:
     """Every ordered pair l < m of nodes (0 = camera)."""
     n = poses.valid.shape[1] + 1
     return tuple(
-        analyse_pair(poses, sigma_m, l, m, body_sigma_m)
+        analyse_pair(poses, sigma_m, l, m, body_sigma_m, settings=settings)
         for l in range(n)  # noqa: E741
         for m in range(l + 1, n)
     )

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -19,55 +19,26 @@ from obik_vision.identify.attach import (
     off_body_members,
     relabel,
 )
-from obik_vision.identify.clustering import MIN_BODY_POINTS, MIN_CORE_FRAMES, SURPRISE_THRESHOLD, cluster_points
-from obik_vision.identify.joints import NEAR_FACTOR, analyse_all_pairs, analyse_pair, near_revolute
+from obik_vision.identify.clustering import cluster_points
+from obik_vision.identify.joints import analyse_all_pairs, analyse_pair, near_revolute
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
-from obik_vision.identify.rigidity import MIN_SHARED_FRAMES, dissimilarities, pair_stats, point_noise
+from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.structure import build_structure, edge, is_tree, tree_edges, tree_words
 from obik_vision.identify.types import Identification, JointTrajectory
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
 
-
-@dataclass(frozen=True)
-class IdentifySettings:
-    """Knobs of identification; the defaults are scene-independent.
-
-    Attributes
-    ----------
-    min_shared_frames : int
-        Fewest co-visible frames for every kept pair of points (paper: 2).
-    threshold : float
-        Dendrogram cut on the family-wise surprise scale (2: 1% chance of splitting a body).
-    min_body_points : int
-        Smallest cluster kept as a body (paper: 4).
-    refine : bool
-        Run the maximum-likelihood refinement.
-    max_nfev : int
-        Iterations allowed to the refinement.
-    robust : bool
-        For image tracks (``attach``): each pair tested against its two points' own noise; each
-        body's noise measured from its own fits; fragments of one body joined; observations no
-        body's motion explains set aside and the whole found again; the points left out attached
-        to the body whose motion explains them, and bodies sought among those still left.
-        On the paper's keypoints (equal noise, all seen long) it changes the figures little.
-    """
-
-    min_shared_frames: int = MIN_SHARED_FRAMES
-    threshold: float = SURPRISE_THRESHOLD
-    min_body_points: int = MIN_BODY_POINTS
-    refine: bool = True
-    max_nfev: int = 50
-    robust: bool = True
+__all__ = ["IdentifySettings", "identify"]
 
 
-def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str]:
+def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats, settings: IdentifySettings) -> tuple[float, str]:
     """The larger of the static points' scatter and the rigid distances' scatter (see noise)."""
     used = np.flatnonzero(stats.used)
-    from_pairs = estimate_noise_from_pairs(stats.std_m[np.ix_(used, used)])
+    from_pairs = estimate_noise_from_pairs(stats.std_m[np.ix_(used, used)], settings)
     try:
-        from_static, n_static = estimate_noise(pos, vis)
+        from_static, n_static = estimate_noise(pos, vis, settings)
     except InputError:
         return from_pairs, "estimated from the rigid distances (no static points)"
     if from_static >= from_pairs:
@@ -78,31 +49,32 @@ def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats) -> tuple[float, str
     )
 
 
-def _motions(pos, vis, clustering, sigma_m, ref=None):
+def _motions(pos, vis, clustering, sigma_m, ref, settings):
     """Poses of the bodies, each body's own noise, and every pair's relative motion."""
-    poses = body_poses(pos, vis, clustering, sigma_m, ref)
-    noise = body_noise(poses, sigma_m)
-    return poses, noise, analyse_all_pairs(poses, sigma_m, noise)
+    poses = body_poses(pos, vis, clustering, sigma_m, ref, settings)
+    noise = body_noise(poses, sigma_m, settings)
+    return poses, noise, analyse_all_pairs(poses, sigma_m, noise, settings)
 
 
 def _find_bodies(pos, vis, stats, sigma_m, settings):
     """Cluster the used points, then (robust) join fragments and attach the points left out."""
     notes = []
-    dis = dissimilarities(stats, sigma_m, point_noise(stats, sigma_m) if settings.robust else None)
-    clustering = cluster_points(stats, dis, settings.threshold, settings.min_body_points)
+    min_points = settings.clustering.min_body_points
+    dis = dissimilarities(stats, sigma_m, point_noise(stats, sigma_m, settings) if settings.robust else None, settings)
+    clustering = cluster_points(stats, dis, settings)
     if len(clustering.discarded):
         notes.append(
-            f"{len(clustering.discarded)} points in no body: in groups of fewer than {settings.min_body_points}, "
+            f"{len(clustering.discarded)} points in no body: in groups of fewer than {min_points}, "
             "or seen too little to fit exactly one body"
         )
     if clustering.n_bodies == 0:
-        raise InputError(f"no rigid group of {settings.min_body_points} or more points was found")
-    poses = body_poses(pos, vis, clustering, dis.sigma_m)
-    noise = body_noise(poses, dis.sigma_m) if settings.robust else None
-    pairs = analyse_all_pairs(poses, dis.sigma_m, noise)
+        raise InputError(f"no rigid group of {min_points} or more points was found")
+    poses = body_poses(pos, vis, clustering, dis.sigma_m, settings=settings)
+    noise = body_noise(poses, dis.sigma_m, settings) if settings.robust else None
+    pairs = analyse_all_pairs(poses, dis.sigma_m, noise, settings)
     if settings.robust:
         clustering, poses, noise, pairs, merged, attached = _join_and_attach(
-            pos, vis, clustering, poses, noise, pairs, dis.sigma_m
+            pos, vis, clustering, poses, noise, pairs, dis.sigma_m, None, settings
         )
         if merged:
             notes.append(f"{merged} clusters joined to others they move rigidly with (on their own noise)")
@@ -111,37 +83,39 @@ def _find_bodies(pos, vis, stats, sigma_m, settings):
     return clustering, dis, poses, noise, pairs, notes
 
 
-def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: int = 3):
-    """Bodies among the points no body took: cluster them alone (their own exclusion rule).
+def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings):
+    """Bodies among the points no body took: cluster them alone (their own exclusion rule), up
+    to ``attach.peel_rounds`` times.
 
     The bodies found so far keep their reference frame: every body's shape starts from it, and
-    a new group seen only where a link shows two points would otherwise choose another and take
-    that link's poses away (3r seed 16's forearm, 22 points, lost every pose to a 6-point group
-    of its own points). A group with no pose there is dissolved."""
+    a new group seen only where a link shows fewer points than a pose needs would otherwise
+    choose another reference frame, one where that link's shape starts from too few points,
+    and take all of that link's poses away. A group with no pose there is dissolved."""
     found = 0
     ref = poses.reference_frame
-    for _ in range(rounds):
-        left = np.flatnonzero((clustering.labels < 0) & (vis.sum(axis=1) >= MIN_CORE_FRAMES))
-        if len(left) < settings.min_body_points:
+    min_points = settings.clustering.min_body_points
+    for _ in range(settings.attach.peel_rounds):
+        left = np.flatnonzero((clustering.labels < 0) & (vis.sum(axis=1) >= settings.clustering.min_core_frames))
+        if len(left) < min_points:
             break
-        sub = pair_stats(pos[left], vis[left], settings.min_shared_frames)
-        if sub.used.sum() < settings.min_body_points:
+        sub = pair_stats(pos[left], vis[left], settings)
+        if sub.used.sum() < min_points:
             break
         # their own noise: the points left over are mostly on moving links, noisier than the
-        # static background that dominates the global estimate, and at least as noisy as a
-        # typical moving body found (the median over them, measured on their poses over every
-        # frame: a high quantile of a few dozen leftover points alone moved by 1.7x between two
-        # sets that differed by one point, paper-2r seed 0 at 0.14 mm against 0.24, and its
-        # second link then fell apart into groups under 4; the noisiest body instead, a
-        # mixture at 0.65 mm, let 3r seed 4's leftovers join two links)
+        # static background that dominates the global estimate, so it is taken at least as
+        # large as a typical moving body's found so far (the median over them, each from its
+        # poses over every frame). Neither a high quantile over the few dozen leftover points
+        # alone, which swings with any one point and can split a link into groups too small to
+        # keep, nor the noisiest body's, which can be a mixture loose enough to let two links'
+        # leftovers join.
         used = np.flatnonzero(sub.used)
         try:
-            floor = max(sigma_m, moving_noise(poses, noise))
-            sig = max(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)]))
+            floor = max(sigma_m, moving_noise(poses, noise, settings))
+            sig = max(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)], settings))
         except InputError:
             break
-        dis = dissimilarities(sub, sig, point_noise(sub, sig))
-        cl = cluster_points(sub, dis, settings.threshold, settings.min_body_points)
+        dis = dissimilarities(sub, sig, point_noise(sub, sig, settings), settings)
+        cl = cluster_points(sub, dis, settings)
         if cl.n_bodies == 0:
             break
         labels = clustering.labels.copy()
@@ -149,15 +123,15 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
         inb = cl.labels >= 0
         labels[left[inb]] = n0 + cl.labels[inb]
         trial = replace(clustering, labels=labels)
-        trial_poses = body_poses(pos, vis, trial, sigma_m, ref)
-        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), sigma_m)
+        trial_poses = body_poses(pos, vis, trial, sigma_m, ref, settings)
+        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), sigma_m, settings)
         labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
         if (labels >= n0).sum() == 0:
             break
         clustering = relabel(clustering, labels)
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref, settings)
         clustering, poses, noise, pairs, _, _ = _join_and_attach(
-            pos, vis, clustering, poses, noise, pairs, sigma_m, ref
+            pos, vis, clustering, poses, noise, pairs, sigma_m, ref, settings
         )
         if clustering.n_bodies <= n0:
             break
@@ -165,33 +139,31 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings, rounds: 
     return clustering, poses, noise, pairs, found
 
 
-def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref=None):
+def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, settings):
     """Fragments of one body joined, then points outside every body attached (see attach)."""
     n0 = clustering.n_bodies
-    dropped = drop_unposed(clustering, poses)
+    dropped = drop_unposed(clustering, poses, settings)
     if dropped is not None and dropped.n_bodies:
         clustering = dropped
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
-    for _ in range(3):
-        merged = merge_rigid(clustering, poses, pairs)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref, settings)
+    for _ in range(settings.attach.merge_rounds):
+        merged = merge_rigid(clustering, poses, pairs, settings)
         if merged is None:
             break
         clustering = merged
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref, settings)
     n_merged = n0 - clustering.n_bodies
-    before = int((clustering.labels >= 0).sum())
-    attached = attach_by_motion(pos, vis, clustering, poses, noise)
+    n_in_bodies = int((clustering.labels >= 0).sum())
+    attached = attach_by_motion(pos, vis, clustering, poses, noise, settings)
     if attached is not None:
         clustering = attached
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref)
-    return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - before
+        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref, settings)
+    return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - n_in_bodies
 
 
-PARENT_RMS_RATIO = 1.2  # a tree whose whole fit leaves this much larger an RMS residual is ruled out
-MAX_TREES = 8  # the single-DoF relations' spanning trees fitted one by one when there are no more
-
-
-def _spanning_trees(structure, pairs, limit: int = MAX_TREES) -> list[frozenset[frozenset[int]]]:
+def _spanning_trees(
+    structure, pairs, limit: int = DEFAULT_SETTINGS.structure.max_trees
+) -> list[frozenset[frozenset[int]]]:
     """Every tree of single-DoF relations over the nodes ``structure`` places, when there are at
     most ``limit`` of them (none otherwise, and none when the relations form no cycle)."""
     nodes = {0} | {j.child for j in structure.joints}
@@ -207,18 +179,18 @@ def _spanning_trees(structure, pairs, limit: int = MAX_TREES) -> list[frozenset[
     return out
 
 
-def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None):
+def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: IdentifySettings = DEFAULT_SETTINGS):
     """The tree among those the pairwise tests allow whose whole fit is best (see structure).
 
     Tried, with as many joints: each alternative parent a joint lists (that relation first, the
     rest by Kruskal); every spanning tree of the single-DoF relations, when they form cycles and
-    there are at most MAX_TREES trees (an alternative is a parent not below the child, so a
-    chain built upside down offers none: 3r's forearm hung from the turret and the upper arm
-    from the forearm, 7 mm RMS, where the right order leaves 0.2 mm); and each relation the
-    tests put near a revolute joint (``near_pair(l, m)``: its best revolute fit; see
-    ``joints.near_revolute``). A tree whose refined RMS residual is PARENT_RMS_RATIO
-    times the best's or more is rejected, and the relations only it used are ruled out, so its
-    parents are no longer offered as alternatives.
+    there are at most ``structure.max_trees`` trees (an alternative is a parent not below the
+    child, so a chain built upside down, a link hung from its grandparent and its parent from
+    it, offers none, however much worse its whole fit is than the right order's); and each
+    relation the tests put near a revolute joint (``near_pair(l, m)``: its best revolute fit;
+    see ``joints.near_revolute``). A tree whose refined RMS residual is
+    ``structure.parent_rms_ratio`` times the best's or more is rejected, and the relations only
+    it used are ruled out, so its parents are no longer offered as alternatives.
 
     Returns the refined (structure, trajectory, poses) and the notes on what was decided."""
     fits = {tree_edges(structure): (structure, fit(structure), pairs)}
@@ -231,22 +203,22 @@ def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None):
     for jt in structure.joints:
         for a in jt.alternatives:
             consider(edge(a, jt.child), pairs)
-    trees = _spanning_trees(structure, pairs)
+    trees = _spanning_trees(structure, pairs, settings.structure.max_trees)
     relations = frozenset().union(*trees)
     for tree in trees:
         consider(None, pairs, relations - tree)
     moving = {0} | {n for n in range(1, n_bodies + 1) if n - 1 not in structure.static_bodies}
     for i, p in enumerate(pairs):
-        if near_pair is None or not near_revolute(p) or not {p.parent, p.child} <= moving:
+        if near_pair is None or not near_revolute(p, settings) or not {p.parent, p.child} <= moving:
             continue
         q = near_pair(p.parent, p.child)
-        if q.dof == 1 and q.sv_pivot[0] < NEAR_FACTOR * q.threshold:
+        if q.dof == 1 and q.sv_pivot[0] < settings.joints.near_factor * q.threshold:
             consider(edge(p.parent, p.child), (*pairs[:i], q, *pairs[i + 1 :]))
     if len(fits) == 1:
         return (*fits[tree_edges(structure)][1], [])
     rms = {k: f[1][1].rms_residual_m for k, f in fits.items()}
     best = min(rms, key=lambda k: rms[k] if np.isfinite(rms[k]) else np.inf)
-    lost = [k for k in fits if not rms[k] < PARENT_RMS_RATIO * rms[best]]
+    lost = [k for k in fits if not rms[k] < settings.structure.parent_rms_ratio * rms[best]]
     if not lost:
         return (*fits[tree_edges(structure)][1], [])
     note = (
@@ -273,13 +245,16 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
     sigma_m : float, optional
         Keypoint noise per axis, metres; estimated from the static points when ``None``.
     settings : IdentifySettings, optional
+        Every stage's tuned numbers (see :mod:`~obik_vision.identify.settings`); the defaults
+        when ``None``.
 
     Raises
     ------
     InputError
         Too few usable points, no frame with any point, noise not estimable.
     """
-    settings = settings or IdentifySettings()
+    settings = DEFAULT_SETTINGS if settings is None else settings
+    min_shared, min_points = settings.rigidity.min_shared_frames, settings.clustering.min_body_points
     pos, vis = tracks.positions, tracks.visible
     if not vis.any():
         raise InputError("no keypoint is visible in any frame")
@@ -287,39 +262,38 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
     empty = int((~vis.any(axis=0)).sum())
     if empty:
         notes.append(f"{empty} of {tracks.n_frames} frames show no keypoint at all: no pose there")
-    seen = vis.sum(axis=1) >= settings.min_shared_frames
-    if seen.sum() < settings.min_body_points:
+    seen = vis.sum(axis=1) >= min_shared
+    if seen.sum() < min_points:
         raise InputError(
-            f"only {int(seen.sum())} points are seen in {settings.min_shared_frames} frames or more; "
-            f"identification needs at least {settings.min_body_points}"
+            f"only {int(seen.sum())} points are seen in {min_shared} frames or more; "
+            f"identification needs at least {min_points}"
         )
     if sigma_m is not None and not (np.isfinite(sigma_m) and sigma_m >= 0):
         raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
-    stats = pair_stats(pos, vis, settings.min_shared_frames)
+    stats = pair_stats(pos, vis, settings)
     if sigma_m is None:
-        sigma_m, source = _estimate_sigma(pos, vis, stats)
+        sigma_m, source = _estimate_sigma(pos, vis, stats, settings)
     else:
         source = "given"
     excluded = int((~stats.used).sum())
     if excluded:
         notes.append(
-            f"{excluded} points excluded: never seen, or sharing fewer than {settings.min_shared_frames} frames "
+            f"{excluded} points excluded: never seen, or sharing fewer than {min_shared} frames "
             "with some other point (the paper's rule, applied greedily)"
         )
-    if stats.used.sum() < settings.min_body_points:
+    if stats.used.sum() < min_points:
         raise InputError(
             f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
-            f"{settings.min_shared_frames} frames with another; identification needs "
-            f"at least {settings.min_body_points}"
+            f"{min_shared} frames with another; identification needs at least {min_points}"
         )
     clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
     if settings.robust:
-        outliers = observation_outliers(pos, vis, clustering, poses, noise)
+        outliers = observation_outliers(pos, vis, clustering, poses, noise, settings)
         if outliers.any():
             # the same again without the observations that no body's motion explains
             vis = vis & ~outliers
             pos = np.where(vis[..., None], pos, np.nan)
-            stats = pair_stats(pos, vis, settings.min_shared_frames)
+            stats = pair_stats(pos, vis, settings)
             clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
             found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
         clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
@@ -329,14 +303,14 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
     if settings.robust:
         # members on no body's motion set aside (a track that slid along an edge, one on another
         # body near the joint), and the relations tested again: taken unless a body is lost or
-        # fewer are explained (a sliding track on the ground of rp seed 13 made it turn, 0.15
-        # mm noise where the ground shows 0.07, and a joint of its own)
-        off = off_body_members(pos, vis, clustering, poses, noise, range(clustering.n_bodies), dis.sigma_m)
+        # fewer are explained. One track sliding on the static ground is enough to make the
+        # ground seem to turn, inflate its noise, and give it a joint of its own.
+        off = off_body_members(pos, vis, clustering, poses, noise, range(clustering.n_bodies), dis.sigma_m, settings)
         if len(off):
             labels = clustering.labels.copy()
             labels[off] = -1
             trial = relabel(clustering, labels)
-            t_poses, t_noise, t_pairs = _motions(pos, vis, trial, dis.sigma_m)
+            t_poses, t_noise, t_pairs = _motions(pos, vis, trial, dis.sigma_m, None, settings)
             t_structure = build_structure(t_pairs, trial.n_bodies)
             if trial.n_bodies == clustering.n_bodies and len(t_structure.unidentified) <= len(structure.unidentified):
                 clustering, poses, noise, pairs, structure = trial, t_poses, t_noise, t_pairs, t_structure
@@ -349,12 +323,14 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
 
         def fit(s):
             v0 = closed_form_values(poses, s)
-            return refine(s, clustering, poses, pos, vis, dis.sigma_m, v0, tracks.times, settings.max_nfev)
+            return refine(s, clustering, poses, pos, vis, dis.sigma_m, v0, tracks.times, settings)
 
         def near_pair(l, m):  # noqa: E741
-            return analyse_pair(poses, dis.sigma_m, l, m, noise, revolute=True)
+            return analyse_pair(poses, dis.sigma_m, l, m, noise, revolute=True, settings=settings)
 
-        structure, trajectory, poses, decided = _decide_parents(structure, pairs, clustering.n_bodies, fit, near_pair)
+        structure, trajectory, poses, decided = _decide_parents(
+            structure, pairs, clustering.n_bodies, fit, near_pair, settings
+        )
         notes.extend(decided)
     else:
         values0 = closed_form_values(poses, structure)

@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings, PoseSettings
 from obik_vision.identify.types import BodyPoses, Clustering
 
-MIN_POSE_POINTS = 3
-MIN_SPREAD_M = 1e-3  # second principal spread of the points: below it they are collinear
-MAX_ROT_STD_RAD = 0.3  # predicted rotation std (worst axis) beyond which a pose is not used
-_GPA_ROUNDS = 3
+MIN_POSE_POINTS = DEFAULT_SETTINGS.poses.min_points  # the default, for modules outside identification
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -37,14 +35,16 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def reference_frame(labels: np.ndarray, visible: np.ndarray) -> int:
-    """The frame where the bodies are best seen: most visible points of the least-seen body."""
+    """The frame where the bodies are best seen: most visible points of the least-seen body,
+    then most visible points of all bodies, then the earliest."""
     n_bodies = int(labels.max()) + 1
     counts = np.stack([visible[labels == b].sum(axis=0) for b in range(n_bodies)])  # (B, T)
-    score = counts.min(axis=0) * 10_000 + counts.sum(axis=0)
-    return int(np.argmax(score))
+    # np.lexsort sorts by its last key first, ascending
+    order = np.lexsort((np.arange(counts.shape[1]), -counts.sum(axis=0), -counts.min(axis=0)))
+    return int(order[0])
 
 
-def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, min_spread_m: float):
+def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s: PoseSettings):
     """Kabsch of ``shape`` (n, 3) to every frame of ``P`` (n, T, 3) at once, using points ``W`` (n, T).
 
     Returns R (T, 3, 3), t (T, 3), ok (T,), n (T,), rms (T,), rotation std (T,).
@@ -73,13 +73,18 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     lam = np.linalg.eigvalsh(inertia)[:, 0]
     rot_std = sigma_m / np.sqrt(np.maximum(lam, 1e-18))
     # a pose needs three points off a line (collinear: rotation about the line is free), and a
-    # rotation known to better than MAX_ROT_STD_RAD about every axis
-    ok = (n >= MIN_POSE_POINTS) & (np.sqrt(np.maximum(ev[:, 1], 0.0)) > min_spread_m) & (rot_std < MAX_ROT_STD_RAD)
+    # rotation known to better than max_rot_std_rad about every axis
+    ok = (n >= s.min_points) & (np.sqrt(np.maximum(ev[:, 1], 0.0)) > s.min_spread_m) & (rot_std < s.max_rot_std_rad)
     return R, t, ok, n.astype(np.int64), rms, rot_std
 
 
 def body_poses(
-    positions: np.ndarray, visible: np.ndarray, clustering: Clustering, sigma_m: float, ref: int | None = None
+    positions: np.ndarray,
+    visible: np.ndarray,
+    clustering: Clustering,
+    sigma_m: float,
+    ref: int | None = None,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> BodyPoses:
     """Per-frame pose of every body relative to its reference shape.
 
@@ -92,12 +97,14 @@ def body_poses(
         Keypoint noise, for the degeneracy test and the predicted rotation uncertainty.
     ref : int, optional
         Reference frame; default :func:`reference_frame`.
+    settings : IdentifySettings
+        ``poses``: when a frame's pose is used, and the shape's refinement.
     """
     labels = clustering.labels
     n_bodies = clustering.n_bodies
     n_frames = visible.shape[1]
     ref = reference_frame(labels, visible) if ref is None else ref
-    min_spread = MIN_SPREAD_M
+    s = settings.poses
     T = np.full((n_frames, n_bodies, 4, 4), np.nan)
     valid = np.zeros((n_frames, n_bodies), bool)
     n_vis = np.zeros((n_frames, n_bodies), np.int64)
@@ -110,9 +117,9 @@ def body_poses(
         # start from the reference frame's points; generalised Procrustes rounds over all frames
         # fill in the points hidden there and average out the noise
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
-        for _ in range(_GPA_ROUNDS + 1):
+        for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)
-            R, t, ok, _, _, _ = _fit_frames(shape, P, V & known[:, None], sigma_m, min_spread)
+            R, t, ok, _, _, _ = _fit_frames(shape, P, V & known[:, None], sigma_m, s)
             W = V & ok[None]
             back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P, 0.0) - t[None])  # R^T (p - t)
             cnt = W.sum(axis=1)
@@ -122,7 +129,7 @@ def body_poses(
             shape = new
         known = np.isfinite(shape).all(axis=1)
         shapes.append(shape)
-        R, t, ok, n, r, rs = _fit_frames(shape, P, V & known[:, None], sigma_m, min_spread)
+        R, t, ok, n, r, rs = _fit_frames(shape, P, V & known[:, None], sigma_m, s)
         T[ok, b] = np.eye(4)
         T[ok, b, :3, :3], T[ok, b, :3, 3] = R[ok], t[ok]
         valid[:, b] = ok

@@ -14,10 +14,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import Dissimilarity, PairStats
 
-MIN_SHARED_FRAMES = 2  # a distance's variance needs two observations (the paper's rule)
-SIGMA_FLOOR_M = 1e-6  # below this, noise-free data: only rounding remains
+# Memory for one block of pair moments, bytes: a bound on the work's footprint, not a tuned
+# threshold (every block size gives the same statistics), so it is no setting.
 _BLOCK_BYTES = 64 * 2**20
 
 
@@ -60,7 +61,7 @@ def shared_frame_counts(visible: np.ndarray) -> np.ndarray:
     return np.rint(o @ o.T).astype(np.int64)
 
 
-def exclude_points(counts: np.ndarray, min_shared: int = MIN_SHARED_FRAMES) -> np.ndarray:
+def exclude_points(counts: np.ndarray, min_shared: int = DEFAULT_SETTINGS.rigidity.min_shared_frames) -> np.ndarray:
     """(N,) bool: points kept after greedily dropping those short of shared frames.
 
     Repeatedly drop the point that shares fewer than ``min_shared`` frames with the most other
@@ -78,7 +79,7 @@ def exclude_points(counts: np.ndarray, min_shared: int = MIN_SHARED_FRAMES) -> n
     return keep
 
 
-def pair_stats(positions: np.ndarray, visible: np.ndarray, min_shared: int = MIN_SHARED_FRAMES) -> PairStats:
+def pair_stats(positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> PairStats:
     """Distance mean and standard deviation for every pair of points, over co-visible frames.
 
     Parameters
@@ -86,12 +87,12 @@ def pair_stats(positions: np.ndarray, visible: np.ndarray, min_shared: int = MIN
     positions : (N, T, 3) float64
         Keypoint positions, metres; NaN where missing.
     visible : (N, T) bool
-    min_shared : int
-        Fewest co-visible frames a kept pair must have.
+    settings : IdentifySettings
+        ``rigidity.min_shared_frames``: fewest co-visible frames a kept pair must have.
     """
     n_pts, n_frames = visible.shape
     counts = shared_frame_counts(visible)
-    used = exclude_points(counts, min_shared)
+    used = exclude_points(counts, settings.rigidity.min_shared_frames)
     mean = np.full((n_pts, n_pts), np.nan)
     std = np.full((n_pts, n_pts), np.nan)
     f = _features(positions, visible)
@@ -110,46 +111,57 @@ def pair_stats(positions: np.ndarray, visible: np.ndarray, min_shared: int = MIN
     return PairStats(used=used, counts=counts, mean_m=mean, std_m=std)
 
 
-def point_noise(ps: PairStats, sigma_m: float, k: int = 3) -> np.ndarray:
+def point_noise(ps: PairStats, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
     """(n,) noise per axis of every used point: the larger of ``sigma_m`` and its own.
 
-    Image tracks are not equally noisy: a corner on the static background sits still to a
-    micrometre in simulation while one on a turning link jitters by a tenth of a millimetre, and
-    one global sigma then calls a link's own points non-rigid. A point's own noise is read from
-    its k-th most rigid partner (a point of a body of 4 or more has 3 partners whose distance
-    varies by the two points' noise alone, variance about 2 sigma_i^2); it only ever raises the
-    global sigma, so points as noisy as the global estimate are tested as before.
+    Image tracks are not equally noisy: a corner on the static background holds still while one
+    on a turning link jitters with the link's motion and its depth, and one global sigma, which
+    the many still points set, then calls a link's own points non-rigid. A point's own noise is
+    read from its k-th most rigid partner (``noise.partner_rank``: a point of a body of 4 or
+    more has 3 partners whose distance varies by the two points' noise alone, variance about
+    2 sigma_i^2); it only ever raises the global sigma, so a point as noisy as the global
+    estimate is tested on the global sigma.
     """
+    k = settings.noise.partner_rank
+    floor = settings.rigidity.sigma_floor_m
     idx = np.flatnonzero(ps.used)
     s = ps.std_m[np.ix_(idx, idx)].copy()
     np.fill_diagonal(s, np.nan)
     s = np.where(np.isfinite(s), s, np.inf)
     kth = np.sort(s, axis=1)[:, k - 1] if s.shape[1] >= k else np.full(len(idx), np.inf)
     own = np.where(np.isfinite(kth), kth / np.sqrt(2.0), 0.0)
-    return np.maximum(own, max(float(sigma_m), SIGMA_FLOOR_M))
+    return np.maximum(own, max(float(sigma_m), floor))
 
 
-def dissimilarities(ps: PairStats, sigma_m: float, point_sigma_m: np.ndarray | None = None) -> Dissimilarity:
+def dissimilarities(
+    ps: PairStats,
+    sigma_m: float,
+    point_sigma_m: np.ndarray | None = None,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> Dissimilarity:
     """The paper's two dissimilarities and the family-wise surprise, over the used points.
 
     Parameters
     ----------
     ps : PairStats
     sigma_m : float
-        Keypoint noise per axis, metres (floored at 1 micrometre).
+        Keypoint noise per axis, metres (floored at ``rigidity.sigma_floor_m``).
     point_sigma_m : (n,) float, optional
         Each used point's own noise (see :func:`point_noise`); a pair's distance then has
         variance sigma_i^2 + sigma_j^2 instead of 2 sigma^2.
+    settings : IdentifySettings
+        ``rigidity``: the noise floor, and the shared frames a pair needs to be tested.
     """
+    floor = settings.rigidity.sigma_floor_m
     idx = np.flatnonzero(ps.used)
-    sigma = max(float(sigma_m), SIGMA_FLOOR_M)
+    sigma = max(float(sigma_m), floor)
     s = ps.std_m[np.ix_(idx, idx)]
     n = ps.counts[np.ix_(idx, idx)].astype(float)
     nu = np.maximum(n - 1, 1.0)
     if point_sigma_m is None:
         var0 = np.full(s.shape, 2 * sigma**2)
     else:
-        ps2 = np.maximum(np.asarray(point_sigma_m, float), SIGMA_FLOOR_M) ** 2
+        ps2 = np.maximum(np.asarray(point_sigma_m, float), floor) ** 2
         var0 = ps2[:, None] + ps2[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         # the paper's F-test, with the distance's noise variance 2 sigma^2 (not sigma^2), so that
@@ -160,7 +172,7 @@ def dissimilarities(ps: PairStats, sigma_m: float, point_sigma_m: np.ndarray | N
         log_p = stats.chi2.logsf(nu * s**2 / var0, nu)
     n_pairs = max(1, len(idx) * (len(idx) - 1) // 2)
     surprise = -log_p / np.log(10) - np.log10(n_pairs)
-    untested = n < MIN_SHARED_FRAMES
+    untested = n < settings.rigidity.min_shared_frames
     surprise[untested] = np.nan  # neither rigid nor not: no evidence
     q_paper[untested] = np.nan
     for m in (q_paper, surprise):

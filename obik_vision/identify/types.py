@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+# The kinds of relative motion a pair can have: names written into model.json and the report
+# (a format, not a tuned number, so no setting).
 JOINT_TYPES = ("rigid", "prismatic", "revolute", "more")
 
 
@@ -16,7 +18,8 @@ class PairStats:
     Attributes
     ----------
     used : (N,) bool
-        Points kept after the greedy exclusion (every kept pair shares >= 2 frames).
+        Points kept after the greedy exclusion (every kept pair shares at least
+        ``rigidity.min_shared_frames`` frames, 2 by default).
     counts : (N, N) int64
         T_ij, frames where both points are visible.
     mean_m : (N, N) float64
@@ -47,7 +50,7 @@ class Dissimilarity:
         noise variance 2 sigma^2, less log10 of the number of pairs (a family-wise, Bonferroni
         scale): a same-body pair exceeds 2 with probability 1% over the whole scene, whatever
         the bodies' sizes and the number of frames. NaN for pairs seen together in fewer than
-        2 frames (untested).
+        ``rigidity.min_shared_frames`` frames (untested).
     sigma_m : float
         The keypoint noise (per axis) the tests assumed.
     """
@@ -73,8 +76,8 @@ class Clustering:
     threshold : float
         Where the dendrogram was cut (on the surprise scale).
     discarded : (K,) int64
-        Used points in no body: in clusters of fewer than 4, or seen too little to join
-        exactly one body.
+        Used points in no body: in clusters of fewer than ``clustering.min_body_points``, or
+        seen too little to join exactly one body.
     linkage_points : (m,) int64
         The well-seen points the dendrogram was built over (the leaves of ``linkage``).
     """

@@ -15,6 +15,7 @@ frame and pivots kept perpendicular to the initial axis.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,13 +23,14 @@ from scipy.sparse import csr_matrix, diags
 from scipy.sparse.linalg import spsolve
 
 from obik_vision.identify.joints import node_poses
-from obik_vision.identify.poses import MIN_POSE_POINTS
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, Clustering, JointTrajectory, Structure
 from obik_vision.kinematics import KinematicModel, relative_joint_value
 
-MAX_REFINE_POINTS = 32  # per body; the best-seen points carry the joints, the rest follow in closed form
-AMBIGUOUS_DEG = 10.0  # a gap frame's other joint values this far from its best ...
-AMBIGUOUS_CHI2 = 9.0  # ... that fit its points within this many sigma^2 of the best: not decided
+# identification's rule for values a frame's points do not decide, at its defaults, for the
+# observer, which applies the same rule at run time (ValueSettings.ambiguous_rad, ambiguous_chi2)
+AMBIGUOUS_DEG = math.degrees(DEFAULT_SETTINGS.values.ambiguous_rad)
+AMBIGUOUS_CHI2 = DEFAULT_SETTINGS.values.ambiguous_chi2
 
 
 def closed_form_values(poses: BodyPoses, structure: Structure) -> np.ndarray:
@@ -71,9 +73,11 @@ def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Model:
     """Parameter layout and forward kinematics of the refinement problem."""
 
-    def __init__(self, structure, clustering, poses, positions, visible, values0, max_points, sigma_m=0.0):
+    def __init__(self, structure, clustering, poses, positions, visible, values0, settings, sigma_m=0.0):
         self.joints = structure.joints
+        self.settings = settings
         self.sigma_m = float(sigma_m)
+        max_points = settings.values.max_refine_points
         self.ambiguous: dict[int, list[int]] = {}  # frame -> joints whose value there is not decided
         self.n_frames = visible.shape[1]
         self.ref = poses.reference_frame
@@ -130,22 +134,26 @@ class _Model:
         self.x0 = np.concatenate([np.zeros(self.geom_off[-1]), *theta0, x0.reshape(-1)])
         self._seed_gaps(values0)
 
-    def _seed_gaps(self, values0: np.ndarray, steps: int = 72) -> None:
+    def _seed_gaps(self, values0: np.ndarray) -> None:
         """Start the frames without a closed-form value from the best joint values for that
-        frame's own points: an exhaustive grid over up to two missing revolute joints at once, at
-        the start geometry (interpolation over time alone can put a link that had no pose for a
-        second of fast motion half a turn off, and the refinement stays in that basin).
+        frame's own points: an exhaustive grid (``values.gap_grid_steps`` over a turn) over up to
+        two missing revolute joints at once, at the start geometry (interpolation over time alone
+        can put a link that had no pose for a second of fast motion half a turn off, and the
+        refinement stays in that basin).
 
         The same frames say whether they decide those values at all: where two or more joints
-        in series have no value and their subtree shows fewer points than a pose needs (3), or
-        where values more than AMBIGUOUS_DEG from the grid's best explain the frame's points
-        within AMBIGUOUS_CHI2 sigma^2 of it, the frame's values of those joints are recorded in
-        ``ambiguous`` and not reported (two points of a link whose parent shows none, with a
-        D435's 5 mm depth noise, put a planar chain's two values up to 40 and 180 degrees off,
-        with nothing saying so)."""
+        in series have no value and their subtree shows fewer points than a pose needs
+        (``poses.min_points``), or where values more than ``values.ambiguous_rad`` from the
+        grid's best explain the frame's points within ``values.ambiguous_chi2`` sigma^2 of it,
+        the frame's values of those joints are recorded in ``ambiguous`` and not reported. Two
+        points fix a link only up to a turn about the line through them, and with a parent
+        that shows no point either, noise of a few millimetres lets a chain's values fit the
+        points tens of degrees, or half a turn, from the truth, with nothing else saying so."""
         missing = ~np.isfinite(values0)
         if not missing.any():
             return
+        s = self.settings
+        steps = s.values.gap_grid_steps
         n_j = len(self.joints)
         pts0 = self.x0[self.pts_off :].reshape(-1, 3)
         col = {}
@@ -181,10 +189,10 @@ class _Model:
             i_best = int(np.argmin(cost))
             best = cand[i_best]
             gap = np.abs((cand[:, todo] - best[todo] + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
-            far = gap > np.radians(AMBIGUOUS_DEG)
-            if far.any() and cost[far].min() < cost[i_best] + AMBIGUOUS_CHI2 * self.sigma_m**2:
+            far = gap > s.values.ambiguous_rad
+            if far.any() and cost[far].min() < cost[i_best] + s.values.ambiguous_chi2 * self.sigma_m**2:
                 self.ambiguous[int(k)] = sorted(set(todo) | set(self.ambiguous.get(int(k), [])))
-            if len(sel) < 3:  # too few points to start from: the interpolation stays
+            if len(sel) < s.poses.min_points:  # too few points to start from: the interpolation stays
                 continue
             for j in todo:
                 self.x0[col[(j, k)]] = best[j]
@@ -192,7 +200,7 @@ class _Model:
     def _series_on_few_points(self, k: int, sel: np.ndarray, missing: list[int]) -> list[int]:
         """The joints of ``missing`` (no closed-form value in frame ``k``) in runs of two or more
         in series (a joint whose parent joint is missing too) whose subtree shows fewer than
-        MIN_POSE_POINTS points in the frame (``sel``, its observations)."""
+        ``poses.min_points`` points in the frame (``sel``, its observations)."""
         miss = set(missing)
         out = []
         for j in missing:
@@ -205,7 +213,7 @@ class _Model:
                 below = [c for c in miss if self.joints[c].parent == child]
                 run += below
                 stack += below
-            if len(run) >= 2 and self.in_subtree[j][sel].sum() < MIN_POSE_POINTS:
+            if len(run) >= 2 and self.in_subtree[j][sel].sum() < self.settings.poses.min_points:
                 out += run
         return sorted(out)
 
@@ -384,25 +392,25 @@ def refine(
     sigma_m: float,
     values0: np.ndarray,
     times: np.ndarray,
-    max_nfev: int = 50,
-    max_points: int = MAX_REFINE_POINTS,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> tuple[Structure, JointTrajectory, BodyPoses]:
     """Maximum-likelihood refinement of joints, joint values and keypoint positions.
 
     Returns the structure with refined axes and pivots, the joint trajectory (NaN where a
     joint's subtree shows no point, and where a frame's points leave its values undecided: see
     ``_Model._seed_gaps``), and poses whose reference shapes hold the refined points.
+    ``settings.values``: the iterations allowed, the points carried, the undecided frames' rule.
     """
     if not structure.joints:
         return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
-    model = _Model(structure, clustering, poses, positions, visible, values0, max_points, sigma_m)
-    sigma = max(sigma_m, 1e-6)
+    model = _Model(structure, clustering, poses, positions, visible, values0, settings, sigma_m)
+    sigma = max(sigma_m, settings.rigidity.sigma_floor_m)
     fit = levenberg_marquardt(
         lambda x: model.residuals(x, sigma),
         lambda x: model.jacobian(x, sigma),
         model.x0,
         solve=model.schur_solve,
-        max_iter=max_nfev,
+        max_iter=settings.values.max_nfev,
     )
     axes, pivots, thetas, _ = model.unpack(fit.x)
     values = np.full_like(values0, np.nan)
@@ -446,14 +454,13 @@ def refine(
         notes = notes + (
             f"{len(model.ambiguous)} frames where a parent body shows no pose: their values of joint(s) "
             f"{', '.join(str(j) for j in names)} are not reported (joints in series on fewer than "
-            f"{MIN_POSE_POINTS} points, or values {AMBIGUOUS_DEG:.0f} deg apart or more explaining the points "
-            "seen there within the noise)",
+            f"{settings.poses.min_points} points, or values {math.degrees(settings.values.ambiguous_rad):.0f} deg "
+            "apart or more explaining the points seen there within the noise)",
         )
     if lone.any():
         notes = notes + (
             f"{int(lone.any(axis=1).sum())} frames where a joint's bodies show a single keypoint: its values there "
             f"(joint(s) {', '.join(str(j) for j in np.flatnonzero(lone.any(axis=0)))}) are not reported (nothing "
-            "checks one point: its track sliding along its link moves the value unseen; 3r's forearm read 7 deg "
-            "off for 23 frames so)",
+            "checks one point: a track that slides along its link moves the value with no residual to show it)",
         )
     return replace(structure, joints=joints, notes=notes), traj, replace(poses, reference=reference)

@@ -1,0 +1,362 @@
+"""Settings of identification: every tuned number of its stages, with its unit and its reason.
+
+One small frozen dataclass per stage, gathered in :class:`IdentifySettings`, which
+:func:`~obik_vision.identify.pipeline.identify` passes to every stage function (each takes it
+as the keyword ``settings``, :data:`DEFAULT_SETTINGS` when not given). The defaults do not
+depend on the scene: they are stated on scales the data set themselves (the keypoint noise,
+the number of frames, the rank tests' noise level), so a change is for data unlike the
+defaults' assumptions (a much noisier camera, a far longer or shorter recording), not for one
+mechanism. Change one with :func:`dataclasses.replace`::
+
+    s = IdentifySettings(clustering=ClusteringSettings(min_body_points=6))
+    identify(tracks, settings=s)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class RigiditySettings:
+    """The pairwise rigidity test (``rigidity``).
+
+    Attributes
+    ----------
+    min_shared_frames : int
+        Fewest frames two points must be seen together in for their distance to be tested; a
+        point short of it with others is excluded (greedily, see ``rigidity.exclude_points``).
+        Two: a distance's variance needs two observations (the paper's rule).
+    sigma_floor_m : float
+        Smallest keypoint noise per axis the tests assume, metres. Positions a metre or two
+        from the camera carry rounding near 1e-16 m; on noise-free data a zero sigma would make
+        that rounding non-rigid. A micrometre is far below any camera's noise and far above
+        rounding.
+    """
+
+    min_shared_frames: int = 2
+    sigma_floor_m: float = 1e-6
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """Keypoint noise estimated from the data (``noise``, and each point's own noise in
+    ``rigidity.point_noise``).
+
+    Attributes
+    ----------
+    min_static_points : int
+        Fewest static points (or points with rigid partners) an estimate is made from. Four,
+        the smallest group that is a body at all (``clustering.min_body_points``): fewer still
+        points are more likely a link that rested than a background.
+    min_static_frames : int
+        Fewest frames a point must be seen in to count for the static estimate: its temporal
+        variance then has at least two degrees of freedom per axis, so one pair of close
+        observations does not pass for a noise-free point.
+    static_reference_quantile : float
+        Quantile of the points' temporal variances taken as the variance of a still point
+        (0.1: the least-moving tenth), which holds whenever a tenth of the points or more are
+        on the static background.
+    static_spread : float
+        A point is static when its temporal variance is within this factor of that reference
+        (a variance ratio). Static points scatter by the noise alone, which differs from point
+        to point by a few times (depth, texture, distance); moving points scatter by
+        centimetres, orders of magnitude more.
+    noise_quantile : float
+        Quantile of the static points' variances taken as sigma^2. Image tracks are not equally
+        noisy: a high quantile keeps the rigidity test from calling a noisier-than-typical
+        point non-rigid.
+    pair_noise_quantile : float
+        Quantile over points of half the variance of each point's ``partner_rank``-th most
+        rigid distance, taken as sigma^2 when the noise is estimated from rigid distances.
+        Higher than ``noise_quantile``: this estimate also sees the moving links' points,
+        which jitter more than the background's, and it must cover them.
+    partner_rank : int
+        The rigid partner a point's own noise is read from: its k-th most rigid distance. A
+        point of a body of ``clustering.min_body_points`` (4) has 3 partners whose distance
+        varies by the two points' noise alone.
+    """
+
+    min_static_points: int = 4
+    min_static_frames: int = 3
+    static_reference_quantile: float = 0.1
+    static_spread: float = 30.0
+    noise_quantile: float = 0.75
+    pair_noise_quantile: float = 0.9
+    partner_rank: int = 3
+
+
+@dataclass(frozen=True)
+class ClusteringSettings:
+    """Agglomerative clustering into rigid bodies (``clustering``).
+
+    Attributes
+    ----------
+    threshold : float
+        Where the dendrogram is cut on the family-wise surprise scale (-log10 of a pair's
+        chi-square p-value less log10 of the number of pairs): a pair of one body crosses 2
+        with probability 1% over the whole scene, whatever its size or length.
+    min_body_points : int
+        Smallest group of points kept as a body: fewer cannot give a reliable pose (the
+        paper's rule).
+    min_core_frames : int
+        Points seen in fewer frames (or in fewer than ``core_fraction`` of the best-seen
+        point's) join a body after the dendrogram is cut, not while it is built: seen
+        together in a few frames, a pair barely moves, passes the rigidity test whichever
+        bodies its points are on, and under complete linkage one such point can keep the two
+        halves of its true body apart.
+    core_fraction : float
+        The same bound relative to the best-seen point's frames, so that it grows with the
+        recording.
+    min_attach_pairs : int
+        Tested pairs with a body's well-seen points that a point seen too little needs to join
+        that body: distances to three points fix a point relative to a body (up to a mirror
+        image), while a point on another body turning about the line through two of them keeps
+        its distances to those two.
+    """
+
+    threshold: float = 2.0
+    min_body_points: int = 4
+    min_core_frames: int = 10
+    core_fraction: float = 0.2
+    min_attach_pairs: int = 3
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    """Per-frame body poses (``poses``).
+
+    Attributes
+    ----------
+    min_points : int
+        Fewest points a frame's pose is fitted to: three points off a line fix a rigid
+        motion. Also what a frame's points must number to decide joint values without a pose
+        (``values``).
+    min_spread_m : float
+        The second principal spread of a frame's points (RMS distance from their best line),
+        metres, below which they are collinear and rotation about their line is free. A
+        geometric test, independent of the noise (``max_rot_std_rad`` is the one that scales
+        with it).
+    max_rot_std_rad : float
+        Predicted rotation standard deviation (worst axis: sigma over the root of the points'
+        smallest principal inertia), radians, beyond which a frame's pose is not used. About
+        17 degrees: a pose that uncertain says next to nothing of a joint's axis, and would
+        weigh in the rank tests through a noise model (first order in the rotation error) that
+        no longer holds there.
+    gpa_rounds : int
+        Generalised Procrustes rounds refining each body's reference shape: the first fills
+        in the points hidden in the reference frame, the next average the noise over every
+        frame; further rounds move the shape by much less than the noise.
+    """
+
+    min_points: int = 3
+    min_spread_m: float = 1e-3
+    max_rot_std_rad: float = 0.3
+    gpa_rounds: int = 3
+
+
+@dataclass(frozen=True)
+class JointSettings:
+    """Relative motion of pairs of bodies: how many DoF, which joint (``joints``).
+
+    Attributes
+    ----------
+    rank_factor : float
+        The rank threshold on the noise-whitened scale is ``rank_factor (sqrt(K) + sqrt(3))``
+        for K frames: pure noise in a 3 x K matrix has its largest singular value near
+        ``sqrt(K) + sqrt(3)``; twice that leaves room for noise heavier than predicted, while
+        a real DoF's singular value grows with its motion.
+    near_factor : float
+        A relation tested as 2 or more DoF whose second rotation singular value (and its
+        pivot's, where tested) is under this many thresholds is near a revolute joint, and
+        is also fitted whole as one (``joints.near_revolute``): a link whose few points, or a
+        few wrong ones among them, tilt its poses by a degree or two misses by less than that.
+    min_pair_frames : int
+        Fewest frames with both poses for a relation to be tested; with fewer it is reported
+        as 2 or more DoF (untested): a rank of a 3 x K matrix needs K well above 3.
+    """
+
+    rank_factor: float = 2.0
+    near_factor: float = 2.0
+    min_pair_frames: int = 5
+
+
+@dataclass(frozen=True)
+class AttachSettings:
+    """After clustering (``attach``, the pipeline's ``robust`` steps): each body's own noise,
+    fragments of one body joined, points attached by motion, outliers set aside.
+
+    Attributes
+    ----------
+    body_noise_quantile : float
+        Quantile over frames of the per-frame variance of a body's pose fits taken as its
+        noise: image tracks have heavier tails than Gaussian, so the median would call the
+        body's worse frames outliers, and the maximum would take one bad frame for its noise.
+    min_attach_frames : int
+        Fewest frames a point must share with a body's poses to be tested against its motion:
+        a track seen in fewer barely moved while seen and fits several bodies alike.
+    attach_noise_factor : float
+        A point joins a body when its RMS residual under the body's motion is within this many
+        times the body's noise per axis (a three-sigma bound) ...
+    attach_decisive : float
+        ... and the next body's mean squared residual is at least this many times larger (a
+        ratio of variances): a point two bodies explain about as well is left out.
+    merge_min_rotation_rad : float
+        Rotation (peak to peak of the rotation vector, any axis), radians, that one of two
+        clusters must make relative to the camera while both were seen ...
+    merge_min_translation_m : float
+        ... or translation of its centroid, metres, for a rigid verdict between them to count
+        as evidence that they are one body: two links that did not move while seen together
+        are rigid to each other too. Both well beyond the noise of a pose and well below a
+        joint's excitation.
+    merge_max_displacement_m : float
+        Two clusters whose relative displacement at the child's points (RMS over its points)
+        stays below this, metres, in ``merge_quantile`` of the frames both were seen, are one
+        body whatever the rank tests say: a tracker's drift of a millimetre or so over a
+        recording looks jointed to a test on white noise, while a joint moves its points by
+        centimetres.
+    merge_min_frames : int
+        Fewest frames both clusters were seen in for that drift test to be made.
+    merge_quantile : float
+        Quantile over frames of that displacement: a few poses of a small fragment are off.
+    merge_rounds : int
+        Rounds of joining fragments (each with the poses and pairs found again); one round
+        joins every pair found compatible, the next ones what the joined poses reveal.
+    min_pose_frames : int
+        A cluster with a pose in fewer frames is dissolved: its points were never seen enough
+        at once to fix its motion (its points may still attach by motion).
+    fragment_rms_m : float
+        A new group whose points follow an older or larger body's motion to within this RMS
+        residual (metres, median over its points) is a fragment of it (tracks drifting by a
+        millimetre or two on a face that turns away); a body of its own is centimetres off
+        every other body's motion ...
+    fragment_own_factor : float
+        ... unless that body explains it this many times worse than its own noise and a
+        single DoF joins the two: a small link turning little about an axis near its points
+        stays within ``fragment_rms_m`` of its parent's motion yet follows its own to its
+        noise, which a fragment, drifting with its body, does not.
+    outlier_factor : float
+        An observation is set aside when its residual under its body's motion is beyond this
+        many times the larger of the body's noise (in 3D) and the point's own typical
+        residual; a member whose typical residual is beyond it is set aside from its body.
+        Five sigma: noise alone goes that far in no recording of any length.
+    leave_out_rounds : int
+        At most this many members per body are judged against the body fitted without them,
+        one at a time (the worst first): a member drags the poses it is judged by and inflates
+        the noise its bound is made of, so a bad one can pass the plain test.
+    leave_out_gate : float
+        A member is judged without itself only when its typical residual is this many times
+        its peers' median: a member that does not stand out is not what inflated the noise.
+    peel_rounds : int
+        Rounds of clustering the points no body took on their own; each round may find the
+        bodies whose tracks were all too short for the one before.
+    """
+
+    body_noise_quantile: float = 0.75
+    min_attach_frames: int = 5
+    attach_noise_factor: float = 3.0
+    attach_decisive: float = 10.0
+    merge_min_rotation_rad: float = math.radians(5.0)
+    merge_min_translation_m: float = 0.02
+    merge_max_displacement_m: float = 0.003
+    merge_min_frames: int = 10
+    merge_quantile: float = 0.8
+    merge_rounds: int = 3
+    min_pose_frames: int = 5
+    fragment_rms_m: float = 0.005
+    fragment_own_factor: float = 3.0
+    outlier_factor: float = 5.0
+    leave_out_rounds: int = 3
+    leave_out_gate: float = 3.0
+    peel_rounds: int = 3
+
+
+@dataclass(frozen=True)
+class StructureSettings:
+    """The choice of parents by the whole model's fit (the pipeline's ``_decide_parents``).
+
+    Attributes
+    ----------
+    parent_rms_ratio : float
+        A tree whose refined RMS keypoint residual is this many times the best tree's or more
+        is rejected and its relations no other tree uses are ruled out. A wrong parent leaves
+        residuals several times larger than the right one (a joint's motion cannot be
+        reproduced); trees within 20% of each other are equally plausible, and the pairwise
+        tests' choice stands.
+    max_trees : int
+        The spanning trees of the single-DoF relations are each fitted whole when the
+        relations form cycles and there are at most this many; with more, none is (each costs
+        a full refinement).
+    """
+
+    parent_rms_ratio: float = 1.2
+    max_trees: int = 8
+
+
+@dataclass(frozen=True)
+class ValueSettings:
+    """Joint values and the maximum-likelihood refinement (``values``).
+
+    Attributes
+    ----------
+    max_nfev : int
+        Levenberg-Marquardt iterations allowed to the refinement; from the closed-form start
+        it converges in a handful.
+    max_refine_points : int
+        Best-seen points per body carried in the refinement; the rest follow in closed form.
+        A body's motion is pinned by its points' noise over the root of their number: past a
+        few dozen, more points add little precision and much to the problem's size.
+    gap_grid_steps : int
+        Grid points over a full turn for each missing revolute joint when a frame without a
+        closed-form value is started from its own points: 72, every 5 degrees, half of
+        ``ambiguous_rad``, so that each of two answers that far apart has a grid point near it.
+    ambiguous_rad : float
+        In such a frame, values this far (radians, in any joint) from the grid's best ...
+    ambiguous_chi2 : float
+        ... that explain the frame's points within this many sigma^2 of the best's cost leave
+        the frame's values undecided, and they are not reported. Nine sigma^2 is a three-sigma
+        difference; 10 degrees is well beyond the refinement's precision wherever a frame does
+        decide its values.
+    """
+
+    max_nfev: int = 50
+    max_refine_points: int = 32
+    gap_grid_steps: int = 72
+    ambiguous_rad: float = math.radians(10.0)
+    ambiguous_chi2: float = 9.0
+
+
+@dataclass(frozen=True)
+class IdentifySettings:
+    """Knobs of identification, stage by stage; the defaults are scene-independent.
+
+    Attributes
+    ----------
+    robust : bool
+        For image tracks (``attach``): each pair tested against its two points' own noise; each
+        body's noise measured from its own fits; fragments of one body joined; observations no
+        body's motion explains set aside and the whole found again; the points left out attached
+        to the body whose motion explains them, and bodies sought among those still left.
+        On keypoints that are equally noisy and all seen long (the paper's setting) it changes
+        little.
+    refine : bool
+        Run the maximum-likelihood refinement of the joints and their values (``values``);
+        without it the closed-form values are reported.
+    rigidity, noise, clustering, poses, joints, attach, structure, values
+        The settings of each stage (:class:`RigiditySettings`, :class:`NoiseSettings`, ...).
+    """
+
+    robust: bool = True
+    refine: bool = True
+    rigidity: RigiditySettings = field(default_factory=RigiditySettings)
+    noise: NoiseSettings = field(default_factory=NoiseSettings)
+    clustering: ClusteringSettings = field(default_factory=ClusteringSettings)
+    poses: PoseSettings = field(default_factory=PoseSettings)
+    joints: JointSettings = field(default_factory=JointSettings)
+    attach: AttachSettings = field(default_factory=AttachSettings)
+    structure: StructureSettings = field(default_factory=StructureSettings)
+    values: ValueSettings = field(default_factory=ValueSettings)
+
+
+DEFAULT_SETTINGS = IdentifySettings()
