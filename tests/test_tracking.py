@@ -371,8 +371,8 @@ def test_a_tracker_told_where_to_look_detects_only_there_and_ends_what_it_is_tol
     seeds = np.array([[80.0, 60.0], [240.0, 180.0]])
     near = (np.abs(tr.pixels[:, None, :] - seeds[None]).max(axis=2) <= 30).any(axis=1)
     tr.retire(tr.ids[near])
-    tr.region, tr.seeds, tr.seed_radius_px = (40, 20, 300, 220), seeds, 16
-    out = tr.step(frame(1))
+    out = tr.step(frame(1), region=(40, 20, 300, 220), seeds=seeds, seed_radius_px=16)
+    assert tr.region == (40, 20, 300, 220)
     new = out.born | out.reidentified
     assert new.sum() >= 2
     assert not out.reidentified.any() and not np.isin(out.ids[new], retired).any()
@@ -382,3 +382,31 @@ def test_a_tracker_told_where_to_look_detects_only_there_and_ends_what_it_is_tol
     changed = tr._depth_change(depth)  # (a third frame, the same depth)
     assert (changed[:10] == 255).all() and (changed[:, :30] == 255).all()
     assert (changed[60:180, 80:260] == 0).all()
+
+
+def test_the_ratio_test_matches_one_to_one_among_the_allowed_pairs():
+    """Lowe's ratio test as the tracker's re-identification and the front end use it: nearest
+    within the bound and clearly nearer than the next, a column two rows want goes to neither,
+    and pairs not allowed are not looked at (not even as the next nearest)."""
+    from obik_vision.features import ratio_match
+
+    d = np.array(
+        [
+            [10, 40, 90],  # clear: column 0
+            [30, 35, 90],  # 30 not below 0.75 * 35: none
+            [90, 12, 13],  # 12 against 13: none, unless column 2 is not allowed
+            [90, 90, 5],  # clear: column 2 ...
+            [90, 90, 6],  # ... which this row wants too: neither gets it
+            [60, 90, 90],  # beyond the bound
+        ]
+    )
+    rows, cols = ratio_match(d, 40, 0.75)
+    assert rows.tolist() == [0] and cols.tolist() == [0]
+    allowed = np.ones(d.shape, bool)
+    allowed[2, 2] = allowed[4, 2] = False
+    rows, cols = ratio_match(d, 40, 0.75, allowed)
+    assert rows.tolist() == [0, 2, 3] and cols.tolist() == [0, 1, 2]
+    rows, cols = ratio_match(d[:, :1], 40, 0.75, np.array([False]))  # nothing allowed
+    assert len(rows) == len(cols) == 0
+    rows, _ = ratio_match(np.zeros((0, 3)), 40, 0.75)
+    assert rows.shape == (0,)

@@ -30,10 +30,10 @@ import numpy as np
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError
-from obik_vision.features import ORB_PATCH_PX
+from obik_vision.features import ORB_PATCH_PX, hamming
 from obik_vision.kinematics import KinematicModel
 from obik_vision.mechanism import Mechanism
-from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings, hamming
+from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings
 
 MIN_FOLLOWED = 3  # keypoints of a body followed for the kinematics to place it
 # a body not placed is looked for where it was last placed; after this many frames, corners
@@ -302,9 +302,7 @@ class ModelKeypoints:
         the other new tracks by descriptor."""
         focus = self.focus.enabled and self.kinematics is not None
         region, free_uv = self._next_focus if focus and not self._fresh else (None, None)
-        self.tracker.region, self.tracker.seeds = region, free_uv
-        self.tracker.seed_radius_px = self.focus.seed_radius_px
-        tf = self.tracker.step(frame)
+        tf = self.tracker.step(frame, region=region, seeds=free_uv, seed_radius_px=self.focus.seed_radius_px)
         for i in tf.lost:
             self._keypoint_of.pop(int(i), None)
         live = set(tf.ids.tolist())

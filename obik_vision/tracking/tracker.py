@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from obik_vision.camera import CameraIntrinsics, FrameSource, RGBDFrame
-from obik_vision.features import ORB_PATCH_PX
+from obik_vision.features import OrbAtPixels, hamming_rows, ratio_match
 from obik_vision.tracking.backproject import DepthSampling, sample_depth
 from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
@@ -60,13 +60,6 @@ class TrackerSettings:
         A lost track comes back only within this 3D distance of where it was last seen.
     reid_max_age : int
         Frames a lost track stays eligible.
-    max_age : int
-        End every track after this many frames (0: never). KLT's translation model drifts on
-        a turning surface (about 0.1 px a frame on paper-2r's second link); bounding a track's
-        life bounds its drift, and a new track starts where it was.
-    drop_on_depth_reject : bool
-        End a track whose depth is rejected (a depth edge or a hole) instead of carrying it on
-        in 2D: near a silhouette it is about to slide onto the body behind.
     depth_jump_m, depth_jump_factor : float
         A track ends when its depth changes between frames by more than ``depth_jump_m`` plus
         this factor times its image motion (in metres at its depth), both from standing still
@@ -104,8 +97,6 @@ class TrackerSettings:
     reid_ratio: float = 0.75
     reid_gate_m: float = 0.12
     reid_max_age: int = 300
-    max_age: int = 0
-    drop_on_depth_reject: bool = True
     depth_jump_m: float = 0.015
     depth_jump_factor: float = 2.0
     view_every: int = 5
@@ -160,24 +151,6 @@ class TrackedFrame:
     lost: np.ndarray
 
 
-def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, m) bit distances between rows of ``a`` (n, 32) and ``b`` (m, 32) uint8.
-
-    The population count of each pair's xor, on 64-bit words, a block of rows at a time.
-    """
-    a = np.ascontiguousarray(a, np.uint8)
-    b = np.ascontiguousarray(b, np.uint8)
-    out = np.zeros((len(a), len(b)), np.int32)
-    if len(a) == 0 or len(b) == 0:
-        return out
-    word = np.uint64 if a.shape[1] % 8 == 0 else np.uint8
-    wa, wb = a.view(word), b.view(word)
-    rows = max(1, (1 << 20) // (len(b) * wa.shape[1]))  # about a million words at a time
-    for i in range(0, len(a), rows):
-        out[i : i + rows] = np.bitwise_count(wa[i : i + rows, None, :] ^ wb[None]).sum(axis=2, dtype=np.int32)
-    return out
-
-
 class KeypointTracker:
     """Tracks keypoints through a stream of RGB-D frames.
 
@@ -192,18 +165,17 @@ class KeypointTracker:
         self.settings = settings or TrackerSettings()
         s = self.settings
         self._win = (s.win_px, s.win_px)
-        self._orb = cv2.ORB_create(edgeThreshold=ORB_PATCH_PX, patchSize=ORB_PATCH_PX)
+        self._orb = OrbAtPixels()
         self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
         self._depth_settings, refine = s.for_depth_noise()
         self._templates = AffineTemplates(refine) if refine.enabled else None
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
         self.pixels = np.zeros((0, 2), np.float32)
-        # by track id: first descriptor, last 3D point (NaN: never seen), last view, frame born
+        # by track id: first descriptor, last 3D point (NaN: never seen), last view
         self._desc = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         self._last_point = np.zeros((0, 3))
         self._last_view = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
-        self._born = np.zeros(0, np.int64)
         self._rate_z = np.zeros(0)  # each track's last change of depth, m a frame (NaN: none yet)
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
         self._lost: dict[int, int] = {}  # id -> frame lost
@@ -211,13 +183,7 @@ class KeypointTracker:
         self._depth_prev: np.ndarray | None = None  # last depth image (within its region), NaN as 0
         self._depth_spare: np.ndarray | None = None
         self._depth_rect: tuple[int, int, int, int] | None = None  # the region _depth_prev holds
-        # set by the caller before a step (the run-time front end follows the moving bodies only):
-        # (x0, y0, x1, y1), pixels, where new corners are detected and depth changes looked for
-        # (None: the whole image); and (S, 2) pixels with a radius, new corners only within the
-        # radius (a square) of one of them (None: anywhere in the region)
-        self.region: tuple[int, int, int, int] | None = None
-        self.seeds: np.ndarray | None = None
-        self.seed_radius_px: int = 8
+        self._region: tuple[int, int, int, int] | None = None  # the last step's (:meth:`step`)
         self._changed: np.ndarray | None = None  # pixels near a depth change since the last frame
         r = s.refine.radius_px + 3  # a template's reach, and a pixel's rounding
         self._reach = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
@@ -240,17 +206,18 @@ class KeypointTracker:
         return self._prev
 
     @property
-    def last_point(self) -> np.ndarray:
-        """(N, 3): where each track was last seen (camera frame, metres; NaN: never), by track id."""
-        return self._last_point[: self._next_id]
+    def region(self) -> tuple[int, int, int, int] | None:
+        """(x0, y0, x1, y1), pixels: where the last step looked for new corners and depth changes
+        (None: the whole image)."""
+        return self._region
 
     def _reserve(self, n: int) -> None:
         """Room for ``n`` track ids in the per-id arrays (doubling)."""
-        cap = len(self._born)
+        cap = len(self._desc)
         if n <= cap:
             return
         new = max(n, 2 * cap, 256)
-        for name, fill in (("_desc", 0), ("_last_point", np.nan), ("_last_view", 0), ("_born", 0), ("_rate_z", np.nan)):
+        for name, fill in (("_desc", 0), ("_last_point", np.nan), ("_last_view", 0), ("_rate_z", np.nan)):
             a = getattr(self, name)
             b = np.full((new,) + a.shape[1:], fill, a.dtype)
             b[:cap] = a
@@ -262,13 +229,35 @@ class KeypointTracker:
     @property
     def opencv_s(self) -> float:
         """Time spent inside OpenCV calls so far (the speed benchmark's floor)."""
-        return self._opencv_s + (self._templates.opencv_s if self._templates is not None else 0.0)
+        return self._opencv_s + self._orb.opencv_s + (self._templates.opencv_s if self._templates is not None else 0.0)
 
     # -- steps ---------------------------------------------------------------------------------
-    def step(self, frame: RGBDFrame) -> TrackedFrame:
-        """Advance to ``frame``; returns the live tracks."""
+    def step(
+        self,
+        frame: RGBDFrame,
+        *,
+        region: tuple[int, int, int, int] | None = None,
+        seeds: np.ndarray | None = None,
+        seed_radius_px: int = 8,
+    ) -> TrackedFrame:
+        """Advance to ``frame``; returns the live tracks.
+
+        Parameters
+        ----------
+        frame : RGBDFrame
+        region : (x0, y0, x1, y1) int, pixels, optional
+            Where new corners are detected and depth changes looked for (default: the whole
+            image); KLT then runs on the images cut to the tracks. A caller that follows only
+            part of the scene (the run-time front end, the moving bodies) gives it each frame.
+        seeds : (S, 2) float, pixels (u, v), optional
+            New corners only within ``seed_radius_px`` (a square) of one of these (default:
+            anywhere in the region); the tracker then detects at its usual pace however few
+            tracks are live (only the few corners near the seeds are wanted).
+        seed_radius_px : int
+        """
         s = self.settings
         self._frame = frame.index
+        self._region = region
         t0 = time.perf_counter()
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
         self._opencv_s += time.perf_counter() - t0
@@ -276,12 +265,6 @@ class KeypointTracker:
         self._changed = self._depth_change(frame.depth_m)
         lost = self._track(gray, frame.depth_m)
         self._prev = gray
-        if s.max_age > 0 and len(self.ids):
-            old = self._frame - self._born[self.ids] >= s.max_age
-            if old.any():  # retired, not lost: no re-identification for these
-                lost = np.concatenate([lost, self.ids[old]])
-                self.ids, self.pixels = self.ids[~old], self.pixels[~old]
-                self._uv_prev, self._pts_prev = self._uv_prev[~old], self._pts_prev[~old]
         # a track that stands still over depth that did not change has last frame's point
         same = self._standing(self.pixels, self._uv_prev) & np.isfinite(self._pts_prev).all(axis=1)
         points = np.empty((len(self.ids), 3))
@@ -291,7 +274,7 @@ class KeypointTracker:
         jumped = self._depth_jumps(points)  # (its points are finite)
         # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
         # to slide onto the body behind; end it (it may come back through re-identification)
-        bad = ~np.isfinite(points).all(axis=1) if s.drop_on_depth_reject else np.zeros(len(points), bool)
+        bad = ~np.isfinite(points).all(axis=1)
         gone = jumped | bad
         if gone.any():
             ended = np.concatenate([self.ids[jumped], self.ids[bad]])
@@ -304,10 +287,10 @@ class KeypointTracker:
         reid = np.zeros(len(self.ids), bool)
         due = self._frame - self._last_detect >= s.detect_every
         # (near seeds the count says nothing: only the few corners there are wanted)
-        urgent = len(self.ids) < 0.5 * s.max_tracks and self.seeds is None
+        urgent = len(self.ids) < 0.5 * s.max_tracks and seeds is None
         if len(self.ids) < s.redetect_fraction * s.max_tracks and (due or urgent):
             self._last_detect = self._frame
-            new_px, new_pts, new_desc = self._detect(gray, frame.depth_m)
+            new_px, new_pts, new_desc = self._detect(gray, frame.depth_m, seeds, seed_radius_px)
             if len(new_px):
                 new_ids, came_back = self._assign(new_pts, new_desc)
                 self.ids = np.concatenate([self.ids, new_ids])
@@ -346,7 +329,7 @@ class KeypointTracker:
         # within a region, KLT on the images cut to the tracks (with room for the pyramid's
         # windows): its pyramids, most of KLT's cost with few tracks, are then theirs
         prev, cur, off = self._prev, gray, None
-        if self.region is not None:
+        if self._region is not None:
             h, w = gray.shape
             both = np.concatenate([p0.reshape(-1, 2), pred.reshape(-1, 2)])
             x0, y0 = np.clip(np.floor(both.min(axis=0)).astype(int) - KLT_MARGIN_PX, 0, (w, h))
@@ -399,7 +382,12 @@ class KeypointTracker:
         return lost
 
     def retire(self, ids: np.ndarray) -> None:
-        """End the live tracks ``ids`` now (not lost: no re-identification for them)."""
+        """End the live tracks ``ids`` now (not lost: no re-identification for them).
+
+        A caller decides from a step's tracks which of them feed nothing (the run-time front end:
+        those that carry no keypoint it needs), so they end between steps, not at the next one:
+        the tracker never holds, nor reports, a track its caller has ended.
+        """
         keep = ~np.isin(self.ids, ids)
         if keep.all():
             return
@@ -413,9 +401,9 @@ class KeypointTracker:
     def _clip_region(self, shape: tuple[int, int], margin: int = 0) -> tuple[int, int, int, int]:
         """:attr:`region` widened by ``margin`` and clipped to an image of ``shape`` (H, W)."""
         h, w = shape
-        if self.region is None:
+        if self._region is None:
             return 0, 0, w, h
-        x0, y0, x1, y1 = (int(v) for v in self.region)
+        x0, y0, x1, y1 = (int(v) for v in self._region)
         x0, y0, x1, y1 = x0 - margin, y0 - margin, x1 + margin, y1 + margin
         x0, y0 = min(max(x0, 0), w), min(max(y0, 0), h)
         return x0, y0, max(min(x1, w), x0), max(min(y1, h), y0)
@@ -496,8 +484,9 @@ class KeypointTracker:
         z = sample_depth(depth_m, pixels, self._depth_settings)
         return self.intrinsics.backproject(pixels.astype(np.float64), z)
 
-    def _detect(self, gray: np.ndarray, depth_m: np.ndarray):
-        """New corners away from live tracks, with valid depth and an ORB descriptor.
+    def _detect(self, gray: np.ndarray, depth_m: np.ndarray, seeds: np.ndarray | None, seed_radius_px: int):
+        """New corners away from live tracks, with valid depth and an ORB descriptor (within
+        ``seed_radius_px`` of one of ``seeds`` (S, 2) pixels, when given: :meth:`step`).
 
         FAST corners, strongest first, at most one per free cell of a grid of the minimum
         spacing (cells next to a live track are taken): a spread-out set in about a millisecond,
@@ -508,12 +497,12 @@ class KeypointTracker:
         need = s.max_tracks - len(self.ids)
         x0, y0, x1, y1 = self._clip_region(gray.shape)
         near_seed = None
-        if self.seeds is not None:  # the seeds' squares, in the box around them
-            seeds = np.rint(np.asarray(self.seeds, float).reshape(-1, 2)).astype(np.intp)
+        if seeds is not None:  # the seeds' squares, in the box around them
+            seeds = np.rint(np.asarray(seeds, float).reshape(-1, 2)).astype(np.intp)
             seeds = seeds[(seeds >= (x0, y0)).all(axis=1) & (seeds < (x1, y1)).all(axis=1)]
             if len(seeds) == 0:
                 return empty
-            r = int(self.seed_radius_px)
+            r = int(seed_radius_px)
             x0, y0 = np.maximum(seeds.min(axis=0) - r, (x0, y0))
             x1, y1 = np.minimum(seeds.max(axis=0) + r + 1, (x1, y1))
             near_seed = np.zeros((y1 - y0, x1 - x0), bool)
@@ -554,7 +543,7 @@ class KeypointTracker:
         _, first = np.unique(cells, return_index=True)  # strongest corner of each free cell
         pick = order[np.sort(first)][: 2 * need]
         pick = pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
-        got, desc = self._orb_at(gray, px[pick])
+        got, desc = self._orb.compute(gray, px[pick], crop=self._region is not None)
         if len(got) == 0:
             return empty
         px = px[pick[got]]
@@ -571,19 +560,13 @@ class KeypointTracker:
         if len(lost):
             gap = pts[:, None, :] - self._last_point[lost][None]
             near = np.sqrt((gap * gap).sum(axis=2)) < s.reid_gate_m
-            d = np.full(near.shape, 10_000, np.int32)  # descriptors compared within the gate only
+            d = np.zeros(near.shape, np.int32)  # descriptors compared within the gate only
             i, j = np.nonzero(near)
             d[i, j] = hamming_rows(desc[i], self._desc[lost[j]])
-            best = np.argmin(d, axis=1)
-            d_sorted = np.sort(d, axis=1)
-            d1 = d_sorted[:, 0]
-            d2 = d_sorted[:, 1] if d.shape[1] > 1 else np.full(len(d), 10_000)
-            good = (d1 <= s.reid_max_hamming) & (d1 < s.reid_ratio * d2)
             # one-to-one: a lost track claimed by two corners goes to neither
-            claims = np.bincount(best[good], minlength=len(lost))
-            good &= claims[best] == 1
-            ids[good] = lost[best[good]]
-            for i in ids[good].tolist():
+            rows, cols = ratio_match(d, s.reid_max_hamming, s.reid_ratio, allowed=near)
+            ids[rows] = lost[cols]
+            for i in lost[cols].tolist():
                 del self._lost[i]
         came_back = ids >= 0
         fresh = np.flatnonzero(~came_back)
@@ -592,48 +575,14 @@ class KeypointTracker:
         ids[fresh] = new
         self._desc[new] = desc[fresh]
         self._last_view[new] = desc[fresh]
-        self._born[new] = self._frame
         self._next_id += len(fresh)
         return ids, came_back
-
-    def _orb_at(self, gray: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """ORB descriptors at pixels ``px`` (K, 2): (rows of ``px`` that have one, (k, 32) uint8).
-
-        ORB drops keypoints whose pixel (rounded) is within its patch of the border; the others
-        keep their order, so the rows are known without a class id on each keypoint.
-        """
-        h, w = gray.shape
-        b = ORB_PATCH_PX
-        r = np.rint(px)
-        rows = np.flatnonzero((r[:, 0] >= b) & (r[:, 1] >= b) & (r[:, 0] < w - b) & (r[:, 1] < h - b))
-        pts = np.ascontiguousarray(px[rows], np.float32)
-        image = gray
-        if self.region is not None and len(pts):
-            # the part of the image around the points: ORB blurs the image it is given whole (a
-            # corner's descriptor is the same where its patch and the blur's reach are inside)
-            pad = 2 * ORB_PATCH_PX
-            x0, y0 = np.maximum(np.floor(pts.min(axis=0)).astype(int) - pad, 0)
-            x1, y1 = np.minimum(np.ceil(pts.max(axis=0)).astype(int) + pad + 1, (w, h))
-            image, pts = gray[y0:y1, x0:x1], pts - np.array([x0, y0], np.float32)
-        t0 = time.perf_counter()
-        kps = cv2.KeyPoint_convert(pts, size=ORB_PATCH_PX)
-        kept, desc = self._orb.compute(image, kps)
-        self._opencv_s += time.perf_counter() - t0
-        if desc is None or not kept:
-            return np.zeros(0, np.int64), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
-        if len(kept) != len(rows):  # ORB dropped others too: find them by their class ids
-            kps = [cv2.KeyPoint(float(u), float(v), ORB_PATCH_PX, -1, 0, 0, i) for i, (u, v) in enumerate(px)]
-            t0 = time.perf_counter()
-            kept, desc = self._orb.compute(gray, kps)
-            self._opencv_s += time.perf_counter() - t0
-            rows = np.array([k.class_id for k in kept], np.int64)
-        return rows, desc
 
     def _take_views(self, gray: np.ndarray, which: np.ndarray) -> None:
         rows = np.flatnonzero(which)
         if len(rows) == 0:
             return
-        got, desc = self._orb_at(gray, self.pixels[rows])
+        got, desc = self._orb.compute(gray, self.pixels[rows], crop=self._region is not None)
         if len(got) == 0:
             return
         ids = self.ids[rows[got]]
@@ -648,11 +597,6 @@ class KeypointTracker:
         old = [i for i, f in self._lost.items() if self._frame - 1 - f > self.settings.reid_max_age]
         for i in old:
             del self._lost[i]
-
-
-def hamming_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n,) bit distances between the rows of ``a`` and ``b`` (n, 32) uint8, row by row."""
-    return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=1, dtype=np.int32)
 
 
 def track_source(
