@@ -71,6 +71,16 @@ def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
         obs.observe(np.zeros((3, 3)), 0.1)
 
 
+def test_the_front_end_keeps_its_public_names():
+    """``observe.frontend`` re-exports the front end's names from the modules that define them."""
+    from obik_vision.observe import following, frontend, locating, matching
+
+    assert frontend.ModelKeypoints is following.ModelKeypoints
+    assert frontend.MatchSettings is following.MatchSettings and frontend.FocusSettings is following.FocusSettings
+    assert frontend.LocateSettings is locating.LocateSettings and frontend.Located is locating.Located
+    assert frontend.model_descriptors is matching.model_descriptors
+
+
 def _chain_model(rng):
     """A revolute-prismatic-revolute chain on a static base, 6 keypoints a body."""
     axes = [[0.0, 0.6, 0.8], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
@@ -265,7 +275,7 @@ def test_model_keypoints_are_found_by_descriptor_and_followed_by_klt():
     import cv2
 
     from obik_vision.camera import CameraIntrinsics, RGBDFrame
-    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
     from obik_vision.tracking.tracker import track_source
 
     intr = CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5)
@@ -308,7 +318,7 @@ def test_model_keypoints_are_found_by_descriptor_and_followed_by_klt():
 
 def test_model_keypoints_refuse_another_camera_size():
     from obik_vision.camera import CameraIntrinsics
-    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
 
     model = parse_model(mechanism_doc(0, [], [], 1e-3))  # a 640x480 camera
     with pytest.raises(InputError, match="640x480"):
@@ -369,7 +379,8 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
     640x480: at 160x120 paper-2r's links show no corners of their own."""
     from obik_vision.camera import RGBDFrame
     from obik_vision.control.servo import goal_from_points
-    from obik_vision.observe.frontend import LocateSettings, ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
+    from obik_vision.observe.locating import LocateSettings
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
@@ -397,7 +408,7 @@ def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
     (the first has no pose of its own): the goal within 0.5 degree."""
     from obik_vision.camera import RGBDFrame
     from obik_vision.control.servo import goal_from_points
-    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
@@ -426,7 +437,7 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
     for new corners only around them. The base's keypoints come out missing, the tracker holds
     a fraction of the tracks, and the joints read as with every track followed."""
     from obik_vision.camera import RGBDFrame
-    from obik_vision.observe.frontend import FocusSettings, ModelKeypoints
+    from obik_vision.observe.following import FocusSettings, ModelKeypoints
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref = np.array([0.3, 0.5])
@@ -467,7 +478,7 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     and 36 degrees: its joint is missing, and once it is back the front end looks for it as in a frame
     with no history and follows it again (the last value it was seen at is too far by then)."""
     from obik_vision.control.servo import ImageEyes
-    from obik_vision.observe.frontend import RELOCATE_EVERY, ModelKeypoints
+    from obik_vision.observe.following import FollowSettings, ModelKeypoints
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref = np.array([0.3, 0.5])
@@ -486,7 +497,7 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     sim.close()
     seen, errors = np.array(seen), np.array(errors)
     assert seen[:3].all() and not seen[4:12, 1].any() and seen[:12, 0].all()
-    back = 12 + RELOCATE_EVERY + 1  # (the next search once it is back)
+    back = 12 + FollowSettings().relocate_every + 1  # (the next search once it is back)
     assert back < 22
     assert seen[back:].all(), seen[12:]
     assert np.abs(errors[back:]).max() < 0.5, errors[back:]

@@ -4,7 +4,7 @@ The simulator stands in for the camera and the mechanism: each frame, the keypoi
 to the observer, through one of two pairs of eyes: :class:`GroundTruthEyes`, the visible
 keypoints with optional Gaussian noise on their 3D positions (the paper's experiment), or
 :class:`ImageEyes`, the rendered colour and depth image, in which the model's keypoints are
-found by descriptor and followed by KLT (``observe.frontend``), as with a real camera. The
+found by descriptor and followed by KLT (``observe.following``), as with a real camera. The
 controller's joint torques go to the actuators through the probed mapping. Ground truth is
 recorded beside, for evaluation only.
 """
@@ -94,7 +94,7 @@ class ImageEyes:
     """
 
     def __init__(self, front) -> None:
-        self.front = front  # observe.frontend.ModelKeypoints
+        self.front = front  # observe.following.ModelKeypoints
         self._k = 0
 
     def _frame(self, sim: Simulator, hidden_bodies: tuple[int, ...]):
