@@ -71,6 +71,21 @@ def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
         obs.observe(np.zeros((3, 3)), 0.1)
 
 
+def test_observer_settings_are_its_knobs():
+    """``ObserverSettings`` defaults are the observer's; a body with fewer inliers than
+    ``min_points`` has no pose."""
+    from obik_vision.observe.observer import ObserverSettings
+
+    model = _chain_model(np.random.default_rng(3))
+    points = model.kinematics().keypoints_at(np.array([0.2, 0.05, -0.3]), np.arange(24))
+    a = Observer(model, np.random.default_rng(0)).observe(points, 0.0)
+    b = Observer(model, np.random.default_rng(0), settings=ObserverSettings()).observe(points, 0.0)
+    np.testing.assert_array_equal(a.joint_values, b.joint_values)
+    strict = Observer(model, settings=ObserverSettings(min_points=7))  # six keypoints a body
+    assert strict.body_pose(1, points)[0] is None
+    assert Observer(model).body_pose(1, points)[0] is not None
+
+
 def test_the_front_end_keeps_its_public_names():
     """``observe.frontend`` re-exports the front end's names from the modules that define them."""
     from obik_vision.observe import following, frontend, locating, matching

@@ -22,11 +22,44 @@ from obik_vision.kinematics import KinematicModel, relative_joint_value
 from obik_vision.mechanism import Mechanism
 from obik_vision.observe.msac import msac_inliers
 
-RANSAC_ROUNDS = 32
-ACCEL_STD = np.array([3.0, 0.5])  # Kalman process noise: revolute rad/s^2, prismatic m/s^2
-INLIER_SIGMAS = 4.6  # a point is an inlier within 4.6 sigma in 3D: chi-square (3 dof) at 99.99%
-MIN_POINTS = 3
-AMBIGUOUS_M = 0.02  # a prismatic joint's AMBIGUOUS_DEG (identification's rule for values not decided)
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """The observer's knobs.
+
+    Attributes
+    ----------
+    ransac_rounds : int
+        Minimal samples (three points) tried for each body's pose.
+    inlier_sigmas : float
+        A point is an inlier within this many sigma of the pose's prediction, in 3D (4.6:
+        chi-square with 3 degrees of freedom at 99.99%).
+    min_points : int
+        Inlier points for a body's pose (three fix a rigid motion).
+    accel_std_revolute, accel_std_prismatic : float
+        The joint filter's process noise, rad/s^2 and m/s^2.
+    ambiguous_m : float
+        A prismatic joint's ``AMBIGUOUS_DEG`` (identification's rule for values not decided):
+        two fits this far apart that explain the points as well leave the joint missing.
+    min_sigma_m : float
+        Floor of the keypoint noise, metres: the inlier tolerance and the filter's
+        measurement noise stay finite for a model identified from exact points.
+    start_step_deg : float
+        Starts of a fit with no estimate (a body with no pose between two joints): a revolute
+        joint every this many degrees all round ...
+    prismatic_starts : int
+        ... a prismatic one this many across its observed range.
+    """
+
+    ransac_rounds: int = 32
+    inlier_sigmas: float = 4.6
+    min_points: int = 3
+    accel_std_revolute: float = 3.0
+    accel_std_prismatic: float = 0.5
+    ambiguous_m: float = 0.02
+    min_sigma_m: float = 1e-4
+    start_step_deg: float = 45.0
+    prismatic_starts: int = 5
 
 
 @dataclass(frozen=True)
@@ -107,15 +140,21 @@ class Observer:
     sigma_m : float, optional
         Keypoint noise at run time, metres, when it differs from the model's (another camera, a
         calibration): it sets RANSAC's inlier tolerance and the filter's measurement noise.
+    settings : ObserverSettings, optional
     """
 
     def __init__(
-        self, mechanism: Mechanism, rng: np.random.Generator | None = None, sigma_m: float | None = None
+        self,
+        mechanism: Mechanism,
+        rng: np.random.Generator | None = None,
+        sigma_m: float | None = None,
+        settings: ObserverSettings | None = None,
     ) -> None:
         self.mechanism = mechanism
+        self.settings = s = settings or ObserverSettings()
         sigma = mechanism.noise.sigma_m if sigma_m is None else float(sigma_m)
-        self.sigma_m = max(sigma, 1e-4)
-        self.tol_m = INLIER_SIGMAS * self.sigma_m
+        self.sigma_m = max(sigma, s.min_sigma_m)
+        self.tol_m = s.inlier_sigmas * self.sigma_m
         self.n_keypoints = mechanism.n_keypoints
         self.bodies = [(b.keypoints, b.reference_positions_m) for b in mechanism.bodies]
         self.joints = mechanism.joints
@@ -129,8 +168,10 @@ class Observer:
         self._kp_ref, self._kp_node = kin.keypoint_ref, kin.keypoint_node
         self._kp_moving = np.isin(self._kp_node, list(self._moving))
         self._moves = kin.moves
-        kinds = np.array([int(j.type == "prismatic") for j in self.joints], int)
-        self.filter = JointKalman(len(self.joints), self.measurement_std(), ACCEL_STD[kinds])
+        accel_std = np.array(
+            [s.accel_std_prismatic if j.type == "prismatic" else s.accel_std_revolute for j in self.joints]
+        )
+        self.filter = JointKalman(len(self.joints), self.measurement_std(), accel_std)
 
     def measurement_std(self) -> np.ndarray:
         """(J,) expected per-frame std of each joint value: sigma over the root of the summed
@@ -157,25 +198,26 @@ class Observer:
         src, dst = ref[ok], points_cam[idx][ok]
         n = len(src)
         none = np.zeros(0, int)
-        if n < MIN_POINTS:
+        least = self.settings.min_points
+        if n < least:
             return None, n, np.nan, none
         tol = self.tol_m
         R, t = kabsch(src, dst)
         best = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
         if n >= 4 and not best.all():  # with four points one wrong match can already be outvoted
             # every round's minimal sample at once: 3 of the n points, without replacement
-            pick = np.argpartition(self.rng.random((RANSAC_ROUNDS, n)), 3, axis=1)[:, :3]
+            pick = np.argpartition(self.rng.random((self.settings.ransac_rounds, n)), 3, axis=1)[:, :3]
             # MSAC: the sample whose truncated squared residuals sum least (a tie in inlier
             # counts between the true pose and one that fits a wrong match goes to the closer fit)
             best = msac_inliers(np.ascontiguousarray(src), np.ascontiguousarray(dst), pick, tol**2)
-            if best.sum() < MIN_POINTS:
+            if best.sum() < least:
                 return None, int(best.sum()), np.nan, none
             fitted = False  # (R, t) is the fit to the points in best
             for _ in range(2):  # refit on the inliers, take the inliers of the refit
                 R, t = kabsch(src[best], dst[best])
                 inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
                 fitted = bool((inl == best).all())
-                if fitted or inl.sum() < MIN_POINTS:
+                if fitted or inl.sum() < least:
                     break
                 best = inl
             if not fitted:
@@ -236,7 +278,7 @@ class Observer:
         return out
 
     def _ambiguous(self, fits: np.ndarray, costs: np.ndarray, best: int, joints: list[int]) -> bool:
-        """Whether a fit ``fits`` (S, 2) far from the best (AMBIGUOUS_DEG or AMBIGUOUS_M in a joint)
+        """Whether a fit ``fits`` (S, 2) far from the best (AMBIGUOUS_DEG or ``ambiguous_m`` in a joint)
         explains the points within AMBIGUOUS_CHI2 sigma^2 of the best's cost ``costs`` (S,), as in
         identification (a few points of the lower link can fit two ways: no value rather than a
         wrong one)."""
@@ -245,19 +287,20 @@ class Observer:
 
     def _apart(self, values: np.ndarray, other: np.ndarray, joints) -> np.ndarray:
         """(...,) bool, whether ``values`` (..., F) of ``joints`` (F,) are more than AMBIGUOUS_DEG
-        (revolute, a turn apart the same) or AMBIGUOUS_M (prismatic) from ``other`` in a joint."""
+        (revolute, a turn apart the same) or ``ambiguous_m`` (prismatic) from ``other`` in a joint."""
         revolute = np.array([self.joints[j].type == "revolute" for j in joints])
         d = values - other
         d = np.where(revolute, np.abs(np.angle(np.exp(1j * d))), np.abs(d))
-        return (d > np.where(revolute, np.radians(AMBIGUOUS_DEG), AMBIGUOUS_M)).any(axis=-1)
+        return (d > np.where(revolute, np.radians(AMBIGUOUS_DEG), self.settings.ambiguous_m)).any(axis=-1)
 
     def _starts(self, j: int) -> np.ndarray:
-        """Starting values of joint ``j`` for a fit with no estimate: every eighth of a turn, or
-        five across a prismatic joint's observed range."""
+        """Starting values of joint ``j`` for a fit with no estimate: every ``start_step_deg`` all
+        round, or ``prismatic_starts`` across a prismatic joint's observed range."""
+        s = self.settings
         if self.joints[j].type == "revolute":
-            return np.radians(np.arange(-180.0, 180.0, 45.0))
+            return np.radians(np.arange(-180.0, 180.0, s.start_step_deg))
         lo, hi = self._ranges[j]
-        return np.linspace(lo, hi, 5)
+        return np.linspace(lo, hi, s.prismatic_starts)
 
     def _refine(self, values: np.ndarray, points_cam: np.ndarray, inliers: dict[int, np.ndarray]) -> np.ndarray:
         """Joint values fitted to the points of the moving bodies at once (robust Gauss-Newton).
@@ -287,12 +330,13 @@ class Observer:
         first = first[cand]
         free = np.flatnonzero(seen)
         tol2 = self.tol_m**2
+        least = self.settings.min_points
 
         def robust_fit(theta: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
             theta = self._fit(theta, free, x[use], p[use], node[use])
             r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
             again = r2 < tol2
-            if (again != use).any() and again.sum() >= MIN_POINTS:
+            if (again != use).any() and again.sum() >= least:
                 theta = self._fit(theta, free, x[again], p[again], node[again])
                 r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
                 use = r2 < tol2
@@ -310,7 +354,7 @@ class Observer:
             # between frames unseen; otherwise only if it explains them better
             jumped = bool(self._apart(theta[free], last[free], free))
             margin = AMBIGUOUS_CHI2 * self.sigma_m**2 if jumped else 0.0
-            if (jumped or np.minimum(r2, tol2).sum() < cost) and (r2 < tol2).sum() >= MIN_POINTS:
+            if (jumped or np.minimum(r2, tol2).sum() < cost) and (r2 < tol2).sum() >= least:
                 other = robust_fit(start, r2 < tol2)
                 if other[1] < cost + margin:
                     theta, cost, use = other
