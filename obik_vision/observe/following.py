@@ -48,9 +48,11 @@ class MatchSettings:
     near_hamming : int
         ... when its descriptor is within this many bits of one of the keypoint's views (as in
         locating: a new corner on a turned link is not near enough for ``max_hamming`` and
-        ``ratio``, where it lies decides). A turning link's tracks end every few seconds and
-        the new corners on it seldom pass the descriptor test alone: without this, paper-2r's
-        second link was followed by 3 of its 89 keypoints after 4 s of servoing.
+        ``ratio``, where it lies decides). A turning link's tracks end every few seconds, and
+        the corners that replace them are seen turned from every view the model has of them
+        (unoriented ORB), so they seldom pass the descriptor test alone: by descriptor alone a
+        link that keeps turning loses its keypoints as fast as its tracks end, and is soon
+        followed by too few to be placed.
     drop_px : float
         A track further than this from where the fit puts its keypoint (pixels at its depth)
         no longer carries it, and carries none again: a wrong match, or a track left behind by
@@ -108,8 +110,8 @@ class FollowSettings:
     relocate_after, relocate_every : int
         A body not placed is looked for where it was last placed; after ``relocate_after``
         frames, corners are taken over the whole image and the body is searched for as in a
-        frame with no history (locating near where it could be, some 50 ms), and again every
-        ``relocate_every`` frames while it is not found.
+        frame with no history (near where it could be: locating costs many frames' following),
+        and again every ``relocate_every`` frames while it is not found.
     """
 
     min_followed: int = 3
@@ -517,7 +519,7 @@ class ModelKeypoints:
 
 def _member(ids: np.ndarray, *keys) -> np.ndarray:
     """(K,) bool, which of the track ``ids`` are keys of one of ``keys`` (dicts or sets): a
-    lookup each (``np.isin`` sorts both sides, some 50 us on a few dozen)."""
+    lookup each (``np.isin`` sorts both sides, which costs more than that on a few dozen ids)."""
     return np.fromiter((any(i in k for k in keys) for i in ids.tolist()), bool, len(ids))
 
 

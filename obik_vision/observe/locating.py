@@ -39,9 +39,10 @@ class LocateSettings:
         predicted, in pixels at the corner's depth (a re-found corner is not the tracked point
         to the pixel: it is another FAST corner of the same texture, on a patch seen turned).
     sigma_px : float
-        The noise of re-found corners per axis, pixels at their depth (measured on paper-2r at
-        640x480: 2.2 to 3.3 mm RMS 3D residual from the model's shapes at 1.5 m, about 0.7 px a
-        coordinate); :meth:`ModelKeypoints.found_sigma_m` turns it into metres for the observer.
+        The noise of re-found corners per axis, pixels at their depth: a corner found again
+        with no history is a FAST corner on the same texture, at the pixel where it is detected
+        again, not the tracked point followed to a fraction of a pixel, so it is off by up to
+        about a pixel; :meth:`ModelKeypoints.found_sigma_m` turns it into metres for the observer.
     revolute_step_deg, prismatic_step_m : float
         Steps of the search over a joint's value: a revolute joint all round, a prismatic one
         over its observed range widened by ``prismatic_margin`` of it each way.
@@ -55,9 +56,10 @@ class LocateSettings:
         found, rather than found wrong) ...
     distinct_gates : float
         ... and far enough that its keypoints moved this many gates (``gate_px``) at their RMS
-        distance from the axis: on a short link the best value's own peak is wider than
-        ``distinct_deg`` (measured on tree's links at 640x480: the score 5 degrees from the
-        best still 80% of it), and its flank is not a second answer.
+        distance from the axis: a turn moves a keypoint by its distance from the axis times the
+        angle, so the keypoints of a short link (or near its axis) stay within the gate of their
+        corners over more than ``distinct_deg`` either side of the best value; its peak is that
+        wide, and its flank is not a second answer.
     min_margin : int
     max_runner_up : float
     max_corners, corner_spacing_px : int

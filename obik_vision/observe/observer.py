@@ -349,9 +349,9 @@ class Observer:
             r2 = ((self._where(start, x, node) - p) ** 2).sum(axis=1)
             # when the fit jumped from the last values, the fit that continues them is taken if
             # it explains the points as well, within AMBIGUOUS_CHI2 sigma^2: one frame's points
-            # do not decide between the two (a few wrong matches on a link of six points, at 10
-            # mm, made a second answer 44 degrees off), and a joint does not turn 10 degrees
-            # between frames unseen; otherwise only if it explains them better
+            # do not decide between the two (on a link of few points a few wrong matches can
+            # make a second answer far from the first, as well explained), and a joint does not
+            # turn AMBIGUOUS_DEG between frames unseen; otherwise only if it explains them better
             jumped = bool(self._apart(theta[free], last[free], free))
             margin = AMBIGUOUS_CHI2 * self.sigma_m**2 if jumped else 0.0
             if (jumped or np.minimum(r2, tol2).sum() < cost) and (r2 < tol2).sum() >= least:

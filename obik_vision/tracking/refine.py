@@ -1,14 +1,14 @@
 """Drift-free track positions: affine alignment of each track's first patch (inverse compositional).
 
 Frame-to-frame KLT with a translation model drifts on a turning surface: each frame's patch is
-matched to the last one, the small bias of a translation fitted to a rotated patch (and of the
-background inside a window that straddles a link's edge) adds up, about 0.1 px a frame on
-paper-2r's second link, millimetres over a track's life. Here every track keeps the patch where
-it was born (its template) and, each frame, the 2D affine warp that maps that template onto the
-current image is refined from KLT's translation by Gauss-Newton (Baker and Matthews'
-inverse compositional algorithm: the steepest-descent images and the Hessian are the template's,
-computed once). The track's position is the warped template centre, tied to the first sighting,
-not to the last frame, so errors do not accumulate.
+matched to the last one, and the small bias of a translation fitted to a rotated patch (and of
+the background inside a window that straddles a link's edge) is never corrected: a fraction of
+a pixel a frame, it adds up over the hundreds of frames a track lives. Here every track keeps
+the patch where it was born (its template) and, each frame, the 2D affine warp that maps that
+template onto the current image is refined from KLT's translation by Gauss-Newton (Baker and
+Matthews' inverse compositional algorithm: the steepest-descent images and the Hessian are the
+template's, computed once). The track's position is the warped template centre, tied to the
+first sighting, not to the last frame, so errors do not accumulate.
 
 Two things make it hold on real links: template pixels whose depth at birth differs from the
 centre's (the background behind a link's edge) get zero weight, so the fit follows the surface
