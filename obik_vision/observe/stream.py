@@ -26,7 +26,7 @@ import numpy as np
 
 from obik_vision.camera import RGBDFrame
 from obik_vision.mechanism import Mechanism
-from obik_vision.observe.frontend import ModelKeypoints
+from obik_vision.observe.following import ModelKeypoints
 from obik_vision.observe.observer import Observation, Observer
 
 # Keypoints followed from frame to frame by KLT and their patch alignment are good to about a
