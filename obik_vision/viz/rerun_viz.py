@@ -20,9 +20,7 @@ servo stage on ``servo_frame`` and ``servo_time``, a run of its own after the re
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import os
 import pathlib
 import uuid
 
@@ -31,6 +29,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
+from obik_vision.io.common import StagedFile
 
 APP_ID = "obik-vision"
 
@@ -78,6 +77,7 @@ class Viz:
         self.enabled = bool(rrd or spawn or connect is not None)
         self._rrd = pathlib.Path(rrd) if rrd else None
         self._tmp: pathlib.Path | None = None
+        self._staging: StagedFile | None = None
         self._owner = True
         self._timelines = ("frame", "time")
         self._images = True
@@ -89,8 +89,9 @@ class Viz:
             self.rec.send_recording_name(name)
         sinks = []
         if self._rrd is not None:
-            self._rrd.parent.mkdir(parents=True, exist_ok=True)
-            self._tmp = self._rrd.with_name(f".{self._rrd.name}.partial")
+            # written to a staging file of its own beside the .rrd, renamed into place when complete
+            self._staging = StagedFile(self._rrd)
+            self._tmp = self._staging.tmp
             sinks.append(rr.FileSink(str(self._tmp)))
         if spawn:
             rr.spawn(connect=False)
@@ -123,12 +124,12 @@ class Viz:
         self.rec.flush()
         self.rec.disconnect()
         self.rec = None
-        if self._tmp is not None and self._rrd is not None:
+        if self._staging is not None:
+            staging, self._staging = self._staging, None
             if success and self._tmp.exists():
-                os.replace(self._tmp, self._rrd)
+                staging.commit()
             else:
-                with contextlib.suppress(FileNotFoundError):
-                    self._tmp.unlink()
+                staging.discard()
 
     def __enter__(self) -> Viz:
         return self
