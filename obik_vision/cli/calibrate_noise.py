@@ -14,7 +14,8 @@ import argparse
 import itertools
 import logging
 
-from obik_vision.cli.common import add_common_args, progress, run
+from obik_vision.cli.common import add_common_args, positive_int, progress, run
+from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
 from obik_vision.io.model import write_noise_calibration
 from obik_vision.sources.open import SOURCE_KINDS, open_source
@@ -31,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("source", help="a recording of a static scene (frames/, .bag, TUM, Open3D recorder, realsense)")
     p.add_argument("--out", required=True, help="the calibration file to write (calib/NAME.json)")
     p.add_argument("--source", dest="kind", choices=SOURCE_KINDS, help="the kind of source, if not detected")
-    p.add_argument("--frames", type=int, help="at most this many frames (needed for a live camera)")
+    p.add_argument("--frames", type=positive_int, help="at most this many frames (needed for a live camera)")
     add_common_args(p)
     return p
 
@@ -43,8 +44,10 @@ def calibrate_cmd(args: argparse.Namespace) -> int:
     tracks = track_source(
         progress(frames, args.frames or getattr(source, "frame_count", None), "tracking"), source.intrinsics
     )
-    cal = calibrate_noise(tracks)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        cal = calibrate_noise(tracks)
+    except InputError as exc:
+        raise InputError(f"{args.source}: {exc}") from exc
     write_noise_calibration(out, {**cal.as_dict(), "source": str(args.source)})
     log.info(
         "wrote %s: sigma %.3g mm per axis (x %.3g, y %.3g, z %.3g mm at %.2f m; z grows as %.4g z^2 /m), "

@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import add_common_args, nonneg_float, progress, run, seed, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.features import orb_descriptors_at
 from obik_vision.io.common import check_output_file
@@ -35,8 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("frames", help="a simulated recording (frames/ folder with groundtruth.npz)")
     p.add_argument("--out", required=True, help="the tracks.npz to write")
-    p.add_argument("--noise-mm", type=float, default=0.0, help="sigma of the noise per axis, millimetres (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    p.add_argument(
+        "--noise-mm", type=nonneg_float, default=0.0, help="sigma of the noise per axis, millimetres (default 0)"
+    )
+    p.add_argument("--seed", type=seed, default=0, help="seed of the noise (default 0)")
     add_common_args(p)
     return p
 

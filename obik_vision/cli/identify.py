@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from obik_vision.cli.common import add_common_args, run, viz_from_args
+from obik_vision.cli.common import add_common_args, positive_float, run, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.types import Identification
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("tracks", help="a tracks.npz (obik-gt-tracks, obik-track)")
     p.add_argument("--out", required=True, help="the folder to write model.json, joints.npz and report.md into")
     noise = p.add_mutually_exclusive_group()
-    noise.add_argument("--noise-mm", type=float, help="keypoint noise sigma per axis, millimetres")
+    noise.add_argument("--noise-mm", type=positive_float, help="keypoint noise sigma per axis, millimetres")
     noise.add_argument("--noise", metavar="FILE.json", help="a noise calibration (obik.noise/1)")
     p.add_argument("--no-refine", action="store_true", help="skip the maximum-likelihood refinement")
     p.add_argument("--no-report", action="store_true", help="skip report.md and its figures")

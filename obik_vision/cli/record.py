@@ -14,7 +14,16 @@ import sys
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import (
+    add_common_args,
+    image_side,
+    positive_float,
+    positive_int,
+    progress,
+    run,
+    seed,
+    viz_from_args,
+)
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir
 from obik_vision.io.frames import DEFAULT_DEPTH_SCALE, FramesWriter
@@ -39,21 +48,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="a real camera or recording instead: realsense[:SERIAL], a .bag, a TUM or Open3D-recorder folder",
     )
     p.add_argument("--out", required=True, help="the recording folder to write")
-    p.add_argument("--frames", type=int, default=100, help="number of frames (default 100; with --source, at most)")
-    p.add_argument("--fps", type=float, default=30.0, help="camera rate in Hz (default 30)")
-    p.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
-    p.add_argument("--height", type=int, default=480, help="image height in pixels (default 480)")
+    p.add_argument(
+        "--frames", type=positive_int, default=100, help="number of frames (default 100; with --source, at most)"
+    )
+    p.add_argument("--fps", type=positive_float, default=30.0, help="camera rate in Hz (default 30)")
+    p.add_argument("--width", type=image_side, default=640, help="image width in pixels (default 640)")
+    p.add_argument("--height", type=image_side, default=480, help="image height in pixels (default 480)")
     p.add_argument("--camera", help="MJCF camera name (default obik_camera, else the first, else one is placed)")
     p.add_argument(
         "--excitation", choices=POLICIES, help="excitation policy (default: the scene's own, else multisine)"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the excitation (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the excitation (default 0)")
     p.add_argument("--segmentation", action="store_true", help="also write per-pixel body ids")
     p.add_argument("--depth-noise", metavar="FILE.json", help="a real camera's depth noise, e.g. calib/d435.json")
-    p.add_argument("--noise-seed", type=int, default=0, help="seed of the depth noise (default 0)")
+    p.add_argument("--noise-seed", type=seed, default=0, help="seed of the depth noise (default 0)")
     p.add_argument(
         "--depth-scale",
-        type=float,
+        type=positive_float,
         default=DEFAULT_DEPTH_SCALE,
         help=f"depth PNG units per metre ({DEFAULT_DEPTH_SCALE:g})",
     )

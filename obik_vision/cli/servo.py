@@ -25,7 +25,17 @@ import pathlib
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import (
+    add_common_args,
+    nonneg_float,
+    nonneg_int,
+    number_list,
+    positive_float,
+    progress,
+    run,
+    seed,
+    viz_from_args,
+)
 from obik_vision.control.pid import PID
 from obik_vision.control.servo import (
     GroundTruthEyes,
@@ -63,17 +73,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="obik-servo", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("model_file", help="model.json from obik-identify")
     p.add_argument("--scene", required=True, help=f"the simulated mechanism: {', '.join(scene_names())}")
-    p.add_argument("--start", required=True, help="start joint values of the simulator, comma-separated (rad, m)")
+    p.add_argument(
+        "--start",
+        required=True,
+        type=number_list(),
+        help="start joint values of the simulator, comma-separated (rad, m)",
+    )
     goal = p.add_mutually_exclusive_group(required=True)
-    goal.add_argument("--goal", help="goal joint values of the simulator, comma-separated")
+    goal.add_argument("--goal", type=number_list(), help="goal joint values of the simulator, comma-separated")
     goal.add_argument(
         "--goal-image",
         metavar="PATH",
         help="the goal as an image: a colour PNG (with --goal-depth), or a recording folder (with --goal-frame)",
     )
     p.add_argument("--goal-depth", metavar="PNG", help="with a colour --goal-image: its 16-bit depth PNG")
-    p.add_argument("--goal-depth-scale", type=float, default=5000.0, help="depth PNG units per metre (default 5000)")
-    p.add_argument("--goal-frame", type=int, default=0, help="with a recording --goal-image: the frame (default 0)")
+    p.add_argument(
+        "--goal-depth-scale", type=positive_float, default=5000.0, help="depth PNG units per metre (default 5000)"
+    )
+    p.add_argument(
+        "--goal-frame", type=nonneg_int, default=0, help="with a recording --goal-image: the frame (default 0)"
+    )
     p.add_argument(
         "--eyes",
         choices=("keypoints", "image"),
@@ -81,19 +100,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="keypoints: the scene's keypoints with --noise-mm (a model identified from them; default); "
         "image: the rendered image, the model's keypoints found and followed in it",
     )
-    p.add_argument("--noise-mm", type=float, default=0.0, help="keypoint noise sigma per axis, mm (default 0)")
+    p.add_argument("--noise-mm", type=nonneg_float, default=0.0, help="keypoint noise sigma per axis, mm (default 0)")
     p.add_argument(
         "--observer-sigma-mm",
-        type=float,
+        type=positive_float,
         help="the observer's keypoint noise, mm (RANSAC's tolerance, the filter's noise); default: the larger "
         "of --noise-mm and the model's (keypoints eyes), 1 mm (image eyes)",
     )
-    p.add_argument("--seconds", type=float, default=15.0, help="length of the run (default 15)")
-    p.add_argument("--kp", default="1", help="proportional gains per estimated joint (default 1)")
-    p.add_argument("--kd", default="1,0.5", help="derivative gains (default 1,0.5: the paper's)")
-    p.add_argument("--ki", default="0", help="integral gains (default 0: PD)")
-    p.add_argument("--limit", default="inf", help="torque limits per joint (default none beyond the actuators')")
-    p.add_argument("--seed", type=int, default=0, help="seed of the keypoint noise")
+    p.add_argument("--seconds", type=positive_float, default=15.0, help="length of the run (default 15)")
+    p.add_argument(
+        "--kp", type=number_list(0.0), default="1", help="proportional gains per estimated joint (default 1)"
+    )
+    p.add_argument("--kd", type=number_list(0.0), default="1,0.5", help="derivative gains (default 1,0.5: the paper's)")
+    p.add_argument("--ki", type=number_list(0.0), default="0", help="integral gains (default 0: PD)")
+    p.add_argument(
+        "--limit",
+        type=number_list(0.0, above=True, infinite=True),
+        default="inf",
+        help="torque limits per joint (default none beyond the actuators')",
+    )
+    p.add_argument("--seed", type=seed, default=0, help="seed of the keypoint noise")
     p.add_argument(
         "--occlude",
         action="append",
@@ -207,7 +233,7 @@ def servo_cmd(args: argparse.Namespace) -> int:
     eyes.restart()
     observer = Observer(model, np.random.default_rng(args.seed), sigma_m=observer_sigma)
     pid = PID(*gains)
-    frames = int(round(args.seconds * sim.fps))
+    frames = max(1, int(round(args.seconds * sim.fps)))  # any positive length runs at least one frame
     with viz_from_args(args, "obik-servo") as viz, staged_dir(args.out, args.overwrite) as stage:
         names = [j["name"] for j in model["joints"]]
         bar = progress(iter(range(frames)), frames, "servoing")

@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import add_common_args, positive_int, progress, run, viz_from_args
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
 from obik_vision.io.model import read_depth_coefficient
@@ -38,9 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("source", help="a frames/ folder, a .bag, a TUM or Open3D-recorder folder, or 'realsense'")
     p.add_argument("--out", required=True, help="the tracks.npz to write")
     p.add_argument("--source", dest="kind", choices=SOURCE_KINDS, help="the kind of source, if not detected")
-    p.add_argument("--frames", type=int, help="stop after this many frames (needed for a live camera)")
-    p.add_argument("--max-tracks", type=int, default=TrackerSettings.max_tracks, help="most live tracks (300)")
-    p.add_argument("--min-distance", type=int, default=TrackerSettings.min_distance_px, help="track spacing, px (8)")
+    p.add_argument("--frames", type=positive_int, help="stop after this many frames (needed for a live camera)")
+    p.add_argument("--max-tracks", type=positive_int, default=TrackerSettings.max_tracks, help="most live tracks (300)")
+    p.add_argument(
+        "--min-distance", type=positive_int, default=TrackerSettings.min_distance_px, help="track spacing, px (8)"
+    )
     p.add_argument(
         "--depth-noise",
         metavar="FILE.json",

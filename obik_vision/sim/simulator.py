@@ -91,7 +91,10 @@ class Simulator:
         self.data = mujoco.MjData(self.model)
         self.intrinsics = intrinsics_from_fovy(float(self.model.cam_fovy[scene.camera_id]), width, height)
         self.visibility_tol_m = visibility_tol_m
-        self._renderer = mujoco.Renderer(self.model, height, width)
+        try:
+            self._renderer = mujoco.Renderer(self.model, height, width)
+        except mujoco.FatalError as exc:  # the OpenGL driver's largest image, or out of memory
+            raise InputError(f"the simulated camera cannot render {width}x{height} images: {exc}") from exc
         self._far_m = float(self.model.vis.map.zfar * self.model.stat.extent)
         self.reset()
 
