@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import errno
 import pathlib
 from typing import Any
 
@@ -27,6 +28,9 @@ from obik_vision.io.common import (
     COMMANDS_SCHEMA,
     FRAMES_SCHEMA,
     check_schema,
+    check_times,
+    json_int,
+    json_number,
     read_json,
     read_npz,
     write_json,
@@ -36,6 +40,12 @@ from obik_vision.io.intrinsics import read_intrinsics, write_intrinsics
 
 DEFAULT_DEPTH_SCALE = 5000.0  # units per metre: 0.2 mm steps, up to 13.1 m (TUM's convention)
 _NAME = "{:06d}.png"
+
+
+def _imwrite(path: pathlib.Path, image: np.ndarray) -> None:
+    """``cv2.imwrite``, which says only False when it cannot write (a full disk, a folder gone)."""
+    if not cv2.imwrite(str(path), image):
+        raise OSError(errno.EIO, "could not write the image (is the disk full?)", str(path))
 
 
 def _encode_depth(depth_m: np.ndarray, depth_scale: float) -> tuple[np.ndarray, int]:
@@ -78,7 +88,7 @@ class FramesWriter:
         )
         if body_ids is not None:
             (self.folder / "segmentation").mkdir(exist_ok=True)
-            cv2.imwrite(str(self.folder / "segmentation" / name), (body_ids + 1).astype(np.uint16))
+            _imwrite(self.folder / "segmentation" / name, (body_ids + 1).astype(np.uint16))
         self.times.append(float(frame.time_s))
 
     def finish(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -150,9 +160,9 @@ def write_rgbd(
 ) -> int:
     """A frame as a colour PNG and a 16-bit depth PNG (``depth_scale`` units per metre); returns
     the number of depth readings beyond the PNG's range (stored as 0, no reading)."""
-    cv2.imwrite(str(color_path), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+    _imwrite(color_path, cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
     depth, beyond = _encode_depth(frame.depth_m, depth_scale)
-    cv2.imwrite(str(depth_path), depth)
+    _imwrite(depth_path, depth)
     return beyond
 
 
@@ -176,16 +186,19 @@ class FramesFolder(IndexedSource):
             self.folder / "intrinsic.json",
             hint=f" in {self.folder}: record with obik-record or copy the camera's intrinsics there",
         )
-        try:
-            self.depth_scale = float(self.meta["depth_scale"])
-            self.frame_count = int(self.meta["frame_count"])
-            self.times = np.asarray(self.meta["timestamps_s"], float)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"{meta_path}: missing or malformed entry {exc}") from exc
-        if not self.depth_scale > 0:
-            raise InputError(f"{meta_path}: depth_scale must be positive, got {self.depth_scale}")
+        missing = [k for k in ("fps", "frame_count", "depth_scale", "timestamps_s") if k not in self.meta]
+        if missing:
+            raise InputError(f"{meta_path}: missing {', '.join(missing)}")
+        self.fps = json_number(f"{meta_path}: fps", self.meta["fps"], 0.0, above=True)
+        self.depth_scale = json_number(f"{meta_path}: depth_scale", self.meta["depth_scale"], 0.0, above=True)
+        self.frame_count = json_int(f"{meta_path}: frame_count", self.meta["frame_count"], 1)
+        stamps = self.meta["timestamps_s"]
+        if not isinstance(stamps, list):
+            raise InputError(f"{meta_path}: timestamps_s: expected a list of seconds, got {stamps!r:.40}")
+        self.times = np.array([json_number(f"{meta_path}: timestamps_s", t) for t in stamps], float)
         if self.times.shape != (self.frame_count,):
             raise InputError(f"{meta_path}: {len(self.times)} timestamps for {self.frame_count} frames")
+        check_times(f"{meta_path}: timestamps_s", self.times)
         for sub in ("color", "depth"):
             found = sorted((self.folder / sub).glob("*.png"))
             if len(found) != self.frame_count:

@@ -6,6 +6,7 @@ import pathlib
 
 import numpy as np
 
+from obik_vision.errors import InputError
 from obik_vision.io.common import GROUNDTRUTH_SCHEMA, read_npz, write_npz
 from obik_vision.sim.groundtruth import GroundTruth
 
@@ -30,8 +31,12 @@ def write_groundtruth(path: pathlib.Path | str, gt: GroundTruth) -> None:
 
 
 def read_groundtruth(path: pathlib.Path | str) -> GroundTruth:
+    """Read and check; every fault is one :class:`~obik_vision.errors.InputError` naming the file."""
     data = read_npz(path, GROUNDTRUTH_SCHEMA, _ARRAYS + _NAMES)
-    names = {k: tuple(str(s) for s in data[k].reshape(-1)) for k in _NAMES}
-    arrays = {k: data[k] for k in _ARRAYS}
-    arrays["keypoints_visible"] = arrays["keypoints_visible"].astype(bool)
-    return GroundTruth(**arrays, **names)
+    try:
+        names = {k: tuple(str(s) for s in data[k].reshape(-1)) for k in _NAMES}
+        arrays = {k: data[k] for k in _ARRAYS}
+        arrays["keypoints_visible"] = arrays["keypoints_visible"].astype(bool)
+        return GroundTruth(**arrays, **names)
+    except (InputError, ValueError, TypeError) as exc:
+        raise InputError(f"{path}: {exc}") from exc

@@ -12,7 +12,7 @@ import numpy as np
 
 from obik_vision.camera import CameraIntrinsics
 from obik_vision.errors import InputError
-from obik_vision.io.common import read_json, write_json
+from obik_vision.io.common import MAX_IMAGE_SIDE, json_int, read_json, write_json
 
 
 def write_intrinsics(path: pathlib.Path, intrinsics: CameraIntrinsics) -> None:
@@ -29,12 +29,14 @@ def read_intrinsics(path: pathlib.Path, hint: str = "") -> CameraIntrinsics:
         raise InputError(f"{path}: not found{hint}")
     doc = read_json(path)
     try:
-        width, height = int(doc["width"]), int(doc["height"])
         K = np.asarray(doc["intrinsic_matrix"], float).reshape(3, 3).T
-    except (KeyError, TypeError, ValueError) as exc:
+        width, height = doc["width"], doc["height"]
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise InputError(
             f"{path}: not in Open3D's intrinsic layout (width, height, 9-element intrinsic_matrix): {exc}"
         ) from exc
+    width = json_int(f"{path}: width", width, 1, MAX_IMAGE_SIDE)
+    height = json_int(f"{path}: height", height, 1, MAX_IMAGE_SIDE)
     try:
         return CameraIntrinsics.from_K(K, width, height)
     except InputError as exc:

@@ -169,24 +169,38 @@ def read_joints(path: pathlib.Path | str) -> dict[str, np.ndarray]:
 
 
 def read_noise_calibration(path: pathlib.Path | str) -> float:
-    """Sigma per axis (metres) from a noise calibration file ``{"schema": "obik.noise/1", "sigma_m": ...}``."""
+    """Sigma per axis (metres) from a noise calibration file ``{"schema": "obik.noise/1", "sigma_m": ...}``:
+    a positive, finite number (identification's thresholds are multiples of it)."""
+    from obik_vision.io.common import json_number
+
     path = pathlib.Path(path)
     doc = read_json(path)
     check_schema(path, doc.get("schema"), NOISE_SCHEMA)
-    try:
-        sigma = float(doc["sigma_m"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{path}: needs a number sigma_m (metres)") from exc
-    if not (np.isfinite(sigma) and sigma >= 0):
-        raise InputError(f"{path}: sigma_m must be a non-negative number of metres, got {sigma}")
-    return sigma
+    if "sigma_m" not in doc:
+        raise InputError(f"{path}: needs a number sigma_m (metres)")
+    return json_number(f"{path}: sigma_m (metres)", doc["sigma_m"], 0.0, above=True)
 
 
 DEPTH_NOISE_SCHEMA = "obik.depthnoise/1"
 
+# Each entry of a depth noise model: (integer?, minimum, above the minimum?, maximum)
+_DEPTH_NOISE_FIELDS = {
+    "subpixel": (False, 0.0, False, None),
+    "baseline_m": (False, 0.0, True, None),
+    "focal_px": (False, 0.0, True, None),
+    "depth_unit_m": (False, 0.0, False, None),
+    "correlation_px": (False, 0.0, False, None),
+    "edge_jump_m": (False, 0.0, True, None),
+    "edge_hole_px": (True, 0, False, 1000),
+    "dark_threshold": (True, 0, False, 255),
+    "dark_hole_prob": (False, 0.0, False, 1.0),
+}
+
 
 def read_depth_noise(path: pathlib.Path | str):
-    """A depth noise model (``obik.depthnoise/1``, e.g. ``calib/d435.json``) for the simulated camera."""
+    """A depth noise model (``obik.depthnoise/1``, e.g. ``calib/d435.json``) for the simulated camera:
+    every entry a number in its range (see :class:`~obik_vision.sim.depth_noise.DepthNoiseModel`)."""
+    from obik_vision.io.common import json_int, json_number
     from obik_vision.sim.depth_noise import DepthNoiseModel
 
     path = pathlib.Path(path)
@@ -196,12 +210,21 @@ def read_depth_noise(path: pathlib.Path | str):
     unknown = set(doc) - fields - {"schema", "comment"}
     if unknown:
         raise InputError(f"{path}: unknown entries {', '.join(sorted(unknown))}")
-    try:
-        model = DepthNoiseModel(**{k: v for k, v in doc.items() if k in fields})
-        if not (model.coefficient_per_m >= 0 and np.isfinite(model.coefficient_per_m)):
-            raise ValueError("subpixel, focal_px and baseline_m must give a finite non-negative coefficient")
-    except (TypeError, ValueError, ZeroDivisionError) as exc:
-        raise InputError(f"{path}: {exc}") from exc
+    values: dict[str, Any] = {}
+    for key, value in doc.items():
+        if key == "name":
+            if not isinstance(value, str):
+                raise InputError(f"{path}: name: expected a string, got {value!r}")
+            values[key] = value
+        elif key in _DEPTH_NOISE_FIELDS:
+            integer, low, above, high = _DEPTH_NOISE_FIELDS[key]
+            where = f"{path}: {key}"
+            values[key] = json_int(where, value, low, high) if integer else json_number(where, value, low, above)
+            if high is not None and values[key] > high:
+                raise InputError(f"{where}: expected at most {high:g}, got {value!r}")
+    model = DepthNoiseModel(**values)
+    if not np.isfinite(model.coefficient_per_m):
+        raise InputError(f"{path}: subpixel, focal_px and baseline_m give no finite depth noise coefficient")
     return model
 
 
@@ -209,20 +232,24 @@ def read_depth_coefficient(path: pathlib.Path | str) -> float:
     """The depth noise coefficient c (``sigma_z = c z^2``, 1/m) of a camera, for the tracker: from a
     depth noise model (``obik.depthnoise/1``, the camera's specification) or from a noise
     calibration (``obik.noise/1``, measured by ``obik-calibrate-noise``)."""
+    from obik_vision.io.common import json_number
+
     path = pathlib.Path(path)
     doc = read_json(path)
     if doc.get("schema") == DEPTH_NOISE_SCHEMA:
         return float(read_depth_noise(path).coefficient_per_m)
     check_schema(path, doc.get("schema"), NOISE_SCHEMA)
-    c = doc.get("depth_coefficient_per_m")
-    if not isinstance(c, (int, float)) or not (np.isfinite(c) and c >= 0):
-        raise InputError(f"{path}: needs a non-negative number depth_coefficient_per_m (1/m), got {c!r}")
-    return float(c)
+    if "depth_coefficient_per_m" not in doc:
+        raise InputError(f"{path}: needs a non-negative number depth_coefficient_per_m (1/m)")
+    return json_number(f"{path}: depth_coefficient_per_m (1/m)", doc["depth_coefficient_per_m"], 0.0)
 
 
 def write_noise_calibration(path: pathlib.Path, doc: dict) -> None:
-    """A noise calibration (``obik.noise/1``): ``sigma_m`` and what it was measured from."""
-    path.write_text(json.dumps({"schema": NOISE_SCHEMA, **doc}, indent=1) + "\n")
+    """A noise calibration (``obik.noise/1``): ``sigma_m`` and what it was measured from (written
+    atomically: a reader never finds half a file)."""
+    from obik_vision.io.common import write_json
+
+    write_json(path, {"schema": NOISE_SCHEMA, **doc})
 
 
 def with_actuation(model: dict[str, Any], mapping, actuator_names: list[str], source: str) -> dict[str, Any]:

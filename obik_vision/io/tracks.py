@@ -16,7 +16,7 @@ import numpy as np
 
 from obik_vision.camera import CameraIntrinsics
 from obik_vision.errors import InputError
-from obik_vision.io.common import TRACKS_SCHEMA, read_npz, write_npz
+from obik_vision.io.common import MAX_IMAGE_SIDE, TRACKS_SCHEMA, check_times, read_npz, write_npz
 from obik_vision.tracks import Tracks
 
 _KEYS = ("positions", "visible", "pixels", "times", "descriptors", "intrinsics", "image_size", "meta")
@@ -40,29 +40,59 @@ def write_tracks(path: pathlib.Path | str, tracks: Tracks) -> None:
     )
 
 
+def _real(data: dict[str, np.ndarray], key: str, dtype, kinds: str = "iuf") -> np.ndarray:
+    """Array ``key`` as ``dtype``, refused unless its dtype is of ``kinds`` (numpy's kind codes:
+    real numbers by default, never text or complex, which a cast would read or truncate)."""
+    arr = data[key]
+    if arr.dtype.kind not in kinds:
+        what = "integers" if kinds == "iu" else "real numbers"
+        raise InputError(f"{key} must hold {what}, got {arr.dtype}")
+    return arr.astype(dtype)
+
+
 def read_tracks(path: pathlib.Path | str) -> Tracks:
-    """Read and validate; every fault is one :class:`~obik_vision.errors.InputError` naming the file."""
+    """Read and validate; every fault is one :class:`~obik_vision.errors.InputError` naming the file.
+
+    Checked beyond the shapes :class:`~obik_vision.tracks.Tracks` checks: real-valued arrays of
+    the documented types, ``meta`` a JSON object, ``image_size`` two positive integers, ``times``
+    finite and strictly increasing (each frame later than the one before).
+    """
     data = read_npz(path, TRACKS_SCHEMA, _KEYS)
     try:
-        meta = json.loads(str(data["meta"]))
-        h, w = (int(v) for v in data["image_size"].reshape(-1))
-        intrinsics = CameraIntrinsics.from_K(data["intrinsics"], w, h)
+        if data["meta"].shape != () or data["meta"].dtype.kind != "U":
+            raise InputError(f"meta must be one JSON string, got an array {data['meta'].shape} of {data['meta'].dtype}")
+        try:
+            meta = json.loads(str(data["meta"]))
+        except (ValueError, RecursionError) as exc:
+            raise InputError(f"meta: not valid JSON ({exc})") from exc
+        if not isinstance(meta, dict):
+            raise InputError(f"meta must be a JSON object, got {type(meta).__name__}")
+        size = data["image_size"]
+        if size.shape != (2,) or size.dtype.kind not in "iu" or not ((size > 0) & (size <= MAX_IMAGE_SIDE)).all():
+            raise InputError(f"image_size must be two positive integers (height, width), got {size.tolist()}")
+        h, w = (int(v) for v in size)
+        intrinsics = CameraIntrinsics.from_K(_real(data, "intrinsics", np.float64), w, h)
         visible = data["visible"]
         if visible.dtype != bool:
             raise InputError(f"visible must be bool, got {visible.dtype}")
+        times = _real(data, "times", np.float64)
+        if times.ndim == 1:
+            check_times("times", times)
+        views = {}
+        if "view_descriptors" in data and "view_track" in data:
+            views = {
+                "view_descriptors": data["view_descriptors"],
+                "view_track": _real(data, "view_track", np.int64, "iu"),
+            }
         return Tracks(
-            positions=data["positions"].astype(np.float64),
+            positions=_real(data, "positions", np.float64),
             visible=visible,
-            pixels=data["pixels"].astype(np.float32),
-            times=data["times"].astype(np.float64),
+            pixels=_real(data, "pixels", np.float32),
+            times=times,
             descriptors=data["descriptors"],
             intrinsics=intrinsics,
             meta={k: v for k, v in meta.items() if k != "schema"},
-            **(
-                {"view_descriptors": data["view_descriptors"], "view_track": data["view_track"].astype(np.int64)}
-                if "view_descriptors" in data and "view_track" in data
-                else {}
-            ),
+            **views,
         )
-    except (InputError, ValueError, json.JSONDecodeError) as exc:
+    except (InputError, ValueError, TypeError) as exc:
         raise InputError(f"{path}: {exc}") from exc
