@@ -4,19 +4,28 @@ A pipeline has the sections ``[record]``, ``[tracks]`` (with the settings of eac
 ``[tracks.groundtruth]`` and ``[tracks.image]``, so that ``method`` alone switches), ``[identify]``
 and optionally ``[servo]``, and the top-level keys ``name`` and ``description``. :data:`SECTIONS`
 lists every key with its type and default; anything else (an unknown section or key, a wrong
-type, a missing required key) is one :class:`InputError` naming the file and the key. Paths in
-a pipeline are relative to the pipeline file's folder.
+type, a number out of its range, a missing required key) is one :class:`InputError` naming the
+file and the key. Numbers are finite (``inf`` only where a key says so).
+
+A pipeline is a file that may come from anyone, so what it names stays near it: ``name`` is a
+plain name (the run folder ``runs/<name>``, never a path), and its paths are relative to the
+pipeline file's folder and stay inside that folder or the one above it (a project's
+``pipelines/`` beside its ``calib/`` and ``data/``: ``../calib/d435.json``). A ``--set`` override
+is the user's own command line and may name any path.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import pathlib
+import re
 import tomllib
 from dataclasses import dataclass
 from typing import Any
 
 from obik_vision.errors import InputError
+from obik_vision.io.common import IMAGE_SIDE_MAX, IMAGE_SIDE_MIN
 
 REQUIRED = object()
 PIPELINE_KEYS = {"name": "str", "description": "str"}
@@ -24,7 +33,9 @@ PIPELINE_KEYS = {"name": "str", "description": "str"}
 
 @dataclass(frozen=True)
 class Key:
-    """One pipeline key: its type, default, allowed values, and where it applies.
+    """One pipeline key: its type, default, allowed values or range, and where it applies. The
+    ranges are those of the commands the stages run (obik-record --width, ...), so a pipeline
+    that reads is one its stages accept.
 
     ``kind``: ``"int"``, ``"float"``, ``"bool"``, ``"str"``, ``"path"`` (a string, resolved
     against the pipeline's folder) or ``"floats"`` (a number or a list of numbers).
@@ -35,6 +46,9 @@ class Key:
     choices: tuple[str, ...] | None = None
     minimum: float | None = None
     help: str = ""
+    maximum: float | None = None
+    above: bool = False  # strictly above the minimum
+    infinite: bool = False  # "floats" only: +inf allowed (no limit)
 
 
 SECTIONS: dict[str, dict[str, Key]] = {
@@ -42,14 +56,14 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "scene": Key("str", help="a mechanism in data/ (or give model)"),
         "model": Key("path", help="any MJCF with actuators and hinge/slide joints (or give scene)"),
         "frames": Key("int", 100, minimum=2),
-        "fps": Key("float", 30.0, minimum=1e-6),
-        "width": Key("int", 640, minimum=16),
-        "height": Key("int", 480, minimum=16),
+        "fps": Key("float", 30.0, minimum=0.0, above=True),
+        "width": Key("int", 640, minimum=IMAGE_SIDE_MIN, maximum=IMAGE_SIDE_MAX),
+        "height": Key("int", 480, minimum=IMAGE_SIDE_MIN, maximum=IMAGE_SIDE_MAX),
         "camera": Key("str", help="MJCF camera (default obik_camera, else the first, else one is placed)"),
         "excitation": Key("str", choices=("paper", "multisine", "still"), help="default: the scene's own"),
-        "seed": Key("int", 0),
+        "seed": Key("int", 0, minimum=0),
         "depth_noise": Key("path", help="a depth noise model, e.g. calib/d435.json"),
-        "noise_seed": Key("int", 0),
+        "noise_seed": Key("int", 0, minimum=0),
         "segmentation": Key("bool", False, help="per-pixel body ids (scores image tracks against the truth)"),
     },
     "tracks": {
@@ -57,7 +71,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
     },
     "tracks.groundtruth": {
         "noise_mm": Key("float", 0.0, minimum=0.0, help="Gaussian noise per axis on the simulator's keypoints"),
-        "seed": Key("int", 0),
+        "seed": Key("int", 0, minimum=0),
     },
     "tracks.image": {
         "max_tracks": Key("int", 300, minimum=1),
@@ -67,7 +81,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
         ),
     },
     "identify": {
-        "noise_mm": Key("float", minimum=0.0, help="keypoint noise sigma (else noise, else estimated)"),
+        "noise_mm": Key("float", minimum=0.0, above=True, help="keypoint noise sigma (else noise, else estimated)"),
         "noise": Key("path", help="a noise calibration (obik.noise/1)"),
         "refine": Key("bool", True),
         "report": Key("bool", True),
@@ -83,12 +97,12 @@ SECTIONS: dict[str, dict[str, Key]] = {
             help="what the observer sees: the simulator's keypoints (with noise_mm), or the rendered image "
             "(the model's keypoints found and followed in it; the goal pose shown as an image)",
         ),
-        "seconds": Key("float", 15.0, minimum=1e-6),
-        "kp": Key("floats", [1.0]),
-        "kd": Key("floats", [1.0, 0.5]),
-        "ki": Key("floats", [0.0]),
-        "limit": Key("floats", [math.inf]),
-        "seed": Key("int", 0),
+        "seconds": Key("float", 15.0, minimum=0.0, above=True),
+        "kp": Key("floats", [1.0], minimum=0.0),
+        "kd": Key("floats", [1.0, 0.5], minimum=0.0),
+        "ki": Key("floats", [0.0], minimum=0.0),
+        "limit": Key("floats", [math.inf], minimum=0.0, above=True, infinite=True),
+        "seed": Key("int", 0, minimum=0),
     },
 }
 TOP_SECTIONS = tuple(s for s in SECTIONS if "." not in s)
@@ -110,6 +124,18 @@ class Pipeline:
     tracks: dict[str, Any]
     identify: dict[str, Any]
     servo: dict[str, Any] | None
+
+    def input_paths(self) -> list[pathlib.Path]:
+        """The pipeline file and every file it names: what a run reads, which its output must not replace."""
+
+        def paths(v: Any) -> list[pathlib.Path]:
+            if isinstance(v, pathlib.Path):
+                return [v]
+            if isinstance(v, dict):
+                return [p for x in v.values() for p in paths(x)]
+            return []
+
+        return [self.path, *(p for s in TOP_SECTIONS for p in paths(getattr(self, s)))]
 
     def as_dict(self) -> dict[str, Any]:
         """The resolved settings (JSON-ready; paths as strings, infinities as "inf")."""
@@ -206,7 +232,8 @@ def read_pipeline(path: pathlib.Path | str, overrides: tuple[str, ...] = ()) -> 
         raise InputError(f"{path}: [identify] takes noise_mm or noise, not both")
     if sections["servo"] is not None and rec["scene"] is None:
         raise InputError(f"{path}: [servo] needs record.scene: obik-servo runs the mechanisms in data/ only")
-    return Pipeline(path, doc.get("name", path.stem), doc.get("description", ""), **sections)
+    name = check_run_name(f"{path}: name" if "name" in doc else f"{path}: the file name", doc.get("name", path.stem))
+    return Pipeline(path, name, doc.get("description", ""), **sections)
 
 
 def _section(name: str, values: dict, base: pathlib.Path, where) -> dict[str, Any]:
@@ -227,13 +254,14 @@ def _section(name: str, values: dict, base: pathlib.Path, where) -> dict[str, An
                 raise InputError(f"{where(f'{name}.{k}')}: missing (required in [{name}])")
             out[k] = spec.default
             continue
-        out[k] = _value(where(f"{name}.{k}"), values[k], spec, base)
+        label = where(f"{name}.{k}")
+        out[k] = _value(label, values[k], spec, base, from_file=not label.startswith("--set "))
     for k, sub in subs.items():
         out[k] = _section(sub, values.get(k, {}), base, where)
     return out
 
 
-def _value(where: str, v: Any, spec: Key, base: pathlib.Path) -> Any:
+def _value(where: str, v: Any, spec: Key, base: pathlib.Path, from_file: bool = True) -> Any:
     kind = spec.kind
     if kind == "bool":
         if not isinstance(v, bool):
@@ -246,6 +274,8 @@ def _value(where: str, v: Any, spec: Key, base: pathlib.Path) -> Any:
             raise InputError(f"{where}: {v!r} is not one of {', '.join(spec.choices)}")
         if kind == "path":
             p = base / pathlib.Path(v).expanduser()
+            if from_file:
+                _check_near(where, v, base)
             if not p.exists():
                 raise InputError(f"{where}: {p} not found (paths are relative to the pipeline's folder)")
             return p
@@ -254,6 +284,8 @@ def _value(where: str, v: Any, spec: Key, base: pathlib.Path) -> Any:
         items = v if isinstance(v, list) else [v]
         if not items or not all(_is_number(x) for x in items):
             raise InputError(f"{where}: expected a number or a list of numbers, got {_describe(v)}")
+        for x in items:
+            _check_range(where, float(x), spec)
         return [float(x) for x in items]
     if kind == "int":
         if isinstance(v, bool) or not isinstance(v, int):
@@ -262,9 +294,43 @@ def _value(where: str, v: Any, spec: Key, base: pathlib.Path) -> Any:
         if not _is_number(v):
             raise InputError(f"{where}: expected a number, got {_describe(v)}")
         v = float(v)
-    if spec.minimum is not None and v < spec.minimum:
-        raise InputError(f"{where}: {v} is below the minimum {spec.minimum:g}")
+    _check_range(where, v, spec)
     return v
+
+
+def _check_range(where: str, v: float, spec: Key) -> None:
+    if isinstance(v, float) and not (math.isfinite(v) or (spec.infinite and v == math.inf)):
+        raise InputError(f"{where}: expected a finite number, got {v}")
+    if spec.minimum is not None and (v < spec.minimum or (spec.above and v == spec.minimum)):
+        raise InputError(f"{where}: {v} is {'not above' if spec.above else 'below'} the minimum {spec.minimum:g}")
+    if spec.maximum is not None and v > spec.maximum:
+        raise InputError(f"{where}: {v} is above the maximum {spec.maximum:g}")
+
+
+def _check_near(where: str, text: str, base: pathlib.Path) -> None:
+    """A path written in a pipeline file: relative, and inside its folder or the one above."""
+    if pathlib.Path(text).expanduser().is_absolute():
+        raise InputError(f"{where}: {text} is an absolute path; a pipeline names files relative to its folder")
+    target = pathlib.Path(os.path.normpath(base / text))
+    if not (base.parent == target or base.parent in target.parents):
+        raise InputError(
+            f"{where}: {text} leads out of the pipeline's project ({base.parent}); "
+            "a pipeline names files in its folder or the one above it"
+        )
+
+
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,99}")
+
+
+def check_run_name(where: str, name: str) -> str:
+    """A run's name, which becomes the folder ``runs/<name>``: letters, digits and ``_ . + -``,
+    not starting with a dot, at most 100 characters (never a path: no ``/``, no ``..``)."""
+    if not _PLAIN_NAME.fullmatch(name):
+        raise InputError(
+            f"{where}: {name!r} is not a plain name (letters, digits, _ . + -, not starting with a dot; "
+            "it names the run folder runs/<name>)"
+        )
+    return name
 
 
 def _is_number(v: Any) -> bool:
