@@ -31,6 +31,7 @@ import shlex
 import shutil
 import sys
 import time
+import traceback
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -91,6 +92,17 @@ def _as_command(prog: str, argv: list[str], folder: pathlib.Path) -> Iterator[No
         os.chdir(saved_cwd)
 
 
+def _stage_error(exc: Exception) -> str:
+    """What run.json says of a stage's failure: the message of a known error, else its type too."""
+    if isinstance(exc, ObikError):
+        return str(exc)
+    if isinstance(exc, OSError):
+        from obik_vision.cli.common import os_error_line
+
+        return os_error_line(exc)
+    return f"{type(exc).__name__}: {exc} (a bug: the traceback is in run.json)"
+
+
 def _in_units(values: np.ndarray, types: list[str]) -> list[float]:
     """Radians to degrees, metres to millimetres, per joint type."""
     return [round(float(np.degrees(v) if t == "revolute" else 1000 * v), 4) for v, t in zip(values, types)]
@@ -119,9 +131,11 @@ class Run:
         try:
             with _as_command(prog, argv, self.folder):
                 figures = body() or {}
-        except ObikError as exc:
-            entry.update(status="failed", seconds=round(time.perf_counter() - t0, 2), error=str(exc))
-            raise StageError(f"stage {name} failed: {exc}") from exc
+        except Exception as exc:  # any failure is the stage's: run.json says so (a bug's traceback too)
+            entry.update(status="failed", seconds=round(time.perf_counter() - t0, 2), error=_stage_error(exc))
+            if not isinstance(exc, ObikError | OSError):
+                entry["traceback"] = traceback.format_exc()
+            raise StageError(f"stage {name} failed: {entry['error']}") from exc
         entry.update(status=figures.pop("status", "done"), seconds=round(time.perf_counter() - t0, 2), **figures)
 
     # -- the stages ------------------------------------------------------------------------------
@@ -331,7 +345,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     pipe = read_pipeline(args.pipeline, tuple(args.overrides))
     scene = _preflight(pipe)
     out = pathlib.Path(args.out or pathlib.Path("runs") / pipe.name).absolute()
-    check_output_dir(out, args.overwrite)  # fail before any work
+    check_output_dir(out, args.overwrite, pipe.input_paths())  # fail before any work
     from obik_vision.viz.rerun_viz import Viz
 
     t0 = time.perf_counter()
@@ -343,7 +357,7 @@ def run_cmd(args: argparse.Namespace) -> int:
         "status": "running",
     }
     failure: StageError | None = None
-    with staged_dir(out, args.overwrite) as stage:
+    with staged_dir(out, args.overwrite, pipe.input_paths()) as stage:
         shutil.copyfile(pipe.path, stage / "pipeline.toml")
         write_json(stage / "resolved.json", pipe.as_dict())
         rrd = None if args.no_rrd else str(pathlib.Path(args.rrd).absolute() if args.rrd else stage / "run.rrd")
