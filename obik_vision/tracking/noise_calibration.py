@@ -21,6 +21,9 @@ MIN_FRAMES = 10
 MIN_TRACKS = 10
 OUTLIER_FACTOR = 5.0
 MAX_MOVING_FRACTION = 0.2
+# Every depth camera scatters a still point by far more than a micrometre; tracks that scatter less
+# are not a camera's noise (a noise-free simulated camera, or a recording with repeated frames).
+MIN_SIGMA_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,8 @@ def calibrate_noise(tracks: Tracks) -> NoiseCalibration:
     Raises
     ------
     InputError
-        Fewer than 10 tracks seen in 10 frames or more.
+        Fewer than 10 tracks seen in 10 frames or more; tracks that do not scatter at all (no
+        camera noise to measure); more than a fifth of them moving.
     """
     long = np.flatnonzero(tracks.visible.sum(axis=1) >= MIN_FRAMES)
     if len(long) < MIN_TRACKS:
@@ -73,11 +77,20 @@ def calibrate_noise(tracks: Tracks) -> NoiseCalibration:
     std = np.nanstd(p, axis=1, ddof=1)  # (n, 3)
     z = np.nanmean(p[..., 2], axis=1)
     total = np.linalg.norm(std, axis=1)
-    keep = total <= OUTLIER_FACTOR * max(float(np.median(total)), 1e-12)
+    keep = total <= OUTLIER_FACTOR * max(float(np.median(total)), MIN_SIGMA_M)
     if keep.sum() < MIN_TRACKS or (~keep).mean() > MAX_MOVING_FRACTION:
         raise InputError(
             f"the scene is not static: {int((~keep).sum())} of {len(keep)} tracks move far more than the rest; "
             "calibrate on a recording where nothing moves"
+        )
+    if np.median(total[keep]) < MIN_SIGMA_M:
+        moving = (
+            f" (and {int((~keep).sum())} of {len(keep)} tracks move: the scene is not still)" if (~keep).any() else ""
+        )
+        raise InputError(
+            f"the still tracks do not scatter (median {np.median(total[keep]):.2g} m): "
+            f"no camera noise to measure{moving}; "
+            "calibrate on a real camera's recording of a still scene (a simulated camera needs its depth noise)"
         )
     std, z = std[keep], z[keep]
     c = float(np.median(std[:, 2] / z**2))
