@@ -47,7 +47,8 @@ def _real(data: dict[str, np.ndarray], key: str, dtype, kinds: str = "iuf") -> n
     if arr.dtype.kind not in kinds:
         what = "integers" if kinds == "iu" else "real numbers"
         raise InputError(f"{key} must hold {what}, got {arr.dtype}")
-    return arr.astype(dtype)
+    with np.errstate(over="ignore"):  # a value beyond the type's range becomes inf, refused by the checks
+        return arr.astype(dtype)
 
 
 def read_tracks(path: pathlib.Path | str) -> Tracks:
@@ -69,7 +70,8 @@ def read_tracks(path: pathlib.Path | str) -> Tracks:
             raise InputError(f"meta must be a JSON object, got {type(meta).__name__}")
         size = data["image_size"]
         if size.shape != (2,) or size.dtype.kind not in "iu" or not ((size > 0) & (size <= MAX_IMAGE_SIDE)).all():
-            raise InputError(f"image_size must be two positive integers (height, width), got {size.tolist()}")
+            got = size.tolist() if size.shape == (2,) else f"shape {size.shape}"
+            raise InputError(f"image_size must be two positive integers (height, width), got {got}")
         h, w = (int(v) for v in size)
         intrinsics = CameraIntrinsics.from_K(_real(data, "intrinsics", np.float64), w, h)
         visible = data["visible"]
@@ -84,10 +86,13 @@ def read_tracks(path: pathlib.Path | str) -> Tracks:
                 "view_descriptors": data["view_descriptors"],
                 "view_track": _real(data, "view_track", np.int64, "iu"),
             }
+        pixels = _real(data, "pixels", np.float32)
+        if pixels.shape == (*visible.shape, 2) and not np.isfinite(pixels[visible]).all():
+            raise InputError("pixels must be finite where visible")
         return Tracks(
             positions=_real(data, "positions", np.float64),
             visible=visible,
-            pixels=_real(data, "pixels", np.float32),
+            pixels=pixels,
             times=times,
             descriptors=data["descriptors"],
             intrinsics=intrinsics,
