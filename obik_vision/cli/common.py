@@ -157,7 +157,7 @@ def check_outputs(args: argparse.Namespace) -> None:
         if out:
             rrd_real, out_real = pathlib.Path(rrd).resolve(), pathlib.Path(out).resolve()
             if rrd_real == out_real or out_real in rrd_real.parents:
-                raise InputError(f"--rrd {rrd}: is inside --out {out}, which is written as a whole; save it elsewhere")
+                raise InputError(f"--rrd {rrd}: is --out {out} or inside it (written as a whole); save it elsewhere")
         check_output_file(rrd, getattr(args, "overwrite", False), inputs)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import pathlib
 import re
@@ -55,11 +56,14 @@ def read_json(path: pathlib.Path) -> dict:
 def json_number(where: str, value: Any, minimum: float | None = None, above: bool = False) -> float:
     """``value`` of a JSON file as a finite number (not a boolean, not text), at least
     ``minimum`` (above it with ``above``); else an :class:`InputError` starting with ``where``."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise InputError(f"{where}: expected a finite number, got {value!r}")
-    if minimum is not None and (value < minimum or (above and value == minimum)):
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{where}: expected a finite number, got {value!r:.40}")
+    number = float(value) if abs(value) <= 1e308 else math.inf  # float() of a 400-digit integer raises
+    if not math.isfinite(number):
+        raise InputError(f"{where}: expected a finite number, got {value!r:.40}")
+    if minimum is not None and (number < minimum or (above and number == minimum)):
         raise InputError(f"{where}: expected a number {'above' if above else 'of at least'} {minimum:g}, got {value!r}")
-    return float(value)
+    return number
 
 
 def json_int(where: str, value: Any, minimum: int | None = None, maximum: int | None = None) -> int:
@@ -350,7 +354,7 @@ def staged_dir(
     given = check_output_dir(path, overwrite, inputs)
     path = pathlib.Path(os.path.abspath(given))
     created: list[pathlib.Path] = []
-    stage = None
+    stage = old = None
     try:
         created = _make_parents(path.parent)
         remove_stale_staging(path)
@@ -358,15 +362,17 @@ def staged_dir(
         os.chmod(stage, 0o777 & ~_UMASK)
         yield stage
         check_output_dir(given, overwrite, inputs)
-        if path.exists():
-            # the old folder is moved aside first, so that a crash leaves it or the new one, never neither
+        if path.exists():  # the old folder is moved aside, then the new one in: one of them is always in place
             old = pathlib.Path(tempfile.mkdtemp(prefix=_staging_prefix(path), suffix=_STAGING, dir=path.parent))
             os.replace(path, old)
-            os.replace(stage, path)
+        os.replace(stage, path)
+        stage = None
+        if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(stage, path)
     except BaseException as exc:
+        if old is not None and not path.exists():
+            with contextlib.suppress(OSError):  # interrupted between the two renames: the old output back
+                os.replace(old, path)
         if stage is not None:
             shutil.rmtree(stage, ignore_errors=True)
         _remove_empty(created)
