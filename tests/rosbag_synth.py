@@ -148,9 +148,19 @@ def _image(seq: int, ns: int, encoding: str, array: np.ndarray) -> bytes:
     )
 
 
+def made_up_connections() -> dict[str, bytes]:
+    """Connection records for every topic a synthetic bag has, with made-up types and md5sums:
+    enough for this package's reader (which checks neither), not for librealsense."""
+    topics = [*_NEEDED, f"{COLOUR}/info", f"{COLOUR}/info/camera_info", f"{COLOUR}/tf/0"]
+    return {
+        t: _encode_fields({"topic": t.encode(), "type": b"made/Up", "md5sum": b"0" * 32, "message_definition": b""})
+        for t in topics
+    }
+
+
 def synthetic_bag(
     path: pathlib.Path,
-    real_bag: pathlib.Path,
+    real_bag: pathlib.Path | None,
     times_s: list[float],
     width: int = 32,
     height: int = 24,
@@ -159,12 +169,13 @@ def synthetic_bag(
     compression: str = "none",
     depth_missing: tuple[int, ...] = (),
 ) -> pathlib.Path:
-    """A RealSense bag of ``len(times_s)`` frames recorded at ``times_s`` (seconds from the start).
+    """A RealSense bag of ``len(times_s)`` frames recorded at ``times_s`` (seconds from the start),
+    with the connection records of ``real_bag`` (None: made up, for this package's reader only).
 
     Frame k: colour (k, 2k, 3k) everywhere (RGB), depth 1000 + k units of 1 mm everywhere (none
     recorded for the frames in ``depth_missing``).
     """
-    connections = real_connections(real_bag)
+    connections = real_connections(real_bag) if real_bag is not None else made_up_connections()
     K = [0.9 * width, 0.0, width / 2 - 0.5, 0.0, 0.9 * width, height / 2 - 0.5, 0.0, 0.0, 1.0]
     t0 = 1  # ROS time 0 is invalid: static messages go at 1 ns
     msgs = [
