@@ -35,9 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-import obik_vision.io.model as model_io
 from obik_vision.io.frames import FramesFolder
-from obik_vision.io.model import write_model, write_noise_calibration
+from obik_vision.io.model import mechanism_from, write_model, write_noise_calibration
 from obik_vision.io.tracks import write_tracks
 from obik_vision.sim.groundtruth import groundtruth_tracks
 
@@ -52,9 +51,6 @@ MODULES = {
     "obik-servo": "obik_vision.cli.servo",
     "obik-run": "obik_vision.cli.run",
 }
-# model.json's typed parse (a frozen Mechanism in io/model.py) is being written on another branch;
-# until it lands the model.json cases are expected to fail and are not run (they cost a servo run each)
-AWAITS_MECHANISM = not hasattr(model_io, "Mechanism")
 RUN_ALL = bool(os.environ.get("OBIK_FAULTS_ALL"))
 IS_ROOT = os.geteuid() == 0
 CWD = pathlib.Path("w") / "w"  # the commands run two folders down, so that ../../x stays in the sandbox
@@ -82,7 +78,7 @@ def template(tmp_path_factory, small_recording):
 
     ident = identify(tracks, 0.001)
     assert ident.structure.kind == "chain" and len(ident.structure.joints) == 2
-    write_model(work / "model.json", ident, tracks, "tracks.npz")
+    write_model(work / "model.json", mechanism_from(ident, tracks, "tracks.npz"))
     write_noise_calibration(work / "noise.json", {"sigma_m": 0.001, "depth_coefficient_per_m": 0.001})
     _record_still(work / "still")
     _record_still(work / "noisy", depth_noise=True)
@@ -697,12 +693,6 @@ CASES = [
 
 def _param(case: Case):
     marks = list(case.marks)
-    if case.model:
-        marks.append(
-            pytest.mark.xfail(
-                AWAITS_MECHANISM, reason="model.json's typed Mechanism parse (io/model.py)", run=RUN_ALL, strict=False
-            )
-        )
     if case.non_root:
         marks.append(pytest.mark.skipif(IS_ROOT, reason="root writes to read-only folders"))
     return pytest.param(case, id=case.id, marks=marks)

@@ -24,11 +24,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-import obik_vision.io.model as model_io
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError
 from obik_vision.io.frames import FramesFolder, FramesWriter
 from obik_vision.io.model import (
+    mechanism_from,
     read_depth_coefficient,
     read_depth_noise,
     read_model,
@@ -51,8 +51,6 @@ settings.register_profile(
 )
 settings.register_profile("long", parent=settings.get_profile("ci"), max_examples=1000, derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
-
-AWAITS_MECHANISM = not hasattr(model_io, "Mechanism")
 
 # any JSON value: what a hand-edited or corrupted file may hold where a field should be
 json_values = st.recursive(
@@ -172,7 +170,7 @@ def test_tracks_reader_refuses_damaged_bytes(tracks_file, cut, noise, at):
 
 
 # ---------------------------------------------------------------------------------------------
-# model.json (read_model; its typed parse, the Mechanism, is being written beside this)
+# model.json (read_model: its typed parse, the Mechanism)
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +180,7 @@ def model_doc(tmp_path_factory):
     world = chain_world(n_frames=40)
     ident = identify(world.tracks, 0.0005)
     path = tmp_path_factory.mktemp("fuzz-model") / "model.json"
-    write_model(path, ident, world.tracks)
+    write_model(path, mechanism_from(ident, world.tracks))
     doc = json.loads(path.read_text())
     assert len(doc["joints"]) == 2
     return path, doc
@@ -237,7 +235,6 @@ _MODEL_FAULTS = st.one_of(
 )
 
 
-@pytest.mark.xfail(AWAITS_MECHANISM, reason="model.json's typed Mechanism parse (io/model.py)", strict=False)
 @given(fault=_MODEL_FAULTS)
 def test_model_reader_refuses_every_fault(model_doc, fault):
     path, doc = model_doc
