@@ -13,6 +13,12 @@ TOL = {
     "plane_depth_m": 1e-3,  # back-projected depth of a rendered plane vs. the plane
     "depth_png_m": 0.5 / 5000.0 + 1e-7,  # 16-bit depth at 5000 units/m: half a step
     "noise_sigma_rel": 0.05,  # sample sigma of added noise vs. asked, with ~10^4 samples
+    "rounding": 1e-12,  # one float64 quantity computed in another order (metres, radians)
+    "iterative": 1e-9,  # a converged fit or a chain of products against its reference
+    "float32_rel": 1e-6,  # a value stored as float32 against the float64 it came from
+    "timestamp_s": 1e-6,  # time stamps read back from a file (microseconds)
+    "settled_deg": 1.0,  # a servo run has settled: within 1 degree of its goal (the paper's Fig. 7)
+    "image_joint_deg": 0.5,  # a joint value read from images (a goal image, a followed frame) vs. the truth
 }
 
 SMALL = {"width": 160, "height": 120}

@@ -6,6 +6,8 @@ import pytest
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError, ShapeError
 
+from .helpers import TOL
+
 INTR = CameraIntrinsics(640, 480, 600.0, 610.0, 319.5, 239.5)
 
 
@@ -15,7 +17,7 @@ def test_project_backproject_round_trip():
     uv = INTR.project(pts)
     assert uv.shape == (100, 2)
     back = INTR.backproject(uv, pts[:, 2])
-    np.testing.assert_allclose(back, pts, atol=1e-12)
+    np.testing.assert_allclose(back, pts, atol=TOL["rounding"])
 
 
 def test_principal_point_is_the_optical_axis():
@@ -44,7 +46,7 @@ def test_backproject_image_shape():
 def test_scaled_keeps_the_pixel_centre_convention():
     half = INTR.scaled(320, 240)
     p = np.array([0.2, -0.1, 1.5])
-    np.testing.assert_allclose((half.project(p) + 0.5) * 2 - 0.5, INTR.project(p), atol=1e-9)
+    np.testing.assert_allclose((half.project(p) + 0.5) * 2 - 0.5, INTR.project(p), atol=TOL["iterative"])
 
 
 def test_from_K_and_bad_intrinsics():

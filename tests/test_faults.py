@@ -42,6 +42,8 @@ from obik_vision.sim.groundtruth import groundtruth_tracks
 
 from .helpers import SMALL, USER_MJCF
 
+pytestmark = pytest.mark.slow  # end-to-end: the commands run on rendered recordings
+
 MODULES = {
     "obik-record": "obik_vision.cli.record",
     "obik-gt-tracks": "obik_vision.cli.gt_tracks",
@@ -886,7 +888,7 @@ def test_rrd_is_staged_under_a_name_of_its_own(tmp_path):
 
     a, b = Viz(rrd=str(tmp_path / "r.rrd")), Viz(rrd=str(tmp_path / "r.rrd"))
     try:
-        assert a._tmp != b._tmp and a._tmp.name.startswith(f".r.rrd.{os.getpid()}.")
+        assert a.staging_path != b.staging_path and a.staging_path.name.startswith(f".r.rrd.{os.getpid()}.")
     finally:
         a.close(success=False)
         b.close(success=False)

@@ -27,7 +27,7 @@ from obik_vision.identify.types import Clustering, JointTrajectory, PairMotion
 from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
 from obik_vision.tracks import Tracks
 
-from .helpers import chain_world
+from .helpers import TOL, chain_world
 
 
 def _motion_at(world, body, k):
@@ -108,8 +108,8 @@ def test_kabsch_recovers_a_known_transform():
     R = Rotation.from_rotvec([0.3, -0.2, 1.1]).as_matrix()
     t = np.array([0.1, -0.4, 2.0])
     r, tt = kabsch(x, x @ R.T + t)
-    np.testing.assert_allclose(r, R, atol=1e-12)
-    np.testing.assert_allclose(tt, t, atol=1e-12)
+    np.testing.assert_allclose(r, R, atol=TOL["rounding"])
+    np.testing.assert_allclose(tt, t, atol=TOL["rounding"])
 
 
 def test_poses_follow_the_true_motion():
@@ -120,7 +120,7 @@ def test_poses_follow_the_true_motion():
     for b in range(c.n_bodies):
         true_b = int(np.bincount(w.body[c.labels == b]).argmax())
         for k in (5, 30, 59):
-            np.testing.assert_allclose(poses.T_cam_from_ref[k, b], _motion_at(w, true_b, k), atol=1e-9)
+            np.testing.assert_allclose(poses.T_cam_from_ref[k, b], _motion_at(w, true_b, k), atol=TOL["iterative"])
 
 
 def test_the_noise_of_a_typical_moving_body_is_the_median_over_those_that_moved():
@@ -291,6 +291,7 @@ def test_bad_inputs():
         identify(w.tracks, -1.0)
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(tmp_path, small_recording):
     from obik_vision.io.frames import FramesFolder
     from obik_vision.io.model import read_joints, read_model

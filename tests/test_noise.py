@@ -42,6 +42,7 @@ def test_quantisation_holes_and_correlation():
     assert np.corrcoef(e[:, :-1].ravel(), e[:, 1:].ravel())[0, 1] > 0.5
 
 
+@pytest.mark.slow
 def test_calibration_recovers_the_model(tmp_path):
     out = tmp_path / "still"
     proc = run_cli(
@@ -72,6 +73,7 @@ def test_calibration_recovers_the_model(tmp_path):
     assert cal["sigma_m"] > 0
 
 
+@pytest.mark.slow
 def test_calibration_of_a_moving_scene_is_refused(tmp_path, small_recording):
     folder, _ = small_recording
     proc = run_cli("obik-calibrate-noise", str(folder), "--out", str(tmp_path / "cal.json"))

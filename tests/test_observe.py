@@ -13,8 +13,10 @@ from obik_vision.observe.stream import ObservedJoints, observe_stream
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 
-from .helpers import one_error_line, run_cli
+from .helpers import TOL, one_error_line, run_cli
 from .test_observer import _one_frame_model
+
+pytestmark = pytest.mark.slow  # end-to-end: the commands run on rendered recordings
 
 Q_REF = np.array([0.3, 0.5])
 N_FRAMES = 16
@@ -59,7 +61,7 @@ def test_observe_stream_reads_the_joints_and_reports_a_hidden_link_missing(movin
     ok = joints.observed
     err = np.degrees(np.abs(joints.values - truth))[ok]
     assert ok[:6].all() and ok[:, 0].all() and ok[-3:].all(), ok  # the link found again once back
-    assert err.max() < 0.5, err.max()
+    assert err.max() < TOL["image_joint_deg"], err.max()
     assert (joints.body_points[ok[:, 1], 2] >= 3).all()
 
 

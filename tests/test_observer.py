@@ -14,7 +14,7 @@ from obik_vision.sim.groundtruth import groundtruth_tracks
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 
-from .helpers import mechanism_doc
+from .helpers import TOL, mechanism_doc
 
 
 @pytest.fixture(scope="module")
@@ -146,17 +146,23 @@ def test_the_compiled_kinematics_are_the_reference_arithmetic(identified):
         for _ in range(5):
             theta = rng.uniform(-1.0, 1.0, J) * np.where(kin.revolute, 1.0, 0.1)
             np.testing.assert_allclose(
-                kin.points(theta, x, node), kin.points_and_axes(theta, x, node)[0], rtol=0, atol=1e-12
+                kin.points(theta, x, node), kin.points_and_axes(theta, x, node)[0], rtol=0, atol=TOL["rounding"]
             )
             R, t, _, _ = kin.motions(theta[None])  # the batched form, as identification's refinement asks it
             np.testing.assert_allclose(
-                np.einsum("nij,nj->ni", R[0][node], x) + t[0][node], kin.points(theta, x, node), rtol=0, atol=1e-12
+                np.einsum("nij,nj->ni", R[0][node], x) + t[0][node],
+                kin.points(theta, x, node),
+                rtol=0,
+                atol=TOL["rounding"],
             )
             target = kin.points_and_axes(theta, x, node)[0] + rng.normal(0, 1e-3, x.shape)
             start = theta + rng.normal(0, 0.05, J)
             free = np.arange(J)
             np.testing.assert_allclose(
-                kin.fit(start, free, x, target, node), _numpy_fit(kin, start, free, x, target, node), rtol=0, atol=1e-9
+                kin.fit(start, free, x, target, node),
+                _numpy_fit(kin, start, free, x, target, node),
+                rtol=0,
+                atol=TOL["iterative"],
             )
         last = np.flatnonzero(node != model.joints[-1].child)  # none of the last joint's points
         fitted = kin.fit(start, free, x[last], target[last], node[last])
@@ -228,6 +234,7 @@ def test_pid_step_response_and_anti_windup():
     np.testing.assert_array_equal(pid.integral, held)
 
 
+@pytest.mark.slow
 def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
     import json
 
@@ -252,7 +259,7 @@ def test_servo_command_converges_and_refuses_bad_models(tmp_path, identified):
     assert proc.returncode == 0, proc.stderr
     with np.load(out / "servo.npz") as z:
         err = np.degrees(z["true_joints"][-1] - z["goal_sim"])
-        assert np.abs(err).max() < 1.0
+        assert np.abs(err).max() < TOL["settled_deg"]
         assert list(z["actuator_of_joint"]) == [0, 1]
     assert (out / "servo.png").is_file()
     stored = json.loads((out / "model.json").read_text())  # the model, now with its actuator mapping
@@ -385,6 +392,7 @@ def _one_frame_doc(sim, q_ref):
     return mechanism_doc(len(tf.ids), bodies, joints, 1e-4, static_bodies=(0,), camera=cam)
 
 
+@pytest.mark.slow
 def test_goal_from_one_rendered_image_of_a_known_pose():
     """The goal from one colour+depth frame alone: the links turned 34 and 17 degrees from the
     only view the model has of them are located (descriptors swept over angles, the model's
@@ -407,7 +415,9 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
     front = ModelKeypoints(model, sim.intrinsics)
     points = front.find(frame)
     goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points)
-    assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < 0.5, np.degrees(goal - (q_goal - q_ref))
+    assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < TOL["image_joint_deg"], np.degrees(
+        goal - (q_goal - q_ref)
+    )
     assert (front.last_located.keypoints_found[1:] >= 10).all()
     unswept = ModelKeypoints(model, sim.intrinsics, locate=LocateSettings(angle_step_deg=360.0))
     points = unswept.find(frame)
@@ -416,6 +426,7 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
     np.testing.assert_array_equal(unswept.last_located.support[0], unswept.last_located.support[1])
 
 
+@pytest.mark.slow
 def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
     """A small link near the root (3r's turret) shows too few keypoints to be located alone:
     paper-2r's first link kept with 2 of them, it is placed together with the second link (both
@@ -443,7 +454,9 @@ def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
     obs = Observer(model, sigma_m=front.found_sigma_m(points))
     assert obs.body_pose(1, points)[0] is None  # the first link has no pose of its own
     goal = goal_from_points(obs, points)
-    assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < 0.5, np.degrees(goal - (q_goal - q_ref))
+    assert np.abs(np.degrees(goal - (q_goal - q_ref))).max() < TOL["image_joint_deg"], np.degrees(
+        goal - (q_goal - q_ref)
+    )
 
 
 def test_the_front_end_follows_only_the_bodies_the_joints_need():
@@ -477,7 +490,7 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
                     x0, y0, x1, y1 = region
                     u, v = front.tracker.pixels.T
                     inside = (u >= x0) & (v >= y0) & (u < x1) & (v < y1)
-                    carried = np.isin(front.tracker.ids, list(front._keypoint_of))
+                    carried = np.isin(front.tracker.ids, list(front.keypoint_of_track))
                     assert (inside | carried).all()
             live[on].append(len(front.tracker.ids))
             values[on].append(observers[on].observe(points, k / 30.0).joint_values)
@@ -485,9 +498,10 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
     assert np.mean(live[True]) < 0.5 * np.mean(live[False]), (np.mean(live[True]), np.mean(live[False]))
     for on in fronts:
         err = np.degrees(np.array(values[on]) - np.array(truth))
-        assert np.isfinite(err).all() and np.abs(err).max() < 0.5, (on, err)
+        assert np.isfinite(err).all() and np.abs(err).max() < TOL["image_joint_deg"], (on, err)
 
 
+@pytest.mark.slow
 def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     """paper-2r's second link hidden (its pixels painted out) while the joints turn 12
     and 36 degrees: its joint is missing, and once it is back the front end looks for it as in a frame
@@ -515,4 +529,4 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     back = 12 + FollowSettings().relocate_every + 1  # (the next search once it is back)
     assert back < 22
     assert seen[back:].all(), seen[12:]
-    assert np.abs(errors[back:]).max() < 0.5, errors[back:]
+    assert np.abs(errors[back:]).max() < TOL["image_joint_deg"], errors[back:]

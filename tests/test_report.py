@@ -51,6 +51,7 @@ def _check_written(folder, paths):
     return text
 
 
+@pytest.mark.slow
 def test_report_of_the_two_link_arm(tmp_path, identified):
     tracks, ident = identified
     assert ident.structure.joints, "the recording should give joints to report"

@@ -7,7 +7,7 @@ from obik_vision.errors import SceneError
 from obik_vision.sim.scene import load_scene, scene_names
 
 from .conftest import record_small
-from .helpers import USER_MJCF, write
+from .helpers import TOL, USER_MJCF, write
 
 EXPECTED = {
     "paper-2r": (["revolute", "revolute"], 23, 3),
@@ -65,10 +65,10 @@ def test_groundtruth_joint_axes_and_anchors(small_recording):
     R_cam_from_world = gt.T_world_from_cam[:3, :3].T
     t_cam_from_world = -R_cam_from_world @ gt.T_world_from_cam[:3, 3]
     up = R_cam_from_world @ [0.0, 0.0, 1.0]
-    np.testing.assert_allclose(gt.joint_axes_cam[:, 0], np.tile(up, (len(gt.times), 1)), atol=1e-9)
+    np.testing.assert_allclose(gt.joint_axes_cam[:, 0], np.tile(up, (len(gt.times), 1)), atol=TOL["iterative"])
     np.testing.assert_allclose(
-        gt.joint_anchors_cam[0, 0], R_cam_from_world @ [0, 0, 0.101] + t_cam_from_world, atol=1e-9
+        gt.joint_anchors_cam[0, 0], R_cam_from_world @ [0, 0, 0.101] + t_cam_from_world, atol=TOL["iterative"]
     )
     # the elbow's anchor rides on link 1, 0.35 m from the shoulder
     dist = np.linalg.norm(gt.joint_anchors_cam[:, 1] - gt.joint_anchors_cam[:, 0], axis=1)
-    np.testing.assert_allclose(dist, np.hypot(0.35, 0.051), atol=1e-9)
+    np.testing.assert_allclose(dist, np.hypot(0.35, 0.051), atol=TOL["iterative"])

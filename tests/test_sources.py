@@ -33,6 +33,7 @@ from obik_vision.sources.align import DepthToColour, StreamCamera
 from obik_vision.sources.common import associate, depth_to_metres, find_gaps, register_depth
 from obik_vision.sources.tum import TUM_CAMERAS, TUM_DEFAULT_CAMERA
 
+from .helpers import TOL
 from .rosbag_synth import synthetic_bag
 
 REALDATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
@@ -109,7 +110,7 @@ def test_real_bag_colour_is_paired_with_the_depth_frame_recorded_nearest(bag_rea
     assert nearest == 0  # 54 ms before the colour frame; the other is 114 ms after it
     aligned = source.align(raw)
     np.testing.assert_array_equal(np.isnan(frames[0].depth_m), aligned == 0)
-    np.testing.assert_allclose(frames[0].depth_m[aligned > 0], aligned[aligned > 0] / 1000.0, rtol=1e-6)
+    np.testing.assert_allclose(frames[0].depth_m[aligned > 0], aligned[aligned > 0] / 1000.0, rtol=TOL["float32_rel"])
 
 
 def test_bag_backprojection_matches_open3ds_point_cloud(bag_read, open3d_bag_frame):
@@ -148,12 +149,12 @@ def test_bag_times_are_the_recorded_ones_and_gaps_are_reported(tmp_path, caplog)
         source = RSBagSource(bag)
     frames = list(source)
     assert [f.index for f in frames] == list(range(6))
-    np.testing.assert_allclose([f.time_s for f in frames], times, atol=1e-6)
+    np.testing.assert_allclose([f.time_s for f in frames], times, atol=TOL["timestamp_s"])
     assert [(g.before, g.missing) for g in source.dropped_frames] == [(3, 1), (5, 3)]
     assert "dropped before frame 3" in caplog.text and "dropped before frame 5" in caplog.text
     for k, f in enumerate(frames):
         np.testing.assert_array_equal(f.rgb[0, 0], [k, 2 * k, 3 * k])
-        np.testing.assert_allclose(f.depth_m, (1000 + k) / 1000.0, rtol=1e-6)
+        np.testing.assert_allclose(f.depth_m, (1000 + k) / 1000.0, rtol=TOL["float32_rel"])
     again = list(source)  # a second pass replays the file from the start
     assert [f.time_s for f in again] == [f.time_s for f in frames]
     np.testing.assert_array_equal(again[-1].rgb, frames[-1].rgb)
@@ -225,9 +226,9 @@ def test_colour_without_depth_near_it_is_left_out_and_said(tmp_path, caplog):
         source = RSBagSource(bag)
     frames = list(source)
     assert source.unpaired_colour == 1 and len(frames) == source.frame_count == 2
-    np.testing.assert_allclose([f.time_s for f in frames], [0.0, 2 / 30], atol=1e-6)
+    np.testing.assert_allclose([f.time_s for f in frames], [0.0, 2 / 30], atol=TOL["timestamp_s"])
     assert [int(f.rgb[0, 0, 0]) for f in frames] == [0, 2]  # each colour frame with its own depth
-    np.testing.assert_allclose([float(f.depth_m[0, 0]) for f in frames], [1.000, 1.002], rtol=1e-6)
+    np.testing.assert_allclose([float(f.depth_m[0, 0]) for f in frames], [1.000, 1.002], rtol=TOL["float32_rel"])
     assert "1 of 3 colour frames have no depth frame within one frame period" in caplog.text
 
 
@@ -313,7 +314,7 @@ def test_tum_frame_reads_at_5000_units_per_metre(tmp_path):
     raw = cv2.imread(str(TUM_DEPTH), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16
     np.testing.assert_array_equal(np.isnan(frame.depth_m), raw == 0)
-    np.testing.assert_allclose(frame.depth_m[raw > 0], raw[raw > 0] / 5000.0, rtol=1e-6)
+    np.testing.assert_allclose(frame.depth_m[raw > 0], raw[raw > 0] / 5000.0, rtol=TOL["float32_rel"])
     assert 0.5 < float(np.nanmedian(frame.depth_m)) < 5.0
     bgr = cv2.imread(str(TUM_COLOUR), cv2.IMREAD_COLOR)
     np.testing.assert_array_equal(frame.rgb, bgr[..., ::-1])
@@ -394,7 +395,9 @@ def test_open3d_recorder_folder(tmp_path, caplog):
     assert source.intrinsics == CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
     frames = list(source)
     np.testing.assert_allclose([f.time_s for f in frames], [0, 1 / 30, 2 / 30])
-    np.testing.assert_allclose(frames[0].depth_m[raw > 0], raw[raw > 0] / 1000.0, rtol=1e-6)  # default 1000/m
+    np.testing.assert_allclose(
+        frames[0].depth_m[raw > 0], raw[raw > 0] / 1000.0, rtol=TOL["float32_rel"]
+    )  # default 1000/m
     assert np.isnan(frames[0].depth_m[raw == 0]).all()
     jpeg = cv2.imread(str(folder / "color" / "000000.jpg"))
     np.testing.assert_array_equal(frames[0].rgb, jpeg[..., ::-1])
@@ -405,7 +408,7 @@ def test_open3d_save_frames_layout_uses_its_depth_scale_and_fps(tmp_path):
     source = Open3DRecorderFolder(folder)
     assert source.depth_units_per_m == 5000.0
     np.testing.assert_allclose(source.times, [0, 1 / 15])
-    np.testing.assert_allclose(source.read(1).depth_m[raw > 0], raw[raw > 0] / 5000.0, rtol=1e-6)
+    np.testing.assert_allclose(source.read(1).depth_m[raw > 0], raw[raw > 0] / 5000.0, rtol=TOL["float32_rel"])
 
 
 def test_open3d_recorder_folder_faults(tmp_path):

@@ -5,6 +5,7 @@ import shutil
 
 import cv2
 import numpy as np
+import pytest
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.io.tracks import read_tracks
@@ -106,7 +107,7 @@ def test_depth_sampling_follows_its_rule_on_slopes_edges_holes_and_noise():
             )
             assert (np.isfinite(z) == np.isfinite(ref)).all()
             assert 0.2 < np.isfinite(z).mean() < 0.9  # the cases are all there
-            np.testing.assert_allclose(z[np.isfinite(z)], ref[np.isfinite(ref)], atol=1e-9)
+            np.testing.assert_allclose(z[np.isfinite(z)], ref[np.isfinite(ref)], atol=TOL["iterative"])
 
 
 def test_a_track_through_an_occlusion_keeps_its_index():
@@ -275,6 +276,7 @@ def test_depth_tolerances_follow_the_cameras_depth_noise():
     assert rms < 0.85 * sigma, (rms, sigma)
 
 
+@pytest.mark.slow
 def test_track_command_end_to_end(tmp_path, small_recording):
     folder, _ = small_recording
     out = tmp_path / "tracks.npz"
@@ -287,6 +289,7 @@ def test_track_command_end_to_end(tmp_path, small_recording):
     assert (tmp_path / "t.rrd").is_file()
 
 
+@pytest.mark.slow
 def test_track_command_bad_inputs(tmp_path, small_recording):
     folder, _ = small_recording
     (tmp_path / "empty").mkdir()
@@ -325,8 +328,8 @@ def test_blank_images_give_zero_tracks_and_a_warning(tmp_path, small_recording):
     assert read_tracks(out).n_points == 0
 
 
+@pytest.mark.slow
 def test_record_and_track_a_real_bag(tmp_path):
-    import pytest
 
     from .test_sources import BAG
 
@@ -379,7 +382,7 @@ def test_a_tracker_told_where_to_look_detects_only_there_and_ends_what_it_is_tol
     gap = np.abs(out.pixels[new, None, :] - seeds[None]).max(axis=2).min(axis=1)
     assert (gap <= 16.5).all(), gap
     assert np.isin(kept[~near], out.ids).mean() > 0.95  # the others carried on
-    changed = tr._depth_change(depth)  # (a third frame, the same depth)
+    changed = tr.depth_change_mask(depth)  # (a third frame, the same depth)
     assert (changed[:10] == 255).all() and (changed[:, :30] == 255).all()
     assert (changed[60:180, 80:260] == 0).all()
 

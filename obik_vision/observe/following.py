@@ -172,6 +172,11 @@ class ModelKeypoints:
         self.last_located: Located | None = None
         self.reset()
 
+    @property
+    def keypoint_of_track(self) -> dict[int, int]:
+        """{track id: model keypoint} of the live tracks that carry one (a copy)."""
+        return dict(self._keypoint_of)
+
     def reset(self) -> None:
         """Forget every track (a new stream, or a jump in time): the next frame is located."""
         # the tracks' later ORB views are for identification (``Tracks.views``); nothing here

@@ -262,7 +262,7 @@ class KeypointTracker:
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
         self._opencv_s += time.perf_counter() - t0
         # (OpenCV 5's Python binding takes images here, not prebuilt pyramids)
-        self._changed = self._depth_change(frame.depth_m)
+        self._changed = self.depth_change_mask(frame.depth_m)
         lost = self._track(gray, frame.depth_m)
         self._prev = gray
         # a track that stands still over depth that did not change has last frame's point
@@ -408,7 +408,7 @@ class KeypointTracker:
         x0, y0 = min(max(x0, 0), w), min(max(y0, 0), h)
         return x0, y0, max(min(x1, w), x0), max(min(y1, h), y0)
 
-    def _depth_change(self, depth_m: np.ndarray) -> np.ndarray | None:
+    def depth_change_mask(self, depth_m: np.ndarray) -> np.ndarray | None:
         """(H, W) uint8, non-zero within a template's reach of a depth that changed since the
         last frame (None on the first frame). The static background's tracks skip their depth
         and occlusion checks where nothing changed: the same pixel over the same depth is the

@@ -102,6 +102,11 @@ class Viz:
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
 
     # -- lifecycle -------------------------------------------------------------------------------
+    @property
+    def staging_path(self) -> pathlib.Path | None:
+        """Where the recording is written until it is complete (None: no ``--rrd``)."""
+        return self._tmp
+
     def part(self, frame_timeline: str = "frame", time_timeline: str = "time", images: bool = True) -> Viz:
         """The same recording for one stage of a larger run, on the given timelines.
 
