@@ -32,6 +32,17 @@ def body_of_node(node: int) -> int | None:
     return None if node == CAMERA_NODE else node - 1
 
 
+def _freeze(obj, *names: str) -> None:
+    """Replace the arrays ``names`` of a frozen dataclass by read-only copies: a mechanism is a
+    value, and its kinematics (built once) would disagree with an array changed in place."""
+    for name in names:
+        value = getattr(obj, name)
+        if value is not None:
+            arr = np.array(value)
+            arr.setflags(write=False)
+            object.__setattr__(obj, name, arr)
+
+
 def node_name(node: int) -> str:
     """``camera`` for node 0, ``body<b>`` for body b's node."""
     return "camera" if node == CAMERA_NODE else f"body{node - 1}"
@@ -63,6 +74,9 @@ class Body:
     view_descriptors: np.ndarray
     frames_with_pose: int
 
+    def __post_init__(self) -> None:
+        _freeze(self, "keypoints", "reference_positions_m", "descriptors", "view_keypoint", "view_descriptors")
+
     @property
     def node(self) -> int:
         return node_of_body(self.id)
@@ -78,6 +92,9 @@ class JointEvidence:
     singular_values_rotation: np.ndarray
     singular_values_translation: np.ndarray
     singular_values_pivot: np.ndarray
+
+    def __post_init__(self) -> None:
+        _freeze(self, "singular_values_rotation", "singular_values_translation", "singular_values_pivot")
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +128,9 @@ class Joint:
     alternative_parents: tuple[int, ...] = ()
     decided_by: JointEvidence | None = None
 
+    def __post_init__(self) -> None:
+        _freeze(self, "axis", "pivot_m")
+
     @property
     def revolute(self) -> bool:
         return self.type == "revolute"
@@ -138,6 +158,9 @@ class Camera:
     width: int
     height: int
     K: np.ndarray
+
+    def __post_init__(self) -> None:
+        _freeze(self, "K")
 
 
 @dataclass(frozen=True)
@@ -167,6 +190,9 @@ class DofMatrix:
 
     nodes: tuple[str, ...]
     F: np.ndarray
+
+    def __post_init__(self) -> None:
+        _freeze(self, "F")
 
 
 @dataclass(frozen=True)
@@ -201,6 +227,9 @@ class Actuation:
     sign: np.ndarray
     clarity: np.ndarray
     response: np.ndarray
+
+    def __post_init__(self) -> None:
+        _freeze(self, "actuator_of_joint", "sign", "clarity", "response")
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,6 +271,9 @@ class Mechanism:
     version: str = ""
     actuation: Actuation | None = None
     _kinematics: list = field(default_factory=list, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _freeze(self, "keypoint_body")
 
     @property
     def n_bodies(self) -> int:

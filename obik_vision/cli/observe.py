@@ -17,12 +17,20 @@ from __future__ import annotations
 import argparse
 import itertools
 import logging
-import signal
 import sys
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import (
+    Terminated,
+    add_common_args,
+    float_range,
+    int_range,
+    progress,
+    run,
+    seed,
+    viz_from_args,
+)
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir
 from obik_vision.io.model import read_model
@@ -38,30 +46,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder for joints.npz and joints.csv")
     p.add_argument("--source", dest="kind", choices=SOURCE_KINDS, help="the kind of source, if not detected")
     p.add_argument(
-        "--frames", type=int, help="stop after this many frames (default: the whole recording, or until Ctrl-C)"
+        "--frames",
+        type=int_range(1),
+        help="stop after this many frames (default: the whole recording, or until Ctrl-C)",
     )
     p.add_argument(
         "--sigma-mm",
-        type=float,
+        type=float_range(0.0, above=True),
         help="keypoint noise at run time, mm (default 1, or the model's if larger): RANSAC tolerance, filter",
     )
-    p.add_argument("--seed", type=int, default=0, help="RANSAC's random samples (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="RANSAC's random samples (default 0)")
     add_common_args(p)
     return p
-
-
-class _StopRequestedError(Exception):
-    """SIGTERM, turned into a stop of the stream."""
 
 
 def observe_cmd(args: argparse.Namespace) -> int:
     from obik_vision.io.observed import write_observed_csv, write_observed_joints
     from obik_vision.observe.stream import ObservedJoints, observe_stream
 
-    if args.frames is not None and args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
-    if args.sigma_mm is not None and not (np.isfinite(args.sigma_mm) and args.sigma_mm > 0):
-        raise InputError(f"--sigma-mm must be a positive number of millimetres, got {args.sigma_mm}")
     mechanism = read_model(args.model_file)
     if not mechanism.joints:
         raise InputError(f"{args.model_file}: the model has no joints: nothing to observe")
@@ -78,11 +80,6 @@ def observe_cmd(args: argparse.Namespace) -> int:
     frames = itertools.islice(iter(source), args.frames) if args.frames else iter(source)
     sigma = None if args.sigma_mm is None else args.sigma_mm / 1000.0
     seen, interrupted = [], ""
-
-    def on_term(signum, _frame):
-        raise _StopRequestedError
-
-    previous = signal.signal(signal.SIGTERM, on_term)
     with viz_from_args(args, "obik-observe") as viz, staged_dir(args.out, args.overwrite) as stage:
         viz.camera(source.intrinsics)
         kin = mechanism.kinematics()
@@ -92,12 +89,10 @@ def observe_cmd(args: argparse.Namespace) -> int:
                 seen.append(f)
                 if viz.enabled:
                     viz.observed(mechanism, kin, f, source.intrinsics)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # the stream stops; what was seen is kept
             interrupted = "interrupted (Ctrl-C)"
-        except _StopRequestedError:
-            interrupted = "stopped (SIGTERM)"
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+        except Terminated as exc:
+            interrupted = f"stopped ({exc})"
         if not seen:
             raise InputError(
                 f"{args.source}: no frames" + (f" ({interrupted} before the first)" if interrupted else "")

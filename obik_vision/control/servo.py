@@ -250,10 +250,10 @@ def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int
     InputError
         Before anything moves, when a joint is not observed at the start (a body the camera
         cannot find there). The links are dynamically coupled: a joint's motion under each
-        actuator alone does not tell its own actuator from another's reaction (paper-2r with
-        its second link unseen: the shoulder moved 0.052 rad per unit of its own motor and 0.063
-        of the elbow's), so no joint could be mapped, and the servo would not move. Probing
-        from another pose, or a model identified from a recording that shows this pose, can.
+        actuator alone does not tell its own actuator from another's reaction (a joint's own
+        motor can move it less than a neighbour's reaction does), so with a joint unseen no
+        joint can be mapped, and the servo would not move. Probing from another pose, or a
+        model identified from a recording that shows this pose, can.
     """
     eyes = eyes or GroundTruthEyes()
     n_act = sim.model.nu

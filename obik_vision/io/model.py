@@ -222,7 +222,7 @@ def model_dict(mechanism: Mechanism) -> dict[str, Any]:
 
 
 def write_model(path: pathlib.Path, mechanism: Mechanism) -> None:
-    path.write_text(json.dumps(model_dict(mechanism), indent=1) + "\n")
+    path.write_text(json.dumps(model_dict(mechanism), indent=1, allow_nan=False) + "\n")
 
 
 class _Reader:
@@ -449,6 +449,8 @@ def parse_model(doc: Any, path: pathlib.Path | str = "model.json") -> Mechanism:
         root=r.string(st.get("root", "camera"), "structure.root"),
     )
     dof = doc.get("dof_matrix") or {}
+    if not isinstance(dof, dict):
+        raise r.fail("dof_matrix", f"expected an object, got {type(dof).__name__}")
     F_rows = r.items(dof.get("F", [[0] * (n_b + 1) for _ in range(n_b + 1)]), "dof_matrix.F", n_b + 1)
     F = np.array(
         [
@@ -465,6 +467,8 @@ def parse_model(doc: Any, path: pathlib.Path | str = "model.json") -> Mechanism:
         for v in r.items(dof.get("nodes", [node_name(n) for n in range(n_b + 1)]), "dof_matrix.nodes", n_b + 1)
     )
     idn = doc.get("identification") or {}
+    if not isinstance(idn, dict):
+        raise r.fail("identification", f"expected an object, got {type(idn).__name__}")
     summary = IdentificationSummary(
         threshold=r.number(idn.get("threshold", 0.0), "identification.threshold"),
         refined=r.boolean(idn.get("refined", False), "identification.refined"),
@@ -472,6 +476,20 @@ def parse_model(doc: Any, path: pathlib.Path | str = "model.json") -> Mechanism:
         points_used=r.integer(idn.get("points_used", 0), "identification.points_used", 0),
         points_discarded=r.integer(idn.get("points_discarded", 0), "identification.points_discarded", 0),
     )
+    moving = {j.child_body for j in joints}
+    if moving & set(structure.static_bodies):
+        b = min(moving & set(structure.static_bodies))
+        raise r.fail("structure.static_bodies", f"body {b} is static and the child of a joint")
+    for b, bd in enumerate(raw_bodies):  # the body's own flag, where it has one, agrees with the structure
+        if "static" in bd and bodies[b].static != (b in structure.static_bodies):
+            raise r.fail(f"bodies[{b}].static", f"is {bodies[b].static}, structure.static_bodies says otherwise")
+        bodies[b] = replace(bodies[b], static=b in structure.static_bodies)
+    names = [j.name for j in joints]
+    if len(set(names)) != len(names):
+        raise r.fail("joints[].name", f"two joints share a name: {names}")
+    for j in joints:
+        if j.child in j.alternative_parents:
+            raise r.fail(f"joints[{j.id}].alternative_parents", f"holds the joint's own child {j.child}")
     mech = Mechanism(
         bodies=tuple(bodies),
         joints=tuple(joints),
@@ -507,12 +525,18 @@ def _parse_actuation(r: _Reader, doc: Any, n_joints: int) -> Actuation:
         actuator_of_joint=np.array(
             [r.integer(a, f"{w}.actuator_of_joint[{j}]", -1, n_a - 1) for j, a in enumerate(act)], np.int64
         ),
-        sign=r.vector(r.field(doc, "sign", w), f"{w}.sign", n_joints),
+        sign=_signs(r, r.vector(r.field(doc, "sign", w), f"{w}.sign", n_joints), f"{w}.sign"),
         clarity=r.vector(r.field(doc, "clarity", w), f"{w}.clarity", n_joints),
         response=np.array(
             [r.vector(row, f"{w}.response[{i}]", n_joints, allow_null=True) for i, row in enumerate(resp)]
         ).reshape(n_a, n_joints),
     )
+
+
+def _signs(r: _Reader, sign: np.ndarray, where: str) -> np.ndarray:
+    if not np.isin(sign, (-1.0, 0.0, 1.0)).all():
+        raise r.fail(where, f"each sign is -1, 0 (undecided) or +1, got {sign.tolist()}")
+    return sign
 
 
 def read_model(path: pathlib.Path | str) -> Mechanism:

@@ -129,6 +129,9 @@ class KinematicModel:
         n_kp = 0 if keypoint_ref is None else len(keypoint_ref)
         self.keypoint_ref = np.zeros((0, 3)) if keypoint_ref is None else np.array(keypoint_ref, float)
         self.keypoint_node = np.zeros(n_kp, np.int64) if keypoint_node is None else np.array(keypoint_node, np.int64)
+        norms = np.linalg.norm(self.axis, axis=1)
+        if not (np.abs(norms - 1.0) < 1e-6).all():
+            raise ValueError(f"joint axes must be unit vectors, their norms are {norms.tolist()}")
         # which nodes each joint moves: its child and everything below it (parents come first)
         self._moves = np.zeros((self.n_joints, self.n_nodes), bool)
         for j in range(self.n_joints):
@@ -205,9 +208,9 @@ class KinematicModel:
         """:func:`motions` at one configuration ``theta`` (J,), read-only arrays (the last answer
         is kept: a fit's final values are asked for next)."""
         theta = np.asarray(theta, float)
-        key = theta.tobytes()
-        if self._last_motion is not None and self._last_motion[0] == key:
-            return self._last_motion[1]
+        key, last = theta.tobytes(), self._last_motion  # one read: another thread may replace it
+        if last is not None and last[0] == key:
+            return last[1]
         out = self.motions(theta)
         for a in out:
             a.setflags(write=False)
@@ -265,11 +268,19 @@ class KinematicModel:
         return out
 
     def joint_axis_at(self, theta: np.ndarray, joint: int) -> tuple[np.ndarray, np.ndarray]:
-        """Joint ``joint``'s unit axis (3,) and a point on it (3,) (metres; for a prismatic joint
-        where its parent's origin is), camera frame, at joint values ``theta`` (J,)."""
-        _, t, axes, pivots = self.motion(np.asarray(theta, float))
-        point = pivots[joint] if self.revolute[joint] else t[self.parent[joint]]
-        return axes[joint] / np.linalg.norm(axes[joint]), point
+        """Joint ``joint``'s unit axis (3,) and a point on it (3,), camera frame, metres, at joint
+        values ``theta`` (J,). A prismatic joint has a direction, not a line: its point is where its
+        child's keypoints are centred (where the motion is seen), or, for a child without
+        keypoints, where the parent's origin has moved."""
+        theta = np.asarray(theta, float)
+        _, t, axes, pivots = self.motion(theta)
+        axis = axes[joint] / np.linalg.norm(axes[joint])
+        if self.revolute[joint]:
+            return axis, pivots[joint]
+        on = np.flatnonzero((self.keypoint_node == self.child[joint]) & np.isfinite(self.keypoint_ref).all(axis=1))
+        if len(on) == 0:
+            return axis, t[self.parent[joint]]
+        return axis, self.keypoints_at(theta, on).mean(axis=0)
 
     def fit(
         self,

@@ -141,10 +141,11 @@ def _targets(sim: Simulator, policy: str) -> np.ndarray:
     return out
 
 
-# Fastest a revolute joint may turn between two frames. A patch turned further than this is
-# beyond KLT's window and the templates' predicted warp: the gantry's light tool, driven to
-# 29 degrees a frame, turned edge-on and back within a few frames, its tracks lived 1 or 2
-# frames, and it carried 8 tracks in 79% of the frames (90% at 20 degrees, 99% at 12).
+# Fastest a revolute joint may turn between two frames. A patch turned further than this leaves
+# KLT's window and the templates' predicted warp, and a light link driven faster turns edge-on
+# and back within a few frames: its tracks live one or two frames, too few for identification.
+# A camera at 30 Hz cannot follow such an excitation, and nobody exciting a mechanism by hand
+# drives it so.
 MAX_TURN_PER_FRAME_RAD = np.radians(20.0)
 
 
