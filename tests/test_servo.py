@@ -236,3 +236,64 @@ def test_a_second_answer_a_frame_does_not_rule_out_does_not_make_a_joint_jump(mo
     truth = sign * (gt.joint_values[1, sim_joint] - gt.joint_values[model["reference_frame"], sim_joint])
     err = np.degrees(np.angle(np.exp(1j * (second.joint_values - truth))))
     assert np.abs(err).max() < 1.0, err
+
+
+def test_run_servo_reports_the_session_and_a_given_mapping_skips_the_probe(model_2r):
+    """The session: every frame goes to ``on_step``, the result carries the start, the goal and
+    the mapping it probed; without noise, that mapping given back (a mapping stored with the
+    model) gives the same run with no probing."""
+    from obik_vision.control.session import ServoSettings, run_servo
+
+    model, _ = model_2r
+    scene = load_scene("paper-2r")
+    settings = ServoSettings(np.ones(2), np.zeros(2), np.array([1.0, 0.5]), np.full(2, np.inf), seconds=1.0)
+    start, goal_q = np.array([0.5, 0.5]), np.array([0.2, 0.3])
+    steps = []
+    first = run_servo(model, scene, start=start, goal_q=goal_q, settings=settings, on_step=steps.append)
+    res = first.servo
+    assert first.probed and first.fps == 30.0 and first.goal_keypoints_found is None
+    assert res.true_joints.shape == (30, 2) and res.estimated.shape == (30, 2) and res.commands.shape == (30, 2)
+    np.testing.assert_array_equal(first.start_sim, start)
+    np.testing.assert_array_equal(first.goal_sim, goal_q)
+    np.testing.assert_array_equal(res.true_joints[0], start)
+    assert [s.index for s in steps] == list(range(30)) and {s.n_frames for s in steps} == {30}
+    assert steps[3].time_s == pytest.approx(0.1) and steps[0].joint_names == first.joint_names
+    np.testing.assert_array_equal(steps[-1].commands, res.commands[-1])
+    again = run_servo(model, scene, start=start, goal_q=goal_q, settings=settings, actuation=first.mapping)
+    assert not again.probed
+    np.testing.assert_array_equal(again.servo.true_joints, res.true_joints)
+
+
+def test_run_servo_refuses_bad_input_before_any_motion(model_2r):
+    from obik_vision.control.session import ServoSettings, run_servo
+    from obik_vision.errors import ShapeError
+
+    model, _ = model_2r
+    scene = load_scene("paper-2r")
+    gains = (np.ones(2), np.zeros(2), np.ones(2), np.full(2, np.inf))
+    ok = {"start": np.zeros(2), "goal_q": np.zeros(2), "settings": ServoSettings(*gains)}
+    with pytest.raises(ShapeError, match=r"start: expected shape \(2\), got \(3,\)"):
+        run_servo(model, scene, **{**ok, "start": np.zeros(3)})
+    with pytest.raises(ShapeError, match=r"kp: expected shape \(2\)"):
+        run_servo(model, scene, **{**ok, "settings": ServoSettings(np.ones(3), *gains[1:])})
+    with pytest.raises(InputError, match=r"the goal: give either"):
+        run_servo(model, scene, start=np.zeros(2), settings=ok["settings"])
+    with pytest.raises(InputError, match="attached eyes need"):
+        run_servo(model, scene, **{**ok, "settings": ServoSettings(*gains, eyes="attached")})
+    with pytest.raises(InputError, match="eyes: expected one of keypoints, image, attached"):
+        run_servo(model, scene, **{**ok, "settings": ServoSettings(*gains, eyes="ears")})
+    other = load_scene("3r")
+    with pytest.raises(InputError, match=r"keypoints, scene 3r \d+: identify this scene's recording first"):
+        run_servo(model, other, start=np.zeros(3), goal_q=np.zeros(3), settings=ok["settings"])
+
+
+def test_the_observer_expects_the_eyes_noise():
+    """Keypoints and attached eyes: the larger of their noise and the model's; image eyes: the
+    noise of keypoints found again in an image; a given value overrides the rule."""
+    from obik_vision.control.session import IMAGE_EYES_SIGMA_M, observer_sigma_m
+
+    assert observer_sigma_m("keypoints", 0.005, 0.001) == 0.005
+    assert observer_sigma_m("keypoints", 0.0, 0.001) == 0.001
+    assert observer_sigma_m("attached", 0.0, 0.002) == 0.002
+    assert observer_sigma_m("image", 0.005, 1e-5) == IMAGE_EYES_SIGMA_M
+    assert observer_sigma_m("image", 0.005, 1e-5, override_m=0.003) == 0.003

@@ -6,11 +6,15 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable, Iterable, Sequence
-from typing import TypeVar
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeVar
 
 from tqdm import tqdm
 
 from obik_vision.errors import ObikError
+
+if TYPE_CHECKING:
+    from obik_vision.viz.rerun_viz import Viz
 
 T = TypeVar("T")
 log = logging.getLogger("obik_vision")
@@ -31,6 +35,31 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors, no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug messages")
     add_viewer_args(parser)
+
+
+@dataclass(frozen=True)
+class Viewer:
+    """A command's viewer flags: where its own rerun recording goes (nowhere by default)."""
+
+    rrd: str | None = None
+    spawn: bool = False
+    connect: str | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Viewer:
+        return cls(rrd=args.rrd, spawn=args.spawn, connect=args.connect)
+
+
+def open_viz(viz: Viz | Viewer | None, name: str) -> Viz:
+    """The recording a stage logs into, for a ``with`` block: ``viz`` itself when it is one (a
+    stage of obik-run: a part of the run's recording, which the stage leaves open), else one
+    opened now from the viewer flags (none given: a no-op), finished when the block ends."""
+    from obik_vision.viz.rerun_viz import Viz
+
+    if isinstance(viz, Viz):
+        return viz
+    v = viz or Viewer()
+    return Viz(rrd=v.rrd, spawn=v.spawn, connect=v.connect, name=name)
 
 
 def viz_from_args(args: argparse.Namespace, name: str):

@@ -91,6 +91,12 @@ def _as_command(prog: str, argv: list[str], folder: pathlib.Path) -> Iterator[No
         os.chdir(saved_cwd)
 
 
+def _stated(x: float) -> float:
+    """``x`` as a stage's command line states it (``%g``: six significant digits), so that the
+    command recorded in run.json repeats the stage exactly."""
+    return float(f"{x:g}")
+
+
 def _in_units(values: np.ndarray, types: list[str]) -> list[float]:
     """Radians to degrees, metres to millimetres, per joint type."""
     return [round(float(np.degrees(v) if t == "revolute" else 1000 * v), 4) for v, t in zip(values, types)]
@@ -269,16 +275,24 @@ class Run:
             log.warning("stage servo skipped: %s", reason)
             return
 
-        def vec(v: list[float]) -> str:
-            return ",".join(f"{x:g}" for x in v)
-
-        argv = ["identify/model.json", "--scene", self.pipe.record["scene"], "--out", "servo"]
-        argv += [f"--{k}={vec(s[k])}" for k in ("start", "goal", "kp", "kd", "ki", "limit")]
-        argv += ["--noise-mm", f"{s['noise_mm']:g}", "--seconds", f"{s['seconds']:g}", "--seed", str(s["seed"])]
-        argv += ["--eyes", s["eyes"]]
+        options = servo_cli.ServoOptions(
+            model_file="identify/model.json",
+            scene=self.pipe.record["scene"],
+            out="servo",
+            start=tuple(_stated(x) for x in s["start"]),
+            goal=tuple(_stated(x) for x in s["goal"]),
+            kp=tuple(_stated(x) for x in s["kp"]),
+            kd=tuple(_stated(x) for x in s["kd"]),
+            ki=tuple(_stated(x) for x in s["ki"]),
+            limit=tuple(_stated(x) for x in s["limit"]),
+            noise_mm=_stated(s["noise_mm"]),
+            seconds=_stated(s["seconds"]),
+            seed=s["seed"],
+            eyes=s["eyes"],
+        )
 
         def body() -> dict:
-            servo_cli.servo_cmd(_ns(servo_cli.build_parser(), argv, self.viz.part("servo_frame", "servo_time")))
+            servo_cli.servo_to_folder(options, viz=self.viz.part("servo_frame", "servo_time"))
             data = read_npz(self.folder / "servo" / "servo.npz", "obik.servo/1", ("times", "true_joints", "goal_sim"))
             times, q, goal = data["times"], data["true_joints"], data["goal_sim"]
             types = [j.type for j in self.scene.joints]
@@ -291,7 +305,7 @@ class Run:
                 "largest_error_last_1s": dict(zip(names, _in_units(np.abs(err[last]).max(axis=0), types))),
             }
 
-        self.stage("servo", "obik-servo", argv, body)
+        self.stage("servo", "obik-servo", options.argv(), body)
 
 
 def _preflight(pipe: Pipeline) -> Scene:

@@ -21,37 +21,115 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import pathlib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
-from obik_vision.control.pid import PID
-from obik_vision.control.servo import (
-    GroundTruthEyes,
-    ImageEyes,
-    Occlusion,
-    goal_from_points,
-    goal_from_pose,
-    probe,
-    servo,
-    unobserved_at_start,
-)
+from obik_vision.cli.common import Viewer, add_common_args, open_viz, progress, run
+from obik_vision.control.servo import Occlusion
+from obik_vision.control.session import ServoRun, ServoSettings, ServoStep, check_eyes, model_facts, run_servo
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir, write_json, write_npz
 from obik_vision.io.model import read_actuation, read_model, with_actuation
-from obik_vision.observe.observer import Observer
 from obik_vision.sim.scene import load_scene, scene_names
-from obik_vision.sim.simulator import Simulator
+
+if TYPE_CHECKING:
+    from obik_vision.viz.rerun_viz import Viz
 
 log = logging.getLogger("obik_vision.servo")
 
 
-def _floats(text: str, n: int, what: str) -> np.ndarray:
+@dataclass(frozen=True)
+class ServoOptions:
+    """obik-servo's options, typed: what its command line states.
+
+    Vectors hold one value for every joint, or one per joint (``start``, ``goal``: the
+    simulator's joints, rad or m; the gains and ``limit``: the model's, in chain order).
+    ``occlude``: ``BODY:START:SECONDS`` each, BODY a simulator body.
+    """
+
+    model_file: str
+    scene: str
+    out: str
+    start: tuple[float, ...]
+    goal: tuple[float, ...] | None = None
+    goal_image: str | None = None
+    goal_depth: str | None = None
+    goal_depth_scale: float = 5000.0
+    goal_frame: int = 0
+    eyes: str = "keypoints"
+    noise_mm: float = 0.0
+    observer_sigma_mm: float | None = None
+    seconds: float = 15.0
+    kp: tuple[float, ...] = (1.0,)
+    kd: tuple[float, ...] = (1.0, 0.5)
+    ki: tuple[float, ...] = (0.0,)
+    limit: tuple[float, ...] = (math.inf,)
+    seed: int = 0
+    occlude: tuple[str, ...] = ()
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ServoOptions:
+        return cls(
+            model_file=args.model_file,
+            scene=args.scene,
+            out=args.out,
+            start=_numbers(args.start, "start"),
+            goal=None if args.goal is None else _numbers(args.goal, "goal"),
+            goal_image=args.goal_image,
+            goal_depth=args.goal_depth,
+            goal_depth_scale=args.goal_depth_scale,
+            goal_frame=args.goal_frame,
+            eyes=args.eyes,
+            noise_mm=args.noise_mm,
+            observer_sigma_mm=args.observer_sigma_mm,
+            seconds=args.seconds,
+            kp=_numbers(args.kp, "kp"),
+            kd=_numbers(args.kd, "kd"),
+            ki=_numbers(args.ki, "ki"),
+            limit=_numbers(args.limit, "limit"),
+            seed=args.seed,
+            occlude=tuple(args.occlude),
+        )
+
+    def argv(self) -> list[str]:
+        """The command line that states these options (after ``obik-servo``)."""
+
+        def vec(v: tuple[float, ...]) -> str:
+            return ",".join(f"{x:g}" for x in v)
+
+        argv = [self.model_file, "--scene", self.scene, "--out", self.out, f"--start={vec(self.start)}"]
+        if self.goal is not None:
+            argv += [f"--goal={vec(self.goal)}"]
+        argv += [f"--{k}={vec(getattr(self, k))}" for k in ("kp", "kd", "ki", "limit")]
+        argv += ["--noise-mm", f"{self.noise_mm:g}", "--seconds", f"{self.seconds:g}", "--seed", str(self.seed)]
+        argv += ["--eyes", self.eyes]
+        if self.goal_image is not None:
+            argv += ["--goal-image", self.goal_image]
+            if self.goal_depth is not None:
+                argv += ["--goal-depth", self.goal_depth, "--goal-depth-scale", f"{self.goal_depth_scale:g}"]
+            else:
+                argv += ["--goal-frame", str(self.goal_frame)]
+        if self.observer_sigma_mm is not None:
+            argv += ["--observer-sigma-mm", f"{self.observer_sigma_mm:g}"]
+        for text in self.occlude:
+            argv += ["--occlude", text]
+        return argv
+
+
+def _numbers(text: str, what: str) -> tuple[float, ...]:
     try:
-        v = np.array([float(x) for x in text.split(",")])
+        return tuple(float(x) for x in text.split(","))
     except ValueError as exc:
-        raise InputError(f"--{what}: expected {n} comma-separated numbers, got {text!r}") from exc
+        raise InputError(f"--{what}: expected comma-separated numbers, got {text!r}") from exc
+
+
+def _per_joint(values: tuple[float, ...], n: int, what: str) -> np.ndarray:
+    """(n,) ``values``: one for every joint, or one per joint."""
+    v = np.array(values, float)
     if len(v) == 1:
         v = np.repeat(v, n)
     if len(v) != n:
@@ -106,169 +184,136 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _goal_frame(args: argparse.Namespace, model: dict):
+def _goal_frame(o: ServoOptions, model):
     """The goal image of ``--goal-image`` as a frame, refused unless the model's camera size."""
     from obik_vision.camera import CameraIntrinsics
     from obik_vision.io.frames import FramesFolder, read_rgbd
 
-    cam = model["camera"]
-    path = pathlib.Path(args.goal_image)
+    facts = model_facts(model)
+    cam_w, cam_h = facts.image_size
+    path = pathlib.Path(o.goal_image)
     if path.is_dir():
         frames = FramesFolder(path)
-        if not 0 <= args.goal_frame < frames.frame_count:
-            raise InputError(f"--goal-frame {args.goal_frame}: {path} has frames 0 to {frames.frame_count - 1}")
-        frame = frames.read(args.goal_frame)
+        if not 0 <= o.goal_frame < frames.frame_count:
+            raise InputError(f"--goal-frame {o.goal_frame}: {path} has frames 0 to {frames.frame_count - 1}")
+        frame = frames.read(o.goal_frame)
     else:
-        if args.goal_depth is None:
+        if o.goal_depth is None:
             raise InputError("--goal-image: a colour image needs its depth image (--goal-depth)")
-        if not args.goal_depth_scale > 0:
-            raise InputError(f"--goal-depth-scale must be positive, got {args.goal_depth_scale}")
-        intr = CameraIntrinsics.from_K(cam["K"], cam["width"], cam["height"])
-        frame = read_rgbd(
-            path, pathlib.Path(args.goal_depth), intr, args.goal_depth_scale, expected="the model's camera is"
-        )
+        if not o.goal_depth_scale > 0:
+            raise InputError(f"--goal-depth-scale must be positive, got {o.goal_depth_scale}")
+        intr = CameraIntrinsics.from_K(facts.K, cam_w, cam_h)
+        frame = read_rgbd(path, pathlib.Path(o.goal_depth), intr, o.goal_depth_scale, expected="the model's camera is")
     w, h = frame.intrinsics.width, frame.intrinsics.height
-    if (w, h) != (cam["width"], cam["height"]):
+    if (w, h) != (cam_w, cam_h):
         raise InputError(
-            f"--goal-image {path}: the goal image is {w}x{h}, the model was identified from "
-            f"{cam['width']}x{cam['height']} images"
+            f"--goal-image {path}: the goal image is {w}x{h}, the model was identified from {cam_w}x{cam_h} images"
         )
     return frame
 
 
-def servo_cmd(args: argparse.Namespace) -> int:
-    from obik_vision.observe.frontend import ModelKeypoints
+def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz | Viewer | None = None) -> ServoRun:
+    """obik-servo's work: read the model (and the goal image), servo, write ``options.out``.
 
-    model = read_model(args.model_file)
-    scene = load_scene(args.scene)
-    if args.eyes == "keypoints" and model["n_keypoints"] != len(scene.keypoint_names):
-        raise InputError(
-            f"{args.model_file}: the model has {model['n_keypoints']} keypoints, scene {args.scene} "
-            f"{len(scene.keypoint_names)}: identify this scene's recording first (or servo with --eyes image)"
-        )
-    n_sim, n_j = len(scene.joints), len(model["joints"])
-    start = _floats(args.start, n_sim, "start")
-    goal_q = None if args.goal is None else _floats(args.goal, n_sim, "goal")
-    gains = [_floats(getattr(args, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]
-    occlusions = tuple(_occlusion(text, scene) for text in args.occlude)
-    if args.observer_sigma_mm is not None and not (args.observer_sigma_mm > 0 and np.isfinite(args.observer_sigma_mm)):
-        raise InputError(f"--observer-sigma-mm must be a positive number, got {args.observer_sigma_mm}")
-    goal_frame = _goal_frame(args, model) if args.goal_image is not None else None
-    check_output_dir(args.out, args.overwrite)  # before anything moves
-    sigma = args.noise_mm / 1000.0
-    cam = model["camera"]
-    size = (cam["width"], cam["height"]) if args.eyes == "image" or goal_frame is not None else (320, 240)
-    sim = Simulator(scene, *size)
-    if args.eyes == "image":
-        eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
-        observer_sigma = 1e-3
-    else:
-        eyes = GroundTruthEyes(sigma, np.random.default_rng(args.seed + 1))
-        observer_sigma = max(sigma, model["noise"]["sigma_m"])
-    if args.observer_sigma_mm is not None:
-        observer_sigma = args.observer_sigma_mm / 1000.0
-    what = f"--goal-image {args.goal_image}"
-    if goal_frame is None and args.eyes == "image":  # image eyes see the goal pose as an image too
-        from obik_vision.camera import RGBDFrame
+    Writes servo.npz, servo.png and model.json (the model with the actuator mapping it used)
+    into ``options.out``, which appears complete or not at all; logs every frame to ``viz``
+    (see :func:`obik_vision.cli.common.open_viz`).
+    """
+    o = options
+    model = read_model(o.model_file)
+    scene = load_scene(o.scene)
+    try:
+        check_eyes(model, scene, o.eyes)
+    except InputError as exc:
+        raise InputError(f"{o.model_file}: {exc}") from exc
+    n_sim, n_j = len(scene.joints), len(model_facts(model).joint_names)
+    start = _per_joint(o.start, n_sim, "start")
+    goal_q = None if o.goal is None else _per_joint(o.goal, n_sim, "goal")
+    gains = [_per_joint(getattr(o, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]
+    occlusions = tuple(_occlusion(text, scene) for text in o.occlude)
+    if o.observer_sigma_mm is not None and not (o.observer_sigma_mm > 0 and np.isfinite(o.observer_sigma_mm)):
+        raise InputError(f"--observer-sigma-mm must be a positive number, got {o.observer_sigma_mm}")
+    goal_image = _goal_frame(o, model) if o.goal_image is not None else None
+    check_output_dir(o.out, overwrite)  # before anything moves
+    actuation = read_actuation(o.model_file, model, list(scene.actuator_names))
+    settings = ServoSettings(
+        *gains,
+        eyes=o.eyes,
+        noise_m=o.noise_mm / 1000.0,
+        observer_sigma_m=None if o.observer_sigma_mm is None else o.observer_sigma_mm / 1000.0,
+        seconds=o.seconds,
+        seed=o.seed,
+        occlusions=occlusions,
+    )
+    with open_viz(viz, "obik-servo") as v:
+        bar = None
 
-        sim.reset(goal_q)
-        rgb, depth, _ = sim.render()
-        goal_frame, what = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics), f"goal {np.round(goal_q, 4).tolist()}"
-    if goal_frame is not None:
-        front = ModelKeypoints(model, goal_frame.intrinsics)
-        points = front.find(goal_frame)
-        goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points, what)
-        log.info(
-            "goal from %s: %s (keypoints found per body %s)",
-            what,
-            np.round(goal, 4).tolist(),
-            front.last_located.keypoints_found.tolist(),
-        )
-        if goal_q is None:
-            goal_q = np.full(n_sim, np.nan)  # the simulator's goal is not known, only the image's
-    else:
-        goal = goal_from_pose(sim, Observer(model), goal_q)
-    sim.reset(start)
-    eyes.restart()
-    mapping = read_actuation(args.model_file, model, list(scene.actuator_names))
-    if mapping is None:
-        # the probe's observer expects the eyes' noise too (the model's own, from its tracks, can be
-        # far tighter than keypoints found again in an image: then no probe moves a joint clearly)
-        push = np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1
-        mapping = probe(sim, Observer(model, sigma_m=observer_sigma), push, eyes=eyes)
-    else:
-        log.info("actuator mapping from %s (no probing): %s", args.model_file, mapping.actuator_of_joint.tolist())
-        unseen = unobserved_at_start(sim, Observer(model, sigma_m=observer_sigma), eyes)
-        if unseen is not None:
-            log.warning("%s: they are held until it does (the probe would refuse this start)", unseen)
-    for j in np.flatnonzero(~mapping.decided):
-        log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
-    sim.reset(start)
-    eyes.restart()
-    observer = Observer(model, np.random.default_rng(args.seed), sigma_m=observer_sigma)
-    pid = PID(*gains)
-    frames = int(round(args.seconds * sim.fps))
-    with viz_from_args(args, "obik-servo") as viz, staged_dir(args.out, args.overwrite) as stage:
-        names = [j["name"] for j in model["joints"]]
-        bar = progress(iter(range(frames)), frames, "servoing")
-        ticks = iter(bar)
+        def show(step: ServoStep) -> None:
+            nonlocal bar
+            if bar is None:
+                bar = progress(None, step.n_frames, "servoing")
+            bar.update()
+            v.set_frame(step.index, step.time_s)
+            v.servo_step(step.joint_names, step.observation.joint_values, step.goal, step.commands)
 
-        def show(k, obs, u):
-            next(ticks, None)
-            viz.set_frame(k, k / sim.fps)
-            viz.servo_step(names, obs.joint_values, goal, u)
-
-        result = servo(
-            sim,
-            observer,
-            pid,
-            mapping,
-            goal,
-            frames,
-            sigma,
-            np.random.default_rng(args.seed + 1),
+        session = run_servo(
+            model,
+            scene,
+            start=start,
+            settings=settings,
+            goal_q=goal_q,
+            goal_image=goal_image,
+            goal_name=f"--goal-image {o.goal_image}",
+            actuation=actuation,
             on_step=show,
-            occlusions=occlusions,
-            eyes=eyes,
         )
-        bar.close()
-        write_npz(
-            stage / "servo.npz",
-            "obik.servo/1",
-            times=result.times,
-            true_joints=result.true_joints,
-            estimated=result.estimated,
-            goal=result.goal,
-            goal_sim=goal_q,
-            start_sim=start,
-            commands=result.commands,
-            joint_commands=result.joint_commands,
-            observed=result.observed,
-            actuator_of_joint=mapping.actuator_of_joint,
-            sign=mapping.sign,
-            clarity=mapping.clarity,
-        )
-        _plot(stage / "servo.png", result, goal_q, scene, args.noise_mm)
-        source = model.get("actuation", {}).get("source", "probing")
-        write_json(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
+        if bar is not None:
+            bar.close()
+        result, mapping = session.servo, session.mapping
+        with staged_dir(o.out, overwrite) as stage:
+            write_npz(
+                stage / "servo.npz",
+                "obik.servo/1",
+                times=result.times,
+                true_joints=result.true_joints,
+                estimated=result.estimated,
+                goal=result.goal,
+                goal_sim=session.goal_sim,
+                start_sim=session.start_sim,
+                commands=result.commands,
+                joint_commands=result.joint_commands,
+                observed=result.observed,
+                actuator_of_joint=mapping.actuator_of_joint,
+                sign=mapping.sign,
+                clarity=mapping.clarity,
+            )
+            _plot(stage / "servo.png", result, session.goal_sim, scene, o.noise_mm)
+            source = model.get("actuation", {}).get("source", "probing")
+            write_json(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
+    goal_q = session.goal_sim
     if np.isfinite(goal_q).all():
         err = np.degrees(result.true_joints[-1] - goal_q)
         log.info(
             "wrote %s: final error %s (sim joints, deg); mapping %s",
-            args.out,
+            o.out,
             np.round(err, 3),
             mapping.actuator_of_joint.tolist(),
         )
     else:
-        err = np.degrees(result.estimated[-1] - goal)
+        err = np.degrees(result.estimated[-1] - result.goal)
         log.info(
             "wrote %s: final error %s (estimated joints against the image's goal, deg); "
             "final sim joints %s; mapping %s",
-            args.out,
+            o.out,
             np.round(err, 3),
             np.round(result.true_joints[-1], 4).tolist(),
             mapping.actuator_of_joint.tolist(),
         )
+    return session
+
+
+def servo_cmd(args: argparse.Namespace) -> int:
+    servo_to_folder(ServoOptions.from_args(args), overwrite=args.overwrite, viz=Viewer.from_args(args))
     return 0
 
 

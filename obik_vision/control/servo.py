@@ -166,6 +166,10 @@ class AttachedEyes:
         p = np.where(seen[:, None], p, np.nan)
         return p + self.rng.normal(0.0, self.sigma_m, p.shape) if self.sigma_m > 0 else p
 
+    def goal(self, sim: Simulator) -> np.ndarray:
+        """The points seen now without noise (the goal pose shown to the camera)."""
+        return AttachedEyes(self.body, self.local).see(sim)
+
     def restart(self) -> None:
         pass
 
@@ -183,8 +187,9 @@ def keypoints_seen(
 
 def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=None) -> np.ndarray:
     """(J,) the goal in the estimated joint space: the mechanism shown at simulator joint values
-    ``goal_q`` (J_sim,), observed without noise (``eyes``: ground-truth keypoints, or
-    :class:`ImageEyes` for a goal image rendered there); the simulator is left in that pose.
+    ``goal_q`` (J_sim,), observed without noise (``eyes``: ground-truth keypoints by default,
+    :class:`AttachedEyes`, or :class:`ImageEyes` for a goal image rendered there); the
+    simulator is left in that pose.
 
     Raises
     ------
