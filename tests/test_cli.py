@@ -104,3 +104,82 @@ def test_gt_tracks_bad_inputs(tmp_path, small_recording):
     assert "has schema 'obik.tracks/1', expected 'obik.groundtruth/1'" in one_error_line(proc, "obik-gt-tracks")
     assert not (tmp_path / "t.npz").exists()
     assert not list(tmp_path.glob(".t.npz*"))
+
+
+def test_stage_options_state_their_command_line():
+    """Each command's typed options and the command line obik-run records for them say the
+    same thing: parsed by the command's own parser, that command line gives the options back."""
+    import math
+
+    from obik_vision.cli import gt_tracks, identify, record, servo, track
+
+    cases = [
+        (record, record.RecordOptions(out="frames", scene="paper-2r")),
+        (
+            record,
+            record.RecordOptions(
+                out="f",
+                model="arm.xml",
+                frames=40,
+                fps=29.97,
+                width=320,
+                height=240,
+                camera="top",
+                excitation="multisine",
+                seed=2,
+                segmentation=True,
+                depth_noise="calib/d435.json",
+                noise_seed=3,
+                depth_scale=1000.0,
+            ),
+        ),
+        (gt_tracks, gt_tracks.GtTracksOptions(frames="frames", out="tracks.npz", noise_mm=1.5, seed=4)),
+        (track, track.TrackOptions(source="frames", out="t.npz")),
+        (
+            track,
+            track.TrackOptions(
+                source="a.bag", out="t.npz", kind="bag", frames=9, max_tracks=50, min_distance=4, depth_noise="n.json"
+            ),
+        ),
+        (identify, identify.IdentifyOptions(tracks="tracks.npz", out="identify", noise_mm=1.0)),
+        (identify, identify.IdentifyOptions(tracks="t.npz", out="i", noise="c.json", refine=False, report=False)),
+        (
+            servo,
+            servo.ServoOptions(
+                model_file="identify/model.json",
+                scene="paper-2r",
+                out="servo",
+                start=(0.785398, 0.785398),
+                goal=(-0.5,),
+                kp=(1.0, 2.0),
+                limit=(math.inf,),
+                noise_mm=1.0,
+                seconds=3.0,
+                seed=5,
+                eyes="image",
+            ),
+        ),
+        (
+            servo,
+            servo.ServoOptions(
+                model_file="m.json",
+                scene="rp",
+                out="s",
+                start=(0.0, 0.15),
+                goal_image="goal.png",
+                goal_depth="goal_depth.png",
+                goal_depth_scale=1000.0,
+                observer_sigma_mm=2.0,
+                occlude=("boom:1:1", "jib:2:0.5"),
+            ),
+        ),
+        (
+            servo,
+            servo.ServoOptions(
+                model_file="m.json", scene="rp", out="s", start=(0.0,), goal_image="frames", goal_frame=7
+            ),
+        ),
+    ]
+    for module, options in cases:
+        args = module.build_parser().parse_args(options.argv())
+        assert type(options).from_args(args) == options, options

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import shlex
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -62,15 +63,9 @@ def open_viz(viz: Viz | Viewer | None, name: str) -> Viz:
     return Viz(rrd=v.rrd, spawn=v.spawn, connect=v.connect, name=name)
 
 
-def viz_from_args(args: argparse.Namespace, name: str):
-    """The command's rerun recording from its viewer flags; or, when ``args.viz`` is set (a
-    command run as a stage of obik-run), that shared recording, which the stage leaves open."""
-    shared = getattr(args, "viz", None)
-    if shared is not None:
-        return shared
-    from obik_vision.viz.rerun_viz import Viz
-
-    return Viz(rrd=args.rrd, spawn=args.spawn, connect=args.connect, name=name)
+def command_line(prog: str) -> str:
+    """The command as typed (its provenance in the files it writes)."""
+    return shlex.join([prog, *sys.argv[1:]])
 
 
 _QUIET = False

@@ -12,11 +12,12 @@ import argparse
 import logging
 import pathlib
 import shlex
-import sys
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import Viewer, add_common_args, command_line, open_viz, progress, run
 from obik_vision.errors import InputError
 from obik_vision.features import orb_descriptors_at
 from obik_vision.io.common import check_output_file
@@ -24,7 +25,10 @@ from obik_vision.io.frames import FramesFolder
 from obik_vision.io.groundtruth import read_groundtruth
 from obik_vision.io.tracks import write_tracks
 from obik_vision.sim.groundtruth import GroundTruth, groundtruth_tracks
-from obik_vision.tracks import DESCRIPTOR_BYTES
+from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
+
+if TYPE_CHECKING:
+    from obik_vision.viz.rerun_viz import Viz
 
 log = logging.getLogger("obik_vision.gt_tracks")
 
@@ -54,13 +58,40 @@ def keypoint_descriptors(frames: FramesFolder, gt: GroundTruth) -> tuple[np.ndar
     return desc, int((~have).sum())
 
 
-def gt_tracks(args: argparse.Namespace) -> int:
-    frames = FramesFolder(args.frames)
-    gt_path = pathlib.Path(args.frames) / "groundtruth.npz"
+@dataclass(frozen=True)
+class GtTracksOptions:
+    """obik-gt-tracks' options, typed: what its command line states."""
+
+    frames: str
+    out: str
+    noise_mm: float = 0.0
+    seed: int = 0
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> GtTracksOptions:
+        return cls(frames=args.frames, out=args.out, noise_mm=args.noise_mm, seed=args.seed)
+
+    def argv(self) -> list[str]:
+        """The command line that states these options (after ``obik-gt-tracks``)."""
+        return [self.frames, "--out", self.out, "--noise-mm", f"{self.noise_mm:g}", "--seed", str(self.seed)]
+
+
+def write_groundtruth_tracks(
+    options: GtTracksOptions, *, overwrite: bool = False, viz: Viz | Viewer | None = None, command: str | None = None
+) -> Tracks:
+    """tracks.npz at ``options.out`` from the ground truth of the recording ``options.frames``.
+
+    ``command`` is the provenance written into the tracks' meta (default: the command line
+    that states ``options``); the tracks are logged to ``viz`` (see
+    :func:`obik_vision.cli.common.open_viz`). Returns the tracks written.
+    """
+    o = options
+    frames = FramesFolder(o.frames)
+    gt_path = pathlib.Path(o.frames) / "groundtruth.npz"
     if not gt_path.is_file():
         raise InputError(f"{gt_path}: not found: ground-truth tracks need a simulated recording (obik-record)")
     gt = read_groundtruth(gt_path)
-    out = check_output_file(args.out, args.overwrite)
+    out = check_output_file(o.out, overwrite)
     if gt.times.shape != frames.times.shape:
         raise InputError(f"{gt_path}: {len(gt.times)} frames, but the recording has {frames.frame_count}")
     desc, missing = keypoint_descriptors(frames, gt)
@@ -69,21 +100,21 @@ def gt_tracks(args: argparse.Namespace) -> int:
     tracks = groundtruth_tracks(
         gt,
         frames.intrinsics,
-        args.noise_mm / 1000.0,
-        np.random.default_rng(args.seed),
+        o.noise_mm / 1000.0,
+        np.random.default_rng(o.seed),
         desc,
         meta={
-            "recording": str(args.frames),
-            "seed": args.seed,
+            "recording": str(o.frames),
+            "seed": o.seed,
             "keypoints_without_descriptor": missing,
-            "command": shlex.join(["obik-gt-tracks", *sys.argv[1:]]),
+            "command": command if command is not None else shlex.join(["obik-gt-tracks", *o.argv()]),
         },
     )
-    with viz_from_args(args, "obik-gt-tracks") as viz:
-        viz.camera(frames.intrinsics)
+    with open_viz(viz, "obik-gt-tracks") as v:
+        v.camera(frames.intrinsics)
         for k in range(tracks.n_frames):
-            viz.set_frame(k, float(tracks.times[k]))
-            viz.keypoints("tracks", tracks.positions[:, k], tracks.pixels[:, k], tracks.visible[:, k], gt.keypoint_body)
+            v.set_frame(k, float(tracks.times[k]))
+            v.keypoints("tracks", tracks.positions[:, k], tracks.pixels[:, k], tracks.visible[:, k], gt.keypoint_body)
         write_tracks(out, tracks)
     log.info(
         "wrote %s: %d keypoints x %d frames, %.0f%% visible, noise sigma %.3g mm",
@@ -91,7 +122,17 @@ def gt_tracks(args: argparse.Namespace) -> int:
         tracks.n_points,
         tracks.n_frames,
         100 * tracks.visible.mean(),
-        args.noise_mm,
+        o.noise_mm,
+    )
+    return tracks
+
+
+def gt_tracks(args: argparse.Namespace) -> int:
+    write_groundtruth_tracks(
+        GtTracksOptions.from_args(args),
+        overwrite=args.overwrite,
+        viz=Viewer.from_args(args),
+        command=command_line("obik-gt-tracks"),
     )
     return 0
 

@@ -10,14 +10,19 @@ from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from obik_vision.cli.common import add_common_args, run, viz_from_args
+from obik_vision.cli.common import Viewer, add_common_args, open_viz, run
 from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.types import Identification
 from obik_vision.io.common import staged_dir
 from obik_vision.io.model import joint_names, read_noise_calibration, write_joints, write_model
 from obik_vision.io.tracks import read_tracks
+
+if TYPE_CHECKING:
+    from obik_vision.viz.rerun_viz import Viz
 
 log = logging.getLogger("obik_vision.identify")
 
@@ -37,39 +42,82 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def identify_cmd(args: argparse.Namespace) -> int:
-    identify_and_write(args)
-    return 0
+@dataclass(frozen=True)
+class IdentifyOptions:
+    """obik-identify's options, typed: what its command line states.
+
+    The noise sigma is ``noise_mm``, else read from the calibration file ``noise``, else
+    estimated from the static points (give one of the two at most).
+    """
+
+    tracks: str
+    out: str
+    noise_mm: float | None = None
+    noise: str | None = None
+    refine: bool = True
+    report: bool = True
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> IdentifyOptions:
+        return cls(
+            tracks=args.tracks,
+            out=args.out,
+            noise_mm=args.noise_mm,
+            noise=args.noise,
+            refine=not args.no_refine,
+            report=not args.no_report,
+        )
+
+    def argv(self) -> list[str]:
+        """The command line that states these options (after ``obik-identify``)."""
+        argv = [self.tracks, "--out", self.out]
+        if self.noise_mm is not None:
+            argv += ["--noise-mm", f"{self.noise_mm:g}"]
+        elif self.noise is not None:
+            argv += ["--noise", self.noise]
+        if not self.refine:
+            argv += ["--no-refine"]
+        if not self.report:
+            argv += ["--no-report"]
+        return argv
 
 
-def identify_and_write(args: argparse.Namespace) -> Identification:
-    """The command's work (parsed arguments in), returning the identification it wrote."""
-    tracks = read_tracks(args.tracks)
-    if args.noise_mm is not None:
-        sigma = args.noise_mm / 1000.0
-    elif args.noise:
-        sigma = read_noise_calibration(args.noise)
+def identify_to_folder(
+    options: IdentifyOptions, *, overwrite: bool = False, viz: Viz | Viewer | None = None
+) -> Identification:
+    """Identify the mechanism of the tracks ``options.tracks``; write model.json, joints.npz and
+    (unless ``options.report`` is false) report.md into ``options.out``, which appears complete
+    or not at all. The identification is logged to ``viz`` (see
+    :func:`obik_vision.cli.common.open_viz`). Returns the identification written."""
+    o = options
+    if o.noise_mm is not None and o.noise is not None:
+        raise InputError("give the noise sigma (noise_mm) or a noise calibration (noise), not both")
+    tracks = read_tracks(o.tracks)
+    if o.noise_mm is not None:
+        sigma = o.noise_mm / 1000.0
+    elif o.noise:
+        sigma = read_noise_calibration(o.noise)
     else:
         sigma = None
     try:
-        ident = identify(tracks, sigma, IdentifySettings(refine=not args.no_refine))
+        ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
     except InputError as exc:
-        raise InputError(f"{args.tracks}: {exc}") from exc
+        raise InputError(f"{o.tracks}: {exc}") from exc
     names = joint_names(ident)
-    with viz_from_args(args, "obik-identify") as viz, staged_dir(args.out, args.overwrite) as stage:
-        write_model(stage / "model.json", ident, tracks, str(args.tracks))
+    with open_viz(viz, "obik-identify") as v, staged_dir(o.out, overwrite) as stage:
+        write_model(stage / "model.json", ident, tracks, str(o.tracks))
         write_joints(stage / "joints.npz", ident)
-        if not args.no_report:
+        if o.report:
             from obik_vision.report.identify_report import write_identify_report
 
             write_identify_report(stage, ident, tracks)
-            viz.document("report", (stage / "report.md").read_text())
-        viz.camera(tracks.intrinsics)
-        viz.identification(ident, tracks, names)
+            v.document("report", (stage / "report.md").read_text())
+        v.camera(tracks.intrinsics)
+        v.identification(ident, tracks, names)
     st = ident.structure
     log.info(
         "%s: %d bodies (%d static), %s with %d joints (%s); noise sigma %.3g mm (%s)",
-        args.out,
+        o.out,
         ident.clustering.n_bodies,
         len(st.static_bodies),
         st.kind,
@@ -81,6 +129,11 @@ def identify_and_write(args: argparse.Namespace) -> Identification:
     for note in ident.notes:  # what the data could not decide is a warning; bookkeeping is not
         (log.warning if note in st.notes else log.info)("%s", note)
     return ident
+
+
+def identify_cmd(args: argparse.Namespace) -> int:
+    identify_to_folder(IdentifyOptions.from_args(args), overwrite=args.overwrite, viz=Viewer.from_args(args))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

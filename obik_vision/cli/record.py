@@ -10,20 +10,24 @@ import argparse
 import itertools
 import logging
 import shlex
-import sys
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from obik_vision.cli.common import add_common_args, progress, run, viz_from_args
+from obik_vision.cli.common import Viewer, add_common_args, command_line, open_viz, progress, run
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir
 from obik_vision.io.frames import DEFAULT_DEPTH_SCALE, FramesWriter
 from obik_vision.io.model import read_depth_noise
-from obik_vision.io.recorder import record_simulation
+from obik_vision.io.recorder import RecordingResult, record_simulation
 from obik_vision.sim.excitation import POLICIES, make_policy
 from obik_vision.sim.scene import load_scene, scene_names
 from obik_vision.sim.simulator import SimSample, SimulatedSource, Simulator
 from obik_vision.sources.open import open_source
+
+if TYPE_CHECKING:
+    from obik_vision.viz.rerun_viz import Viz
 
 log = logging.getLogger("obik_vision.record")
 
@@ -61,40 +65,116 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def record_real(args: argparse.Namespace) -> int:
-    """A real camera's (or another format's) frames into a ``frames/`` recording."""
-    check_output_dir(args.out, args.overwrite)
-    source = open_source(args.source)
-    total = args.frames if args.frames else getattr(source, "frame_count", None)
-    info = {"kind": "camera", "spec": args.source, "command": shlex.join(["obik-record", *sys.argv[1:]])}
-    n = 0
-    with viz_from_args(args, "obik-record") as viz, staged_dir(args.out, args.overwrite) as stage:
-        viz.camera(source.intrinsics)
-        writer = FramesWriter(
-            stage, source.intrinsics, float(getattr(source, "fps", 0.0) or args.fps), info, args.depth_scale
+@dataclass(frozen=True)
+class RecordOptions:
+    """obik-record's options for a simulated mechanism, typed: what its command line states.
+
+    ``scene`` (a mechanism in data/) or ``model`` (any MJCF); ``depth_noise``: a depth noise
+    model file; ``excitation``: None for the scene's own.
+    """
+
+    out: str
+    scene: str | None = None
+    model: str | None = None
+    frames: int = 100
+    fps: float = 30.0
+    width: int = 640
+    height: int = 480
+    camera: str | None = None
+    excitation: str | None = None
+    seed: int = 0
+    segmentation: bool = False
+    depth_noise: str | None = None
+    noise_seed: int = 0
+    depth_scale: float = DEFAULT_DEPTH_SCALE
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RecordOptions:
+        return cls(
+            out=args.out,
+            scene=args.scene,
+            model=args.model,
+            frames=args.frames,
+            fps=args.fps,
+            width=args.width,
+            height=args.height,
+            camera=args.camera,
+            excitation=args.excitation,
+            seed=args.seed,
+            segmentation=args.segmentation,
+            depth_noise=args.depth_noise,
+            noise_seed=args.noise_seed,
+            depth_scale=args.depth_scale,
         )
-        for frame in progress(itertools.islice(iter(source), args.frames), total, "recording"):
+
+    def argv(self) -> list[str]:
+        """The command line that states these options (after ``obik-record``)."""
+        argv = ["--scene", self.scene] if self.scene else ["--model", str(self.model)]
+        argv += ["--out", self.out, "--frames", str(self.frames), "--fps", f"{self.fps:g}"]
+        argv += ["--width", str(self.width), "--height", str(self.height), "--seed", str(self.seed)]
+        if self.camera:
+            argv += ["--camera", self.camera]
+        if self.excitation:
+            argv += ["--excitation", self.excitation]
+        if self.depth_noise:
+            argv += ["--depth-noise", self.depth_noise, "--noise-seed", str(self.noise_seed)]
+        if self.segmentation:
+            argv += ["--segmentation"]
+        if self.depth_scale != DEFAULT_DEPTH_SCALE:
+            argv += ["--depth-scale", f"{self.depth_scale:g}"]
+        return argv
+
+
+def record_camera(
+    *,
+    source: str,
+    out: str,
+    frames: int | None = 100,
+    fps: float = 30.0,
+    depth_scale: float = DEFAULT_DEPTH_SCALE,
+    overwrite: bool = False,
+    viz: Viz | Viewer | None = None,
+    command: str = "",
+) -> int:
+    """A real camera's (or another format's) frames into a ``frames/`` recording at ``out``:
+    at most ``frames`` (None or 0: all), ``fps`` where the source does not say; ``command`` is
+    the provenance written into meta.json. Returns the number of frames written."""
+    check_output_dir(out, overwrite)
+    src = open_source(source)
+    total = frames if frames else getattr(src, "frame_count", None)
+    info = {"kind": "camera", "spec": source, "command": command}
+    n = 0
+    with open_viz(viz, "obik-record") as v, staged_dir(out, overwrite) as stage:
+        v.camera(src.intrinsics)
+        writer = FramesWriter(stage, src.intrinsics, float(getattr(src, "fps", 0.0) or fps), info, depth_scale)
+        for frame in progress(itertools.islice(iter(src), frames), total, "recording"):
             writer.write(frame)
-            viz.frame(frame)
+            v.frame(frame)
             n += 1
         if n == 0:
-            raise InputError(f"{args.source}: no frames")
+            raise InputError(f"{source}: no frames")
         writer.finish()
-    log.info("wrote %s: %d frames from %s", args.out, n, args.source)
-    return 0
+    log.info("wrote %s: %d frames from %s", out, n, source)
+    return n
 
 
-def record(args: argparse.Namespace) -> int:
-    if args.source:
-        return record_real(args)
-    scene = load_scene(args.scene, args.model, args.camera)
-    check_output_dir(args.out, args.overwrite)  # fail before any work
-    noise = read_depth_noise(args.depth_noise) if args.depth_noise else None
-    sim = Simulator(scene, args.width, args.height, args.fps)
-    excitation = args.excitation or scene.default_excitation
-    policy = make_policy(excitation, sim, args.frames, np.random.default_rng(args.seed))
+def record_scene(
+    options: RecordOptions, *, overwrite: bool = False, viz: Viz | Viewer | None = None, command: str | None = None
+) -> RecordingResult:
+    """Film the simulated mechanism of ``options`` under excitation into ``options.out``.
+
+    ``command`` is the provenance written into meta.json (default: the command line that
+    states ``options``); every frame is logged to ``viz`` (see :func:`obik_vision.cli.common.open_viz`).
+    """
+    o = options
+    scene = load_scene(o.scene, o.model, o.camera)
+    check_output_dir(o.out, overwrite)  # fail before any work
+    noise = read_depth_noise(o.depth_noise) if o.depth_noise else None
+    sim = Simulator(scene, o.width, o.height, o.fps)
+    excitation = o.excitation or scene.default_excitation
+    policy = make_policy(excitation, sim, o.frames, np.random.default_rng(o.seed))
     source = SimulatedSource(
-        sim, policy, args.frames, args.segmentation, depth_noise=noise, noise_rng=np.random.default_rng(args.noise_seed)
+        sim, policy, o.frames, o.segmentation, depth_noise=noise, noise_rng=np.random.default_rng(o.noise_seed)
     )
     info = {
         "kind": "mujoco",
@@ -102,47 +182,65 @@ def record(args: argparse.Namespace) -> int:
         "model_file": str(scene.path),
         "camera": scene.camera_name,
         "excitation": excitation,
-        "seed": args.seed,
+        "seed": o.seed,
         "depth_noise": noise.as_dict() if noise else None,
-        "noise_seed": args.noise_seed if noise else None,
-        "command": shlex.join(["obik-record", *sys.argv[1:]]),
+        "noise_seed": o.noise_seed if noise else None,
+        "command": command if command is not None else shlex.join(["obik-record", *o.argv()]),
     }
-    with viz_from_args(args, "obik-record") as viz:
-        viz.camera(sim.intrinsics)
+    with open_viz(viz, "obik-record") as v:
+        v.camera(sim.intrinsics)
 
         def show(s: SimSample) -> None:
-            viz.frame(s.frame)
+            v.frame(s.frame)
             pixels = sim.intrinsics.project(s.truth.keypoints_cam)
-            viz.keypoints("groundtruth", s.truth.keypoints_cam, pixels, s.truth.keypoints_visible, scene.keypoint_body)
-            viz.body_poses(scene.body_names[1:], s.truth.T_cam_from_body[1:])
+            v.keypoints("groundtruth", s.truth.keypoints_cam, pixels, s.truth.keypoints_visible, scene.keypoint_body)
+            v.body_poses(scene.body_names[1:], s.truth.T_cam_from_body[1:])
 
         result = record_simulation(
             source,
-            args.out,
+            o.out,
             info,
-            overwrite=args.overwrite,
-            depth_scale=args.depth_scale,
-            on_sample=show if viz.enabled else None,
-            wrap=lambda it: progress(it, args.frames, "recording"),
+            overwrite=overwrite,
+            depth_scale=o.depth_scale,
+            on_sample=show if v.enabled else None,
+            wrap=lambda it: progress(it, o.frames, "recording"),
         )
         gt = result.groundtruth
-        viz.series("plot/joints/groundtruth", gt.times, gt.joint_values, gt.joint_names)
-        viz.series("plot/commands", gt.times, result.commands, scene.actuator_names)
+        v.series("plot/joints/groundtruth", gt.times, gt.joint_values, gt.joint_names)
+        v.series("plot/commands", gt.times, result.commands, scene.actuator_names)
     if result.depth_beyond_range:
         log.warning("%d depth readings beyond the 16-bit range were stored as 0", result.depth_beyond_range)
     sim.close()
     seen = gt.keypoints_visible.mean()
     log.info(
         "wrote %s: %d frames %dx%d of %s (%s excitation), %d keypoints visible %.0f%% of the time",
-        args.out,
-        args.frames,
-        args.width,
-        args.height,
+        o.out,
+        o.frames,
+        o.width,
+        o.height,
         scene.name,
         excitation,
         len(scene.keypoint_names),
         100 * seen,
     )
+    return result
+
+
+def record(args: argparse.Namespace) -> int:
+    viewer, command = Viewer.from_args(args), command_line("obik-record")
+    if args.source:
+        record_camera(
+            source=args.source,
+            out=args.out,
+            frames=args.frames,
+            fps=args.fps,
+            depth_scale=args.depth_scale,
+            overwrite=args.overwrite,
+            viz=viewer,
+            command=command,
+        )
+        return 0
+    record_scene(RecordOptions.from_args(args), overwrite=args.overwrite, viz=viewer, command=command)
     return 0
 
 

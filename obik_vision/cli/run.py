@@ -4,7 +4,7 @@
 
 Records the mechanism under excitation, makes keypoint tracks (ground truth with noise, or the
 image tracker), identifies bodies and joints, and servoes the mechanism to a goal, each stage
-through its own command (obik-record, obik-gt-tracks or obik-track, obik-identify, obik-servo),
+as its own command runs it (obik-record, obik-gt-tracks or obik-track, obik-identify, obik-servo),
 all into one run folder with one rerun recording (OUT/run.rrd unless --rrd PATH or --no-rrd):
 
     OUT/pipeline.toml    the pipeline as given      OUT/resolved.json  every setting, defaults filled in
@@ -70,25 +70,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _ns(parser: argparse.ArgumentParser, argv: list[str], viz) -> argparse.Namespace:
-    """A stage command's parsed arguments, with the run's shared recording."""
-    ns = parser.parse_args(argv)
-    ns.viz = viz
-    return ns
-
-
 @contextlib.contextmanager
-def _as_command(prog: str, argv: list[str], folder: pathlib.Path) -> Iterator[None]:
-    """Run a stage as if its command had been typed in the run folder: the commands record
-    ``sys.argv`` as provenance and their paths are relative to the run folder."""
-    saved_argv, saved_cwd = sys.argv, os.getcwd()
-    sys.argv = [prog, *argv]
+def _in_folder(folder: pathlib.Path) -> Iterator[None]:
+    """Run a stage in the run folder: its paths, and so the provenance and messages it writes,
+    are relative to the run folder, as if its command had been typed there."""
+    saved = os.getcwd()
     os.chdir(folder)
     try:
         yield
     finally:
-        sys.argv = saved_argv
-        os.chdir(saved_cwd)
+        os.chdir(saved)
 
 
 def _stated(x: float) -> float:
@@ -116,15 +107,17 @@ class Run:
             self.stages["servo"] = {"status": "not in pipeline"}
         self.ident = None
 
-    def stage(self, name: str, prog: str, argv: list[str], body: Callable[[], dict | None]) -> None:
-        """Run one stage's command; its figures, timing and command line go into run.json."""
+    def stage(self, name: str, prog: str, argv: list[str], body: Callable[[str], dict | None]) -> None:
+        """Run one stage (``body``, given its equivalent command line); its figures, timing and
+        that command line go into run.json."""
         entry = self.stages[name]
-        entry.update(command=shlex.join([prog, *argv]))
-        log.info("stage %s: %s", name, entry["command"])
+        command = shlex.join([prog, *argv])
+        entry.update(command=command)
+        log.info("stage %s: %s", name, command)
         t0 = time.perf_counter()
         try:
-            with _as_command(prog, argv, self.folder):
-                figures = body() or {}
+            with _in_folder(self.folder):
+                figures = body(command) or {}
         except ObikError as exc:
             entry.update(status="failed", seconds=round(time.perf_counter() - t0, 2), error=str(exc))
             raise StageError(f"stage {name} failed: {exc}") from exc
@@ -133,20 +126,24 @@ class Run:
     # -- the stages ------------------------------------------------------------------------------
     def record(self) -> None:
         r = self.pipe.record
-        argv = ["--scene", r["scene"]] if r["scene"] else ["--model", str(r["model"])]
-        argv += ["--out", "frames", "--frames", str(r["frames"]), "--fps", f"{r['fps']:g}"]
-        argv += ["--width", str(r["width"]), "--height", str(r["height"]), "--seed", str(r["seed"])]
-        if r["camera"]:
-            argv += ["--camera", r["camera"]]
-        if r["excitation"]:
-            argv += ["--excitation", r["excitation"]]
-        if r["depth_noise"]:
-            argv += ["--depth-noise", str(r["depth_noise"]), "--noise-seed", str(r["noise_seed"])]
-        if r["segmentation"]:
-            argv += ["--segmentation"]
+        options = record_cli.RecordOptions(
+            out="frames",
+            scene=r["scene"],
+            model=None if r["scene"] else str(r["model"]),
+            frames=r["frames"],
+            fps=_stated(r["fps"]),
+            width=r["width"],
+            height=r["height"],
+            camera=r["camera"] or None,
+            excitation=r["excitation"] or None,
+            seed=r["seed"],
+            segmentation=r["segmentation"],
+            depth_noise=str(r["depth_noise"]) if r["depth_noise"] else None,
+            noise_seed=r["noise_seed"] if r["depth_noise"] else 0,
+        )
 
-        def body() -> dict:
-            record_cli.record(_ns(record_cli.build_parser(), argv, self.viz.part()))
+        def body(command: str) -> dict:
+            record_cli.record_scene(options, viz=self.viz.part(), command=command)
             meta = json.loads((self.folder / "frames" / "meta.json").read_text())
             return {
                 "frames": meta["frame_count"],
@@ -156,26 +153,33 @@ class Run:
                 "excitation": meta["source"]["excitation"],
             }
 
-        self.stage("record", "obik-record", argv, body)
+        self.stage("record", "obik-record", options.argv(), body)
 
     def tracks(self) -> None:
         t = self.pipe.tracks
-        argv = ["frames", "--out", "tracks.npz"]
         if t["method"] == "groundtruth":
             g = t["groundtruth"]
-            prog, cli, fn = "obik-gt-tracks", gt_tracks_cli, gt_tracks_cli.gt_tracks
-            argv += ["--noise-mm", f"{g['noise_mm']:g}", "--seed", str(g["seed"])]
+            prog = "obik-gt-tracks"
+            options = gt_tracks_cli.GtTracksOptions(
+                frames="frames", out="tracks.npz", noise_mm=_stated(g["noise_mm"]), seed=g["seed"]
+            )
+            make = gt_tracks_cli.write_groundtruth_tracks
         else:
             i = t["image"]
-            prog, cli, fn = "obik-track", track_cli, track_cli.track_cmd
-            argv += ["--max-tracks", str(i["max_tracks"]), "--min-distance", str(i["min_distance"])]
+            prog = "obik-track"
             depth_noise = i["depth_noise"] or self.pipe.record["depth_noise"]
-            if depth_noise:
-                argv += ["--depth-noise", str(depth_noise)]
+            options = track_cli.TrackOptions(
+                source="frames",
+                out="tracks.npz",
+                max_tracks=i["max_tracks"],
+                min_distance=i["min_distance"],
+                depth_noise=str(depth_noise) if depth_noise else None,
+            )
+            make = track_cli.track_to_file
 
-        def body() -> dict:
+        def body(command: str) -> dict:
             # the recording stage has logged the images of these frames already
-            fn(_ns(cli.build_parser(), argv, self.viz.part(images=False)))
+            make(options, viz=self.viz.part(images=False), command=command)
             from obik_vision.io.tracks import read_tracks
 
             tracks = read_tracks(self.folder / "tracks.npz")
@@ -185,22 +189,21 @@ class Run:
                 "visible_per_frame": round(float(tracks.visible.sum(axis=0).mean()), 1),
             }
 
-        self.stage("tracks", prog, argv, body)
+        self.stage("tracks", prog, options.argv(), body)
 
     def identify(self) -> None:
         i = self.pipe.identify
-        argv = ["tracks.npz", "--out", "identify"]
-        if i["noise_mm"] is not None:
-            argv += ["--noise-mm", f"{i['noise_mm']:g}"]
-        elif i["noise"] is not None:
-            argv += ["--noise", str(i["noise"])]
-        if not i["refine"]:
-            argv += ["--no-refine"]
-        if not i["report"]:
-            argv += ["--no-report"]
+        options = identify_cli.IdentifyOptions(
+            tracks="tracks.npz",
+            out="identify",
+            noise_mm=None if i["noise_mm"] is None else _stated(i["noise_mm"]),
+            noise=str(i["noise"]) if i["noise_mm"] is None and i["noise"] is not None else None,
+            refine=i["refine"],
+            report=i["report"],
+        )
 
-        def body() -> dict:
-            ident = identify_cli.identify_and_write(_ns(identify_cli.build_parser(), argv, self.viz.part()))
+        def body(command: str) -> dict:
+            ident = identify_cli.identify_to_folder(options, viz=self.viz.part())
             self.ident = ident
             st = ident.structure
             names = joint_names(ident)
@@ -222,7 +225,7 @@ class Run:
                 figures["vs_simulator"] = score
             return figures
 
-        self.stage("identify", "obik-identify", argv, body)
+        self.stage("identify", "obik-identify", options.argv(), body)
 
     def _score(self, ident) -> dict | None:
         """The identification against the simulator's ground truth, when the recording has one."""
@@ -291,7 +294,7 @@ class Run:
             eyes=s["eyes"],
         )
 
-        def body() -> dict:
+        def body(command: str) -> dict:
             servo_cli.servo_to_folder(options, viz=self.viz.part("servo_frame", "servo_time"))
             data = read_npz(self.folder / "servo" / "servo.npz", "obik.servo/1", ("times", "true_joints", "goal_sim"))
             times, q, goal = data["times"], data["true_joints"], data["goal_sim"]
