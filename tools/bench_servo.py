@@ -23,6 +23,8 @@ rendered at 640x480, its keypoints followed by KLT and found again by descriptor
 link hidden for 1 s in the images (painted out), how soon it is found again.
 Then paper-2r identified from recordings with other excitation seeds and servoed from other
 starts (10 s each), or refused before any motion where a body is not found at the start.
+Every servo run is obik-servo's own session (``control.session.run_servo``: the observer's
+noise, the goal, the probe through the same eyes, the loop), so the figures are the command's.
 Writes runs/bench/servo.json and docs/figures/fig7_servo.png.
 """
 
@@ -73,52 +75,28 @@ def servo_case(
     seconds=15.0,
     occlusions=(),
     seed=1,
-    make_eyes=None,
-    goal=None,
-    size=(320, 240),
+    eyes="keypoints",
+    goal_image=None,
+    reference_q=None,
 ):
-    """Probe and servo ``scene`` from ``start`` to ``goal_q`` (simulator joints); the run and its mapping.
+    """Servo ``scene`` from ``start`` to ``goal_q`` (simulator joints) as obik-servo does: its
+    session (``control.session.run_servo``: the eyes, the observer's noise, the goal, the probe
+    through the same eyes, the loop). ``gains``: (kp, ki, kd, limit); ``goal_image``: the goal
+    as an image instead of the pose ``goal_q``; ``reference_q``: attached eyes' reference pose.
+    Returns the loop's ServoResult."""
+    from obik_vision.control.session import ServoSettings, run_servo
 
-    ``make_eyes(sim, sigma_m, rng)`` (default: the scene's keypoints with noise) is how the
-    camera sees in the loop; ``goal`` (default: the goal pose shown to the observer without
-    noise) the goal in the estimated joint space, e.g. from an image."""
-    from obik_vision.control.pid import PID
-    from obik_vision.control.servo import GroundTruthEyes, goal_from_pose, probe, servo
-    from obik_vision.observe.observer import Observer
-    from obik_vision.sim.simulator import Simulator
-
-    sigma = noise_mm / 1000.0
-    make_eyes = make_eyes or (lambda sim, sigma_m, rng: GroundTruthEyes(sigma_m, rng))
-    sim = Simulator(scene, *size)
-    if goal is None:
-        goal = goal_from_pose(sim, Observer(model), goal_q)
-    eyes = make_eyes(sim, 0.0, np.random.default_rng(0))  # (before the reset: it may move the simulator)
-    sim.reset(start)
-    eyes.restart()
-    mapping = probe(
-        sim,
-        Observer(model, sigma_m=max(sigma, 1e-3)),
-        np.abs(sim.model.actuator_ctrlrange).max(axis=1) * 0.1,
+    settings = ServoSettings(
+        *(np.asarray(g, float) for g in gains),
         eyes=eyes,
+        noise_m=noise_mm / 1000.0,
+        seconds=seconds,
+        seed=seed,
+        occlusions=tuple(occlusions),
+        reference_q=reference_q,
     )
-    eyes = make_eyes(sim, sigma, np.random.default_rng(seed + 1))
-    sim.reset(start)
-    eyes.restart()
-    obs = Observer(model, np.random.default_rng(seed), sigma_m=max(sigma, 1e-3))
-    res = servo(
-        sim,
-        obs,
-        PID(*gains),
-        mapping,
-        goal,
-        int(round(seconds * sim.fps)),
-        sigma,
-        np.random.default_rng(seed + 1),
-        occlusions=occlusions,
-        eyes=eyes,
-    )
-    sim.close()
-    return res, goal
+    goal = dict(goal_q=goal_q) if goal_image is None else dict(goal_image=goal_image)
+    return run_servo(model, scene, start=start, settings=settings, **goal).servo
 
 
 def scores(scene, res, start, goal_q, tol_deg: float = 1.0) -> dict:
@@ -155,7 +133,7 @@ def run(model: dict, noise_mm: float):
 
     scene = load_scene("paper-2r")
     start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
-    res, _ = servo_case(model, scene, start, goal_q, ([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf]), noise_mm)
+    res = servo_case(model, scene, start, goal_q, ([1, 1], [0, 0], [1, 0.5], [np.inf, np.inf]), noise_mm)
     s = scores(scene, res, start, goal_q)
     out = {
         "final_deg": s["final"],
@@ -212,7 +190,7 @@ def section_mechanisms(noise_mm: float = 1.0) -> dict:
         start, goal_q = start_goal(scene)
         types = [j["type"] for j in model["joints"]]
         gains = [np.array([GAINS[gains_of][t][g] for t in types]) for g in range(4)]
-        res, _ = servo_case(model, scene, start, goal_q, gains, noise_mm)
+        res = servo_case(model, scene, start, goal_q, gains, noise_mm)
         m = res.mapping
         right = bool((m.actuator_of_joint == truth_act).all() and (m.sign == truth_sign).all())
         s = scores(scene, res, start, goal_q)
@@ -310,7 +288,7 @@ def section_occlusion(model, scene) -> dict:
     out = {}
     for body in ("link2", "link1"):
         occ = Occlusion(scene.body_names.index(body), 1.0, 1.0)
-        res, _ = servo_case(model, scene, start, goal_q, gains, 1.0, occlusions=(occ,))
+        res = servo_case(model, scene, start, goal_q, gains, 1.0, occlusions=(occ,))
         during = (res.times >= 1.0) & (res.times < 2.0)
         lost = ~res.observed[during].any(axis=0)  # the joints not seen once while hidden
         acts = res.mapping.actuator_of_joint[lost]
@@ -465,10 +443,11 @@ def image_model(scene_name: str, seed: int = 0):
     return model, ident, scene, gt.joint_values[int(model["reference_frame"])]
 
 
-def image_goal(model, scene, goal_q, q_ref) -> tuple[np.ndarray, dict]:
-    """The goal from one rendered colour+depth frame at ``goal_q`` (descriptors and the model's
-    kinematics, no history), and how far it is from the observer's value on the true positions
-    of the model's keypoints in that pose."""
+def image_goal(model, scene, goal_q, q_ref) -> tuple[dict, object]:
+    """One rendered colour+depth frame at ``goal_q``, and what the goal found in it (descriptors
+    and the model's kinematics, no history, as the servo session finds it) is: the keypoints per
+    body, the time, and how far it is from the observer's value on the true positions of the
+    model's keypoints in that pose. Raises InputError where a body is not found."""
     from obik_vision.camera import RGBDFrame
     from obik_vision.control.servo import AttachedEyes, goal_from_points
     from obik_vision.errors import InputError
@@ -482,9 +461,10 @@ def image_goal(model, scene, goal_q, q_ref) -> tuple[np.ndarray, dict]:
     exact = Observer(model).observe(exact_eyes.see(sim), 0.0).joint_values
     rgb, depth, _ = sim.render()
     sim.close()
+    frame = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics)
     front = ModelKeypoints(model, sim.intrinsics)
     t0 = time.perf_counter()
-    points = front.find(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
+    points = front.find(frame)
     seconds = time.perf_counter() - t0
     found = front.last_located
     if found is None:
@@ -495,7 +475,7 @@ def image_goal(model, scene, goal_q, q_ref) -> tuple[np.ndarray, dict]:
     err = goal - exact
     err = np.where(revolute, (err + np.pi) % (2 * np.pi) - np.pi, err)
     info["goal_error"] = (err * np.where(revolute, 180 / np.pi, 1000.0)).tolist()
-    return goal, info
+    return info, frame
 
 
 def _row(s: dict) -> str:
@@ -509,16 +489,11 @@ def _row(s: dict) -> str:
     )
 
 
-def _servo_attached(model, scene, start, goal_q, gains, noise_mm, seconds, goal, q_ref):
-    """Servo on the true positions of an image model's keypoints (``noise_mm``) to ``goal``."""
-    from obik_vision.control.servo import AttachedEyes
-
-    def eyes(sim, sigma, rng):
-        return AttachedEyes.from_model(model, sim, q_ref, sigma_m=sigma, rng=rng)
-
+def _servo_attached(model, scene, start, goal_q, gains, noise_mm, seconds, goal_image, q_ref):
+    """Servo on the true positions of an image model's keypoints (``noise_mm``) to the goal image."""
     return servo_case(
-        model, scene, start, goal_q, gains, noise_mm, seconds, make_eyes=eyes, goal=goal, size=IMAGE_SIZE
-    )[0]
+        model, scene, start, goal_q, gains, noise_mm, seconds, eyes="attached", goal_image=goal_image, reference_q=q_ref
+    )
 
 
 def section_image(seconds: float = 15.0) -> dict:
@@ -528,7 +503,6 @@ def section_image(seconds: float = 15.0) -> dict:
 
     from obik_vision.control.servo import ImageEyes
     from obik_vision.errors import InputError
-    from obik_vision.observe.frontend import ModelKeypoints
     from obik_vision.sim.scene import load_scene
 
     cv2.setNumThreads(1)
@@ -538,7 +512,7 @@ def section_image(seconds: float = 15.0) -> dict:
     print("in the loop either the true positions of the model's keypoints with noise, or image tracking")
     model, ident, scene, q_ref = image_model("paper-2r")
     start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
-    goal, info = image_goal(model, scene, goal_q, q_ref)
+    info, goal_image = image_goal(model, scene, goal_q, q_ref)
     print(
         f"paper-2r: {ident.clustering.n_bodies} bodies ({ident.structure.kind}); goal found in {info['find_s']:.2f} s, "
         f"keypoints per body {info['keypoints_found']}, goal error {_join(info['goal_error'], '+.2f')} deg"
@@ -547,22 +521,20 @@ def section_image(seconds: float = 15.0) -> dict:
     print("eyes | final error | max |error| in the last 2 s | overshoot | settling to 1 deg")
     rows = {}
     for mm in NOISE_MM:
-        res = _servo_attached(model, scene, start, goal_q, gains, mm, seconds, goal, q_ref)
+        res = _servo_attached(model, scene, start, goal_q, gains, mm, seconds, goal_image, q_ref)
         rows[str(mm)] = scores(scene, res, start, goal_q)
         print(f"keypoints, {mm:g} mm | {_row(rows[str(mm)])}")
     front_s, front_cpu_s, observe_s = [], [], []
 
-    class TimedEyes(ImageEyes):
-        def see(self, sim, hidden_bodies=()):
-            frame = self._frame(sim, hidden_bodies)
-            t0, c0 = time.perf_counter(), time.thread_time()
-            points = self.front.step(frame)
-            front_s.append(time.perf_counter() - t0)
-            front_cpu_s.append(time.thread_time() - c0)  # (on a shared machine: without the waits)
-            return points
+    real_see = ImageEyes.see
 
-    def image_eyes(sim, sigma, rng):
-        return TimedEyes(ModelKeypoints(model, sim.intrinsics))
+    def timed_see(self, sim, hidden_bodies=()):
+        frame = self._frame(sim, hidden_bodies)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        points = self.front.step(frame)
+        front_s.append(time.perf_counter() - t0)
+        front_cpu_s.append(time.thread_time() - c0)  # (on a shared machine: without the waits)
+        return points
 
     from obik_vision.observe import observer as observer_module
 
@@ -574,13 +546,13 @@ def section_image(seconds: float = 15.0) -> dict:
         observe_s.append(time.perf_counter() - t0)
         return o
 
-    observer_module.Observer.observe = timed
+    # the session builds its own eyes and observers: time the front end's step and the
+    # observer's frame where every instance calls them
+    ImageEyes.see, observer_module.Observer.observe = timed_see, timed
     try:
-        res, _ = servo_case(
-            model, scene, start, goal_q, gains, 0.0, seconds, make_eyes=image_eyes, goal=goal, size=IMAGE_SIZE
-        )
+        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image")
     finally:
-        observer_module.Observer.observe = real
+        ImageEyes.see, observer_module.Observer.observe = real_see, real
     image = scores(scene, res, start, goal_q)
     steady = np.array(front_s[5:])  # the first frame after each reset is located (about 0.5 s)
     steady_cpu = np.array(front_cpu_s[5:])
@@ -601,7 +573,7 @@ def section_image(seconds: float = 15.0) -> dict:
         f"observer {image['observer_ms_median']:.2f} ms"
     )
     out["paper-2r"] = {"goal": info, "keypoints": rows, "image_tracking": image, "bodies": ident.clustering.n_bodies}
-    out["paper-2r"]["image_occlusion"] = section_image_occlusion(model, scene, start, goal_q, gains, goal)
+    out["paper-2r"]["image_occlusion"] = section_image_occlusion(model, scene, start, goal_q, gains)
     out["paper-2r"]["other_cases"] = section_image_cases(model, q_ref, goal_q, gains)
 
     print("\nother mechanisms, goal from an image, servoed 15 s on the true keypoints with 1 mm noise (GAINS):")
@@ -616,13 +588,13 @@ def section_image(seconds: float = 15.0) -> dict:
         row = {"bodies": ident.clustering.n_bodies, "structure": ident.structure.kind}
         try:
             gains = [np.array([GAINS[name][t][g] for t in types]) for g in range(4)]
-            goal, info = image_goal(model, scene, goal_q, q_ref)
+            info, goal_image = image_goal(model, scene, goal_q, q_ref)
         except (InputError, KeyError) as exc:
             row["refused"] = str(exc)
             print(f"{name} | {row['bodies']} ({row['structure']}) | goal refused: {exc}")
             out[name] = row
             continue
-        res = _servo_attached(model, scene, start, goal_q, gains, 1.0, seconds, goal, q_ref)
+        res = _servo_attached(model, scene, start, goal_q, gains, 1.0, seconds, goal_image, q_ref)
         row.update(goal=info, **scores(scene, res, start, goal_q))
         out[name] = row
         print(
@@ -632,31 +604,18 @@ def section_image(seconds: float = 15.0) -> dict:
     return out
 
 
-def section_image_occlusion(model, scene, start, goal_q, gains, goal, seconds: float = 10.0) -> dict:
+def section_image_occlusion(model, scene, start, goal_q, gains, seconds: float = 10.0) -> dict:
     """Image tracking in the loop with a link hidden (its pixels painted out) from 1.0 to 2.0 s:
     its joints missing while hidden (or observed through the link below it), and how soon the
     front end finds it again once it is back."""
-    from obik_vision.control.servo import ImageEyes, Occlusion
-    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.control.servo import Occlusion
 
     print("\nimage tracking with a link hidden from 1.0 to 2.0 s (paper-2r, PD, 10 s):")
     print("hidden | frames without a value while hidden | after it is back | final error | settling to 1 deg")
     out = {}
     for body in ("link2", "link1"):
         occ = Occlusion(scene.body_names.index(body), 1.0, 1.0)
-        res, _ = servo_case(
-            model,
-            scene,
-            start,
-            goal_q,
-            gains,
-            0.0,
-            seconds,
-            occlusions=(occ,),
-            make_eyes=lambda sim, sigma, rng: ImageEyes(ModelKeypoints(model, sim.intrinsics)),
-            goal=goal,
-            size=IMAGE_SIZE,
-        )
+        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, occlusions=(occ,), eyes="image")
         during, after = (res.times >= 1.0) & (res.times < 2.0), res.times >= 2.0
         row = {
             "missing_hidden": (~res.observed[during]).sum(axis=0).tolist(),
@@ -687,9 +646,7 @@ def section_image_cases(model0, q_ref0, goal_q, gains) -> list[dict]:
     """Image tracking in the loop with paper-2r identified from other excitation seeds, and from
     other starts: servoed ``CASE_SECONDS`` to the goal image at ``goal_q``, or refused before any
     motion when a body is not found at the start (the probe cannot map a joint it does not see)."""
-    from obik_vision.control.servo import ImageEyes
     from obik_vision.errors import InputError
-    from obik_vision.observe.frontend import ModelKeypoints
     from obik_vision.sim.scene import load_scene
 
     scene = load_scene("paper-2r")
@@ -705,15 +662,9 @@ def section_image_cases(model0, q_ref0, goal_q, gains) -> list[dict]:
         row = {"seed": seed, "start_deg": np.degrees(start).round(2).tolist()}
         head = f"{seed} | {_join(row['start_deg'], '.1f')}"
         try:
-            goal, info = image_goal(model, scene, goal_q, q_ref)
+            info, _ = image_goal(model, scene, goal_q, q_ref)
             row["goal_error"] = info["goal_error"]
-
-            def eyes(sim, sigma, rng, model=model):
-                return ImageEyes(ModelKeypoints(model, sim.intrinsics))
-
-            res, _ = servo_case(
-                model, scene, start, goal_q, gains, 0.0, CASE_SECONDS, make_eyes=eyes, goal=goal, size=IMAGE_SIZE
-            )
+            res = servo_case(model, scene, start, goal_q, gains, 0.0, CASE_SECONDS, eyes="image")
         except InputError as exc:
             row["refused"] = str(exc)
             print(f"{head} | refused: {exc}")
