@@ -7,16 +7,21 @@ import contextlib
 import logging
 import math
 import pathlib
+import shlex
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from typing import TypeVar
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeVar
 
 from tqdm import tqdm
 
 from obik_vision.errors import InputError, ObikError
 from obik_vision.io.common import IMAGE_SIDE_MAX, IMAGE_SIDE_MIN, check_not_an_input, check_output_file, user_path
+
+if TYPE_CHECKING:
+    from obik_vision.viz.rerun_viz import Viz
 
 T = TypeVar("T")
 log = logging.getLogger("obik_vision")
@@ -109,15 +114,34 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
     add_viewer_args(parser)
 
 
-def viz_from_args(args: argparse.Namespace, name: str):
-    """The command's rerun recording from its viewer flags; or, when ``args.viz`` is set (a
-    command run as a stage of obik-run), that shared recording, which the stage leaves open."""
-    shared = getattr(args, "viz", None)
-    if shared is not None:
-        return shared
+@dataclass(frozen=True)
+class Viewer:
+    """A command's viewer flags: where its own rerun recording goes (nowhere by default)."""
+
+    rrd: str | None = None
+    spawn: bool = False
+    connect: str | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Viewer:
+        return cls(rrd=args.rrd, spawn=args.spawn, connect=args.connect)
+
+
+def open_viz(viz: Viz | Viewer | None, name: str) -> Viz:
+    """The recording a stage logs into, for a ``with`` block: ``viz`` itself when it is one (a
+    stage of obik-run: a part of the run's recording, which the stage leaves open), else one
+    opened now from the viewer flags (none given: a no-op), finished when the block ends."""
     from obik_vision.viz.rerun_viz import Viz
 
-    return Viz(rrd=args.rrd, spawn=args.spawn, connect=args.connect, name=name)
+    if isinstance(viz, Viz):
+        return viz
+    v = viz or Viewer()
+    return Viz(rrd=v.rrd, spawn=v.spawn, connect=v.connect, name=name)
+
+
+def command_line(prog: str) -> str:
+    """The command as typed (its provenance in the files it writes)."""
+    return shlex.join([prog, *sys.argv[1:]])
 
 
 _QUIET = False
