@@ -86,16 +86,6 @@ def test_observer_settings_are_its_knobs():
     assert Observer(model).body_pose(1, points)[0] is not None
 
 
-def test_the_front_end_keeps_its_public_names():
-    """``observe.frontend`` re-exports the front end's names from the modules that define them."""
-    from obik_vision.observe import following, frontend, locating, matching
-
-    assert frontend.ModelKeypoints is following.ModelKeypoints
-    assert frontend.MatchSettings is following.MatchSettings and frontend.FocusSettings is following.FocusSettings
-    assert frontend.LocateSettings is locating.LocateSettings and frontend.Located is locating.Located
-    assert frontend.model_descriptors is matching.model_descriptors
-
-
 def _chain_model(rng):
     """A revolute-prismatic-revolute chain on a static base, 6 keypoints a body."""
     axes = [[0.0, 0.6, 0.8], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]

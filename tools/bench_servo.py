@@ -451,7 +451,7 @@ def image_goal(model, scene, goal_q, q_ref) -> tuple[dict, object]:
     from obik_vision.camera import RGBDFrame
     from obik_vision.control.servo import AttachedEyes, goal_from_points
     from obik_vision.errors import InputError
-    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
     from obik_vision.observe.observer import Observer
     from obik_vision.sim.simulator import Simulator
 

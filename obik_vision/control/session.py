@@ -275,7 +275,7 @@ def run_servo(
     sim = Simulator(scene, *(facts.image_size if image_sized else KEYPOINTS_IMAGE_SIZE))
     try:
         if s.eyes == "image":
-            from obik_vision.observe.frontend import ModelKeypoints
+            from obik_vision.observe.following import ModelKeypoints
 
             eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
         elif s.eyes == "attached":
@@ -358,7 +358,7 @@ def _goal(
         goal_image, what = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics), f"goal {np.round(goal_q, 4).tolist()}"
     if goal_image is None:  # keypoints and attached eyes see the goal pose without noise
         return goal_from_pose(sim, Observer(model), goal_q, eyes), None
-    from obik_vision.observe.frontend import ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
 
     front = ModelKeypoints(model, goal_image.intrinsics)
     points = front.find(goal_image)
