@@ -51,6 +51,7 @@ MODULES = {
     "obik-track": "obik_vision.cli.track",
     "obik-calibrate-noise": "obik_vision.cli.calibrate_noise",
     "obik-servo": "obik_vision.cli.servo",
+    "obik-observe": "obik_vision.cli.observe",
     "obik-run": "obik_vision.cli.run",
 }
 RUN_ALL = bool(os.environ.get("OBIK_FAULTS_ALL"))
@@ -350,6 +351,7 @@ ID = "tracks.npz --out idf --no-report -q"
 CN = "rec --out cal.json -q"
 SV = "model.json --scene paper-2r --start 0.5,0.5 --goal 0,0 --seconds 0.5 -q --out sv"
 RUN = "pipe.toml --out run --no-rrd -q"
+OB = "model.json rec --out ob -q"
 PROC = "/proc/obik-faults"  # a place no one can write, root included
 D435 = (pathlib.Path(__file__).resolve().parents[1] / "calib" / "d435.json").read_text()
 NOISE = "obik.noise/1"
@@ -689,6 +691,19 @@ CASES = [
     run("run-out-in-proc", "--out {PROC}", PROC),
     case("run-rrd-is-the-pipeline", "obik-run", "pipe.toml --out run --rrd pipe.toml --overwrite -q", "pipe.toml"),
     case("run-rrd-existing", "obik-run", "pipe.toml --out run --rrd existing.rrd -q", "existing.rrd"),
+    # -- obik-observe ------------------------------------------------------------------------------
+    case("observe-frames-zero", "obik-observe", f"{OB} --frames 0", "--frames"),
+    case("observe-sigma-negative", "obik-observe", f"{OB} --sigma-mm -1", "--sigma-mm"),
+    case("observe-sigma-nan", "obik-observe", f"{OB} --sigma-mm nan", "--sigma-mm"),
+    case("observe-seed-negative", "obik-observe", f"{OB} --seed -1", "--seed"),
+    case("observe-model-missing", "obik-observe", "none.json rec --out ob -q", "none.json"),
+    case("observe-model-is-tracks", "obik-observe", "tracks.npz rec --out ob -q", "tracks.npz"),
+    case("observe-source-missing", "obik-observe", "model.json nowhere --out ob -q", "nowhere"),
+    case("observe-out-under-a-file", "obik-observe", "model.json rec --out file.txt/ob -q", "file.txt"),
+    case("observe-out-holds-the-model", "obik-observe", "sub/model.json rec --out sub --overwrite -q", "sub",
+         move_into("sub", "model.json")),
+    case("observe-rrd-is-the-model", "obik-observe", f"{OB} --rrd model.json --overwrite", "model.json"),
+    case("observe-out-in-proc", "obik-observe", "model.json rec --out {PROC} -q", PROC),
 ]
 # fmt: on
 

@@ -8,17 +8,17 @@ import pytest
 
 from obik_vision.errors import InputError
 from obik_vision.identify.attach import (
-    _residuals_on_body,
     body_noise,
     fragments,
     motion_residuals,
     moving_noise,
     off_body_members,
+    residuals_on_body,
 )
 from obik_vision.identify.clustering import adjusted_rand_index, cluster_points
 from obik_vision.identify.joints import near_revolute
 from obik_vision.identify.noise import estimate_noise
-from obik_vision.identify.pipeline import IdentifySettings, _decide_parents, _spanning_trees, identify
+from obik_vision.identify.pipeline import IdentifySettings, decide_parents, identify, spanning_trees
 from obik_vision.identify.poses import body_poses, kabsch
 from obik_vision.identify.rigidity import dissimilarities, exclude_points, pair_stats, shared_frame_counts
 from obik_vision.identify.settings import DEFAULT_SETTINGS, ClusteringSettings, ValueSettings
@@ -32,7 +32,7 @@ from .helpers import TOL, chain_world
 
 def _motion_at(world, body, k):
     """True motion (4x4) of ``body`` at frame k, from the zero configuration (frame 0)."""
-    from obik_vision.sim.synthetic import _rot
+    from obik_vision.kinematics import rotation_about
 
     M = np.eye(4)
     chain = []
@@ -44,7 +44,7 @@ def _motion_at(world, body, k):
         jt = world.joints[j]
         J = np.eye(4)
         if jt.type == "revolute":
-            R = _rot(jt.axis, world.values[k, j])
+            R = rotation_about(jt.axis, world.values[k, j])
             J[:3, :3], J[:3, 3] = R, jt.pivot - R @ jt.pivot
         else:
             J[:3, 3] = world.values[k, j] * jt.axis
@@ -473,12 +473,12 @@ def test_a_parent_the_whole_fit_rejects_is_ruled_out():
 
         return f
 
-    s, traj, _, notes = _decide_parents(first, pairs, 3, fit(0.00066, 0.0080))
+    s, traj, _, notes = decide_parents(first, pairs, 3, fit(0.00066, 0.0080))
     assert tree_edges(s) == truth and traj.rms_residual_m == 0.00066
     assert not any(jt.alternatives for jt in s.joints) and not any("do not rule out" in n for n in s.notes)
     assert len(notes) == 1 and "decided by the whole fit" in notes[0]
     # fits within structure.parent_rms_ratio of each other decide nothing: the first tree, its doubt said
-    s, _, _, notes = _decide_parents(first, pairs, 3, fit(0.00066, 0.00070))
+    s, _, _, notes = decide_parents(first, pairs, 3, fit(0.00066, 0.00070))
     assert tree_edges(s) == tree_edges(first) and any(jt.alternatives for jt in s.joints) and notes == []
 
 
@@ -522,15 +522,15 @@ def test_a_relation_near_a_revolute_joint_is_fitted_whole_and_taken_when_it_fits
     def near_pair(l, m):  # noqa: E741
         return _pair(l, m, "revolute", 0.5)
 
-    s, _, _, notes = _decide_parents(first, pairs, 2, fit, near_pair)
+    s, _, _, notes = decide_parents(first, pairs, 2, fit, near_pair)
     assert tree_edges(s) == truth and [(j.parent, j.child) for j in s.joints] == [(0, 1), (1, 2)]
     assert len(notes) == 1 and "decided by the whole fit" in notes[0]
     # without the near relation's fit, Kruskal's tree stays
-    s, _, _, _ = _decide_parents(first, pairs, 2, fit)
+    s, _, _, _ = decide_parents(first, pairs, 2, fit)
     assert tree_edges(s) == tree_edges(first)
 
 
-def test_a_chain_built_upside_down_is_found_again_among_the_spanning_trees():
+def test_a_chain_built_upside_down_is_found_again_among_thespanning_trees():
     """3r (a variant of the tracker, seed 13): the forearm's relation to the turret passes as
     1-DoF and fits better than the upper arm's, so Kruskal hangs the forearm on the turret and
     the upper arm on the forearm. The one alternative offered (the upper arm on the turret) makes
@@ -549,26 +549,26 @@ def test_a_chain_built_upside_down_is_found_again_among_the_spanning_trees():
         rms = 0.0002 if tree_edges(s) == truth else 0.007
         return s, JointTrajectory(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), True, rms), None
 
-    s, traj, _, notes = _decide_parents(first, pairs, 3, fit)
+    s, traj, _, notes = decide_parents(first, pairs, 3, fit)
     assert tree_edges(s) == truth and traj.rms_residual_m == 0.0002
     assert [(j.parent, j.child) for j in s.joints] == [(0, 3), (3, 1), (1, 2)]
     assert len(notes) == 1 and "decided by the whole fit" in notes[0]
     assert len(set(fitted)) == 3  # the relations' three spanning trees, each fitted once
 
 
-def test_the_spanning_trees_are_those_of_the_single_dof_relations_and_none_beyond_the_limit():
+def test_thespanning_trees_are_those_of_the_single_dof_relations_and_none_beyond_the_limit():
     kinds = {(0, 3): ("revolute", 3.1), (2, 3): ("revolute", 3.1), (1, 2): ("revolute", 5.0), (1, 3): ("revolute", 7.0)}
     pairs = tuple(_pair(a, b, *kinds.get((a, b), ("more", 99.0))) for a in range(4) for b in range(a + 1, 4))
     s = build_structure(pairs, 3)
-    trees = _spanning_trees(s, pairs)
+    trees = spanning_trees(s, pairs)
     assert sorted(sorted(map(sorted, t)) for t in trees) == [
         [[0, 3], [1, 2], [1, 3]],
         [[0, 3], [1, 2], [2, 3]],
         [[0, 3], [1, 3], [2, 3]],
     ]
-    assert _spanning_trees(s, pairs, limit=2) == []
+    assert spanning_trees(s, pairs, limit=2) == []
     chain = tuple(p if (p.parent, p.child) != (1, 3) else _pair(1, 3, "more", 99.0) for p in pairs)
-    assert _spanning_trees(build_structure(chain, 3), chain) == []  # one tree: nothing to try
+    assert spanning_trees(build_structure(chain, 3), chain) == []  # one tree: nothing to try
 
 
 def test_a_track_of_another_body_near_a_small_links_axis_is_set_aside_on_the_motion_fitted_without_it():
@@ -605,5 +605,5 @@ def test_a_track_of_another_body_near_a_small_links_axis_is_set_aside_on_the_mot
 def _first_test_misses(pos, vis, clustering, poses, noise, point) -> bool:
     """Whether the stray point passes the test on the body's own fit (its typical residual
     within the outlier bound of the noise it inflated)."""
-    pts, _, _, typical = _residuals_on_body(pos, vis, clustering, poses, 1)
+    pts, _, _, typical = residuals_on_body(pos, vis, clustering, poses, 1)
     return bool(typical[pts == point][0] <= DEFAULT_SETTINGS.attach.outlier_factor * noise[1] * np.sqrt(3.0))

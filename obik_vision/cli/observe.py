@@ -23,13 +23,14 @@ import numpy as np
 
 from obik_vision.cli.common import (
     Terminated,
+    Viewer,
     add_common_args,
     float_range,
     int_range,
+    open_viz,
     progress,
     run,
     seed,
-    viz_from_args,
 )
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir
@@ -80,7 +81,7 @@ def observe_cmd(args: argparse.Namespace) -> int:
     frames = itertools.islice(iter(source), args.frames) if args.frames else iter(source)
     sigma = None if args.sigma_mm is None else args.sigma_mm / 1000.0
     seen, interrupted = [], ""
-    with viz_from_args(args, "obik-observe") as viz, staged_dir(args.out, args.overwrite) as stage:
+    with open_viz(Viewer.from_args(args), "obik-observe") as viz, staged_dir(args.out, args.overwrite) as stage:
         viz.camera(source.intrinsics)
         kin = mechanism.kinematics()
         try:

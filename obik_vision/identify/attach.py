@@ -315,7 +315,7 @@ def observation_outliers(
     """
     out = np.zeros(visible.shape, bool)
     for b in range(clustering.n_bodies):
-        pts, W, r, typical = _residuals_on_body(positions, visible, clustering, poses, b)
+        pts, W, r, typical = residuals_on_body(positions, visible, clustering, poses, b)
         if not W.any():
             continue
         scale = np.maximum(noise_m[b] * np.sqrt(3.0), typical)
@@ -323,7 +323,7 @@ def observation_outliers(
     return out
 
 
-def _residuals_on_body(positions, visible, clustering: Clustering, poses: BodyPoses, b: int):
+def residuals_on_body(positions, visible, clustering: Clustering, poses: BodyPoses, b: int):
     """Body b's points (n,), the frames each is seen where the body has a pose (n, T), its
     residual |p_k - T_b,k x| there (n, T; 0 elsewhere), and its typical residual, the median
     over those frames (n,; 0 if none)."""
@@ -366,7 +366,7 @@ def off_body_members(
     out = []
     sqrt3 = np.sqrt(3.0)
     for b in bodies:
-        pts, _, _, typical = _residuals_on_body(positions, visible, clustering, poses, b)
+        pts, _, _, typical = residuals_on_body(positions, visible, clustering, poses, b)
         off = typical > s.outlier_factor * noise_m[b] * sqrt3
         out.extend(pts[off].tolist())
         rest, typ = pts[~off], typical[~off]
@@ -386,5 +386,5 @@ def off_body_members(
             if not np.median(r[W]) > bound:
                 break
             out.append(int(worst))
-            rest, _, _, typ = _residuals_on_body(positions, visible, alone, without, 0)
+            rest, _, _, typ = residuals_on_body(positions, visible, alone, without, 0)
     return np.asarray(out, np.int64)

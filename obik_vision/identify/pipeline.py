@@ -161,7 +161,7 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, se
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - n_in_bodies
 
 
-def _spanning_trees(
+def spanning_trees(
     structure, pairs, limit: int = DEFAULT_SETTINGS.structure.max_trees
 ) -> list[frozenset[frozenset[int]]]:
     """Every tree of single-DoF relations over the nodes ``structure`` places, when there are at
@@ -179,7 +179,7 @@ def _spanning_trees(
     return out
 
 
-def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: IdentifySettings = DEFAULT_SETTINGS):
+def decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: IdentifySettings = DEFAULT_SETTINGS):
     """The tree among those the pairwise tests allow whose whole fit is best (see structure).
 
     Tried, with as many joints: each alternative parent a joint lists (that relation first, the
@@ -203,7 +203,7 @@ def _decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: I
     for jt in structure.joints:
         for a in jt.alternatives:
             consider(edge(a, jt.child), pairs)
-    trees = _spanning_trees(structure, pairs, settings.structure.max_trees)
+    trees = spanning_trees(structure, pairs, settings.structure.max_trees)
     relations = frozenset().union(*trees)
     for tree in trees:
         consider(None, pairs, relations - tree)
@@ -328,7 +328,7 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         def near_pair(l, m):  # noqa: E741
             return analyse_pair(poses, dis.sigma_m, l, m, noise, revolute=True, settings=settings)
 
-        structure, trajectory, poses, decided = _decide_parents(
+        structure, trajectory, poses, decided = decide_parents(
             structure, pairs, clustering.n_bodies, fit, near_pair, settings
         )
         notes.extend(decided)

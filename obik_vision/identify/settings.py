@@ -274,7 +274,7 @@ class AttachSettings:
 
 @dataclass(frozen=True)
 class StructureSettings:
-    """The choice of parents by the whole model's fit (the pipeline's ``_decide_parents``).
+    """The choice of parents by the whole model's fit (the pipeline's ``decide_parents``).
 
     Attributes
     ----------

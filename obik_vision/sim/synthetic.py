@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from obik_vision.camera import CameraIntrinsics
+from obik_vision.kinematics import rotation_about
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
 
 DEFAULT_INTRINSICS = CameraIntrinsics(640, 480, 600.0, 600.0, 319.5, 239.5)
@@ -54,11 +55,6 @@ class SyntheticWorld:
     joints: tuple[SyntheticJoint, ...]
     values: np.ndarray
     points_ref: np.ndarray
-
-
-def _rot(axis: np.ndarray, theta: float) -> np.ndarray:
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * (k @ k)
 
 
 def synthetic_world(
@@ -108,7 +104,7 @@ def synthetic_world(
         for f_ in range(n_frames):
             J = np.eye(4)
             if j.type == "revolute":
-                R = _rot(j.axis, values[f_, k])
+                R = rotation_about(j.axis, values[f_, k])
                 J[:3, :3], J[:3, 3] = R, j.pivot - R @ j.pivot
             else:
                 J[:3, 3] = values[f_, k] * j.axis
