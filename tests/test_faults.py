@@ -838,10 +838,10 @@ def test_a_stage_that_raises_keeps_the_run_and_says_why(tmp_path, monkeypatch):
     stage and why, with the traceback; the line on stderr is one line; exit code 1."""
     from obik_vision.cli import record
 
-    def broken(args):
+    def broken(*args, **kwargs):
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr(record, "record", broken)
+    monkeypatch.setattr(record, "record_scene", broken)
     (tmp_path / "pipe.toml").write_text(PIPE)
     out = run_in_process("obik-run", ["pipe.toml", "--out", "run", "--no-rrd", "-q"], tmp_path)
     assert out.code == 1, out.stderr
@@ -857,10 +857,10 @@ def test_a_full_disk_inside_a_stage_is_a_failed_stage(tmp_path, monkeypatch):
 
     from obik_vision.cli import gt_tracks
 
-    def full(args):
+    def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device", "tracks.npz")
 
-    monkeypatch.setattr(gt_tracks, "gt_tracks", full)
+    monkeypatch.setattr(gt_tracks, "write_groundtruth_tracks", full)
     (tmp_path / "pipe.toml").write_text(PIPE.replace("frames = 12", "frames = 3"))
     out = run_in_process("obik-run", ["pipe.toml", "--out", "run", "--no-rrd", "-q"], tmp_path)
     assert out.code == 1, out.stderr
