@@ -239,9 +239,12 @@ def main() -> None:
             f"{lat['ratio_median_to_floor']:.2f}), p99 {lat['p99']:.2f} ms, max {lat['max']:.1f} ms, "
             f"first frame {lat['first_frame']:.0f} ms"
         )
+    from bench_meta import provenance
+
     dest = ROOT / "runs" / "bench"
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "observe.json").write_text(json.dumps(out, indent=1))
+    results = {"scenes": out, "meta": provenance(time.time() - t0)}
+    (dest / "observe.json").write_text(json.dumps(results, indent=1))
     print(f"\n(benchmark took {time.time() - t0:.0f} s)")
 
 

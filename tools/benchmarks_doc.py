@@ -5,7 +5,7 @@
     .venv/bin/python tools/bench_servo.py
     .venv/bin/python tools/benchmarks_doc.py     # -> docs/benchmarks.md
 
-Reads runs/bench/{identify,track,servo}.json and the per-section files ``--only`` writes
+Reads runs/bench/{identify,track,servo,observe}.json and the per-section files ``--only`` writes
 (identify-speed.json, ...); for each section it takes the newest file that has it (by the date
 recorded in its ``meta``, else the file's time) and says which run that was (commit, date,
 command) where the JSON records it. Each section becomes a table with the command that produces
@@ -563,6 +563,42 @@ def servo_image(d: dict) -> list[str]:
     return out
 
 
+def observe_scenes(rows: list) -> list[str]:
+    out = []
+    for r in rows:
+        out.append(
+            f"**{r['scene']}** ({r['bodies']} bodies, {r['structure']}; a new recording of {r['frames']} frames; "
+            f"the tracks' noise {r['tracks_sigma_mm']:.2f} mm):"
+        )
+        out.append("")
+        cells = []
+        for j in r["joints"]:
+            if "rmse" not in j:
+                cells.append([j["name"], "no simulator joint", "", "", "", ""])
+                continue
+            u = j["unit"]
+            cells.append(
+                [
+                    f"{j['name']} ({j['type']})",
+                    f"{j['rmse']:.3f} {u}",
+                    f"{j['offset_free']:.3f} {u}",
+                    f"{j['bound']:.3f} {u}",
+                    f"{j['ratio']:.2f} ({j['ratio_offset_free']:.2f})",
+                    f"{100 * j['coverage']:.1f}%",
+                ]
+            )
+        out += _table(["joint", "RMSE", "offset-free", "bound", "ratio (offset-free)", "coverage"], cells)
+        lat = r["latency_ms"]
+        out.append("")
+        out.append(
+            f"Latency per frame, one core: median {lat['median']:.2f} ms (floor {lat['floor_median']:.2f} ms, ratio "
+            f"{lat['ratio_median_to_floor']:.2f}), 99th percentile {lat['p99']:.2f} ms, largest {lat['max']:.1f} ms, "
+            f"first frame {lat['first_frame']:.0f} ms."
+        )
+        out.append("")
+    return out
+
+
 # -- the document -------------------------------------------------------------------------------
 
 
@@ -618,6 +654,12 @@ BENCHES = (
             Section("latency", "latency", "Observer latency", servo_latency),
             Section("image", "image", "From images: the goal as an image, image tracking in the loop", servo_image),
         ),
+    ),
+    Bench(
+        "observe",
+        "Virtual encoders (obik-observe)",
+        "tools/bench_observe.py",
+        (Section("scenes", "scenes", "A model from pixels, observed on a new recording", observe_scenes),),
     ),
 )
 

@@ -223,7 +223,10 @@ class Observer:
             if not fitted:
                 R, t = kabsch(src[best], dst[best])
         elif not best.all():
-            best[:] = True  # three points: nothing to outvote
+            # three points that a rigid motion of the body's shape does not bring within the
+            # tolerance: a wrong match among them, and nothing to outvote it; no pose rather
+            # than a wrong one
+            return None, n, np.nan, none
         res = np.linalg.norm(src[best] @ R.T + t - dst[best], axis=1)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
