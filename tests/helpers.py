@@ -47,18 +47,22 @@ def write(path: pathlib.Path, text: str) -> pathlib.Path:
     return path
 
 
+# every console script and the module that implements it
+CLI_MODULES = {
+    "obik-record": "obik_vision.cli.record",
+    "obik-gt-tracks": "obik_vision.cli.gt_tracks",
+    "obik-identify": "obik_vision.cli.identify",
+    "obik-track": "obik_vision.cli.track",
+    "obik-calibrate-noise": "obik_vision.cli.calibrate_noise",
+    "obik-servo": "obik_vision.cli.servo",
+    "obik-observe": "obik_vision.cli.observe",
+    "obik-run": "obik_vision.cli.run",
+}
+
+
 def run_cli(*args: str, cwd: pathlib.Path | None = None) -> subprocess.CompletedProcess:
     """Run a console script of the package as a user would (in a subprocess)."""
-    module = {
-        "obik-record": "obik_vision.cli.record",
-        "obik-gt-tracks": "obik_vision.cli.gt_tracks",
-        "obik-identify": "obik_vision.cli.identify",
-        "obik-track": "obik_vision.cli.track",
-        "obik-calibrate-noise": "obik_vision.cli.calibrate_noise",
-        "obik-servo": "obik_vision.cli.servo",
-        "obik-observe": "obik_vision.cli.observe",
-        "obik-run": "obik_vision.cli.run",
-    }[args[0]]
+    module = CLI_MODULES[args[0]]
     return subprocess.run(
         [sys.executable, "-m", module, *args[1:]], capture_output=True, text=True, cwd=cwd, timeout=600
     )

@@ -40,20 +40,11 @@ from obik_vision.io.model import mechanism_from, write_model, write_noise_calibr
 from obik_vision.io.tracks import write_tracks
 from obik_vision.sim.groundtruth import groundtruth_tracks
 
-from .helpers import SMALL, USER_MJCF
+from .helpers import CLI_MODULES, SMALL, USER_MJCF
 
 pytestmark = pytest.mark.slow  # end-to-end: the commands run on rendered recordings
 
-MODULES = {
-    "obik-record": "obik_vision.cli.record",
-    "obik-gt-tracks": "obik_vision.cli.gt_tracks",
-    "obik-identify": "obik_vision.cli.identify",
-    "obik-track": "obik_vision.cli.track",
-    "obik-calibrate-noise": "obik_vision.cli.calibrate_noise",
-    "obik-servo": "obik_vision.cli.servo",
-    "obik-observe": "obik_vision.cli.observe",
-    "obik-run": "obik_vision.cli.run",
-}
+MODULES = CLI_MODULES
 RUN_ALL = bool(os.environ.get("OBIK_FAULTS_ALL"))
 IS_ROOT = os.geteuid() == 0
 CWD = pathlib.Path("w") / "w"  # the commands run two folders down, so that ../../x stays in the sandbox
