@@ -196,11 +196,48 @@ def _write(folder: pathlib.Path, name: str, data: dict) -> None:
     (folder / name).write_text(json.dumps(data))
 
 
+OBSERVE = {
+    "scenes": [
+        {
+            "scene": "paper-2r",
+            "frames": 300,
+            "bodies": 3,
+            "structure": "chain",
+            "tracks_sigma_mm": 0.63,
+            "joints": [
+                {
+                    "name": "camera-body2",
+                    "type": "revolute",
+                    "sim_joint": 0,
+                    "rmse": 0.044,
+                    "offset_free": 0.044,
+                    "bound": 0.031,
+                    "ratio": 1.43,
+                    "ratio_offset_free": 1.43,
+                    "coverage": 1.0,
+                    "unit": "deg",
+                },
+                {"name": "body2-body1", "type": "revolute", "sim_joint": -1},
+            ],
+            "latency_ms": {
+                "median": 7.2,
+                "p99": 13.7,
+                "max": 17.2,
+                "first_frame": 228.0,
+                "floor_median": 1.0,
+                "ratio_median_to_floor": 7.2,
+            },
+        }
+    ],
+}
+
+
 def test_every_section_renders(doc, tmp_path):
     bench = tmp_path / "bench"
     _write(bench, "identify.json", IDENTIFY)
     _write(bench, "track.json", TRACK)
     _write(bench, "servo.json", SERVO)
+    _write(bench, "observe.json", {**OBSERVE, "meta": META})
     text, problems = doc.build(bench, ROOT / "docs" / "benchmark-notes.md")
     assert problems == []
     assert "not recognised" not in text and "Not measured" not in text
@@ -209,6 +246,7 @@ def test_every_section_renders(doc, tmp_path):
     assert "not settled" in text  # an infinite settling time
     assert "1 (3/3 bodies)" in text and "0 (3/3 bodies; x)" in text  # failed seeds named
     assert "## Measured by hand" in text  # the notes' own sections at the end
+    assert "1.43 (1.43)" in text and "no simulator joint" in text  # the observe benchmark's table
 
 
 def test_missing_and_unknown_are_named(doc, tmp_path):

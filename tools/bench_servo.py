@@ -712,6 +712,9 @@ def main() -> None:
         results["latency"] = section_latency(model)
     if args.only in (None, "image"):
         results["image"] = section_image()
+    from bench_meta import provenance  # (tools/ is on the path of a script run from it)
+
+    results["meta"] = provenance(time.time() - t0)
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"servo{'-' + args.only if args.only else ''}.json").write_text(json.dumps(results, indent=1))
