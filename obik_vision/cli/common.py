@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import math
 import pathlib
@@ -137,6 +138,11 @@ def open_viz(viz: Viz | Viewer | None, name: str) -> Viz:
         return viz
     v = viz or Viewer()
     return Viz(rrd=v.rrd, spawn=v.spawn, connect=v.connect, name=name)
+
+
+def options_from_args(cls: type[T], args: argparse.Namespace) -> T:
+    """A stage's options dataclass from a command line whose destinations carry its field names."""
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
 
 
 def command_line(prog: str) -> str:

@@ -23,6 +23,7 @@ from obik_vision.cli.common import (
     command_line,
     nonneg_float,
     open_viz,
+    options_from_args,
     progress,
     run,
     seed,
@@ -80,7 +81,7 @@ class GtTracksOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> GtTracksOptions:
-        return cls(frames=args.frames, out=args.out, noise_mm=args.noise_mm, seed=args.seed)
+        return options_from_args(cls, args)
 
     def argv(self) -> list[str]:
         """The command line that states these options (after ``obik-gt-tracks``)."""

@@ -21,6 +21,7 @@ from obik_vision.cli.common import (
     command_line,
     image_side,
     open_viz,
+    options_from_args,
     positive_float,
     positive_int,
     progress,
@@ -103,22 +104,7 @@ class RecordOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> RecordOptions:
-        return cls(
-            out=args.out,
-            scene=args.scene,
-            model=args.model,
-            frames=args.frames,
-            fps=args.fps,
-            width=args.width,
-            height=args.height,
-            camera=args.camera,
-            excitation=args.excitation,
-            seed=args.seed,
-            segmentation=args.segmentation,
-            depth_noise=args.depth_noise,
-            noise_seed=args.noise_seed,
-            depth_scale=args.depth_scale,
-        )
+        return options_from_args(cls, args)
 
     def argv(self) -> list[str]:
         """The command line that states these options (after ``obik-record``)."""

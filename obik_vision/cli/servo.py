@@ -41,7 +41,7 @@ from obik_vision.cli.common import (
     seed,
 )
 from obik_vision.control.servo import Occlusion
-from obik_vision.control.session import ServoRun, ServoSettings, ServoStep, check_eyes, model_facts, run_servo
+from obik_vision.control.session import ServoRun, ServoSettings, ServoStep, check_eyes, run_servo
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_dir, staged_dir, write_npz
 from obik_vision.io.model import read_actuation, read_model, with_actuation, write_model
@@ -216,8 +216,7 @@ def _goal_frame(o: ServoOptions, model):
     from obik_vision.camera import CameraIntrinsics
     from obik_vision.io.frames import FramesFolder, read_rgbd
 
-    facts = model_facts(model)
-    cam_w, cam_h = facts.image_size
+    cam_w, cam_h = model.camera.width, model.camera.height
     path = pathlib.Path(o.goal_image)
     if path.is_dir():
         frames = FramesFolder(path)
@@ -229,7 +228,7 @@ def _goal_frame(o: ServoOptions, model):
             raise InputError("--goal-image: a colour image needs its depth image (--goal-depth)")
         if not o.goal_depth_scale > 0:
             raise InputError(f"--goal-depth-scale must be positive, got {o.goal_depth_scale}")
-        intr = CameraIntrinsics.from_K(facts.K, cam_w, cam_h)
+        intr = CameraIntrinsics.from_K(model.camera.K, cam_w, cam_h)
         frame = read_rgbd(path, pathlib.Path(o.goal_depth), intr, o.goal_depth_scale, expected="the model's camera is")
     w, h = frame.intrinsics.width, frame.intrinsics.height
     if (w, h) != (cam_w, cam_h):
@@ -253,7 +252,7 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
         check_eyes(model, scene, o.eyes)
     except InputError as exc:
         raise InputError(f"{o.model_file}: {exc}") from exc
-    n_sim, n_j = len(scene.joints), len(model_facts(model).joint_names)
+    n_sim, n_j = len(scene.joints), len(model.joints)
     start = _per_joint(o.start, n_sim, "start")
     goal_q = None if o.goal is None else _per_joint(o.goal, n_sim, "goal")
     gains = [_per_joint(getattr(o, k), n_j, k) for k in ("kp", "ki", "kd", "limit")]

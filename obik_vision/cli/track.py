@@ -26,6 +26,7 @@ from obik_vision.cli.common import (
     add_common_args,
     command_line,
     open_viz,
+    options_from_args,
     positive_int,
     progress,
     run,
@@ -83,15 +84,7 @@ class TrackOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> TrackOptions:
-        return cls(
-            source=args.source,
-            out=args.out,
-            kind=args.kind,
-            frames=args.frames,
-            max_tracks=args.max_tracks,
-            min_distance=args.min_distance,
-            depth_noise=args.depth_noise,
-        )
+        return options_from_args(cls, args)
 
     def argv(self) -> list[str]:
         """The command line that states these options (after ``obik-track``)."""

@@ -66,39 +66,6 @@ KEYPOINTS_IMAGE_SIZE = (320, 240)
 
 
 @dataclass(frozen=True)
-class ModelFacts:
-    """What the session reads from a model, in one place.
-
-    Attributes
-    ----------
-    joint_names, joint_types : (J,) str, chain order
-    n_keypoints : int
-    noise_sigma_m : float, the keypoint noise the model was identified with, metres
-    image_size : (width, height) of the camera the model was identified from, pixels
-    K : (3, 3) float64, that camera's intrinsics
-    """
-
-    joint_names: tuple[str, ...]
-    joint_types: tuple[str, ...]
-    n_keypoints: int
-    noise_sigma_m: float
-    image_size: tuple[int, int]
-    K: np.ndarray
-
-
-def model_facts(model: Mechanism) -> ModelFacts:
-    """The :class:`ModelFacts` of ``model``."""
-    return ModelFacts(
-        joint_names=tuple(model.joint_names),
-        joint_types=tuple(model.joint_types),
-        n_keypoints=model.n_keypoints,
-        noise_sigma_m=model.noise.sigma_m,
-        image_size=(model.camera.width, model.camera.height),
-        K=np.asarray(model.camera.K, float),
-    )
-
-
-@dataclass(frozen=True)
 class ServoSettings:
     """How a servo session runs.
 
@@ -197,7 +164,7 @@ def check_eyes(model: Mechanism, scene: Scene, eyes: Eyes) -> None:
     """
     if eyes not in EYES:
         raise InputError(f"eyes: expected one of {', '.join(EYES)}, got {eyes!r}")
-    n = model_facts(model).n_keypoints
+    n = model.n_keypoints
     if eyes == "keypoints" and n != len(scene.keypoint_names):
         raise InputError(
             f"the model has {n} keypoints, scene {scene.name} {len(scene.keypoint_names)}: "
@@ -254,9 +221,8 @@ def run_servo(
         mechanism's keypoints, attached eyes without ``reference_q``, a goal in which a body
         cannot be found, a start from which the probe cannot map the actuators.
     """
-    facts = model_facts(model)
     s = settings
-    n_sim, n_j = len(scene.joints), len(facts.joint_names)
+    n_sim, n_j = len(scene.joints), len(model.joints)
     check_eyes(model, scene, s.eyes)
     if (goal_q is None) == (goal_image is None):
         raise InputError("the goal: give either simulator joint values (goal_q) or an image (goal_image)")
@@ -269,10 +235,10 @@ def run_servo(
         goal_q = check_array("goal", goal_q, (n_sim,), float)
     gains = [check_array(k, getattr(s, k), (n_j,), float) for k in ("kp", "ki", "kd", "limit")]
     sigma = s.noise_m
-    observer_sigma = observer_sigma_m(s.eyes, sigma, facts.noise_sigma_m, s.observer_sigma_m)
+    observer_sigma = observer_sigma_m(s.eyes, sigma, model.noise.sigma_m, s.observer_sigma_m)
 
     image_sized = s.eyes in ("image", "attached") or goal_image is not None
-    sim = Simulator(scene, *(facts.image_size if image_sized else KEYPOINTS_IMAGE_SIZE))
+    sim = Simulator(scene, *((model.camera.width, model.camera.height) if image_sized else KEYPOINTS_IMAGE_SIZE))
     try:
         if s.eyes == "image":
             from obik_vision.observe.following import ModelKeypoints
@@ -310,7 +276,7 @@ def run_servo(
         frames = int(round(s.seconds * sim.fps))
 
         def step(k: int, obs: Observation, u: np.ndarray) -> None:
-            on_step(ServoStep(k, frames, k / sim.fps, obs, goal, u, facts.joint_names))
+            on_step(ServoStep(k, frames, k / sim.fps, obs, goal, u, tuple(model.joint_names)))
 
         result = servo(
             sim,
@@ -333,7 +299,7 @@ def run_servo(
             observer_sigma_m=observer_sigma,
             goal_keypoints_found=found,
             fps=sim.fps,
-            joint_names=facts.joint_names,
+            joint_names=tuple(model.joint_names),
         )
     finally:
         sim.close()

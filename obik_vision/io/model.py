@@ -545,6 +545,17 @@ def read_model(path: pathlib.Path | str) -> Mechanism:
     return parse_model(read_json(path), path)
 
 
+def joint_columns(names: list[str], joints) -> dict[str, np.ndarray]:
+    """What every ``joints.npz`` says of its columns: ``joint_names``, ``joint_types``,
+    ``joint_parent`` and ``joint_child`` (nodes), from joints with ``type``, ``parent``, ``child``."""
+    return {
+        "joint_names": np.array(names, dtype=str),
+        "joint_types": np.array([j.type for j in joints], dtype=str),
+        "joint_parent": np.array([j.parent for j in joints], np.int64),
+        "joint_child": np.array([j.child for j in joints], np.int64),
+    }
+
+
 def write_joints(path: pathlib.Path, ident: Identification) -> None:
     """``joints.npz``: values (T, J) NaN where unobservable, closed_form (T, J), times (T,),
     body poses T_cam_from_ref (T, B, 4, 4) with pose_valid (T, B), and per joint its
@@ -558,10 +569,7 @@ def write_joints(path: pathlib.Path, ident: Identification) -> None:
         times=traj.times,
         T_cam_from_ref=poses.T_cam_from_ref,
         pose_valid=poses.valid,
-        joint_names=np.array(joint_names(ident), dtype=str),
-        joint_types=np.array([j.type for j in st.joints], dtype=str),
-        joint_parent=np.array([j.parent for j in st.joints], np.int64),
-        joint_child=np.array([j.child for j in st.joints], np.int64),
+        **joint_columns(joint_names(ident), st.joints),
     )
 
 

@@ -10,7 +10,7 @@ import pathlib
 import numpy as np
 
 from obik_vision.io.common import write_npz
-from obik_vision.io.model import JOINTS_SCHEMA
+from obik_vision.io.model import JOINTS_SCHEMA, joint_columns
 from obik_vision.mechanism import Mechanism
 from obik_vision.observe.stream import ObservedJoints
 
@@ -32,10 +32,7 @@ def write_observed_joints(path: pathlib.Path, mechanism: Mechanism, joints: Obse
         body_points=joints.body_points,
         body_residual_m=joints.body_residual_m,
         latency_s=joints.latency_s,
-        joint_names=np.array(mechanism.joint_names, dtype=str),
-        joint_types=np.array(mechanism.joint_types, dtype=str),
-        joint_parent=np.array([j.parent for j in mechanism.joints], np.int64),
-        joint_child=np.array([j.child for j in mechanism.joints], np.int64),
+        **joint_columns(mechanism.joint_names, mechanism.joints),
         **meta,
     )
 
