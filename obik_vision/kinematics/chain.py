@@ -132,6 +132,9 @@ class KinematicModel:
         norms = np.linalg.norm(self.axis, axis=1)
         if not (np.abs(norms - 1.0) < 1e-6).all():
             raise ValueError(f"joint axes must be unit vectors, their norms are {norms.tolist()}")
+        # each joint's child's placed keypoints: where a prismatic joint's motion is seen
+        placed = np.isfinite(self.keypoint_ref).all(axis=1)
+        self._child_keypoints = [np.flatnonzero((self.keypoint_node == c) & placed) for c in self.child]
         # which nodes each joint moves: its child and everything below it (parents come first)
         self._moves = np.zeros((self.n_joints, self.n_nodes), bool)
         for j in range(self.n_joints):
@@ -277,7 +280,7 @@ class KinematicModel:
         axis = axes[joint] / np.linalg.norm(axes[joint])
         if self.revolute[joint]:
             return axis, pivots[joint]
-        on = np.flatnonzero((self.keypoint_node == self.child[joint]) & np.isfinite(self.keypoint_ref).all(axis=1))
+        on = self._child_keypoints[joint]
         if len(on) == 0:
             return axis, t[self.parent[joint]]
         return axis, self.keypoints_at(theta, on).mean(axis=0)
