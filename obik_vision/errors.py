@@ -33,3 +33,8 @@ class StageError(ObikError):
 
 class OutputExistsError(ObikError):
     """The output already exists and ``--overwrite`` was not given."""
+
+
+class Terminated(BaseException):
+    """The process was asked to stop (SIGTERM, SIGHUP): unwinds like Ctrl-C (not an error to
+    catch with the others), removing staged output; a servo loop zeroes its commands first."""

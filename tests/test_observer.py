@@ -71,6 +71,24 @@ def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
         obs.observe(np.zeros((3, 3)), 0.1)
 
 
+def test_points_no_joint_value_explains_give_no_value_not_a_wrong_one(identified):
+    """Every moving body's points moved rigidly 5 cm along the first joint's axis: each body
+    still fits its own shape, so each has a pose and the closed form gives values, but no
+    joint values put the points there, and the chain fit rejects them all. A fit the points do
+    not support is no answer. (On 3r's new recording a turret pose from three nearly collinear
+    points started such a fit, which then kept the inliers it had rejected: 16-21 degrees
+    wrong, reported as seen.)"""
+    tracks, ident, model = identified
+    obs = Observer(model)
+    assert obs.observe(tracks.positions[:, 0], 0.0).observed.all()
+    moved = tracks.positions[:, 1].copy()
+    moving = np.isin(model.keypoint_body, [j.child_body for j in model.joints])
+    moved[moving] += 0.05 * np.asarray(model.joints[0].axis)
+    seen = obs.observe(moved, 1 / 30)
+    assert np.isfinite(seen.T_cam_from_ref[[j.child_body for j in model.joints]]).all()  # each body fits
+    assert not seen.observed.any() and np.isnan(seen.joint_values).all()
+
+
 def test_observer_settings_are_its_knobs():
     """``ObserverSettings`` defaults are the observer's; a body with fewer inliers than
     ``min_points`` has no pose."""
@@ -496,10 +514,12 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     """paper-2r's second link hidden (its pixels painted out) while the joints turn 12
     and 36 degrees: its joint is missing, and once it is back the front end looks for it as in a frame
     with no history and follows it again (the last value it was seen at is too far by then)."""
+    from obik_vision.control.plant import MujocoPlant, Occlusion
     from obik_vision.control.servo import ImageEyes
     from obik_vision.observe.following import FollowSettings, ModelKeypoints
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
+    plant = MujocoPlant(sim)
     q_ref = np.array([0.3, 0.5])
     model = _one_frame_model(sim, q_ref)
     eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
@@ -508,9 +528,10 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     errors, seen = [], []
     for k in range(24):
         q = q_ref + np.radians([1.0, -3.0]) * min(k, 12)
-        sim.reset(q)
-        hidden = (link2,) if 3 <= k < 12 else ()
-        o = obs.observe(eyes.see(sim, hidden), k / 30.0)
+        plant.reset(q)
+        if 3 <= k < 12:
+            plant.occlude((Occlusion(link2, 0.0, 1.0),))
+        o = obs.observe(eyes.see(plant), k / 30.0)
         seen.append(o.observed.copy())
         errors.append(np.degrees(o.joint_values - (q - q_ref)))
     sim.close()

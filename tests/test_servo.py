@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from obik_vision.control.pid import PID
-from obik_vision.control.servo import GroundTruthEyes, Occlusion, goal_from_pose, probe, servo
+from obik_vision.control.plant import MujocoPlant, Occlusion
+from obik_vision.control.safety import Safety
+from obik_vision.control.servo import GroundTruthEyes, goal_from_pose, probe, servo
 from obik_vision.errors import InputError
 from obik_vision.evaluate import model_joints_truth, true_actuator_mapping
 from obik_vision.identify.pipeline import identify
@@ -27,6 +29,12 @@ def model_2r(small_recording):
     return mechanism_from(identify(tracks, 0.001), tracks), result.groundtruth
 
 
+def _safety(model, plant: MujocoPlant, **settings) -> Safety:
+    from obik_vision.control.safety import SafetySettings
+
+    return Safety(model, plant.command_limits, plant.period_s, 0.001, SafetySettings(**settings))
+
+
 def test_mapping_and_servo_on_a_reversed_paper_2r(model_2r):
     """Actuators listed in reverse order, the new second one's gear negated: the probed mapping
     is the simulator's, and the servo still converges."""
@@ -39,16 +47,16 @@ def test_mapping_and_servo_on_a_reversed_paper_2r(model_2r):
     act, sign = true_actuator_mapping(model, gt, scene)
     np.testing.assert_array_equal(act, 1 - act0)  # the same joints, the other actuator
     np.testing.assert_array_equal(sign, sign0 * np.where(act == 1, -1.0, 1.0))
-    sim = Simulator(scene, **SMALL)
-    goal = goal_from_pose(sim, Observer(model), np.array([0.2, 0.3]))
-    sim.reset(np.array([0.5, 0.5]))
-    mapping = probe(sim, Observer(model), np.array([2.0, 2.0]))
+    plant = MujocoPlant(Simulator(scene, **SMALL))
+    goal = goal_from_pose(plant, Observer(model), np.array([0.2, 0.3]))
+    plant.reset(np.array([0.5, 0.5]))
+    mapping = probe(plant, Observer(model), np.array([2.0, 2.0]), GroundTruthEyes())
     np.testing.assert_array_equal(mapping.actuator_of_joint, act)
     np.testing.assert_array_equal(mapping.sign, sign)
-    sim.reset(np.array([0.5, 0.5]))
+    plant.reset(np.array([0.5, 0.5]))
     pid = PID([1.0, 1.0], [0.0, 0.0], [1.0, 0.5], [np.inf, np.inf])
-    res = servo(sim, Observer(model), pid, mapping, goal, 150, 0.0, np.random.default_rng(0))
-    sim.close()
+    res = servo(plant, Observer(model), pid, mapping, goal, 150, GroundTruthEyes(), _safety(model, plant))
+    plant.sim.close()
     assert np.abs(np.degrees(res.true_joints[-1] - [0.2, 0.3])).max() < 1.0
     # the mapping goes into the model and comes back out
     stored = read_actuation(
@@ -83,16 +91,17 @@ def test_wrong_matches_at_most_double_the_joint_error(model_2r):
 def test_an_occluded_body_is_missing_gets_no_command_and_the_servo_recovers(model_2r):
     model, _ = model_2r
     scene = load_scene("paper-2r")
-    sim = Simulator(scene, **SMALL)
+    plant = MujocoPlant(Simulator(scene, **SMALL))
     start, goal_q = np.array([0.5, 0.5]), np.array([0.2, 0.3])
-    goal = goal_from_pose(sim, Observer(model), goal_q)
-    sim.reset(start)
-    mapping = probe(sim, Observer(model), np.array([2.0, 2.0]))
-    sim.reset(start)
+    goal = goal_from_pose(plant, Observer(model), goal_q)
+    plant.reset(start)
+    eyes = GroundTruthEyes(0.001, np.random.default_rng(0))
+    mapping = probe(plant, Observer(model), np.array([2.0, 2.0]), eyes)
+    plant.reset(start)
     pid = PID([1.0, 1.0], [0.5, 0.5], [1.0, 0.5], [5.0, 5.0])
-    occ = Occlusion(scene.body_names.index("link2"), 0.5, 1.0)
-    res = servo(sim, Observer(model), pid, mapping, goal, 300, 0.001, np.random.default_rng(0), occlusions=(occ,))
-    sim.close()
+    plant.occlude((Occlusion(scene.body_names.index("link2"), 0.5, 1.0),))
+    res = servo(plant, Observer(model), pid, mapping, goal, 300, eyes, _safety(model, plant))
+    plant.sim.close()
     hidden = (res.times >= 0.5) & (res.times < 1.5)
     elbow = [
         j
@@ -117,20 +126,15 @@ def test_probe_refuses_a_start_where_a_body_is_not_found_before_any_motion(model
     body, before it pushes anything."""
     model, _ = model_2r
     scene = load_scene("paper-2r")
-    sim = Simulator(scene, **SMALL)
-    link2 = scene.body_names.index("link2")
-
-    class HidingEyes(GroundTruthEyes):
-        def see(self, sim, hidden_bodies=()):
-            return super().see(sim, (*hidden_bodies, link2))
-
+    plant = MujocoPlant(Simulator(scene, **SMALL))
     start = np.array([0.5, 0.5])
-    sim.reset(start)
+    plant.reset(start)
+    plant.occlude((Occlusion(scene.body_names.index("link2"), 0.0, 10.0),))
     with pytest.raises(InputError, match=r"start \[0\.5, 0\.5\]: the camera cannot find body\d .*cannot be probed"):
-        probe(sim, Observer(model), np.array([2.0, 2.0]), eyes=HidingEyes())
-    np.testing.assert_array_equal(sim.joint_values(), start)  # nothing moved
-    assert sim.time_s == 0.0
-    sim.close()
+        probe(plant, Observer(model), np.array([2.0, 2.0]), GroundTruthEyes())
+    np.testing.assert_array_equal(plant.truth(), start)  # nothing moved
+    assert plant.time_s == 0.0
+    plant.sim.close()
 
 
 @pytest.fixture(scope="module")
@@ -149,10 +153,10 @@ def rp_model(tmp_path_factory):
 
 def test_servo_refuses_a_goal_that_hides_a_body_before_any_motion(tmp_path, rp_model):
     model = read_model(rp_model)
-    sim = Simulator(load_scene("rp"), 320, 240)
+    plant = MujocoPlant(Simulator(load_scene("rp"), 320, 240))
     with pytest.raises(InputError, match="cannot find body"):
-        goal_from_pose(sim, Observer(model), np.array([-1.7, 0.3]))  # the jib behind the boom
-    sim.close()
+        goal_from_pose(plant, Observer(model), np.array([-1.7, 0.3]))  # the jib behind the boom
+    plant.sim.close()
     out = tmp_path / "servo"
     proc = run_cli("obik-servo", str(rp_model), "--scene", "rp", "--start=0,0.15", "--goal=-1.7,0.3", "--out", str(out))
     line = one_error_line(proc, "obik-servo")
@@ -200,17 +204,17 @@ def test_a_start_that_skips_the_probe_says_what_is_not_found(model_2r):
 
     model, _ = model_2r
     scene = load_scene("paper-2r")
-    sim = Simulator(scene, **SMALL)
-    sim.reset(np.array([0.5, 0.5]))
-    assert unobserved_at_start(sim, Observer(model)) is None
+    plant = MujocoPlant(Simulator(scene, **SMALL))
+    plant.reset(np.array([0.5, 0.5]))
+    assert unobserved_at_start(plant, Observer(model), GroundTruthEyes()) is None
     link2 = model.keypoint_body == model.joints[-1].child_body
 
     class Blind(GroundTruthEyes):
-        def see(self, sim, hidden_bodies=()):
-            return np.where(link2[:, None], np.nan, super().see(sim, hidden_bodies))
+        def see(self, plant):
+            return np.where(link2[:, None], np.nan, super().see(plant))
 
-    message = unobserved_at_start(sim, Observer(model), Blind())
-    sim.close()
+    message = unobserved_at_start(plant, Observer(model), Blind())
+    plant.sim.close()
     assert message is not None and "cannot find body" in message and "not observed" in message
 
 

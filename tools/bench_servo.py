@@ -276,7 +276,7 @@ def section_wrong_matches(model, gt_ident, scene, noise_mm=(1.0, 2.0, 5.0, 10.0)
 def section_occlusion(model, scene) -> dict:
     """A body hidden for one second in the middle of the motion: its joints are missing, their
     commands zero and integrators held, and the servo recovers."""
-    from obik_vision.control.servo import Occlusion
+    from obik_vision.control.plant import Occlusion
 
     start, goal_q = np.array([np.pi / 4, np.pi / 4]), np.array([-np.pi / 4, -np.pi / 4])
     gains = ([1.0, 1.0], [0.3, 0.3], [1.0, 0.5], [5.0, 5.0])  # PID, so that windup would show
@@ -449,6 +449,7 @@ def image_goal(model, scene, goal_q, q_ref) -> tuple[dict, object]:
     body, the time, and how far it is from the observer's value on the true positions of the
     model's keypoints in that pose. Raises InputError where a body is not found."""
     from obik_vision.camera import RGBDFrame
+    from obik_vision.control.plant import MujocoPlant
     from obik_vision.control.servo import AttachedEyes, goal_from_points
     from obik_vision.errors import InputError
     from obik_vision.observe.following import ModelKeypoints
@@ -457,8 +458,9 @@ def image_goal(model, scene, goal_q, q_ref) -> tuple[dict, object]:
 
     sim = Simulator(scene, *IMAGE_SIZE)
     exact_eyes = AttachedEyes.from_model(model, sim, q_ref)
-    sim.reset(goal_q)
-    exact = Observer(model).observe(exact_eyes.see(sim), 0.0).joint_values
+    plant = MujocoPlant(sim)
+    plant.reset(goal_q)
+    exact = Observer(model).observe(exact_eyes.see(plant), 0.0).joint_values
     rgb, depth, _ = sim.render()
     sim.close()
     frame = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics)
@@ -608,7 +610,7 @@ def section_image_occlusion(model, scene, start, goal_q, gains, seconds: float =
     """Image tracking in the loop with a link hidden (its pixels painted out) from 1.0 to 2.0 s:
     its joints missing while hidden (or observed through the link below it), and how soon the
     front end finds it again once it is back."""
-    from obik_vision.control.servo import Occlusion
+    from obik_vision.control.plant import Occlusion
 
     print("\nimage tracking with a link hidden from 1.0 to 2.0 s (paper-2r, PD, 10 s):")
     print("hidden | frames without a value while hidden | after it is back | final error | settling to 1 deg")

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, TypeVar
 
 from tqdm import tqdm
 
-from obik_vision.errors import InputError, ObikError
+from obik_vision.errors import InputError, ObikError, Terminated
 from obik_vision.io.common import IMAGE_SIDE_MAX, IMAGE_SIDE_MIN, check_not_an_input, check_output_file, user_path
 
 if TYPE_CHECKING:
@@ -196,10 +196,6 @@ def check_outputs(args: argparse.Namespace) -> None:
 
 class _UsageError(Exception):
     """A command line argparse refuses."""
-
-
-class Terminated(BaseException):
-    """The process was asked to stop (SIGTERM, SIGHUP): unwinds like Ctrl-C, removing staged output."""
 
 
 def _terminate(signum, frame) -> None:

@@ -295,6 +295,8 @@ class Run:
         options = servo_cli.ServoOptions(
             model_file="identify/model.json",
             scene=self.pipe.record["scene"],
+            mjcf=None if self.pipe.record["scene"] else str(self.pipe.record["model"]),
+            camera=self.pipe.record["camera"],
             out="servo",
             start=tuple(_stated(x) for x in s["start"]),
             goal=tuple(_stated(x) for x in s["goal"]),
@@ -309,7 +311,9 @@ class Run:
         )
 
         def body(command: str) -> dict:
-            servo_cli.servo_to_folder(options, viz=self.viz.part("servo_frame", "servo_time"))
+            session = servo_cli.servo_to_folder(options, viz=self.viz.part("servo_frame", "servo_time"))
+            if session.servo.stop is not None:  # the files are written: the run up to the stop
+                raise StageError(f"{session.servo.stop}; commands zeroed")
             data = read_npz(self.folder / "servo" / "servo.npz", "obik.servo/1", ("times", "true_joints", "goal_sim"))
             times, q, goal = data["times"], data["true_joints"], data["goal_sim"]
             types = [j.type for j in self.scene.joints]

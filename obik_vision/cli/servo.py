@@ -23,6 +23,7 @@ import argparse
 import logging
 import math
 import pathlib
+import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -40,9 +41,9 @@ from obik_vision.cli.common import (
     run,
     seed,
 )
-from obik_vision.control.servo import Occlusion
+from obik_vision.control.plant import Occlusion
 from obik_vision.control.session import ServoRun, ServoSettings, ServoStep, check_eyes, run_servo
-from obik_vision.errors import InputError
+from obik_vision.errors import InputError, ObikError
 from obik_vision.io.common import check_output_dir, staged_dir, write_npz
 from obik_vision.io.model import read_actuation, read_model, with_actuation, write_model
 from obik_vision.sim.scene import load_scene, scene_names
@@ -63,7 +64,7 @@ class ServoOptions:
     """
 
     model_file: str
-    scene: str
+    scene: str | None
     out: str
     start: tuple[float, ...]
     goal: tuple[float, ...] | None = None
@@ -81,6 +82,8 @@ class ServoOptions:
     limit: tuple[float, ...] = (math.inf,)
     seed: int = 0
     occlude: tuple[str, ...] = ()
+    mjcf: str | None = None
+    camera: str | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ServoOptions:
@@ -104,6 +107,8 @@ class ServoOptions:
             limit=_numbers(args.limit, "limit"),
             seed=args.seed,
             occlude=tuple(args.occlude),
+            mjcf=args.mjcf,
+            camera=args.camera,
         )
 
     def argv(self) -> list[str]:
@@ -112,7 +117,10 @@ class ServoOptions:
         def vec(v: tuple[float, ...]) -> str:
             return ",".join(f"{x:g}" for x in v)
 
-        argv = [self.model_file, "--scene", self.scene, "--out", self.out, f"--start={vec(self.start)}"]
+        plant = ["--scene", self.scene] if self.mjcf is None else ["--model", self.mjcf]
+        argv = [self.model_file, *plant, "--out", self.out, f"--start={vec(self.start)}"]
+        if self.camera is not None:
+            argv += ["--camera", self.camera]
         if self.goal is not None:
             argv += [f"--goal={vec(self.goal)}"]
         argv += [f"--{k}={vec(getattr(self, k))}" for k in ("kp", "kd", "ki", "limit")]
@@ -151,7 +159,12 @@ def _per_joint(values: tuple[float, ...], n: int, what: str) -> np.ndarray:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="obik-servo", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("model_file", help="model.json from obik-identify")
-    p.add_argument("--scene", required=True, help=f"the simulated mechanism: {', '.join(scene_names())}")
+    plant = p.add_mutually_exclusive_group(required=True)
+    plant.add_argument("--scene", help=f"the simulated mechanism: {', '.join(scene_names())}")
+    plant.add_argument(
+        "--model", dest="mjcf", metavar="FILE.xml", help="the simulated mechanism: any MJCF with actuators"
+    )
+    p.add_argument("--camera", help="with --model: the MJCF camera that films it (default as obik-record's)")
     p.add_argument(
         "--start",
         required=True,
@@ -247,7 +260,7 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
     """
     o = options
     model = read_model(o.model_file)
-    scene = load_scene(o.scene)
+    scene = load_scene(o.scene, o.mjcf, o.camera)
     try:
         check_eyes(model, scene, o.eyes)
     except InputError as exc:
@@ -309,6 +322,8 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
                 commands=result.commands,
                 joint_commands=result.joint_commands,
                 observed=result.observed,
+                held=result.held,
+                stop=np.array(result.stop or ""),
                 actuator_of_joint=mapping.actuator_of_joint,
                 sign=mapping.sign,
                 clarity=mapping.clarity,
@@ -338,9 +353,25 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
     return session
 
 
+# a run that ended early exits as the signal that ended it would have (128 + its number)
+_INTERRUPT_CODES = {"Ctrl-C": 130, "SIGTERM": 143, "SIGHUP": 129}
+
+
 def servo_cmd(args: argparse.Namespace) -> int:
-    servo_to_folder(ServoOptions.from_args(args), overwrite=args.overwrite, viz=Viewer.from_args(args))
-    return 0
+    session = servo_to_folder(ServoOptions.from_args(args), overwrite=args.overwrite, viz=Viewer.from_args(args))
+    stop = session.servo.stop
+    if stop is None:
+        return 0
+    where = f"the run up to it is in {args.out}"
+    for signal_name, code in _INTERRUPT_CODES.items():
+        if stop == f"interrupted ({signal_name})":
+            print(f"obik-servo: {stop}: commands zeroed; {where}", file=sys.stderr)
+            return code
+    raise SafetyStopError(f"safety stop: {stop}; commands zeroed; {where}")
+
+
+class SafetyStopError(ObikError):
+    """The safety layer ended the run (its files are written)."""
 
 
 def _occlusion(text: str, scene) -> Occlusion:

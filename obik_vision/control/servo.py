@@ -1,16 +1,19 @@
-"""The closed loop in MuJoCo: render the keypoints, observe, control, actuate, step.
+"""The closed loop on a plant: see the keypoints, observe, control, check, command.
 
-The simulator stands in for the camera and the mechanism: each frame, the keypoints it shows go
-to the observer, through one of two pairs of eyes: :class:`GroundTruthEyes`, the visible
-keypoints with optional Gaussian noise on their 3D positions (the paper's experiment), or
-:class:`ImageEyes`, the rendered colour and depth image, in which the model's keypoints are
-found by descriptor and followed by KLT (``observe.following``), as with a real camera. The
-controller's joint torques go to the actuators through the probed mapping. Ground truth is
-recorded beside, for evaluation only.
+The plant (:class:`obik_vision.control.plant.Plant`) stands in for the camera and the
+mechanism: each frame, the keypoints it shows go to the observer through a pair of eyes:
+:class:`ImageEyes`, the camera's colour and depth image, in which the model's keypoints are
+found by descriptor and followed by KLT (``observe.following``): the eyes of a real plant; or,
+in simulation only, :class:`GroundTruthEyes`, the visible keypoints with optional Gaussian noise
+on their 3D positions (the paper's experiment), and :class:`AttachedEyes`. The controller's joint
+commands go to the actuators through the probed mapping and the safety layer
+(:mod:`obik_vision.control.safety`). The plant's ground truth, where it has one, is recorded
+beside, for evaluation only.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -18,29 +21,14 @@ import numpy as np
 
 from obik_vision.control.mapping import ActuatorMapping, mapping_from_response
 from obik_vision.control.pid import PID
-from obik_vision.errors import InputError
+from obik_vision.control.plant import MujocoPlant, Plant, simulated
+from obik_vision.control.safety import Safety
+from obik_vision.errors import InputError, Terminated
 from obik_vision.mechanism import Mechanism
 from obik_vision.observe.observer import Observation, Observer
 from obik_vision.sim.simulator import Simulator
 
-
-@dataclass(frozen=True)
-class Occlusion:
-    """A simulator body hidden from the camera (all its keypoints dropped) for a while.
-
-    Attributes
-    ----------
-    body : int, simulator body index (``Scene.body_names``)
-    start_s : float, from the start of the servo run
-    seconds : float
-    """
-
-    body: int
-    start_s: float
-    seconds: float
-
-    def active(self, t_s: float) -> bool:
-        return self.start_s <= t_s < self.start_s + self.seconds
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -48,14 +36,17 @@ class ServoResult:
     """Attributes
     ----------
     times : (T,) s
-    true_joints : (T, J_sim) simulator joint values
+    true_joints : (T, J_sim) the plant's true joint values (NaN where it has none: a real plant)
     estimated : (T, J) observer joint values (NaN where unseen)
     observed : (T, J) bool, the observer saw the joint
     goal : (J,) goal in the estimated joint space
-    commands : (T, A) actuator inputs
-    joint_commands : (T, J) the controller's output per estimated joint (0 where unseen)
+    commands : (T, A) actuator inputs sent (after the safety layer)
+    joint_commands : (T, J) the controller's output per estimated joint (0 where unseen or held)
     integral : (T, J) the controller's integrator after each frame
+    held : (T,) bool, the safety layer's watchdog held the mechanism (commands zero)
     mapping : ActuatorMapping
+    stop : str or None, why the run ended before its frames ran out (a joint out of its
+        identified range, an interrupt), else None
     """
 
     times: np.ndarray
@@ -66,7 +57,9 @@ class ServoResult:
     commands: np.ndarray
     joint_commands: np.ndarray
     integral: np.ndarray
+    held: np.ndarray
     mapping: ActuatorMapping
+    stop: str | None = None
 
 
 class GroundTruthEyes:
@@ -76,44 +69,29 @@ class GroundTruthEyes:
         self.sigma_m = sigma_m
         self.rng = rng or np.random.default_rng(0)
 
-    def see(self, sim: Simulator, hidden_bodies: tuple[int, ...] = ()) -> np.ndarray:
-        return keypoints_seen(sim, self.sigma_m, self.rng, hidden_bodies)
+    def see(self, plant: Plant) -> np.ndarray:
+        sim = simulated(plant, "keypoints eyes")
+        return keypoints_seen(sim.sim, self.sigma_m, self.rng, sim.hidden_bodies())
 
-    def goal(self, sim: Simulator) -> np.ndarray:
-        return keypoints_seen(sim, 0.0, np.random.default_rng(0))
+    def goal(self, plant: Plant) -> np.ndarray:
+        return keypoints_seen(simulated(plant, "keypoints eyes").sim, 0.0, np.random.default_rng(0))
 
     def restart(self) -> None:
         pass
 
 
 class ImageEyes:
-    """The rendered colour and depth image, through the model's image front end.
-
-    A hidden body's pixels are painted out of the depth and colour (its keypoints cannot be
-    found), the way a hand in front of it would hide it.
-    """
+    """The plant's colour and depth image, through the model's image front end: the eyes of
+    any plant, a real one included."""
 
     def __init__(self, front) -> None:
         self.front = front  # observe.following.ModelKeypoints
-        self._k = 0
 
-    def _frame(self, sim: Simulator, hidden_bodies: tuple[int, ...]):
-        from obik_vision.camera import RGBDFrame
+    def see(self, plant: Plant) -> np.ndarray:
+        return self.front.step(plant.frame())
 
-        rgb, depth, seg = sim.render(segmentation=bool(hidden_bodies))
-        if hidden_bodies:
-            mask = np.isin(seg, hidden_bodies)
-            rgb = rgb.copy()
-            rgb[mask] = 0
-            depth = np.where(mask, np.nan, depth).astype(np.float32)
-        self._k += 1
-        return RGBDFrame(self._k, sim.time_s, rgb, depth, sim.intrinsics)
-
-    def see(self, sim: Simulator, hidden_bodies: tuple[int, ...] = ()) -> np.ndarray:
-        return self.front.step(self._frame(sim, hidden_bodies))
-
-    def goal(self, sim: Simulator) -> np.ndarray:
-        return self.front.find(self._frame(sim, ()))
+    def goal(self, plant: Plant) -> np.ndarray:
+        return self.front.find(plant.frame())
 
     def restart(self) -> None:
         """A jump in time (the simulator reset): the tracks are no longer where they were."""
@@ -156,18 +134,22 @@ class AttachedEyes:
             local[i] = Tb[:3, :3].T @ (ref[i] - Tb[:3, 3])
         return cls(body, local, **kwargs)
 
-    def see(self, sim: Simulator, hidden_bodies: tuple[int, ...] = ()) -> np.ndarray:
+    def see(self, plant: Plant) -> np.ndarray:
+        return self._points(simulated(plant, "attached eyes"), self.sigma_m)
+
+    def goal(self, plant: Plant) -> np.ndarray:
+        """The points seen now without noise (the goal pose shown to the camera)."""
+        return self._points(simulated(plant, "attached eyes"), 0.0)
+
+    def _points(self, plant: MujocoPlant, sigma_m: float) -> np.ndarray:
+        sim = plant.sim
         depth = sim.render_depth()
         T = sim.truth(depth).T_cam_from_body[np.clip(self.body, 0, None)]
         p = np.einsum("nij,nj->ni", T[:, :3, :3], self.local) + T[:, :3, 3]
-        seen = (self.body >= 0) & ~np.isin(self.body, hidden_bodies) & np.isfinite(p).all(axis=1)
+        seen = (self.body >= 0) & ~np.isin(self.body, plant.hidden_bodies()) & np.isfinite(p).all(axis=1)
         seen[seen] = sim.visible(p[seen], depth)
         p = np.where(seen[:, None], p, np.nan)
-        return p + self.rng.normal(0.0, self.sigma_m, p.shape) if self.sigma_m > 0 else p
-
-    def goal(self, sim: Simulator) -> np.ndarray:
-        """The points seen now without noise (the goal pose shown to the camera)."""
-        return AttachedEyes(self.body, self.local).see(sim)
+        return p + self.rng.normal(0.0, sigma_m, p.shape) if sigma_m > 0 else p
 
     def restart(self) -> None:
         pass
@@ -184,11 +166,11 @@ def keypoints_seen(
     return p + rng.normal(0.0, sigma_m, p.shape) if sigma_m > 0 else p
 
 
-def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=None) -> np.ndarray:
-    """(J,) the goal in the estimated joint space: the mechanism shown at simulator joint values
-    ``goal_q`` (J_sim,), observed without noise (``eyes``: ground-truth keypoints by default,
-    :class:`AttachedEyes`, or :class:`ImageEyes` for a goal image rendered there); the
-    simulator is left in that pose.
+def goal_from_pose(plant: MujocoPlant, observer: Observer, goal_q: np.ndarray, eyes=None) -> np.ndarray:
+    """(J,) the goal in the estimated joint space: the simulated mechanism shown at its joint
+    values ``goal_q`` (J_sim,), observed without noise (``eyes``: ground-truth keypoints by
+    default, :class:`AttachedEyes`, or :class:`ImageEyes` for a goal image rendered there); the
+    plant is left in that pose.
 
     Raises
     ------
@@ -197,9 +179,9 @@ def goal_from_pose(sim: Simulator, observer: Observer, goal_q: np.ndarray, eyes=
         of its joints is unknown, and the servo must not start.
     """
     eyes = eyes or GroundTruthEyes()
-    sim.reset(goal_q)
+    plant.reset(goal_q)
     eyes.restart()
-    return goal_from_points(observer, eyes.goal(sim), f"goal {np.round(goal_q, 4).tolist()}")
+    return goal_from_points(observer, eyes.goal(plant), f"goal {np.round(goal_q, 4).tolist()}")
 
 
 def goal_from_points(observer: Observer, points: np.ndarray, what: str = "the goal") -> np.ndarray:
@@ -233,21 +215,24 @@ def not_found(observer: Observer, obs: Observation) -> tuple[str, str]:
     return bodies, joints
 
 
-def unobserved_at_start(sim: Simulator, observer: Observer, eyes=None) -> str | None:
-    """What the camera does not find in the simulator's pose now, as :func:`probe` would refuse
-    it (None: every joint is observed); for a start that skips the probe (a stored mapping),
-    whose joints not observed are held. Looks once: reset the eyes before servoing."""
-    obs = observer.observe((eyes or GroundTruthEyes()).see(sim), sim.time_s)
+def _where(plant: Plant) -> str:
+    """The plant's pose for a message: its true joint values where it knows them."""
+    truth = plant.truth()
+    return "the start" if truth is None else f"start {np.round(truth, 4).tolist()}"
+
+
+def unobserved_at_start(plant: Plant, observer: Observer, eyes) -> str | None:
+    """What the camera does not find in the plant's pose now, as :func:`probe` would refuse it
+    (None: every joint is observed); for a start that skips the probe (a stored mapping), whose
+    joints not observed are held. Looks once: reset the eyes before servoing."""
+    obs = observer.observe(eyes.see(plant), plant.time_s)
     if obs.observed.all():
         return None
     bodies, joints = not_found(observer, obs)
-    return (
-        f"start {np.round(sim.joint_values(), 4).tolist()}: the camera cannot find {bodies} in that pose, "
-        f"so joints {joints} are not observed"
-    )
+    return f"{_where(plant)}: the camera cannot find {bodies} in that pose, so joints {joints} are not observed"
 
 
-def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int = 6, eyes=None) -> ActuatorMapping:
+def probe(plant: Plant, observer: Observer, amplitude: np.ndarray, eyes, frames: int = 6) -> ActuatorMapping:
     """Push each actuator alone for ``frames`` frames and pull back as long; map from the motion.
 
     Raises
@@ -260,83 +245,112 @@ def probe(sim: Simulator, observer: Observer, amplitude: np.ndarray, frames: int
         joint can be mapped, and the servo would not move. Probing from another pose, or a
         model identified from a recording that shows this pose, can.
     """
-    eyes = eyes or GroundTruthEyes()
-    n_act = sim.model.nu
+    n_act = len(plant.actuator_names)
     response = np.zeros((n_act, len(observer.joints)))
-    for a in range(n_act):
-        first = observer.observe(eyes.see(sim), sim.time_s)
-        if a == 0 and not first.observed.all():
-            bodies, joints = not_found(observer, first)
-            raise InputError(
-                f"start {np.round(sim.joint_values(), 4).tolist()}: the camera cannot find {bodies} in that pose, "
-                f"so joints {joints} are not observed and the actuators cannot be probed (a joint's motion alone "
-                "does not tell its actuator from the others' reaction): start from a pose where every body is "
-                "found, or identify from a recording that shows the mechanism in this pose"
-            )
-        q0 = first.joint_values
-        for sign in (1.0, -1.0):
-            u = np.zeros(n_act)
-            u[a] = sign * amplitude[a]
-            for _ in range(frames):
-                sim.step_frame(u)
-                eyes.see(sim)  # image eyes follow the motion frame by frame
-            if sign > 0:
-                q1 = observer.observe(eyes.see(sim), sim.time_s).joint_values
-        for _ in range(frames):  # let it settle
-            sim.step_frame(np.zeros(n_act))
-            eyes.see(sim)
-        response[a] = (q1 - q0) / amplitude[a]
+    first = observer.observe(eyes.see(plant), plant.time_s)
+    if not first.observed.all():
+        bodies, joints = not_found(observer, first)
+        raise InputError(
+            f"{_where(plant)}: the camera cannot find {bodies} in that pose, so joints {joints} are not "
+            "observed and the actuators cannot be probed (a joint's motion alone does not tell its "
+            "actuator from the others' reaction): start from a pose where every body is found, or "
+            "identify from a recording that shows the mechanism in this pose"
+        )
+    try:
+        for a in range(n_act):
+            if a > 0:
+                first = observer.observe(eyes.see(plant), plant.time_s)
+            q0 = first.joint_values
+            for sign in (1.0, -1.0):
+                u = np.zeros(n_act)
+                u[a] = sign * amplitude[a]
+                for _ in range(frames):
+                    plant.send(u)
+                    eyes.see(plant)  # image eyes follow the motion frame by frame
+                if sign > 0:
+                    q1 = observer.observe(eyes.see(plant), plant.time_s).joint_values
+            for _ in range(frames):  # let it settle
+                plant.send(np.zeros(n_act))
+                eyes.see(plant)
+            response[a] = (q1 - q0) / amplitude[a]
+    except BaseException:
+        plant.send(np.zeros(n_act))  # nothing keeps pushing after a failure or an interrupt
+        raise
     return mapping_from_response(response)
 
 
 def servo(
-    sim: Simulator,
+    plant: Plant,
     observer: Observer,
     controller: PID,
     mapping: ActuatorMapping,
     goal: np.ndarray,
     n_frames: int,
-    sigma_m: float,
-    rng: np.random.Generator,
+    eyes,
+    safety: Safety,
     on_step: Callable[[int, Observation, np.ndarray], None] | None = None,
-    occlusions: tuple[Occlusion, ...] = (),
-    eyes=None,
 ) -> ServoResult:
-    """Drive the estimated joints to ``goal`` for ``n_frames`` camera frames.
+    """Drive the estimated joints to ``goal`` for ``n_frames`` frames of the plant.
 
-    ``occlusions`` hide bodies from the camera for a while: their joints come back missing from
-    the observer, and the controller gives them no command and holds their integrators.
-    ``eyes`` (default: the simulator's keypoints with noise ``sigma_m``) is how the camera sees.
+    Each frame: the eyes' keypoints to the observer, the controller's joint commands (none for
+    a joint not observed: its integrator holds) to actuator inputs through ``mapping``, and
+    those through ``safety`` (limits; the watchdog's hold; the range stop) to the plant. Ctrl-C
+    or SIGTERM ends the run like a range stop: commands zeroed, the frames so far returned
+    with ``stop`` saying why (the caller writes them, then exits as interrupted).
     """
-    eyes = eyes or GroundTruthEyes(sigma_m, rng)
-    dt = 1.0 / sim.fps
-    t0 = sim.time_s
     revolute = np.array([j.type == "revolute" for j in observer.joints])
-    rows: dict[str, list] = {k: [] for k in ("times", "true", "est", "cmd", "torque", "integral")}
-    for k in range(n_frames):
-        hidden = tuple(o.body for o in occlusions if o.active(sim.time_s - t0))
-        obs = observer.observe(eyes.see(sim, hidden), sim.time_s)
-        error = np.where(mapping.decided, goal - obs.joint_values, np.nan)
-        # revolute joints: the goal the shortest way round (the estimated angles count turns)
-        error = np.where(revolute, (error + np.pi) % (2 * np.pi) - np.pi, error)
-        torque = controller.command(error, obs.joint_velocities, dt)
-        u = mapping.inputs(torque, sim.model.nu)
-        for key, value in zip(
-            rows, (sim.time_s, sim.joint_values(), obs.joint_values, u, torque, controller.integral.copy())
-        ):
-            rows[key].append(value)
-        if on_step is not None:
-            on_step(k, obs, u)
-        sim.step_frame(u)
-    est = np.array(rows["est"])
+    n_act = len(plant.actuator_names)
+    rows: dict[str, list] = {k: [] for k in ("times", "true", "est", "cmd", "torque", "integral", "held")}
+    n_sim = None
+    stop = None
+    last_t = None
+    try:
+        for k in range(n_frames):
+            obs = observer.observe(eyes.see(plant), plant.time_s)
+            t = plant.time_s
+            dt = plant.period_s if last_t is None else max(t - last_t, 1e-6)
+            last_t = t
+            error = np.where(mapping.decided, goal - obs.joint_values, np.nan)
+            # revolute joints: the goal the shortest way round (the estimated angles count turns)
+            error = np.where(revolute, (error + np.pi) % (2 * np.pi) - np.pi, error)
+            verdict = safety.assess(obs, t)
+            if verdict.clear:
+                torque = controller.command(error, obs.joint_velocities, dt)
+                u = safety.limit(mapping.inputs(torque, n_act))
+            else:  # the controller does not run: its integrators hold
+                torque, u = np.zeros(len(goal)), safety.zero()
+            truth = plant.truth()
+            n_sim = n_sim if truth is None else len(truth)
+            values = (t, truth, obs.joint_values, u, torque, controller.integral.copy(), verdict.hold)
+            for key, value in zip(rows, values):
+                rows[key].append(value)
+            if on_step is not None:
+                on_step(k, obs, u)
+            plant.send(u)
+            if verdict.stop is not None:
+                stop = verdict.stop
+                log.error("safety stop at %.2f s: %s; commands zeroed", t, stop)
+                break
+    except (KeyboardInterrupt, Terminated) as exc:
+        plant.send(np.zeros(n_act))
+        stop = f"interrupted ({exc})" if isinstance(exc, Terminated) else "interrupted (Ctrl-C)"
+        log.warning("%s: commands zeroed after %d frames", stop, len(rows["times"]))
+    except BaseException:
+        plant.send(np.zeros(n_act))  # nothing keeps pushing after a failure
+        raise
+    n = len(rows["times"])
+    true = [np.full(n_sim or 0, np.nan) if v is None else v for v in rows["true"]]
+    est = np.array(rows["est"]).reshape(n, len(goal))
     return ServoResult(
-        np.array(rows["times"]),
-        np.array(rows["true"]),
+        np.array(rows["times"], float),
+        np.array(true, float).reshape(n, n_sim or 0),
         est,
         np.isfinite(est),
         np.asarray(goal),
-        np.array(rows["cmd"]),
-        np.array(rows["torque"]),
-        np.array(rows["integral"]),
+        np.array(rows["cmd"], float).reshape(n, n_act),
+        np.array(rows["torque"], float).reshape(n, len(goal)),
+        np.array(rows["integral"], float).reshape(n, len(goal)),
+        np.array(rows["held"], bool),
         mapping,
+        stop,
     )

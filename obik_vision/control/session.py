@@ -33,11 +33,12 @@ from obik_vision.camera import RGBDFrame
 from obik_vision.checks import check_array
 from obik_vision.control.mapping import ActuatorMapping
 from obik_vision.control.pid import PID
+from obik_vision.control.plant import MujocoPlant, Occlusion, Plant
+from obik_vision.control.safety import Safety, SafetySettings
 from obik_vision.control.servo import (
     AttachedEyes,
     GroundTruthEyes,
     ImageEyes,
-    Occlusion,
     ServoResult,
     goal_from_points,
     goal_from_pose,
@@ -82,6 +83,7 @@ class ServoSettings:
     occlusions : simulator bodies hidden from the camera for a while
     reference_q : (J_sim,) float, optional, attached eyes only: the simulator's joint values at
         the model's reference frame (where its keypoints lay on the bodies)
+    safety : SafetySettings, the limits every command passes (:mod:`obik_vision.control.safety`)
     """
 
     kp: np.ndarray
@@ -95,6 +97,7 @@ class ServoSettings:
     seed: int = 0
     occlusions: tuple[Occlusion, ...] = ()
     reference_q: np.ndarray | None = None
+    safety: SafetySettings = SafetySettings()
 
 
 @dataclass(frozen=True)
@@ -233,12 +236,14 @@ def run_servo(
     start = check_array("start", start, (n_sim,), float)
     if goal_q is not None:
         goal_q = check_array("goal", goal_q, (n_sim,), float)
-    gains = [check_array(k, getattr(s, k), (n_j,), float) for k in ("kp", "ki", "kd", "limit")]
+    for k in ("kp", "ki", "kd", "limit"):  # before anything renders
+        check_array(k, getattr(s, k), (n_j,), float)
     sigma = s.noise_m
     observer_sigma = observer_sigma_m(s.eyes, sigma, model.noise.sigma_m, s.observer_sigma_m)
 
     image_sized = s.eyes in ("image", "attached") or goal_image is not None
     sim = Simulator(scene, *((model.camera.width, model.camera.height) if image_sized else KEYPOINTS_IMAGE_SIZE))
+    plant = MujocoPlant(sim)
     try:
         if s.eyes == "image":
             from obik_vision.observe.following import ModelKeypoints
@@ -251,45 +256,19 @@ def run_servo(
         else:
             eyes = GroundTruthEyes(sigma, np.random.default_rng(s.seed + 1))
 
-        goal, found = _goal(model, sim, eyes, s.eyes, goal_q, goal_image, goal_name)
+        found = None
+        if goal_image is None and s.eyes == "image":  # image eyes see a goal pose as an image too
+            plant.reset(goal_q)
+            goal_image, goal_name = plant.frame(), f"goal {np.round(goal_q, 4).tolist()}"
+        if goal_image is not None:
+            goal, found = goal_from_image(model, goal_image, goal_name)
+        else:  # keypoints and attached eyes see the goal pose without noise
+            goal = goal_from_pose(plant, Observer(model), goal_q, eyes)
         goal_sim = goal_q if goal_q is not None else np.full(n_sim, np.nan)  # an image's pose is unknown
 
-        sim.reset(start)
-        eyes.restart()
-        # the probe's observer expects the eyes' noise too (the model's own, from its tracks, can
-        # be far tighter than keypoints found again in an image: then no probe moves a joint clearly)
-        if actuation is None:
-            push = np.abs(sim.model.actuator_ctrlrange).max(axis=1) * PROBE_FRACTION
-            mapping = probe(sim, Observer(model, sigma_m=observer_sigma), push, eyes=eyes)
-        else:
-            mapping = actuation
-            log.info("actuator mapping stored with the model (no probing): %s", mapping.actuator_of_joint.tolist())
-            unseen = unobserved_at_start(sim, Observer(model, sigma_m=observer_sigma), eyes)
-            if unseen is not None:
-                log.warning("%s: they are held until it does (the probe would refuse this start)", unseen)
-        for j in np.flatnonzero(~mapping.decided):
-            log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
-
-        sim.reset(start)
-        eyes.restart()
-        observer = Observer(model, np.random.default_rng(s.seed), sigma_m=observer_sigma)
-        frames = int(round(s.seconds * sim.fps))
-
-        def step(k: int, obs: Observation, u: np.ndarray) -> None:
-            on_step(ServoStep(k, frames, k / sim.fps, obs, goal, u, tuple(model.joint_names)))
-
-        result = servo(
-            sim,
-            observer,
-            PID(*gains),
-            mapping,
-            goal,
-            frames,
-            sigma,
-            np.random.default_rng(s.seed + 1),
-            on_step=None if on_step is None else step,
-            occlusions=s.occlusions,
-            eyes=eyes,
+        plant.reset(start)
+        result = servo_plant(
+            model, plant, goal, s, eyes=eyes, observer_sigma_m=observer_sigma, actuation=actuation, on_step=on_step
         )
         return ServoRun(
             servo=result,
@@ -305,29 +284,94 @@ def run_servo(
         sim.close()
 
 
-def _goal(
+def servo_plant(
     model: Mechanism,
-    sim: Simulator,
-    eyes,
-    kind: Eyes,
-    goal_q: np.ndarray | None,
-    goal_image: RGBDFrame | None,
-    goal_name: str,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(J,) the goal in the estimated joint space, and per model body the keypoints found in
-    the goal image (None without one). Image eyes see a goal pose as an image rendered there;
-    keypoints and attached eyes see it without noise. Leaves the simulator anywhere."""
-    what = goal_name
-    if goal_image is None and kind == "image":
-        sim.reset(goal_q)
-        rgb, depth, _ = sim.render()
-        goal_image, what = RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics), f"goal {np.round(goal_q, 4).tolist()}"
-    if goal_image is None:  # keypoints and attached eyes see the goal pose without noise
-        return goal_from_pose(sim, Observer(model), goal_q, eyes), None
+    plant: Plant,
+    goal: np.ndarray,
+    settings: ServoSettings,
+    *,
+    eyes=None,
+    observer_sigma_m: float = IMAGE_EYES_SIGMA_M,
+    actuation: ActuatorMapping | None = None,
+    on_step: Callable[[ServoStep], None] | None = None,
+) -> ServoResult:
+    """Servo any ``plant`` (a real robot's included) to ``goal`` with the identified ``model``.
+
+    Probes the actuators through the plant (unless ``actuation`` maps them), then runs the loop
+    for ``settings.seconds`` with the safety layer of ``settings.safety``. The commands are zeroed
+    whenever the loop ends, a stop or an interrupt included.
+
+    Parameters
+    ----------
+    model : the identified mechanism
+    plant : Plant, where it stands now is the start
+    goal : (J,) float, the goal in the estimated joint space (:func:`goal_from_image`)
+    settings : ServoSettings (``eyes``, ``noise_m`` and ``reference_q`` are the caller's: see
+        ``eyes``; ``occlusions`` need a simulated plant)
+    eyes : how the plant's camera is seen; default the image, through the model's front end
+    observer_sigma_m : the observer's keypoint noise, metres
+    actuation : ActuatorMapping, optional, a stored mapping: no probing
+    on_step : called with every frame's :class:`ServoStep`
+    """
+    s = settings
+    gains = [check_array(k, getattr(s, k), (len(model.joints),), float) for k in ("kp", "ki", "kd", "limit")]
+    goal = check_array("goal", goal, (len(model.joints),), float)
+    if eyes is None:
+        from obik_vision.observe.following import ModelKeypoints
+
+        eyes = ImageEyes(ModelKeypoints(model, plant.frame().intrinsics))
+    eyes.restart()
+    # the probe's observer expects the eyes' noise too (the model's own, from its tracks, can
+    # be far tighter than keypoints found again in an image: then no probe moves a joint clearly)
+    if actuation is None:
+        push = np.where(np.isfinite(plant.command_limits), np.abs(plant.command_limits), 0.0).max(axis=1)
+        if not (push > 0).all():
+            raise InputError("probing needs finite command limits on every actuator: give the plant's limits")
+        mapping = probe(plant, Observer(model, sigma_m=observer_sigma_m), push * PROBE_FRACTION, eyes)
+    else:
+        mapping = actuation
+        log.info("actuator mapping stored with the model (no probing): %s", mapping.actuator_of_joint.tolist())
+        unseen = unobserved_at_start(plant, Observer(model, sigma_m=observer_sigma_m), eyes)
+        if unseen is not None:
+            log.warning("%s: they are held until it does (the probe would refuse this start)", unseen)
+    for j in np.flatnonzero(~mapping.decided):
+        log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
+
+    if isinstance(plant, MujocoPlant):
+        plant.reset(plant.start_q)  # a simulator runs from where the probe started, at rest
+    eyes.restart()
+    if s.occlusions:
+        if not isinstance(plant, MujocoPlant):
+            raise InputError("occlusions are a simulated plant's (MujocoPlant)")
+        plant.occlude(s.occlusions)
+    observer = Observer(model, np.random.default_rng(s.seed), sigma_m=observer_sigma_m)
+    frames = int(round(s.seconds / plant.period_s))
+    safety = Safety(model, plant.command_limits, plant.period_s, observer_sigma_m, s.safety)
+
+    def step(k: int, obs: Observation, u: np.ndarray) -> None:
+        on_step(ServoStep(k, frames, k * plant.period_s, obs, goal, u, tuple(model.joint_names)))
+
+    log.info("servoing: %d frames (%.1f s) with the safety layer on", frames, frames * plant.period_s)
+
+    return servo(
+        plant, observer, PID(*gains), mapping, goal, frames, eyes, safety, on_step=None if on_step is None else step
+    )
+
+
+def goal_from_image(model: Mechanism, image: RGBDFrame, what: str = "the goal image") -> tuple[np.ndarray, np.ndarray]:
+    """(J,) the goal in the estimated joint space from one colour+depth ``image`` of the
+    mechanism in the goal pose, of the model's camera size (its keypoints located by descriptor
+    and the kinematics), and the keypoints found per model body.
+
+    Raises
+    ------
+    InputError
+        When a body cannot be found in the image (``what`` names it in the message).
+    """
     from obik_vision.observe.following import ModelKeypoints
 
-    front = ModelKeypoints(model, goal_image.intrinsics)
-    points = front.find(goal_image)
+    front = ModelKeypoints(model, image.intrinsics)
+    points = front.find(image)
     goal = goal_from_points(Observer(model, sigma_m=front.found_sigma_m(points)), points, what)
     found = front.last_located.keypoints_found
     log.info("goal from %s: %s (keypoints found per body %s)", what, np.round(goal, 4).tolist(), found.tolist())

@@ -230,8 +230,6 @@ def read_pipeline(path: pathlib.Path | str, overrides: tuple[str, ...] = ()) -> 
     ident = sections["identify"]
     if ident["noise_mm"] is not None and ident["noise"] is not None:
         raise InputError(f"{path}: [identify] takes noise_mm or noise, not both")
-    if sections["servo"] is not None and rec["scene"] is None:
-        raise InputError(f"{path}: [servo] needs record.scene: obik-servo runs the mechanisms in data/ only")
     name = check_run_name(f"{path}: name" if "name" in doc else f"{path}: the file name", doc.get("name", path.stem))
     return Pipeline(path, name, doc.get("description", ""), **sections)
 

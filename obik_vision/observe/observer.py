@@ -361,8 +361,12 @@ class Observer:
                 other = robust_fit(start, r2 < tol2)
                 if other[1] < cost + margin:
                     theta, cost, use = other
-        # a joint that moves no inlier point is not observed in this frame
-        seen &= self._moves[:, node[use]].any(axis=1)
+        # the inliers of the answer itself: a fit that the points no longer support (its start a
+        # wrong body pose, the points it was fitted to rejected on the way) is no answer; a joint
+        # is observed where at least min_points inliers move with it
+        r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
+        use = r2 < tol2
+        seen &= self._moves[:, node[use]].sum(axis=1) >= least
         return np.where(seen, theta, np.nan)
 
     def observe(self, points_cam: np.ndarray, time_s: float) -> Observation:
