@@ -7,6 +7,10 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
+
+from obik_vision.io.model import parse_model
+
 # Tolerances, from the issues' acceptance criteria or from the physics of the quantity.
 TOL = {
     "projection_px": 0.5,  # a projected 3D point vs. where MuJoCo renders it
@@ -114,3 +118,48 @@ def mechanism_doc(
         "reference_frame": 0,
         "structure": {"kind": "chain", "static_bodies": list(static_bodies)},
     }
+
+
+def one_frame_model(sim, q_ref):
+    """:func:`one_frame_doc`'s mechanism."""
+    return parse_model(one_frame_doc(sim, q_ref))
+
+
+def one_frame_doc(sim, q_ref):
+    """A model.json document of paper-2r from one rendered frame at ``q_ref``: the tracker's corners as
+    keypoints (bodies from the segmentation, one descriptor each) and the simulator's joints."""
+    from obik_vision.camera import RGBDFrame
+    from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
+
+    sim.reset(q_ref)
+    rgb, depth, seg = sim.render(segmentation=True)
+    truth = sim.truth(depth)
+    tracker = KeypointTracker(sim.intrinsics, TrackerSettings(max_tracks=1500, min_distance_px=4))
+    tf = tracker.step(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
+    u, v = np.rint(tf.pixels).astype(int).T
+    names = sim.scene.body_names
+    groups = [(0, names.index("base")), (names.index("link1"),), (names.index("link2"),)]
+    bodies = []
+    for g in groups:
+        idx = np.flatnonzero(np.isin(seg[v, u], g))
+        bodies.append(
+            {
+                "keypoints": idx.tolist(),
+                "reference_positions_m": tf.points_cam[idx].tolist(),
+                "descriptors": [bytes(tracker.descriptors[int(tf.ids[i])]).hex() for i in idx],
+            }
+        )
+    joints = [
+        {
+            "name": f"j{j}",
+            "parent": parent,
+            "child": child,
+            "type": "revolute",
+            "axis": truth.joint_axes_cam[j].tolist(),
+            "pivot_m": truth.joint_anchors_cam[j].tolist(),
+        }
+        for j, (parent, child) in enumerate(((0, 2), (2, 3)))
+    ]
+    intr = sim.intrinsics
+    cam = {"width": intr.width, "height": intr.height, "K": intr.K.tolist()}
+    return mechanism_doc(len(tf.ids), bodies, joints, 1e-4, static_bodies=(0,), camera=cam)

@@ -14,7 +14,7 @@ from obik_vision.sim.groundtruth import groundtruth_tracks
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 
-from .helpers import TOL, mechanism_doc
+from .helpers import TOL, mechanism_doc, one_frame_doc, one_frame_model
 
 
 @pytest.fixture(scope="module")
@@ -355,51 +355,6 @@ def test_model_keypoints_refuse_another_camera_size():
         ModelKeypoints(model, CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5))
 
 
-def _one_frame_model(sim, q_ref):
-    """:func:`_one_frame_doc`'s mechanism."""
-    return parse_model(_one_frame_doc(sim, q_ref))
-
-
-def _one_frame_doc(sim, q_ref):
-    """A model.json document of paper-2r from one rendered frame at ``q_ref``: the tracker's corners as
-    keypoints (bodies from the segmentation, one descriptor each) and the simulator's joints."""
-    from obik_vision.camera import RGBDFrame
-    from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
-
-    sim.reset(q_ref)
-    rgb, depth, seg = sim.render(segmentation=True)
-    truth = sim.truth(depth)
-    tracker = KeypointTracker(sim.intrinsics, TrackerSettings(max_tracks=1500, min_distance_px=4))
-    tf = tracker.step(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
-    u, v = np.rint(tf.pixels).astype(int).T
-    names = sim.scene.body_names
-    groups = [(0, names.index("base")), (names.index("link1"),), (names.index("link2"),)]
-    bodies = []
-    for g in groups:
-        idx = np.flatnonzero(np.isin(seg[v, u], g))
-        bodies.append(
-            {
-                "keypoints": idx.tolist(),
-                "reference_positions_m": tf.points_cam[idx].tolist(),
-                "descriptors": [bytes(tracker.descriptors[int(tf.ids[i])]).hex() for i in idx],
-            }
-        )
-    joints = [
-        {
-            "name": f"j{j}",
-            "parent": parent,
-            "child": child,
-            "type": "revolute",
-            "axis": truth.joint_axes_cam[j].tolist(),
-            "pivot_m": truth.joint_anchors_cam[j].tolist(),
-        }
-        for j, (parent, child) in enumerate(((0, 2), (2, 3)))
-    ]
-    intr = sim.intrinsics
-    cam = {"width": intr.width, "height": intr.height, "K": intr.K.tolist()}
-    return mechanism_doc(len(tf.ids), bodies, joints, 1e-4, static_bodies=(0,), camera=cam)
-
-
 @pytest.mark.slow
 def test_goal_from_one_rendered_image_of_a_known_pose():
     """The goal from one colour+depth frame alone: the links turned 34 and 17 degrees from the
@@ -415,7 +370,7 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
-    model = _one_frame_model(sim, q_ref)
+    model = one_frame_model(sim, q_ref)
     sim.reset(q_goal)
     rgb, depth, _ = sim.render()
     sim.close()
@@ -446,7 +401,7 @@ def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
-    doc = _one_frame_doc(sim, q_ref)
+    doc = one_frame_doc(sim, q_ref)
     link1 = doc["bodies"][1]
     for key in ("keypoints", "reference_positions_m", "descriptors"):
         link1[key] = link1[key][:2]
@@ -477,7 +432,7 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref = np.array([0.3, 0.5])
-    model = _one_frame_model(sim, q_ref)
+    model = one_frame_model(sim, q_ref)
     fronts = {on: ModelKeypoints(model, sim.intrinsics, focus=FocusSettings(enabled=on)) for on in (True, False)}
     observers = {on: Observer(model, sigma_m=1e-3) for on in fronts}
     base = model.bodies[0].keypoints
@@ -521,7 +476,7 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     plant = MujocoPlant(sim)
     q_ref = np.array([0.3, 0.5])
-    model = _one_frame_model(sim, q_ref)
+    model = one_frame_model(sim, q_ref)
     eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
     obs = Observer(model, sigma_m=1e-3)
     link2 = sim.scene.body_names.index("link2")

@@ -222,3 +222,54 @@ def test_obik_servo_names_a_missing_mjcf(tmp_path, model_2r):
         "obik-servo", str(model), "--model", str(tmp_path / "nope.xml"), "--start=0,0", "--goal=0,0", "--out", "o"
     )
     assert "nope.xml: no such MJCF file" in one_error_line(proc, "obik-servo")
+
+
+class CameraAndDrives:
+    """A plant as a user writes one for a real robot (the README's): frames from a camera, commands
+    to drives, no ground truth. Here the camera and the drives are a simulator's, used only
+    through those two calls."""
+
+    def __init__(self, sim):
+        self._sim = sim
+        self.actuator_names = tuple(sim.scene.actuator_names)
+        self.command_limits = np.array(sim.model.actuator_ctrlrange, float)
+        self.period_s = 1.0 / sim.fps
+        self.time_s = 0.0
+
+    def frame(self):
+        from obik_vision.camera import RGBDFrame
+
+        rgb, depth, _ = self._sim.render()
+        self.time_s = self._sim.time_s
+        return RGBDFrame(int(round(self.time_s * self._sim.fps)), self.time_s, rgb, depth, self._sim.intrinsics)
+
+    def send(self, commands):
+        self._sim.step_frame(np.asarray(commands, float))
+
+    def truth(self):
+        return None
+
+
+@pytest.mark.slow
+def test_a_plant_of_ones_own_is_servoed_to_an_image_goal_through_the_seam_alone():
+    """Image eyes, the probe, the goal from one image and the loop, on a plant that is not a
+    MujocoPlant: the servo settles within a degree of the pose the goal image shows. 640x480:
+    at 160x120 paper-2r's links show no corners of their own."""
+    from obik_vision.control.session import ServoSettings, goal_from_image, servo_plant
+
+    from .helpers import TOL, one_frame_model
+
+    sim = Simulator(load_scene("paper-2r"), 640, 480)
+    q_ref, q_goal, q_start = np.array([0.3, 0.5]), np.array([0.6, 0.3]), np.array([0.4, 0.6])
+    model = one_frame_model(sim, q_ref)
+    robot = CameraAndDrives(sim)
+    assert isinstance(robot, Plant) and not isinstance(robot, MujocoPlant)
+    sim.reset(q_goal)
+    goal, found = goal_from_image(model, robot.frame())
+    sim.reset(q_start)
+    gains = dict(kp=[1.0, 1.0], ki=[0.0, 0.0], kd=[1.0, 0.5], limit=[5.0, 5.0])
+    run = servo_plant(model, robot, goal, ServoSettings(**gains, seconds=6.0))
+    final = sim.joint_values()
+    sim.close()
+    assert run.stop is None and np.isnan(run.true_joints).all()
+    assert np.abs(np.degrees(final - q_goal)).max() < TOL["settled_deg"], np.degrees(final - q_goal)
