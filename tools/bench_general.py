@@ -230,7 +230,8 @@ def _line(r: dict) -> str:
     bodies = f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}"
     return (
         f"{r['seed']:4d} | {r['kind']:5s} {types:4s} | {r['size'][0]}x{r['size'][1]} | {r['min_link_px']:5.1f} px | "
-        f"{moved:4.2f} | {tpb:5.1f} | {100 * r.get('purity', np.nan):5.1f}% | {r.get('moving_drift_mm', np.nan):5.2f} | "
+        f"{moved:4.2f} | {tpb:5.1f} | {100 * r.get('purity', np.nan):5.1f}% | "
+        f"{r.get('moving_drift_mm', np.nan):5.2f} | "
         f"{bodies:5s} | {max(ratio) if ratio else np.nan:6.2f} | "
         f"{r.get('track_ms_per_frame', np.nan):5.0f} | {verdict}"
     )
