@@ -177,6 +177,32 @@ def test_the_compiled_kinematics_are_the_reference_arithmetic(identified):
         assert fitted[-1] == start[-1]
 
 
+def test_revolute_joint_values_are_scipys_quaternion_twist():
+    """The twist about an axis from the rotation's quaternion, taken as scipy takes it (the
+    same branch, the same sign), one rotation at a time and in batches."""
+    from scipy.spatial.transform import Rotation
+
+    from obik_vision.kinematics import relative_joint_value
+
+    rng = np.random.default_rng(4)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    rotations = np.concatenate(
+        [
+            Rotation.random(500, random_state=5).as_matrix(),
+            Rotation.from_rotvec(np.outer([np.pi, 0.0], axis)).as_matrix(),
+        ]
+    )
+    M = np.tile(np.eye(4), (len(rotations), 1, 1))
+    M[:, :3, :3] = rotations
+    q = Rotation.from_matrix(rotations).as_quat()
+    want = 2 * np.arctan2(q[:, :3] @ axis, q[:, 3])
+    batch = relative_joint_value(M, "revolute", axis, np.zeros(3))
+    one = np.array([relative_joint_value(m, "revolute", axis, np.zeros(3)) for m in M])
+    np.testing.assert_allclose(batch, want, rtol=0, atol=TOL["rounding"])
+    np.testing.assert_allclose(one, want, rtol=0, atol=TOL["rounding"])
+
+
 def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
     """The compiled MSAC scoring picks the hypothesis the batched numpy Kabsch picks, on bodies
     with a fifth of their matches wrong."""

@@ -1,6 +1,6 @@
 """Benchmark of obik-observe (virtual encoders): accuracy against the bound, coverage, latency.
 
-    .venv/bin/python tools/bench_observe.py                      # paper-2r and 3r (about 5 minutes)
+    .venv/bin/python tools/bench_observe.py                      # paper-2r, 3r, random (about 8 minutes)
     .venv/bin/python tools/bench_observe.py --scenes paper-2r --frames 120
 
 Per scene: a model identified from pixels (the scene's own excitation, seed 0, 640x480:
@@ -22,7 +22,9 @@ memory.
   no history); the floor is OpenCV's least work of a KLT front end on the same frames (colour
   to grey, and pyramidal KLT of 40 points, forward), measured in the same run.
 
-A mechanism from the random generator (issue #15) joins when the generator exists.
+``random`` is the random generator's first mechanism of two joints or more whose every link is
+12 px wide or more at 640x480 (:func:`first_random`), recorded with the camera effects its MJCF
+asks for.
 Writes runs/bench/observe.json.
 """
 
@@ -42,17 +44,47 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SIZE = (640, 480)
 
 
+def first_random(min_joints: int = 2, min_link_px: float = 12.0) -> int:
+    """The first seed of the random generator whose mechanism has ``min_joints`` joints or more
+    and every link ``min_link_px`` wide or more in a 640x480 image (the population issue #15's
+    targets are stated for): a rule, not a mechanism picked because it passes."""
+    from obik_vision.sim.random_mechanism import generate
+
+    seed = 0
+    while True:
+        m = generate(seed)
+        if len(m.links) >= min_joints and m.min_link_px * SIZE[1] / m.height >= min_link_px:
+            return seed
+        seed += 1
+
+
+def scene_of(name: str):
+    """A scene of ``data/`` by name; ``random:SEED``, the random generator's mechanism of that
+    seed (obik_vision.sim.random_mechanism), written under runs/bench/mechanisms/; ``random``,
+    that of :func:`first_random`."""
+    from obik_vision.sim.scene import load_scene
+
+    if not name.startswith("random"):
+        return load_scene(name)
+    from obik_vision.sim.random_mechanism import generate
+
+    mech = generate(int(name.split(":", 1)[1]) if ":" in name else first_random())
+    path = ROOT / "runs" / "bench" / "mechanisms" / f"random-{mech.seed}.xml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(mech.xml)
+    return load_scene(model_file=path)
+
+
 def identified(scene_name: str, seed: int = 0):
     """(mechanism, scene, simulator joints at its reference frame), identified from pixels."""
     from obik_vision.identify.pipeline import identify
     from obik_vision.io.model import mechanism_from
     from obik_vision.sim.excitation import make_policy
     from obik_vision.sim.groundtruth import simulate_groundtruth
-    from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import SimulatedSource, Simulator
     from obik_vision.tracking.tracker import track_source
 
-    scene = load_scene(scene_name)
+    scene = scene_of(scene_name)
     frames = 100 if scene.default_excitation == "paper" else 150
     sim = Simulator(scene, *SIZE)
     tracks = track_source(
@@ -214,7 +246,7 @@ def run_scene(scene_name: str, n_frames: int) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--scenes", nargs="+", default=["paper-2r", "3r"])
+    p.add_argument("--scenes", nargs="+", default=["paper-2r", "3r", "random"])
     p.add_argument("--frames", type=int, default=300)
     args = p.parse_args()
     t0 = time.time()

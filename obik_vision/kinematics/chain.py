@@ -16,7 +16,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from obik_vision.kinematics.compiled import chain_fit, chain_points
 
@@ -41,9 +40,55 @@ def relative_joint_value(M: np.ndarray, joint_type: str, axis: np.ndarray, child
     add the rotation noise times 1-2 m of lever arm.
     """
     if joint_type == "revolute":
-        q = Rotation.from_matrix(M[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(*M.shape[:-2], 4)  # x y z w
+        q = _quaternion(M[..., :3, :3])
         return 2 * np.arctan2(q[..., :3] @ axis, q[..., 3])
     return (M[..., :3, :3] @ child_centroid + M[..., :3, 3] - child_centroid) @ axis
+
+
+def _quaternion(R: np.ndarray) -> np.ndarray:
+    """(..., 4) x y z w, a positive multiple of the unit quaternion of rotations ``R`` (..., 3, 3).
+
+    Shepperd's method, as scipy's ``Rotation.from_matrix`` takes it (the same branch, so the same
+    sign): from the largest of the diagonal and the trace, where the division is well
+    conditioned. Written out because the observer asks for one rotation a frame, and scipy's
+    call costs a millisecond of checks around microseconds of arithmetic.
+    """
+    R = np.asarray(R, float)
+    if R.ndim == 2:  # one rotation (the observer's per frame): plain floats
+        return _one_quaternion(R.tolist())
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    choice = np.argmax(np.stack([R[..., 0, 0], R[..., 1, 1], R[..., 2, 2], tr], axis=-1), axis=-1)
+    q = np.empty((*R.shape[:-2], 4))
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        c = choice == i
+        q[c, i] = 1 - tr[c] + 2 * R[c, i, i]
+        q[c, j] = R[c, j, i] + R[c, i, j]
+        q[c, k] = R[c, k, i] + R[c, i, k]
+        q[c, 3] = R[c, k, j] - R[c, j, k]
+    c = choice == 3
+    q[c, 0] = R[c, 2, 1] - R[c, 1, 2]
+    q[c, 1] = R[c, 0, 2] - R[c, 2, 0]
+    q[c, 2] = R[c, 1, 0] - R[c, 0, 1]
+    q[c, 3] = 1 + tr[c]
+    return q
+
+
+def _one_quaternion(R: list[list[float]]) -> np.ndarray:
+    """:func:`_quaternion` of one rotation given as nested lists."""
+    tr = R[0][0] + R[1][1] + R[2][2]
+    decision = (R[0][0], R[1][1], R[2][2], tr)
+    i = max(range(4), key=decision.__getitem__)  # the first of equals, as argmax
+    q = [0.0] * 4
+    if i == 3:
+        q = [R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1], 1 + tr]
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        q[i] = 1 - tr + 2 * R[i][i]
+        q[j] = R[j][i] + R[i][j]
+        q[k] = R[k][i] + R[i][k]
+        q[3] = R[k][j] - R[j][k]
+    return np.array(q)
 
 
 def motions(
