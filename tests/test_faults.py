@@ -608,6 +608,8 @@ CASES = [
     servo("servo-kp-nan", "--kp nan", "--kp"),
     servo("servo-limit-negative", "--limit -1", "--limit"),
     servo("servo-observer-sigma-zero", "--observer-sigma-mm 0", "--observer-sigma-mm"),
+    servo("servo-bandwidth-zero", "--bandwidth-hz 0", "--bandwidth-hz"),
+    servo("servo-plant-twice", "--model data.xml", "--model"),
     case("servo-goal-frame-negative", "obik-servo", SV.replace("--goal 0,0", "--goal-image rec --goal-frame -1"),
          "--goal-frame"),
     case("servo-goal-depth-scale-zero", "obik-servo",

@@ -273,3 +273,22 @@ def test_a_plant_of_ones_own_is_servoed_to_an_image_goal_through_the_seam_alone(
     sim.close()
     assert run.stop is None and np.isnan(run.true_joints).all()
     assert np.abs(np.degrees(final - q_goal)).max() < TOL["settled_deg"], np.degrees(final - q_goal)
+
+
+def test_pd_gains_from_the_probe_are_those_of_the_joints_inertia():
+    """A joint of inertia m per unit input, pushed from rest for t, moves t^2 / (2 m): the gains
+    of a critically damped loop at omega are m omega^2 and 2 m omega; an undecided joint gets
+    none."""
+    from obik_vision.control.mapping import mapping_from_response, pd_gains_from_probe
+
+    t, m = 0.2, np.array([0.05, 3.0])
+    response = np.diag(t**2 / (2 * m)) * [1.0, -1.0]
+    response[0, 1] = 0.1 * response[1, 1]  # a neighbour's reaction
+    mapping = mapping_from_response(response)
+    kp, kd = pd_gains_from_probe(mapping, t, 2.0)
+    w = 2 * np.pi * 2.0
+    np.testing.assert_allclose(kp, m * w**2)
+    np.testing.assert_allclose(kd, 2 * m * w)
+    undecided = mapping_from_response(np.array([[1.0, 1.0], [1.0, 1.0]]))
+    assert not undecided.decided.any()
+    np.testing.assert_array_equal(pd_gains_from_probe(undecided, t, 2.0)[0], 0.0)

@@ -44,16 +44,19 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SIZE = (640, 480)
 
 
-def first_random(min_joints: int = 2, min_link_px: float = 12.0) -> int:
-    """The first seed of the random generator whose mechanism has ``min_joints`` joints or more
-    and every link ``min_link_px`` wide or more in a 640x480 image (the population issue #15's
-    targets are stated for): a rule, not a mechanism picked because it passes."""
+def first_random(min_joints: int = 2, min_link_px: float = 12.0, textures: tuple[str, ...] | None = None) -> int:
+    """The first seed of the random generator whose mechanism has ``min_joints`` joints or more,
+    every link ``min_link_px`` wide or more in a 640x480 image (the population issue #15's
+    targets are stated for) and, given ``textures``, every link's texture of those families: a
+    rule, not a mechanism picked because it passes."""
     from obik_vision.sim.random_mechanism import generate
 
     seed = 0
     while True:
         m = generate(seed)
-        if len(m.links) >= min_joints and m.min_link_px * SIZE[1] / m.height >= min_link_px:
+        wide = m.min_link_px * SIZE[1] / m.height >= min_link_px
+        textured = textures is None or all(link.texture in textures for link in m.links)
+        if len(m.links) >= min_joints and wide and textured:
             return seed
         seed += 1
 

@@ -78,6 +78,7 @@ def servo_case(
     eyes="keypoints",
     goal_image=None,
     reference_q=None,
+    bandwidth_hz=None,
 ):
     """Servo ``scene`` from ``start`` to ``goal_q`` (simulator joints) as obik-servo does: its
     session (``control.session.run_servo``: the eyes, the observer's noise, the goal, the probe
@@ -94,6 +95,7 @@ def servo_case(
         seed=seed,
         occlusions=tuple(occlusions),
         reference_q=reference_q,
+        bandwidth_hz=bandwidth_hz,
     )
     goal = dict(goal_q=goal_q) if goal_image is None else dict(goal_image=goal_image)
     return run_servo(model, scene, start=start, settings=settings, **goal).servo
@@ -552,7 +554,7 @@ def section_image(seconds: float = 15.0) -> dict:
     # observer's frame where every instance calls them
     ImageEyes.see, observer_module.Observer.observe = timed_see, timed
     try:
-        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image")
+        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=1.0)
     finally:
         ImageEyes.see, observer_module.Observer.observe = real_see, real
     image = scores(scene, res, start, goal_q)
@@ -678,9 +680,56 @@ def section_image_cases(model0, q_ref0, goal_q, gains) -> list[dict]:
     return rows
 
 
+def section_outside(seconds: float = 15.0) -> dict:
+    """A mechanism from outside data/, servoed with image eyes to an image goal: the random
+    generator's first mechanism of two joints or more, every link 12 px wide or more at 640x480
+    and painted textures (bench_observe.first_random), identified from pixels (150 frames of
+    multisine, seed 0); the start is the recording's first frame, the goal image is rendered at
+    its frame 100 (a pose the model saw). PD gains from the probe for a critically damped loop
+    of 1 Hz (obik-servo --bandwidth-hz 1): the generator sizes each actuator to its link, so no
+    one gain suits them all."""
+    from bench_observe import first_random, scene_of
+
+    from obik_vision.identify.pipeline import identify
+    from obik_vision.io.model import mechanism_from
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.groundtruth import simulate_groundtruth
+    from obik_vision.sim.simulator import SimulatedSource, Simulator
+    from obik_vision.tracking.tracker import track_source
+
+    seed = first_random(2, 12.0, textures=("painted",))
+    scene = scene_of(f"random:{seed}")
+    frames = 150
+    sim = Simulator(scene, *IMAGE_SIZE)
+    tracks = track_source(
+        SimulatedSource(sim, make_policy("multisine", sim, frames, np.random.default_rng(0)), frames), sim.intrinsics
+    )
+    model = mechanism_from(identify(tracks), tracks)
+    gt = simulate_groundtruth(sim, make_policy("multisine", sim, frames, np.random.default_rng(0)), frames)
+    sim.close()
+    types = ", ".join(j.type for j in scene.joints)
+    print(f"\n## outside data/: random mechanism {seed} ({types}), image eyes, image goal")
+    out = {"seed": seed, "bodies": model.n_bodies, "structure": model.structure.kind}
+    if model.n_bodies != len(scene.joints) + 1:
+        out["error"] = f"identified {model.n_bodies} bodies, the mechanism has {len(scene.joints) + 1}"
+        print(out["error"])
+        return out
+    n = len(model.joints)
+    gains = (np.ones(n), np.zeros(n), np.ones(n), np.full(n, np.inf))  # kp, kd replaced from the probe
+    start, goal_q = gt.joint_values[0], gt.joint_values[100]
+    res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=1.0)
+    row = scores(scene, res, start, goal_q)
+    out.update(row, start=start.tolist(), goal=goal_q.tolist(), stop=res.stop)
+    settle = " / ".join(f"{v:.1f}" if np.isfinite(v) else "not settled" for v in row["settle_s"])
+    final = " / ".join(f"{v:+.2f} {u}" for v, u in zip(row["final"], row["units"]))
+    print("joints | final error | settling to 1 deg / 5 mm (s) | safety stop")
+    print(f"{', '.join(j.name for j in scene.joints)} | {final} | {settle} | {res.stop or 'none'}")
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--only", choices=("fig7", "mechanisms", "wrong", "occlusion", "latency", "image"))
+    p.add_argument("--only", choices=("fig7", "mechanisms", "wrong", "occlusion", "latency", "image", "outside"))
     args = p.parse_args()
     t0 = time.time()
     results = {}
@@ -714,6 +763,8 @@ def main() -> None:
         results["latency"] = section_latency(model)
     if args.only in (None, "image"):
         results["image"] = section_image()
+    if args.only in (None, "outside"):
+        results["outside"] = section_outside()
     from bench_meta import provenance  # (tools/ is on the path of a script run from it)
 
     results["meta"] = provenance(time.time() - t0)

@@ -84,6 +84,7 @@ class ServoOptions:
     occlude: tuple[str, ...] = ()
     mjcf: str | None = None
     camera: str | None = None
+    bandwidth_hz: float | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ServoOptions:
@@ -109,6 +110,7 @@ class ServoOptions:
             occlude=tuple(args.occlude),
             mjcf=args.mjcf,
             camera=args.camera,
+            bandwidth_hz=args.bandwidth_hz,
         )
 
     def argv(self) -> list[str]:
@@ -134,6 +136,8 @@ class ServoOptions:
                 argv += ["--goal-frame", str(self.goal_frame)]
         if self.observer_sigma_mm is not None:
             argv += ["--observer-sigma-mm", f"{self.observer_sigma_mm:g}"]
+        if self.bandwidth_hz is not None:
+            argv += ["--bandwidth-hz", f"{self.bandwidth_hz:g}"]
         for text in self.occlude:
             argv += ["--occlude", text]
         return argv
@@ -205,6 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--kd", type=number_list(0.0), default="1,0.5", help="derivative gains (default 1,0.5: the paper's)")
     p.add_argument("--ki", type=number_list(0.0), default="0", help="integral gains (default 0: PD)")
+    p.add_argument(
+        "--bandwidth-hz",
+        type=positive_float,
+        help="PD gains from the probe (each joint's inertia per unit input) for a critically damped loop "
+        "of this bandwidth, instead of --kp and --kd: torque and force actuators",
+    )
     p.add_argument(
         "--limit",
         type=number_list(0.0, above=True, infinite=True),
@@ -283,6 +293,7 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
         seconds=o.seconds,
         seed=o.seed,
         occlusions=occlusions,
+        bandwidth_hz=o.bandwidth_hz,
     )
     with open_viz(viz, "obik-servo") as v:
         bar = None

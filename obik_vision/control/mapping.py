@@ -76,3 +76,24 @@ def mapping_from_response(response: np.ndarray, min_clarity: float = MIN_CLARITY
         if clarity[j] >= min_clarity and response[a, j] != 0:
             actuator_of_joint[j], sign[j] = a, np.sign(response[a, j])
     return ActuatorMapping(actuator_of_joint, sign, clarity, response)
+
+
+def pd_gains_from_probe(
+    mapping: ActuatorMapping, push_s: float, bandwidth_hz: float, damping: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """(kp, kd) per joint, in its actuator's input per rad (or m) and per rad/s, for a closed
+    loop of ``bandwidth_hz`` with ``damping`` (1: critically damped), from the probe.
+
+    A push of ``push_s`` from rest moved joint j by ``r`` per unit input of its actuator; as a
+    mass (or inertia) from rest, ``r = push_s^2 / (2 m)``: the joint's inertia per unit input is
+    ``m = push_s^2 / (2 r)``, and the gains of a second-order loop at omega = 2 pi bandwidth
+    are ``kp = m omega^2``, ``kd = 2 damping m omega``. Friction and the actuator's own damping
+    make ``r`` smaller and the gains larger, on the side of a stiffer, better damped loop. For
+    force and torque actuators; a joint no actuator decides gets zero gains.
+    """
+    j = np.arange(len(mapping.actuator_of_joint))
+    a = np.clip(mapping.actuator_of_joint, 0, None)
+    r = np.abs(mapping.response[a, j])
+    m = np.where(mapping.decided & (r > 0), push_s**2 / (2.0 * np.where(r > 0, r, 1.0)), 0.0)
+    omega = 2.0 * np.pi * bandwidth_hz
+    return m * omega**2, 2.0 * damping * m * omega

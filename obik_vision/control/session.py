@@ -31,7 +31,7 @@ import numpy as np
 
 from obik_vision.camera import RGBDFrame
 from obik_vision.checks import check_array
-from obik_vision.control.mapping import ActuatorMapping
+from obik_vision.control.mapping import ActuatorMapping, pd_gains_from_probe
 from obik_vision.control.pid import PID
 from obik_vision.control.plant import MujocoPlant, Occlusion, Plant
 from obik_vision.control.safety import Safety, SafetySettings
@@ -62,6 +62,8 @@ IMAGE_EYES_SIGMA_M = 1e-3
 # Each actuator is probed with this fraction of its largest command: enough to move a joint
 # clearly through the observer's noise, little enough to stay near the start.
 PROBE_FRACTION = 0.1
+# Each probe pushes for this many frames (and pulls back as long).
+PROBE_FRAMES = 6
 # Keypoints eyes without a goal image need no camera of the model's size: a small one suffices.
 KEYPOINTS_IMAGE_SIZE = (320, 240)
 
@@ -84,6 +86,9 @@ class ServoSettings:
     reference_q : (J_sim,) float, optional, attached eyes only: the simulator's joint values at
         the model's reference frame (where its keypoints lay on the bodies)
     safety : SafetySettings, the limits every command passes (:mod:`obik_vision.control.safety`)
+    bandwidth_hz : float, optional, PD gains from the probe for a critically damped loop of this
+        bandwidth (:func:`~obik_vision.control.mapping.pd_gains_from_probe`) instead of ``kp`` and
+        ``kd``; torque and force actuators
     """
 
     kp: np.ndarray
@@ -98,6 +103,7 @@ class ServoSettings:
     occlusions: tuple[Occlusion, ...] = ()
     reference_q: np.ndarray | None = None
     safety: SafetySettings = SafetySettings()
+    bandwidth_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -233,6 +239,8 @@ def run_servo(
         raise InputError("attached eyes need the simulator's joint values at the model's reference frame")
     if s.observer_sigma_m is not None and not (s.observer_sigma_m > 0 and np.isfinite(s.observer_sigma_m)):
         raise InputError(f"the observer's keypoint noise must be a positive number, got {s.observer_sigma_m} m")
+    if s.bandwidth_hz is not None and not (s.bandwidth_hz > 0 and np.isfinite(s.bandwidth_hz)):
+        raise InputError(f"the loop's bandwidth must be a positive number, got {s.bandwidth_hz} Hz")
     start = check_array("start", start, (n_sim,), float)
     if goal_q is not None:
         goal_q = check_array("goal", goal_q, (n_sim,), float)
@@ -327,7 +335,7 @@ def servo_plant(
         push = np.where(np.isfinite(plant.command_limits), np.abs(plant.command_limits), 0.0).max(axis=1)
         if not (push > 0).all():
             raise InputError("probing needs finite command limits on every actuator: give the plant's limits")
-        mapping = probe(plant, Observer(model, sigma_m=observer_sigma_m), push * PROBE_FRACTION, eyes)
+        mapping = probe(plant, Observer(model, sigma_m=observer_sigma_m), push * PROBE_FRACTION, eyes, PROBE_FRAMES)
     else:
         mapping = actuation
         log.info("actuator mapping stored with the model (no probing): %s", mapping.actuator_of_joint.tolist())
@@ -336,6 +344,11 @@ def servo_plant(
             log.warning("%s: they are held until it does (the probe would refuse this start)", unseen)
     for j in np.flatnonzero(~mapping.decided):
         log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
+    if s.bandwidth_hz is not None:
+        if actuation is not None:
+            raise InputError("gains from the probe (bandwidth_hz) need a probe: not with a stored actuator mapping")
+        gains[0], gains[2] = pd_gains_from_probe(mapping, PROBE_FRAMES * plant.period_s, s.bandwidth_hz)
+        log.info("PD gains from the probe at %g Hz: kp %s, kd %s", s.bandwidth_hz, _g(gains[0]), _g(gains[2]))
 
     if isinstance(plant, MujocoPlant):
         plant.reset(plant.start_q)  # a simulator runs from where the probe started, at rest
@@ -376,3 +389,7 @@ def goal_from_image(model: Mechanism, image: RGBDFrame, what: str = "the goal im
     found = front.last_located.keypoints_found
     log.info("goal from %s: %s (keypoints found per body %s)", what, np.round(goal, 4).tolist(), found.tolist())
     return goal, found
+
+
+def _g(values: np.ndarray) -> str:
+    return ", ".join(f"{v:.3g}" for v in values)
