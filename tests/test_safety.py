@@ -279,16 +279,25 @@ def test_pd_gains_from_the_probe_are_those_of_the_joints_inertia():
     """A joint of inertia m per unit input, pushed from rest for t, moves t^2 / (2 m): the gains
     of a critically damped loop at omega are m omega^2 and 2 m omega; an undecided joint gets
     none."""
+    from dataclasses import replace
+
     from obik_vision.control.mapping import mapping_from_response, pd_gains_from_probe
+    from obik_vision.errors import InputError
 
     t, m = 0.2, np.array([0.05, 3.0])
     response = np.diag(t**2 / (2 * m)) * [1.0, -1.0]
     response[0, 1] = 0.1 * response[1, 1]  # a neighbour's reaction
-    mapping = mapping_from_response(response)
-    kp, kd = pd_gains_from_probe(mapping, t, 2.0)
+    mapping = replace(mapping_from_response(9 * response), early_response=response, early_s=t, push_s=3 * t)
+    kp, kd = pd_gains_from_probe(mapping, 2.0)
     w = 2 * np.pi * 2.0
     np.testing.assert_allclose(kp, m * w**2)
     np.testing.assert_allclose(kd, 2 * m * w)
-    undecided = mapping_from_response(np.array([[1.0, 1.0], [1.0, 1.0]]))
+    same = np.array([[1.0, 1.0], [1.0, 1.0]])
+    undecided = replace(mapping_from_response(same), early_response=same, early_s=t, push_s=3 * t)
     assert not undecided.decided.any()
-    np.testing.assert_array_equal(pd_gains_from_probe(undecided, t, 2.0)[0], 0.0)
+    np.testing.assert_array_equal(pd_gains_from_probe(undecided, 2.0)[0], 0.0)
+    # a joint not seen early (nan): from the whole push, 3 t long, which moved 9 times as far
+    lost = replace(mapping, early_response=np.where(np.eye(2, dtype=bool), np.nan, response))
+    np.testing.assert_allclose(pd_gains_from_probe(lost, 2.0)[0], m * w**2)
+    with pytest.raises(InputError, match="need a probe"):
+        pd_gains_from_probe(mapping_from_response(response), 2.0)

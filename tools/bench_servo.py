@@ -554,7 +554,7 @@ def section_image(seconds: float = 15.0) -> dict:
     # observer's frame where every instance calls them
     ImageEyes.see, observer_module.Observer.observe = timed_see, timed
     try:
-        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=1.0)
+        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=0.5)
     finally:
         ImageEyes.see, observer_module.Observer.observe = real_see, real
     image = scores(scene, res, start, goal_q)
@@ -686,7 +686,7 @@ def section_outside(seconds: float = 15.0) -> dict:
     and painted textures (bench_observe.first_random), identified from pixels (150 frames of
     multisine, seed 0); the start is the recording's first frame, the goal image is rendered at
     its frame 100 (a pose the model saw). PD gains from the probe for a critically damped loop
-    of 1 Hz (obik-servo --bandwidth-hz 1): the generator sizes each actuator to its link, so no
+    of 0.5 Hz (obik-servo --bandwidth-hz 0.5): the generator sizes each actuator to its link, so no
     one gain suits them all."""
     from bench_observe import first_random, scene_of
 
@@ -717,7 +717,7 @@ def section_outside(seconds: float = 15.0) -> dict:
     n = len(model.joints)
     gains = (np.ones(n), np.zeros(n), np.ones(n), np.full(n, np.inf))  # kp, kd replaced from the probe
     start, goal_q = gt.joint_values[0], gt.joint_values[100]
-    res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=1.0)
+    res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=0.5)
     row = scores(scene, res, start, goal_q)
     out.update(row, start=start.tolist(), goal=goal_q.tolist(), stop=res.stop)
     settle = " / ".join(f"{v:.1f}" if np.isfinite(v) else "not settled" for v in row["settle_s"])

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from obik_vision.errors import InputError
+
 MIN_CLARITY = 2.0
 
 
@@ -25,12 +27,19 @@ class ActuatorMapping:
     sign : (J,) float, +1 or -1 (0 where undecided)
     clarity : (J,) float, largest response over the next one for that joint's actuator
     response : (A, J) float, joint displacement per unit input, from the probes
+    early_response : (A, J) float, optional, the same ``early_s`` into each push (None: not
+        measured, e.g. a mapping stored with the model)
+    early_s : float, optional
+    push_s : float, optional, how long each push of ``response`` lasted
     """
 
     actuator_of_joint: np.ndarray
     sign: np.ndarray
     clarity: np.ndarray
     response: np.ndarray
+    early_response: np.ndarray | None = None
+    early_s: float | None = None
+    push_s: float | None = None
 
     @property
     def decided(self) -> np.ndarray:
@@ -79,21 +88,35 @@ def mapping_from_response(response: np.ndarray, min_clarity: float = MIN_CLARITY
 
 
 def pd_gains_from_probe(
-    mapping: ActuatorMapping, push_s: float, bandwidth_hz: float, damping: float = 1.0
+    mapping: ActuatorMapping, bandwidth_hz: float, damping: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """(kp, kd) per joint, in its actuator's input per rad (or m) and per rad/s, for a closed
     loop of ``bandwidth_hz`` with ``damping`` (1: critically damped), from the probe.
 
-    A push of ``push_s`` from rest moved joint j by ``r`` per unit input of its actuator; as a
-    mass (or inertia) from rest, ``r = push_s^2 / (2 m)``: the joint's inertia per unit input is
-    ``m = push_s^2 / (2 r)``, and the gains of a second-order loop at omega = 2 pi bandwidth
-    are ``kp = m omega^2``, ``kd = 2 damping m omega``. Friction and the actuator's own damping
-    make ``r`` smaller and the gains larger, on the side of a stiffer, better damped loop. For
-    force and torque actuators; a joint no actuator decides gets zero gains.
+    ``early_s`` into a push from rest, joint j had moved ``r`` per unit input of its actuator
+    (``early_response``); as a mass (or inertia) from rest, ``r = early_s^2 / (2 m)``: the joint's
+    inertia per unit input is ``m = early_s^2 / (2 r)``, and the gains of a second-order loop
+    at omega = 2 pi bandwidth are ``kp = m omega^2``, ``kd = 2 damping m omega``. Early in the
+    push, because a joint limit or the link's damping later holds the motion back and would
+    make the inertia look larger than it is (gains too stiff: the loop oscillates); where the
+    joint was not seen then (a small link lost in a fast start), from the whole push
+    (``response`` over ``push_s``). For force and torque actuators; a joint no actuator decides,
+    or seen moving at neither time, gets zero gains.
+
+    Raises
+    ------
+    InputError
+        When the mapping has no early response (it was not probed here).
     """
+    if mapping.early_response is None or mapping.early_s is None or mapping.push_s is None:
+        raise InputError("gains from the probe need a probe: this actuator mapping was not measured here")
     j = np.arange(len(mapping.actuator_of_joint))
     a = np.clip(mapping.actuator_of_joint, 0, None)
-    r = np.abs(mapping.response[a, j])
-    m = np.where(mapping.decided & (r > 0), push_s**2 / (2.0 * np.where(r > 0, r, 1.0)), 0.0)
+    early, whole = np.abs(mapping.early_response[a, j]), np.abs(mapping.response[a, j])
+    use_early = np.isfinite(early) & (early > 0)
+    r = np.where(use_early, early, whole)
+    t = np.where(use_early, mapping.early_s, mapping.push_s)
+    ok = mapping.decided & np.isfinite(r) & (r > 0)
+    m = np.where(ok, t**2 / (2.0 * np.where(ok, r, 1.0)), 0.0)
     omega = 2.0 * np.pi * bandwidth_hz
     return m * omega**2, 2.0 * damping * m * omega

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,6 +29,10 @@ from obik_vision.observe.observer import Observation, Observer
 from obik_vision.sim.simulator import Simulator
 
 log = logging.getLogger(__name__)
+
+# The probe also reads the joints this many frames into each push: the motion from rest before
+# a joint limit or the link's own damping bends it, for the gains (pd_gains_from_probe).
+EARLY_FRAMES = 2
 
 
 @dataclass(frozen=True)
@@ -247,6 +251,7 @@ def probe(plant: Plant, observer: Observer, amplitude: np.ndarray, eyes, frames:
     """
     n_act = len(plant.actuator_names)
     response = np.zeros((n_act, len(observer.joints)))
+    early = np.zeros_like(response)
     first = observer.observe(eyes.see(plant), plant.time_s)
     if not first.observed.all():
         bodies, joints = not_found(observer, first)
@@ -264,9 +269,11 @@ def probe(plant: Plant, observer: Observer, amplitude: np.ndarray, eyes, frames:
             for sign in (1.0, -1.0):
                 u = np.zeros(n_act)
                 u[a] = sign * amplitude[a]
-                for _ in range(frames):
+                for k in range(frames):
                     plant.send(u)
-                    eyes.see(plant)  # image eyes follow the motion frame by frame
+                    points = eyes.see(plant)  # image eyes follow the motion frame by frame
+                    if sign > 0 and k + 1 == EARLY_FRAMES:
+                        early[a] = (observer.observe(points, plant.time_s).joint_values - q0) / amplitude[a]
                 if sign > 0:
                     q1 = observer.observe(eyes.see(plant), plant.time_s).joint_values
             for _ in range(frames):  # let it settle
@@ -276,7 +283,8 @@ def probe(plant: Plant, observer: Observer, amplitude: np.ndarray, eyes, frames:
     except BaseException:
         plant.send(np.zeros(n_act))  # nothing keeps pushing after a failure or an interrupt
         raise
-    return mapping_from_response(response)
+    mapping = mapping_from_response(response)
+    return replace(mapping, early_response=early, early_s=EARLY_FRAMES * plant.period_s, push_s=frames * plant.period_s)
 
 
 def servo(

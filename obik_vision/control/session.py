@@ -62,8 +62,6 @@ IMAGE_EYES_SIGMA_M = 1e-3
 # Each actuator is probed with this fraction of its largest command: enough to move a joint
 # clearly through the observer's noise, little enough to stay near the start.
 PROBE_FRACTION = 0.1
-# Each probe pushes for this many frames (and pulls back as long).
-PROBE_FRAMES = 6
 # Keypoints eyes without a goal image need no camera of the model's size: a small one suffices.
 KEYPOINTS_IMAGE_SIZE = (320, 240)
 
@@ -335,7 +333,7 @@ def servo_plant(
         push = np.where(np.isfinite(plant.command_limits), np.abs(plant.command_limits), 0.0).max(axis=1)
         if not (push > 0).all():
             raise InputError("probing needs finite command limits on every actuator: give the plant's limits")
-        mapping = probe(plant, Observer(model, sigma_m=observer_sigma_m), push * PROBE_FRACTION, eyes, PROBE_FRAMES)
+        mapping = probe(plant, Observer(model, sigma_m=observer_sigma_m), push * PROBE_FRACTION, eyes)
     else:
         mapping = actuation
         log.info("actuator mapping stored with the model (no probing): %s", mapping.actuator_of_joint.tolist())
@@ -347,7 +345,7 @@ def servo_plant(
     if s.bandwidth_hz is not None:
         if actuation is not None:
             raise InputError("gains from the probe (bandwidth_hz) need a probe: not with a stored actuator mapping")
-        gains[0], gains[2] = pd_gains_from_probe(mapping, PROBE_FRAMES * plant.period_s, s.bandwidth_hz)
+        gains[0], gains[2] = pd_gains_from_probe(mapping, s.bandwidth_hz)
         log.info("PD gains from the probe at %g Hz: kp %s, kd %s", s.bandwidth_hz, _g(gains[0]), _g(gains[2]))
 
     if isinstance(plant, MujocoPlant):
