@@ -554,7 +554,7 @@ def section_image(seconds: float = 15.0) -> dict:
     # observer's frame where every instance calls them
     ImageEyes.see, observer_module.Observer.observe = timed_see, timed
     try:
-        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image", bandwidth_hz=0.5)
+        res = servo_case(model, scene, start, goal_q, gains, 0.0, seconds, eyes="image")
     finally:
         ImageEyes.see, observer_module.Observer.observe = real_see, real
     image = scores(scene, res, start, goal_q)
