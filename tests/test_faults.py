@@ -38,6 +38,7 @@ import pytest
 from obik_vision.io.frames import FramesFolder
 from obik_vision.io.model import mechanism_from, write_model, write_noise_calibration
 from obik_vision.io.tracks import write_tracks
+from obik_vision.resources import CALIB_DIR
 from obik_vision.sim.groundtruth import groundtruth_tracks
 
 from .helpers import CLI_MODULES, SMALL, USER_MJCF
@@ -100,9 +101,7 @@ def _record_still(folder: pathlib.Path, depth_noise: bool = False) -> None:
     from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import SimulatedSource, Simulator
 
-    noise = (
-        read_depth_noise(pathlib.Path(__file__).resolve().parents[1] / "calib" / "d435.json") if depth_noise else None
-    )
+    noise = read_depth_noise(CALIB_DIR / "d435.json") if depth_noise else None
     sim = Simulator(load_scene("paper-2r"), **SMALL)
     try:
         policy = make_policy("still", sim, 12, np.random.default_rng(0))
@@ -344,7 +343,7 @@ SV = "model.json --scene paper-2r --start 0.5,0.5 --goal 0,0 --seconds 0.5 -q --
 RUN = "pipe.toml --out run --no-rrd -q"
 OB = "model.json rec --out ob -q"
 PROC = "/proc/obik-faults"  # a place no one can write, root included
-D435 = (pathlib.Path(__file__).resolve().parents[1] / "calib" / "d435.json").read_text()
+D435 = (CALIB_DIR / "d435.json").read_text()
 NOISE = "obik.noise/1"
 DEPTH = "obik.depthnoise/1"
 

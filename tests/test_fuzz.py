@@ -37,6 +37,7 @@ from obik_vision.io.model import (
 )
 from obik_vision.io.pipeline import read_pipeline
 from obik_vision.io.tracks import read_tracks, write_tracks
+from obik_vision.resources import CALIB_DIR
 
 from .helpers import chain_world
 from .rosbag_synth import synthetic_bag
@@ -427,7 +428,7 @@ def test_noise_calibration_readers(tmp_path_factory, doc):
     assert c is None or (math.isfinite(c) and c >= 0)
 
 
-_D435 = json.loads((pathlib.Path(__file__).resolve().parents[1] / "calib" / "d435.json").read_text())
+_D435 = json.loads((CALIB_DIR / "d435.json").read_text())
 
 
 @given(data=st.data())

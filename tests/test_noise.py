@@ -7,11 +7,12 @@ import pytest
 
 from obik_vision.errors import InputError
 from obik_vision.io.model import read_depth_noise
+from obik_vision.resources import CALIB_DIR
 from obik_vision.sim.depth_noise import DepthNoiseModel
 
 from .helpers import one_error_line, run_cli
 
-D435 = "calib/d435.json"
+D435 = CALIB_DIR / "d435.json"
 
 
 def test_depth_noise_grows_with_the_square_of_distance():

@@ -11,10 +11,11 @@ import pytest
 from obik_vision.errors import InputError
 from obik_vision.io.common import read_npz
 from obik_vision.io.pipeline import read_pipeline
+from obik_vision.resources import PIPELINES_DIR
 
 from .helpers import SMALL, one_error_line, run_cli, write
 
-PIPELINES = pathlib.Path(__file__).resolve().parents[1] / "pipelines"
+PIPELINES = PIPELINES_DIR
 
 # paper-2r at 160x120, 30 frames, ground-truth tracks with 1 mm noise, a 3-second servo
 TINY = textwrap.dedent(

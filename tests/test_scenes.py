@@ -1,4 +1,4 @@
-"""Every mechanism in data/ loads, records, and its ground truth has the right joints."""
+"""Every shipped mechanism (obik_vision/data/scenes/) loads, records, and its ground truth has the right joints."""
 
 import numpy as np
 import pytest

@@ -107,9 +107,10 @@ def _depth_noise_tracks(gt, intr, rng):
     from dataclasses import replace
 
     from obik_vision.io.model import read_depth_noise
+    from obik_vision.resources import CALIB_DIR
     from obik_vision.sim.groundtruth import groundtruth_tracks
 
-    c = read_depth_noise(ROOT / "calib" / "d435.json").coefficient_per_m
+    c = read_depth_noise(CALIB_DIR / "d435.json").coefficient_per_m
     tracks = groundtruth_tracks(gt, intr, 0.0, rng)
     p = tracks.positions
     z = p[..., 2]

@@ -30,10 +30,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from obik_vision.resources import CALIB_DIR
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENES = ("paper-2r", "3r", "rp", "gantry", "tree")
 SPEED_MAX_TRACKS = 360  # about 300 live
-D435 = ROOT / "calib" / "d435.json"
+D435 = CALIB_DIR / "d435.json"
 
 
 def _record(scene_name: str, seed: int, n_frames: int, folder: pathlib.Path, depth_noise: bool = False):

@@ -1,4 +1,5 @@
-"""Write the procedural textures of the mechanisms in ``data/`` (deterministic, seeded).
+"""Write the procedural textures of the shipped mechanisms (``obik_vision/data/scenes/textures/``;
+deterministic, seeded).
 
 Bodies get overlapping random rectangles in high-contrast tones of their base hue, so that every
 face of every link carries dense, distinct, non-repeating corners for ORB detection and KLT
@@ -9,12 +10,10 @@ tracking; the table a calmer collage of shapes. Run once; the PNGs are committed
 
 from __future__ import annotations
 
-import pathlib
-
 import cv2
 import numpy as np
 
-OUT = pathlib.Path(__file__).resolve().parents[1] / "data" / "textures"
+from obik_vision.resources import TEXTURES_DIR
 
 # name -> base colour (RGB) of the collage
 TEXTURES = {
@@ -82,14 +81,14 @@ def random_blocks(base_rgb: tuple[int, int, int], rng: np.random.Generator, size
 
 
 def main() -> None:
-    OUT.mkdir(parents=True, exist_ok=True)
+    TEXTURES_DIR.mkdir(parents=True, exist_ok=True)
     for k, (name, rgb) in enumerate(TEXTURES.items()):
         rng = np.random.default_rng(1000 + k)
         # The table is background: a calm collage, so that link silhouettes stand out against it;
         # the bodies carry dense random grids.
         img = collage(rgb, rng, shapes=250, tones=(0.7, 1.3)) if name == "table" else random_blocks(rgb, rng)
-        cv2.imwrite(str(OUT / f"{name}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        print(OUT / f"{name}.png")
+        cv2.imwrite(str(TEXTURES_DIR / f"{name}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        print(TEXTURES_DIR / f"{name}.png")
 
 
 if __name__ == "__main__":

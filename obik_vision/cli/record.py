@@ -33,6 +33,7 @@ from obik_vision.io.common import check_output_dir, staged_dir
 from obik_vision.io.frames import DEFAULT_DEPTH_SCALE, FramesWriter
 from obik_vision.io.model import read_depth_noise
 from obik_vision.io.recorder import RecordingResult, record_simulation
+from obik_vision.resources import user_file
 from obik_vision.sim.excitation import POLICIES, make_policy
 from obik_vision.sim.scene import load_scene, scene_names
 from obik_vision.sim.simulator import SimSample, SimulatedSource, Simulator
@@ -47,7 +48,7 @@ log = logging.getLogger("obik_vision.record")
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="obik-record", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--scene", help=f"a mechanism in data/: {', '.join(scene_names())}")
+    src.add_argument("--scene", help=f"a shipped mechanism: {', '.join(scene_names())}")
     src.add_argument("--model", metavar="FILE.xml", help="any MJCF with actuators and hinge/slide joints")
     src.add_argument(
         "--source",
@@ -67,7 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of the excitation (default 0)")
     p.add_argument("--segmentation", action="store_true", help="also write per-pixel body ids")
-    p.add_argument("--depth-noise", metavar="FILE.json", help="a real camera's depth noise, e.g. calib/d435.json")
+    p.add_argument(
+        "--depth-noise", metavar="FILE.json", help="a camera's depth noise: a file, or a shipped model by name (d435)"
+    )
     p.add_argument("--noise-seed", type=seed, default=0, help="seed of the depth noise (default 0)")
     p.add_argument(
         "--depth-scale",
@@ -83,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 class RecordOptions:
     """obik-record's options for a simulated mechanism, typed: what its command line states.
 
-    ``scene`` (a mechanism in data/) or ``model`` (any MJCF); ``depth_noise``: a depth noise
+    ``scene`` (a shipped mechanism) or ``model`` (any MJCF); ``depth_noise``: a depth noise
     model file; ``excitation``: None for the scene's own.
     """
 
@@ -168,7 +171,7 @@ def record_scene(
     o = options
     scene = load_scene(o.scene, o.model, o.camera)
     check_output_dir(o.out, overwrite)  # fail before any work
-    noise = read_depth_noise(o.depth_noise) if o.depth_noise else None
+    noise = read_depth_noise(user_file("calib", o.depth_noise)) if o.depth_noise else None
     sim = Simulator(scene, o.width, o.height, o.fps)
     excitation = o.excitation or scene.default_excitation
     policy = make_policy(excitation, sim, o.frames, np.random.default_rng(o.seed))

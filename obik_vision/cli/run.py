@@ -1,6 +1,9 @@
 """``obik-run``: the whole product in one command, from a pipeline file.
 
-    obik-run pipelines/paper-2r.toml [--out runs/paper-2r] [--set record.frames=40] [--overwrite]
+    obik-run paper-2r [--out runs/paper-2r] [--set record.frames=40] [--overwrite]
+    obik-run my-pipeline.toml
+
+A pipeline is a file, or the name of one shipped with obik-vision: PIPELINES.
 
 Records the mechanism under excitation, makes keypoint tracks (ground truth with noise, or the
 image tracker), identifies bodies and joints, and servoes the mechanism to a goal, each stage
@@ -47,6 +50,7 @@ from obik_vision.errors import InputError, ObikError, StageError
 from obik_vision.io.common import check_output_dir, read_npz, staged_dir, write_json
 from obik_vision.io.model import joint_names
 from obik_vision.io.pipeline import Pipeline, read_pipeline
+from obik_vision.resources import shipped_names, user_file
 from obik_vision.sim.scene import Scene, load_scene
 
 log = logging.getLogger("obik_vision.run")
@@ -55,8 +59,12 @@ STAGES = ("record", "tracks", "identify", "servo")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="obik-run", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("pipeline", help="a pipeline file (TOML), e.g. pipelines/paper-2r.toml")
+    p = argparse.ArgumentParser(
+        prog="obik-run",
+        description=__doc__.replace("PIPELINES", ", ".join(shipped_names("pipelines"))),
+        formatter_class=argparse.RawTextHelpFormatter,
+    )
+    p.add_argument("pipeline", help="a pipeline file (TOML), or the name of a shipped one, e.g. paper-2r")
     p.add_argument("--out", help="the run folder (default runs/<pipeline name>)")
     p.add_argument(
         "--set",
@@ -359,7 +367,7 @@ def summary_markdown(summary: dict) -> str:
 
 
 def run_cmd(args: argparse.Namespace) -> int:
-    pipe = read_pipeline(args.pipeline, tuple(args.overrides))
+    pipe = read_pipeline(user_file("pipelines", args.pipeline), tuple(args.overrides))
     scene = _preflight(pipe)
     out = pathlib.Path(args.out or pathlib.Path("runs") / pipe.name).absolute()
     check_output_dir(out, args.overwrite, pipe.input_paths())  # fail before any work

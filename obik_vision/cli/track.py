@@ -35,6 +35,7 @@ from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
 from obik_vision.io.model import read_depth_coefficient
 from obik_vision.io.tracks import write_tracks
+from obik_vision.resources import user_file
 from obik_vision.sources.open import SOURCE_KINDS, detect_kind, open_source
 from obik_vision.tracking.tracker import TrackerSettings, track_source
 from obik_vision.tracks import Tracks
@@ -59,8 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--depth-noise",
         metavar="FILE.json",
-        help="the camera's depth noise, so depth tolerances follow it: a model (calib/d435.json) "
-        "or a calibration by obik-calibrate-noise",
+        help="the camera's depth noise, so depth tolerances follow it: a model (a file, or a shipped one "
+        "by name: d435) or a calibration by obik-calibrate-noise",
     )
     add_common_args(p)
     return p
@@ -112,7 +113,7 @@ def track_to_file(
     out = check_output_file(o.out, overwrite)  # fail before any work
     if (o.kind or detect_kind(o.source)) == "realsense" and not o.frames:
         raise InputError("a live camera needs --frames N (how many frames to track)")
-    c = read_depth_coefficient(o.depth_noise) if o.depth_noise else 0.0
+    c = read_depth_coefficient(user_file("calib", o.depth_noise)) if o.depth_noise else 0.0
     source = open_source(o.source, o.kind)
     settings = TrackerSettings(max_tracks=o.max_tracks, min_distance_px=o.min_distance, depth_noise_per_m=c)
     total = o.frames or getattr(source, "frame_count", None)

@@ -252,12 +252,11 @@ def _same(a: pathlib.Path, b: pathlib.Path) -> bool:
 
 def _protected() -> list[tuple[pathlib.Path, str]]:
     """Folders an output folder must never replace or hold, and what each is."""
-    package = pathlib.Path(__file__).resolve().parents[1]
+    package = pathlib.Path(__file__).resolve().parents[1]  # its scenes, pipelines and calib/ included
     return [
         (_resolved(os.getcwd()), "the current folder"),
         (_resolved(pathlib.Path.home()), "your home folder"),
         (package, "obik-vision's own files"),
-        (package.parent / "data", "obik-vision's own files"),
     ]
 
 

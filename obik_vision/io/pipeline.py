@@ -53,7 +53,7 @@ class Key:
 
 SECTIONS: dict[str, dict[str, Key]] = {
     "record": {
-        "scene": Key("str", help="a mechanism in data/ (or give model)"),
+        "scene": Key("str", help="a shipped mechanism (or give model)"),
         "model": Key("path", help="any MJCF with actuators and hinge/slide joints (or give scene)"),
         "frames": Key("int", 100, minimum=2),
         "fps": Key("float", 30.0, minimum=0.0, above=True),
@@ -226,12 +226,12 @@ def read_pipeline(path: pathlib.Path | str, overrides: tuple[str, ...] = ()) -> 
 
     rec = sections["record"]
     if (rec["scene"] is None) == (rec["model"] is None):
-        raise InputError(f"{path}: [record] needs exactly one of scene (a mechanism in data/) or model (an MJCF file)")
+        raise InputError(f"{path}: [record] needs exactly one of scene (a shipped mechanism) or model (an MJCF file)")
     ident = sections["identify"]
     if ident["noise_mm"] is not None and ident["noise"] is not None:
         raise InputError(f"{path}: [identify] takes noise_mm or noise, not both")
     if sections["servo"] is not None and rec["scene"] is None:
-        raise InputError(f"{path}: [servo] needs record.scene: obik-servo runs the mechanisms in data/ only")
+        raise InputError(f"{path}: [servo] needs record.scene: obik-servo runs the shipped mechanisms only")
     name = check_run_name(f"{path}: name" if "name" in doc else f"{path}: the file name", doc.get("name", path.stem))
     return Pipeline(path, name, doc.get("description", ""), **sections)
 

@@ -1,4 +1,4 @@
-"""Mechanisms as MJCF: the scenes in ``data/``, or any MJCF with actuators.
+"""Mechanisms as MJCF: the scenes shipped in ``obik_vision/data/scenes/``, or any MJCF with actuators.
 
 A :class:`Scene` is a compiled MuJoCo model plus what obik-vision needs to know about it: the
 stationary camera, the 1-DoF joints, the actuators, and the keypoints. Keypoints are the sites
@@ -15,15 +15,16 @@ import mujoco
 import numpy as np
 
 from obik_vision.errors import SceneError
+from obik_vision.resources import SCENES_DIR
 
-DATA_DIR = pathlib.Path(__file__).resolve().parents[2] / "data"
+DATA_DIR = SCENES_DIR  # the shipped scenes (obik_vision.resources, found from any folder)
 CAMERA_NAME = "obik_camera"
 KEYPOINT_SITE_PREFIX = "kp_"
 JOINT_TYPES = {mujoco.mjtJoint.mjJNT_HINGE: "revolute", mujoco.mjtJoint.mjJNT_SLIDE: "prismatic"}
 
 
 def scene_names() -> list[str]:
-    """Names of the mechanisms shipped in ``data/`` (the ``--scene`` choices)."""
+    """Names of the shipped mechanisms (the ``--scene`` choices)."""
     return sorted(p.stem for p in DATA_DIR.glob("*.xml") if not p.stem.startswith("common"))
 
 

@@ -1,5 +1,5 @@
 <!-- Shared look of the obik-vision mechanisms: textured materials, lights, the table.
-     Included by every scene in data/. Textures come from tools/make_textures.py. -->
+     Included by every scene in this folder. Textures come from tools/make_textures.py. -->
 <mujocoinclude>
   <asset>
     <texture name="tex_table" type="2d" file="textures/table.png"/>
