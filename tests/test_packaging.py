@@ -110,3 +110,26 @@ def test_a_wheel_holds_every_shipped_file_and_runs_from_any_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[0] == str(site / "obik_vision" / "__init__.py")  # the wheel's, not the checkout's
     assert len(list((work / "rec" / "color").iterdir())) == 3
+
+
+def test_every_dependency_is_bounded_and_the_pins_are_inside_the_bounds():
+    """Every requirement has a lower and an upper bound, and the versions the suite runs on
+    (tools/constraints.txt, and what is installed) satisfy them."""
+    import importlib.metadata
+    import tomllib
+
+    from packaging.requirements import Requirement
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    pins = dict(
+        line.split("==")
+        for line in (REPO / "tools" / "constraints.txt").read_text().splitlines()
+        if line and not line.startswith("#")
+    )
+    pins = {k.lower(): v for k, v in pins.items()}
+    extras = [r for group in project["optional-dependencies"].values() for r in group]
+    for req in map(Requirement, [*project["dependencies"], *extras]):
+        ops = {spec.operator for spec in req.specifier}
+        assert {">=", "<"} <= ops, f"{req}: needs a lower and an upper bound"
+        assert req.specifier.contains(pins[req.name.lower()]), f"{req}: pinned {pins[req.name.lower()]}"
+        assert req.specifier.contains(importlib.metadata.version(req.name)), f"{req}: installed"

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, TypeVar
 
 from tqdm import tqdm
 
+from obik_vision import __version__
 from obik_vision.errors import InputError, ObikError
 from obik_vision.io.common import IMAGE_SIDE_MAX, IMAGE_SIDE_MIN, check_not_an_input, check_output_file, user_path
 
@@ -109,6 +110,7 @@ def add_viewer_args(parser: argparse.ArgumentParser) -> None:
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--overwrite", action="store_true", help="replace existing output")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors, no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug messages")
