@@ -8,8 +8,8 @@ installed tool (``pip install .``, not only an editable checkout) finds them fro
 - :data:`PIPELINES_DIR`: ``pipelines/*.toml`` (``obik-run NAME``);
 - :data:`CALIB_DIR`: ``calib/*.json``, depth noise models (``--depth-noise d435``).
 
-A file the user names is a path first: one that exists is used as given. Only a name that is
-not an existing path is looked up among the shipped files, as a bare name (``d435``,
+A file the user names is a path first: a file that exists is used as given. Only a name that
+is not an existing file is looked up among the shipped files, as a bare name (``d435``,
 ``d435.json``) or in its folder's spelling (``calib/d435.json``, as the docs write it), so
 that the same command line works from a clone's root and from any other folder.
 """
@@ -59,12 +59,14 @@ def shipped(kind: str, text: str) -> pathlib.Path | None:
 
 
 def user_file(kind: str, text: str) -> pathlib.Path:
-    """The file a user named on a command line: the path itself where it exists, else the
-    shipped file of ``kind`` it names; neither is one line naming both."""
+    """The file a user named on a command line: the path itself where it is a file, else the
+    shipped file of ``kind`` it names (a folder ``paper-2r`` beside the user does not hide the
+    pipeline), else the path where it exists (its reader says what is wrong with it); none of
+    them is one line naming the shipped files."""
     path = pathlib.Path(text).expanduser()
+    found = None if path.is_file() else shipped(kind, text)
+    if found is not None:
+        return found
     if path.exists():
         return path
-    found = shipped(kind, text)
-    if found is None:
-        raise InputError(f"{text}: not found, and not one of obik-vision's {kind} ({', '.join(shipped_names(kind))})")
-    return found
+    raise InputError(f"{text}: not found, and not one of obik-vision's {kind} ({', '.join(shipped_names(kind))})")

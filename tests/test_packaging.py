@@ -56,10 +56,19 @@ def test_every_shipped_file_is_used(monkeypatch, tmp_path):
     assert len(textures) == 8  # every texture common-assets.xml names (a missing one fails load_scene)
 
 
-@pytest.mark.parametrize("text", ["d435", "d435.json", "calib/d435.json"])
-def test_a_shipped_file_is_named_from_any_folder(monkeypatch, tmp_path, text):
+@pytest.mark.parametrize(
+    "kind, text, shipped",
+    [
+        ("calib", "d435", CALIB_DIR / "d435.json"),
+        ("calib", "d435.json", CALIB_DIR / "d435.json"),
+        ("calib", "calib/d435.json", CALIB_DIR / "d435.json"),
+        ("pipelines", "paper-2r", PIPELINES_DIR / "paper-2r.toml"),
+        ("pipelines", "pipelines/paper-2r.toml", PIPELINES_DIR / "paper-2r.toml"),  # as the repo's docs wrote it
+    ],
+)
+def test_a_shipped_file_is_named_from_any_folder(monkeypatch, tmp_path, kind, text, shipped):
     monkeypatch.chdir(tmp_path)
-    assert user_file("calib", text) == CALIB_DIR / "d435.json"
+    assert user_file(kind, text) == shipped
 
 
 def test_a_path_that_exists_is_the_users_file(monkeypatch, tmp_path):
@@ -68,6 +77,14 @@ def test_a_path_that_exists_is_the_users_file(monkeypatch, tmp_path):
     (tmp_path / "calib" / "d435.json").write_text("{}")
     monkeypatch.chdir(tmp_path)
     assert user_file("calib", "calib/d435.json") == pathlib.Path("calib/d435.json")
+
+
+def test_a_folder_of_a_shipped_name_does_not_hide_it(monkeypatch, tmp_path):
+    (tmp_path / "paper-2r").mkdir()
+    (tmp_path / "runs").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert user_file("pipelines", "paper-2r") == PIPELINES_DIR / "paper-2r.toml"
+    assert user_file("pipelines", "runs") == pathlib.Path("runs")  # its reader says it is not a file
 
 
 @pytest.mark.parametrize("text", ["d999", "other/d435.json", "/nowhere/calib/d435.json", "pipelines/d435.json"])
