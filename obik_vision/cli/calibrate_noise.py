@@ -14,7 +14,7 @@ import argparse
 import itertools
 import logging
 
-from obik_vision.cli.common import add_common_args, positive_int, progress, run
+from obik_vision.cli.common import add_common_args, positive_int, print_result, progress, run
 from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
 from obik_vision.io.model import write_noise_calibration
@@ -49,7 +49,8 @@ def calibrate_cmd(args: argparse.Namespace) -> int:
     except InputError as exc:
         raise InputError(f"{args.source}: {exc}") from exc
     write_noise_calibration(out, {**cal.as_dict(), "source": str(args.source)})
-    log.info(
+    print_result(
+        log,
         "wrote %s: sigma %.3g mm per axis (x %.3g, y %.3g, z %.3g mm at %.2f m; z grows as %.4g z^2 /m), "
         "%d tracks over %d frames (%d moving, left out)",
         out,

@@ -8,11 +8,12 @@ import dataclasses
 import logging
 import math
 import pathlib
+import re
 import shlex
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, TypeVar
 
@@ -153,11 +154,75 @@ def command_line(prog: str) -> str:
 
 
 _QUIET = False
+_IN_STAGE = 0  # > 0 while obik-run runs a stage: the stage's result is then a step of the run's
 
 
-def progress(items: Iterable[T], total: int | None, desc: str) -> Iterable[T]:
+def progress(items: Iterable[T], total: int | None, desc: str, unit: str = "frame") -> Iterable[T]:
     """A progress bar on stderr (off with ``--quiet`` or when stderr is not a terminal)."""
-    return tqdm(items, total=total, desc=desc, unit="frame", disable=True if _QUIET else None, leave=False)
+    return tqdm(items, total=total, desc=desc, unit=unit, disable=True if _QUIET else None, leave=False)
+
+
+@contextlib.contextmanager
+def progress_steps(desc: str, steps: Sequence[str]) -> Iterator[Callable[[str], None]]:
+    """A progress bar on stderr over a command's named steps (``steps``, in order), for work that
+    is not a loop over frames: the block calls ``step(name)`` as each starts. The bar redraws
+    twice a second, so that its elapsed time shows a long step is alive."""
+    bar = tqdm(total=len(steps), desc=desc, unit="step", disable=True if _QUIET else None, leave=False)
+    done = threading.Event()
+
+    def tick() -> None:
+        while not done.wait(0.5):
+            bar.refresh()
+
+    def step(name: str) -> None:
+        bar.n = steps.index(name)
+        bar.set_postfix_str(name)
+
+    ticker = threading.Thread(target=tick, daemon=True)
+    ticker.start()
+    try:
+        yield step
+    finally:
+        done.set()
+        ticker.join()
+        bar.close()
+
+
+def print_result(logger: logging.Logger, message: str, *args: object) -> None:
+    """A command's result, its summary line: on stdout, where a script reads it (progress and
+    information go to stderr, through logging). In a stage of obik-run it is logged instead: there
+    the run's own summary is the result."""
+    if _IN_STAGE:
+        logger.info(message, *args)
+    else:
+        print(message % args if args else message, flush=True)
+
+
+@contextlib.contextmanager
+def as_stage() -> Iterator[None]:
+    """Run a command's work as a stage of obik-run (its result line logged, not printed)."""
+    global _IN_STAGE
+    _IN_STAGE += 1
+    try:
+        yield
+    finally:
+        _IN_STAGE -= 1
+
+
+def joint_figures(names: Sequence[str], types: Sequence[str], values: Iterable[float], wrap: bool = False) -> str:
+    """Joint values as ``shoulder 0.03 deg, jib 12.5 mm``: revolute in degrees, prismatic in
+    millimetres; with ``wrap`` a revolute difference is wrapped to (-180, 180] (an error of one
+    full turn is no error)."""
+    parts = []
+    for name, kind, v in zip(names, types, values, strict=True):
+        if kind == "revolute":
+            deg = math.degrees(float(v))
+            if wrap:
+                deg = 180.0 - (180.0 - deg) % 360.0
+            parts.append(f"{name} {deg:.2f} deg")
+        else:
+            parts.append(f"{name} {1000 * float(v):.2f} mm")
+    return ", ".join(parts)
 
 
 # -- outputs: never an input, never a surprise ------------------------------------------------------
@@ -220,6 +285,18 @@ def os_error_line(exc: OSError) -> str:
     return f"{where}: {what}"
 
 
+def _minus_hint(message: str, argv: Sequence[str]) -> str:
+    """argparse reads a value that starts with a minus (``--goal -0.785,-0.785``) as an option and
+    says only "expected one argument": say how to write it."""
+    m = re.fullmatch(r"argument (?:\S+/)?(--\S+): expected one argument", message)
+    if m is None:
+        return ""
+    for opt, value in zip(argv, argv[1:]):
+        if opt == m.group(1) and re.match(r"-\.?\d", value):
+            return f"; write {opt}={value} (a value starting with a minus reads as an option)"
+    return ""
+
+
 def run(
     prog: str,
     build: Callable[[], argparse.ArgumentParser],
@@ -239,7 +316,8 @@ def run(
     try:
         args = parser.parse_args(argv)
     except _UsageError as exc:
-        print(f"{prog}: error: {exc} (see {prog} --help)", file=sys.stderr)
+        hint = _minus_hint(str(exc), sys.argv[1:] if argv is None else argv)
+        print(f"{prog}: error: {exc}{hint} (see {prog} --help)", file=sys.stderr)
         return 1
     _QUIET = bool(getattr(args, "quiet", False))
     level = logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING if _QUIET else logging.INFO

@@ -24,6 +24,7 @@ from obik_vision.cli.common import (
     nonneg_float,
     open_viz,
     options_from_args,
+    print_result,
     progress,
     run,
     seed,
@@ -128,7 +129,8 @@ def write_groundtruth_tracks(
             v.set_frame(k, float(tracks.times[k]))
             v.keypoints("tracks", tracks.positions[:, k], tracks.pixels[:, k], tracks.visible[:, k], gt.keypoint_body)
         write_tracks(out, tracks)
-    log.info(
+    print_result(
+        log,
         "wrote %s: %d keypoints x %d frames, %.0f%% visible, noise sigma %.3g mm",
         out,
         tracks.n_points,

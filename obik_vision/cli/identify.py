@@ -1,6 +1,8 @@
 """``obik-identify``: a mechanism model from keypoint tracks (the paper's sections 4.1-4.3).
 
-    obik-identify runs/demo/tracks.npz --out runs/demo/identify [--noise-mm 1 | --noise calib/FILE.json]
+    obik-identify runs/demo/tracks.npz --out runs/demo/identify --noise-mm 1
+    obik-identify tracks.npz --out identify --noise calib/my_camera.json   # a noise calibration
+    obik-identify tracks.npz --out identify                                # noise from the data
 
 Writes model.json, joints.npz, report.md with its figures; the noise sigma is given, read from a
 calibration, or estimated from the static points, and always reported.
@@ -13,7 +15,7 @@ import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from obik_vision.cli.common import Viewer, add_common_args, open_viz, positive_float, run
+from obik_vision.cli.common import Viewer, add_common_args, open_viz, positive_float, print_result, progress_steps, run
 from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.types import Identification
@@ -25,6 +27,8 @@ if TYPE_CHECKING:
     from obik_vision.viz.rerun_viz import Viz
 
 log = logging.getLogger("obik_vision.identify")
+# the steps of obik-identify's progress bar (identify() itself is one: it reports no steps)
+STEPS = ("bodies, joints, values", "model", "report, figures", "viewer")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,23 +103,29 @@ def identify_to_folder(
         sigma = read_noise_calibration(o.noise)
     else:
         sigma = None
-    try:
-        ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
-    except InputError as exc:
-        raise InputError(f"{o.tracks}: {exc}") from exc
-    names = joint_names(ident)
-    with open_viz(viz, "obik-identify") as v, staged_dir(o.out, overwrite) as stage:
-        write_model(stage / "model.json", mechanism_from(ident, tracks, str(o.tracks)))
-        write_joints(stage / "joints.npz", ident)
-        if o.report:
-            from obik_vision.report.identify_report import write_identify_report
+    with progress_steps("identifying", STEPS) as step:
+        step("bodies, joints, values")
+        try:
+            ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
+        except InputError as exc:
+            raise InputError(f"{o.tracks}: {exc}") from exc
+        names = joint_names(ident)
+        with open_viz(viz, "obik-identify") as v, staged_dir(o.out, overwrite) as stage:
+            step("model")
+            write_model(stage / "model.json", mechanism_from(ident, tracks, str(o.tracks)))
+            write_joints(stage / "joints.npz", ident)
+            if o.report:
+                from obik_vision.report.identify_report import write_identify_report
 
-            write_identify_report(stage, ident, tracks)
-            v.document("report", (stage / "report.md").read_text())
-        v.camera(tracks.intrinsics)
-        v.identification(ident, tracks, names)
+                step("report, figures")
+                write_identify_report(stage, ident, tracks)
+                v.document("report", (stage / "report.md").read_text())
+            step("viewer")
+            v.camera(tracks.intrinsics)
+            v.identification(ident, tracks, names)
     st = ident.structure
-    log.info(
+    print_result(
+        log,
         "%s: %d bodies (%d static), %s with %d joints (%s); noise sigma %.3g mm (%s)",
         o.out,
         ident.clustering.n_bodies,

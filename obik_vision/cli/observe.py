@@ -1,8 +1,8 @@
 """``obik-observe``: virtual encoders, the joint values of an identified mechanism from a camera.
 
     obik-observe runs/demo/identify/model.json recording.bag --out runs/observe
-    obik-observe model.json realsense --out runs/live            (until Ctrl-C, or --frames N)
-    obik-observe model.json frames/ --out runs/obs --spawn       (rerun, streamed live)
+    obik-observe model.json realsense --out runs/live            # until Ctrl-C, or --frames N
+    obik-observe model.json frames/ --out runs/obs --spawn       # rerun, streamed live
 
 SOURCE is anything obik-track takes: a frames/ folder, a RealSense .bag, a TUM RGB-D or Open3D
 recorder folder, or ``realsense[:SERIAL]`` for a live camera. Writes OUT/joints.npz (schema
@@ -28,6 +28,7 @@ from obik_vision.cli.common import (
     float_range,
     int_range,
     open_viz,
+    print_result,
     progress,
     run,
     seed,
@@ -109,9 +110,10 @@ def observe_cmd(args: argparse.Namespace) -> int:
     seen_frac = joints.observed.mean(axis=0)
     lat = np.median(joints.latency_s[1:]) * 1000 if len(joints.latency_s) > 1 else float("nan")
     summary = ", ".join(f"{j.name} {100 * s:.0f}%" for j, s in zip(mechanism.joints, seen_frac))
-    print(
+    print_result(
+        log,
         f"{args.out}: {len(seen)} frames{' (' + interrupted + ')' if interrupted else ''}; joints seen in: "
-        f"{summary}; first frame {1000 * joints.latency_s[0]:.0f} ms, then {lat:.1f} ms a frame (median)"
+        f"{summary}; first frame {1000 * joints.latency_s[0]:.0f} ms, then {lat:.1f} ms a frame (median)",
     )
     return 0
 

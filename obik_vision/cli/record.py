@@ -1,7 +1,11 @@
 """``obik-record``: film a simulated mechanism under excitation into a ``frames/`` recording.
 
-obik-record --scene paper-2r --frames 100 --out runs/demo/frames [--rrd runs/demo/record.rrd]
-obik-record --model my_arm.xml --excitation multisine --frames 300 --out frames/
+    obik-record --scene paper-2r --frames 100 --out runs/demo/frames --rrd runs/demo/record.rrd
+    obik-record --model my_arm.xml --excitation multisine --frames 300 --out frames/
+    obik-record --scene paper-2r --depth-noise d435 --out runs/d435/frames   # a D435's depth noise
+    obik-record --source capture.bag --out frames/                          # a recording converted
+
+--source takes anything obik-track takes (a camera, a .bag, a TUM or Open3D recorder folder).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from obik_vision.cli.common import (
     options_from_args,
     positive_float,
     positive_int,
+    print_result,
     progress,
     run,
     seed,
@@ -156,7 +161,7 @@ def record_camera(
         if n == 0:
             raise InputError(f"{source}: no frames")
         writer.finish()
-    log.info("wrote %s: %d frames from %s", out, n, source)
+    print_result(log, "wrote %s: %d frames from %s", out, n, source)
     return n
 
 
@@ -214,7 +219,8 @@ def record_scene(
         log.warning("%d depth readings beyond the 16-bit range were stored as 0", result.depth_beyond_range)
     sim.close()
     seen = gt.keypoints_visible.mean()
-    log.info(
+    print_result(
+        log,
         "wrote %s: %d frames %dx%d of %s (%s excitation), %d keypoints visible %.0f%% of the time",
         o.out,
         o.frames,

@@ -1,6 +1,6 @@
 """``obik-run``: the whole product in one command, from a pipeline file.
 
-    obik-run paper-2r [--out runs/paper-2r] [--set record.frames=40] [--overwrite]
+    obik-run paper-2r --out runs/paper-2r --set record.frames=40 --overwrite
     obik-run my-pipeline.toml
 
 A pipeline is a file, or the name of one shipped with obik-vision: PIPELINES.
@@ -45,7 +45,7 @@ from obik_vision.cli import identify as identify_cli
 from obik_vision.cli import record as record_cli
 from obik_vision.cli import servo as servo_cli
 from obik_vision.cli import track as track_cli
-from obik_vision.cli.common import add_common_args, run
+from obik_vision.cli.common import add_common_args, as_stage, print_result, run
 from obik_vision.errors import InputError, ObikError, StageError
 from obik_vision.io.common import check_output_dir, read_npz, staged_dir, write_json
 from obik_vision.io.model import joint_names
@@ -136,7 +136,7 @@ class Run:
         log.info("stage %s: %s", name, command)
         t0 = time.perf_counter()
         try:
-            with _in_folder(self.folder):
+            with _in_folder(self.folder), as_stage():
                 figures = body(command) or {}
         except Exception as exc:  # any failure is the stage's: run.json says so (a bug's traceback too)
             entry.update(status="failed", seconds=round(time.perf_counter() - t0, 2), error=_stage_error(exc))
@@ -406,9 +406,9 @@ def run_cmd(args: argparse.Namespace) -> int:
         write_json(stage / "run.json", summary)
     if failure is not None:
         raise StageError(f"{failure}; the stages before it are in {out} (see run.json)")
-    log.info("wrote %s: %s in %.1f s", out, summary["status"], summary["seconds"])
+    print_result(log, "wrote %s: %s in %.1f s", out, summary["status"], summary["seconds"])
     for name, st in summary["stages"].items():
-        log.info("  %-8s %-15s %s", name, st["status"], f"{st['seconds']:.1f} s" if "seconds" in st else "")
+        print_result(log, "  %-8s %-15s %s", name, st["status"], f"{st['seconds']:.1f} s" if "seconds" in st else "")
     return 0
 
 

@@ -1,10 +1,13 @@
 """``obik-servo``: pose-based visual servoing in MuJoCo with the identified model (paper Fig. 7).
 
-    obik-servo runs/demo/identify/model.json --scene paper-2r --start 0.785,0.785 --goal -0.785,-0.785 \\
+    obik-servo runs/demo/identify/model.json --scene paper-2r --start=0.785,0.785 --goal=-0.785,-0.785 \\
         --noise-mm 5 --out runs/servo
 
-    obik-servo runs/img/identify/model.json --scene paper-2r --start 0.785,0.785 \\
+    obik-servo runs/img/identify/model.json --scene paper-2r --start=0.785,0.785 \\
         --goal-image goal_color.png --goal-depth goal_depth.png --eyes image --out runs/servo-img
+
+(Joint values take ``=``: ``--goal=-0.785,-0.785``, since a value starting with a minus would
+read as an option.)
 
 The goal is given as the simulator's joint values (the mechanism is shown in that pose, and the
 observer turns what it sees into the goal joint vector, as the paper used the goal's keypoints),
@@ -31,11 +34,13 @@ import numpy as np
 from obik_vision.cli.common import (
     Viewer,
     add_common_args,
+    joint_figures,
     nonneg_float,
     nonneg_int,
     number_list,
     open_viz,
     positive_float,
+    print_result,
     progress,
     run,
     seed,
@@ -317,25 +322,31 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
             source = model.actuation.source if model.actuation is not None else "probing"
             write_model(stage / "model.json", with_actuation(model, mapping, list(scene.actuator_names), source))
     goal_q = session.goal_sim
+    sim_names, sim_types = [j.name for j in scene.joints], [j.type for j in scene.joints]
+    actuators = _driven([j.name for j in model.joints], list(scene.actuator_names), mapping.actuator_of_joint)
     if np.isfinite(goal_q).all():
-        err = np.degrees(result.true_joints[-1] - goal_q)
-        log.info(
-            "wrote %s: final error %s (sim joints, deg); mapping %s",
-            o.out,
-            np.round(err, 3),
-            mapping.actuator_of_joint.tolist(),
-        )
+        err = joint_figures(sim_names, sim_types, result.true_joints[-1] - goal_q, wrap=True)
+        print_result(log, "wrote %s: final error (simulator's joints): %s; driven: %s", o.out, err, actuators)
     else:
-        err = np.degrees(result.estimated[-1] - result.goal)
-        log.info(
-            "wrote %s: final error %s (estimated joints against the image's goal, deg); "
-            "final sim joints %s; mapping %s",
+        model_names, model_types = [j.name for j in model.joints], [j.type for j in model.joints]
+        err = joint_figures(model_names, model_types, result.estimated[-1] - result.goal, wrap=True)
+        print_result(
+            log,
+            "wrote %s: final error (estimated joints against the image's goal): %s; final simulator joints: %s; "
+            "driven: %s",
             o.out,
-            np.round(err, 3),
-            np.round(result.true_joints[-1], 4).tolist(),
-            mapping.actuator_of_joint.tolist(),
+            err,
+            joint_figures(sim_names, sim_types, result.true_joints[-1]),
+            actuators,
         )
     return session
+
+
+def _driven(joints: list[str], actuators: list[str], actuator_of_joint: np.ndarray) -> str:
+    """Which actuator drives each identified joint, in words (``body0-body1 by shoulder_motor``)."""
+    return ", ".join(
+        f"{j} by {actuators[a]}" if a >= 0 else f"{j} by no actuator" for j, a in zip(joints, actuator_of_joint)
+    )
 
 
 def servo_cmd(args: argparse.Namespace) -> int:

@@ -1,8 +1,8 @@
 """``obik-track``: 3D keypoint tracks from an RGB-D recording or camera.
 
-    obik-track runs/demo/frames --out runs/demo/tracks.npz [--rrd track.rrd]
-    obik-track capture.bag --out tracks.npz           (RealSense recording)
-    obik-track tum_sequence/ --out tracks.npz         (TUM RGB-D folder)
+    obik-track runs/demo/frames --out runs/demo/tracks.npz --rrd track.rrd
+    obik-track capture.bag --out tracks.npz --depth-noise d435   # a RealSense recording
+    obik-track tum_sequence/ --out tracks.npz                    # a TUM RGB-D folder
 
 The source is detected from what is there (``--source`` says it outright): an obik ``frames/``
 folder, a RealSense ``.bag``, a TUM RGB-D folder, an Open3D recorder folder, or ``realsense``
@@ -28,6 +28,7 @@ from obik_vision.cli.common import (
     open_viz,
     options_from_args,
     positive_int,
+    print_result,
     progress,
     run,
 )
@@ -142,7 +143,8 @@ def track_to_file(
     if tracks.n_points == 0:
         log.warning("no trackable corners in any frame (images without texture?): wrote %s with 0 tracks", out)
     else:
-        log.info(
+        print_result(
+            log,
             "wrote %s: %d tracks over %d frames, %.0f visible per frame",
             out,
             tracks.n_points,
