@@ -1,7 +1,11 @@
 """``obik-record``: film a simulated mechanism under excitation into a ``frames/`` recording.
 
-obik-record --scene paper-2r --frames 100 --out runs/demo/frames [--rrd runs/demo/record.rrd]
-obik-record --model my_arm.xml --excitation multisine --frames 300 --out frames/
+    obik-record --scene paper-2r --frames 100 --out runs/demo/frames --rrd runs/demo/record.rrd
+    obik-record --model my_arm.xml --excitation multisine --frames 300 --out frames/
+    obik-record --scene paper-2r --depth-noise d435 --out runs/d435/frames   # a D435's depth noise
+    obik-record --source capture.bag --out frames/                          # a recording converted
+
+--source takes anything obik-track takes (a camera, a .bag, a TUM or Open3D recorder folder).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from obik_vision.cli.common import (
     options_from_args,
     positive_float,
     positive_int,
+    print_result,
     progress,
     run,
     seed,
@@ -33,6 +38,7 @@ from obik_vision.io.common import check_output_dir, staged_dir
 from obik_vision.io.frames import DEFAULT_DEPTH_SCALE, FramesWriter
 from obik_vision.io.model import read_depth_noise
 from obik_vision.io.recorder import RecordingResult, record_simulation
+from obik_vision.resources import user_file
 from obik_vision.sim.excitation import POLICIES, make_policy
 from obik_vision.sim.scene import load_scene, scene_names
 from obik_vision.sim.simulator import SimSample, SimulatedSource, Simulator
@@ -47,7 +53,7 @@ log = logging.getLogger("obik_vision.record")
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="obik-record", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--scene", help=f"a mechanism in data/: {', '.join(scene_names())}")
+    src.add_argument("--scene", help=f"a shipped mechanism: {', '.join(scene_names())}")
     src.add_argument("--model", metavar="FILE.xml", help="any MJCF with actuators and hinge/slide joints")
     src.add_argument(
         "--source",
@@ -67,7 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of the excitation (default 0)")
     p.add_argument("--segmentation", action="store_true", help="also write per-pixel body ids")
-    p.add_argument("--depth-noise", metavar="FILE.json", help="a real camera's depth noise, e.g. calib/d435.json")
+    p.add_argument(
+        "--depth-noise", metavar="FILE.json", help="a camera's depth noise: a file, or a shipped model by name (d435)"
+    )
     p.add_argument("--noise-seed", type=seed, default=0, help="seed of the depth noise (default 0)")
     p.add_argument(
         "--depth-scale",
@@ -83,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
 class RecordOptions:
     """obik-record's options for a simulated mechanism, typed: what its command line states.
 
-    ``scene`` (a mechanism in data/) or ``model`` (any MJCF); ``depth_noise``: a depth noise
+    ``scene`` (a shipped mechanism) or ``model`` (any MJCF); ``depth_noise``: a depth noise
     model file; ``excitation``: None for the scene's own.
     """
 
@@ -153,7 +161,7 @@ def record_camera(
         if n == 0:
             raise InputError(f"{source}: no frames")
         writer.finish()
-    log.info("wrote %s: %d frames from %s", out, n, source)
+    print_result(log, "wrote %s: %d frames from %s", out, n, source)
     return n
 
 
@@ -168,7 +176,7 @@ def record_scene(
     o = options
     scene = load_scene(o.scene, o.model, o.camera)
     check_output_dir(o.out, overwrite)  # fail before any work
-    noise = read_depth_noise(o.depth_noise) if o.depth_noise else None
+    noise = read_depth_noise(user_file("calib", o.depth_noise)) if o.depth_noise else None
     sim = Simulator(scene, o.width, o.height, o.fps)
     excitation = o.excitation or scene.default_excitation
     policy = make_policy(excitation, sim, o.frames, np.random.default_rng(o.seed))
@@ -211,7 +219,8 @@ def record_scene(
         log.warning("%d depth readings beyond the 16-bit range were stored as 0", result.depth_beyond_range)
     sim.close()
     seen = gt.keypoints_visible.mean()
-    log.info(
+    print_result(
+        log,
         "wrote %s: %d frames %dx%d of %s (%s excitation), %d keypoints visible %.0f%% of the time",
         o.out,
         o.frames,

@@ -1,6 +1,9 @@
 """``obik-run``: the whole product in one command, from a pipeline file.
 
-    obik-run pipelines/paper-2r.toml [--out runs/paper-2r] [--set record.frames=40] [--overwrite]
+    obik-run paper-2r --out runs/paper-2r --set record.frames=40 --overwrite
+    obik-run my-pipeline.toml
+
+A pipeline is a file, or the name of one shipped with obik-vision: PIPELINES.
 
 Records the mechanism under excitation, makes keypoint tracks (ground truth with noise, or the
 image tracker), identifies bodies and joints, and servoes the mechanism to a goal, each stage
@@ -42,11 +45,12 @@ from obik_vision.cli import identify as identify_cli
 from obik_vision.cli import record as record_cli
 from obik_vision.cli import servo as servo_cli
 from obik_vision.cli import track as track_cli
-from obik_vision.cli.common import add_common_args, run
+from obik_vision.cli.common import add_common_args, as_stage, print_result, run
 from obik_vision.errors import InputError, ObikError, StageError
 from obik_vision.io.common import check_output_dir, read_npz, staged_dir, write_json
 from obik_vision.io.model import joint_names
 from obik_vision.io.pipeline import Pipeline, read_pipeline
+from obik_vision.resources import shipped_names, user_file
 from obik_vision.sim.scene import Scene, load_scene
 
 log = logging.getLogger("obik_vision.run")
@@ -55,8 +59,12 @@ STAGES = ("record", "tracks", "identify", "servo")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="obik-run", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("pipeline", help="a pipeline file (TOML), e.g. pipelines/paper-2r.toml")
+    p = argparse.ArgumentParser(
+        prog="obik-run",
+        description=__doc__.replace("PIPELINES", ", ".join(shipped_names("pipelines"))),
+        formatter_class=argparse.RawTextHelpFormatter,
+    )
+    p.add_argument("pipeline", help="a pipeline file (TOML), or the name of a shipped one, e.g. paper-2r")
     p.add_argument("--out", help="the run folder (default runs/<pipeline name>)")
     p.add_argument(
         "--set",
@@ -128,7 +136,7 @@ class Run:
         log.info("stage %s: %s", name, command)
         t0 = time.perf_counter()
         try:
-            with _in_folder(self.folder):
+            with _in_folder(self.folder), as_stage():
                 figures = body(command) or {}
         except Exception as exc:  # any failure is the stage's: run.json says so (a bug's traceback too)
             entry.update(status="failed", seconds=round(time.perf_counter() - t0, 2), error=_stage_error(exc))
@@ -363,7 +371,7 @@ def summary_markdown(summary: dict) -> str:
 
 
 def run_cmd(args: argparse.Namespace) -> int:
-    pipe = read_pipeline(args.pipeline, tuple(args.overrides))
+    pipe = read_pipeline(user_file("pipelines", args.pipeline), tuple(args.overrides))
     scene = _preflight(pipe)
     out = pathlib.Path(args.out or pathlib.Path("runs") / pipe.name).absolute()
     check_output_dir(out, args.overwrite, pipe.input_paths())  # fail before any work
@@ -402,9 +410,9 @@ def run_cmd(args: argparse.Namespace) -> int:
         write_json(stage / "run.json", summary)
     if failure is not None:
         raise StageError(f"{failure}; the stages before it are in {out} (see run.json)")
-    log.info("wrote %s: %s in %.1f s", out, summary["status"], summary["seconds"])
+    print_result(log, "wrote %s: %s in %.1f s", out, summary["status"], summary["seconds"])
     for name, st in summary["stages"].items():
-        log.info("  %-8s %-15s %s", name, st["status"], f"{st['seconds']:.1f} s" if "seconds" in st else "")
+        print_result(log, "  %-8s %-15s %s", name, st["status"], f"{st['seconds']:.1f} s" if "seconds" in st else "")
     return 0
 
 

@@ -1,8 +1,8 @@
 """``obik-track``: 3D keypoint tracks from an RGB-D recording or camera.
 
-    obik-track runs/demo/frames --out runs/demo/tracks.npz [--rrd track.rrd]
-    obik-track capture.bag --out tracks.npz           (RealSense recording)
-    obik-track tum_sequence/ --out tracks.npz         (TUM RGB-D folder)
+    obik-track runs/demo/frames --out runs/demo/tracks.npz --rrd track.rrd
+    obik-track capture.bag --out tracks.npz --depth-noise d435   # a RealSense recording
+    obik-track tum_sequence/ --out tracks.npz                    # a TUM RGB-D folder
 
 The source is detected from what is there (``--source`` says it outright): an obik ``frames/``
 folder, a RealSense ``.bag``, a TUM RGB-D folder, an Open3D recorder folder, or ``realsense``
@@ -28,6 +28,7 @@ from obik_vision.cli.common import (
     open_viz,
     options_from_args,
     positive_int,
+    print_result,
     progress,
     run,
 )
@@ -35,6 +36,7 @@ from obik_vision.errors import InputError
 from obik_vision.io.common import check_output_file
 from obik_vision.io.model import read_depth_coefficient
 from obik_vision.io.tracks import write_tracks
+from obik_vision.resources import user_file
 from obik_vision.sources.open import SOURCE_KINDS, detect_kind, open_source
 from obik_vision.tracking.tracker import TrackerSettings, track_source
 from obik_vision.tracks import Tracks
@@ -59,8 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--depth-noise",
         metavar="FILE.json",
-        help="the camera's depth noise, so depth tolerances follow it: a model (calib/d435.json) "
-        "or a calibration by obik-calibrate-noise",
+        help="the camera's depth noise, so depth tolerances follow it: a model (a file, or a shipped one "
+        "by name: d435) or a calibration by obik-calibrate-noise",
     )
     add_common_args(p)
     return p
@@ -112,7 +114,7 @@ def track_to_file(
     out = check_output_file(o.out, overwrite)  # fail before any work
     if (o.kind or detect_kind(o.source)) == "realsense" and not o.frames:
         raise InputError("a live camera needs --frames N (how many frames to track)")
-    c = read_depth_coefficient(o.depth_noise) if o.depth_noise else 0.0
+    c = read_depth_coefficient(user_file("calib", o.depth_noise)) if o.depth_noise else 0.0
     source = open_source(o.source, o.kind)
     settings = TrackerSettings(max_tracks=o.max_tracks, min_distance_px=o.min_distance, depth_noise_per_m=c)
     total = o.frames or getattr(source, "frame_count", None)
@@ -141,7 +143,8 @@ def track_to_file(
     if tracks.n_points == 0:
         log.warning("no trackable corners in any frame (images without texture?): wrote %s with 0 tracks", out)
     else:
-        log.info(
+        print_result(
+            log,
             "wrote %s: %d tracks over %d frames, %.0f visible per frame",
             out,
             tracks.n_points,
