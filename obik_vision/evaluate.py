@@ -93,8 +93,7 @@ def model_joints_truth(model: Mechanism, gt: GroundTruth, scene: Scene) -> tuple
     sim_joint : (J,) int, index into ``scene.joints``; -1 where the model joint is none of them
     sign : (J,) float, +1 or -1 (0 where none)
     """
-    ground = _ground_bodies(scene)
-    true_group = np.array([-1 if b in ground else b for b in gt.keypoint_body])
+    true_group = _true_group(scene, gt.keypoint_body)
     node_true = _true_nodes(model.keypoint_body, true_group, model.n_bodies)
     truth = true_joints(scene)
     ref = model.reference_frame
@@ -136,6 +135,37 @@ def true_actuator_mapping(model: Mechanism, gt: GroundTruth, scene: Scene) -> tu
     return actuator_of_joint, sign
 
 
+def _true_group(scene: Scene, true_body: np.ndarray) -> np.ndarray:
+    """Each point's true body, -1 for the ground (the bodies welded to the world)."""
+    ground = _ground_bodies(scene)
+    return np.array([-1 if b in ground else b for b in true_body])
+
+
+def _found_joints(ident: Identification, true_group: np.ndarray) -> dict[tuple[int, int, str], int]:
+    """{(true parent, true child, type): identified joint} over the identified joints."""
+    node_true = _true_nodes(ident.clustering.labels, true_group, ident.clustering.n_bodies)
+    return {(node_true[jt.parent], node_true[jt.child], jt.type): j for j, jt in enumerate(ident.structure.joints)}
+
+
+def joint_pairs(
+    ident: Identification, gt: GroundTruth, scene: Scene, true_body: np.ndarray | None = None
+) -> list[tuple[int, int, float]]:
+    """Which identified joint is which simulator joint, as :func:`evaluate_identification`
+    scores them: ``(simulator joint, identified joint, sign)`` for every simulator joint found,
+    in model order. The identified joint's value times ``sign`` is the simulator's value less
+    its value at the identification's reference frame. ``true_body`` as there."""
+    true_group = _true_group(scene, gt.keypoint_body if true_body is None else np.asarray(true_body))
+    found = _found_joints(ident, true_group)
+    ref = ident.poses.reference_frame
+    pairs = []
+    for t_idx, key in enumerate(true_joints(scene)):
+        if key in found:
+            j = found[key]
+            sign = np.sign(ident.structure.joints[j].axis @ gt.joint_axes_cam[ref, t_idx]) or 1.0
+            pairs.append((t_idx, j, float(sign)))
+    return pairs
+
+
 def evaluate_identification(
     ident: Identification,
     gt: GroundTruth,
@@ -147,29 +177,21 @@ def evaluate_identification(
     track's true body (``true_body`` (N,), -1 for none) and which tracks count (``seen`` (N,))."""
     labels = ident.clustering.labels
     true_body = gt.keypoint_body if true_body is None else np.asarray(true_body)
-    ground = _ground_bodies(scene)
-    true_group = np.array([-1 if b in ground else b for b in true_body])
+    true_group = _true_group(scene, true_body)
     if seen is None:
         seen = gt.keypoints_visible.sum(axis=1) >= 2
     kept = (labels >= 0) & seen
     n_true = len({int(g) for g in true_group[seen]})
     ari = adjusted_rand_index(labels[kept], true_group[kept]) if kept.any() else 0.0
-    node_true = _true_nodes(labels, true_group, ident.clustering.n_bodies)
-    found = {}
-    for j, jt in enumerate(ident.structure.joints):
-        found[(node_true[jt.parent], node_true[jt.child], jt.type)] = j
+    found = _found_joints(ident, true_group)
     truth = true_joints(scene)
     structure_ok = set(found) == set(truth) and len(found) == len(ident.structure.joints)
     ref = ident.poses.reference_frame
     rmse = np.full(len(truth), np.nan)
     rmse0 = np.full(len(truth), np.nan)
     observed = np.full(len(truth), np.nan)
-    for t_idx, key in enumerate(truth):
-        if key not in found:
-            continue
-        j = found[key]
+    for t_idx, j, sign in joint_pairs(ident, gt, scene, true_body):
         jt = ident.structure.joints[j]
-        sign = np.sign(jt.axis @ gt.joint_axes_cam[ref, t_idx]) or 1.0
         true_rel = gt.joint_values[:, t_idx] - gt.joint_values[ref, t_idx]
         observed[t_idx] = float(np.isfinite(ident.trajectory.values[:, j]).mean())
         for est, out in ((ident.trajectory.values[:, j], rmse), (ident.trajectory.closed_form[:, j], rmse0)):

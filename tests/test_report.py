@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from matplotlib.colors import to_rgb
+from scipy.cluster.hierarchy import linkage
 
 from obik_vision.identify.pipeline import identify
 from obik_vision.io.frames import FramesFolder
-from obik_vision.report.identify_report import write_identify_report
+from obik_vision.report.identify_report import (
+    MAX_TICKS,
+    draw_dendrogram,
+    plot_visibility,
+    point_groups,
+    write_identify_report,
+)
 from obik_vision.sim.groundtruth import groundtruth_tracks
 
 SIGMA_M = 0.001
@@ -77,3 +87,44 @@ def test_report_without_joints_has_no_joint_figure(tmp_path, identified):
     assert not (tmp_path / "figures" / "joints.png").exists()
     assert f"**{ident_static.structure.kind}**" in text
     assert "No joint was identified." in text
+
+
+def test_point_counts_add_up_and_each_point_is_listed_once(tmp_path, identified):
+    tracks, ident = identified
+    groups = point_groups(ident)
+    listed = np.concatenate(list(groups.values()))
+    assert np.array_equal(np.sort(listed), np.arange(tracks.n_points))  # every point, each once
+    text = _check_written(tmp_path, write_identify_report(tmp_path, ident, tracks))
+    counts = re.search(r"(\d+) points = (\d+) in bodies \+ (\d+) discarded \+ (\d+) excluded", text)
+    total, in_bodies, discarded, excluded = (int(v) for v in counts.groups())
+    assert total == tracks.n_points == in_bodies + discarded + excluded
+    assert in_bodies == int((ident.clustering.labels >= 0).sum())
+    assert (discarded, excluded) == (len(groups["discarded"]), len(groups["excluded"]))
+    for name, members in groups.items():
+        assert f"| {name} |" in text and f"| {len(members)} |" in text
+
+
+def test_visibility_is_coloured_by_body(tmp_path, identified):
+    tracks, ident = identified
+    image = plt.imread(plot_visibility(tmp_path / "v.png", tracks, ident.clustering.labels))[..., :3]
+    for b in range(ident.clustering.n_bodies):
+        colour = np.array(to_rgb(plt.get_cmap("tab10")(b % 10)))
+        assert (np.abs(image - colour).max(axis=-1) < 0.02).sum() > 100, f"body {b}'s colour is not drawn"
+
+
+@pytest.mark.parametrize("n_leaves", [20, 300])
+def test_dendrogram_labels_leaves_only_while_readable(n_leaves):
+    rng = np.random.default_rng(0)
+    Z = linkage(rng.normal(size=(n_leaves, 2)), "complete")
+    labels = rng.integers(-1, 3, n_leaves)
+    fig, ax = plt.subplots()
+    draw_dendrogram(ax, Z, np.arange(n_leaves), labels)
+    ticks = [t.get_text() for t in ax.get_xticklabels()]
+    strips = [a for a in fig.axes if a is not ax]
+    if n_leaves <= MAX_TICKS:
+        assert len(ticks) == n_leaves and not strips
+    else:
+        assert not any(ticks)
+        (strip,) = strips  # the leaves' bodies as a strip of colours
+        assert strip.get_images()[0].get_array().shape[:2] == (1, n_leaves)
+    plt.close(fig)

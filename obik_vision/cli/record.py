@@ -205,7 +205,7 @@ def record_scene(
             wrap=lambda it: progress(it, o.frames, "recording"),
         )
         gt = result.groundtruth
-        v.series("plot/joints/groundtruth", gt.times, gt.joint_values, gt.joint_names)
+        v.joint_truth(gt.times, gt.joint_values, gt.joint_names, gt.joint_types)
         v.series("plot/commands", gt.times, result.commands, scene.actuator_names)
     if result.depth_beyond_range:
         log.warning("%d depth readings beyond the 16-bit range were stored as 0", result.depth_beyond_range)

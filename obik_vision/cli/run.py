@@ -119,6 +119,11 @@ class Run:
             self.stages["servo"] = {"status": "not in pipeline"}
         self.ident = None
 
+    def layout(self, mechanism: np.ndarray) -> None:
+        """Send the run's blueprint; the keypoints ``mechanism`` (N, 3) centre its 3D view."""
+        joints = [(j.name, j.type) for j in self.scene.joints]
+        self.viz.run_layout(joints, self.pipe.servo is not None, self.pipe.tracks["method"] == "image", mechanism)
+
     def stage(self, name: str, prog: str, argv: list[str], body: Callable[[str], dict | None]) -> None:
         """Run one stage (``body``, given its equivalent command line); its figures, timing and
         that command line go into run.json."""
@@ -158,6 +163,11 @@ class Run:
 
         def body(command: str) -> dict:
             record_cli.record_scene(options, viz=self.viz.part(), command=command)
+            if self.viz.enabled:
+                # once, centred on the mechanism: a viewer opening the .rrd takes its first blueprint
+                from obik_vision.io.groundtruth import read_groundtruth
+
+                self.layout(read_groundtruth(self.folder / "frames" / "groundtruth.npz").keypoints_cam.reshape(-1, 3))
             meta = json.loads((self.folder / "frames" / "meta.json").read_text())
             return {
                 "frames": meta["frame_count"],
@@ -252,6 +262,7 @@ class Run:
         gt = read_groundtruth(gt_path)
         if self.pipe.tracks["method"] == "groundtruth":
             score = evaluate_identification(ident, gt, self.scene)
+            self._show_pairs(ident, gt, None)
         elif self.pipe.record["segmentation"]:
             from obik_vision.io.frames import FramesFolder
             from obik_vision.io.tracks import read_tracks
@@ -262,6 +273,7 @@ class Run:
             seg = np.stack([frames.read_segmentation(k) for k in range(len(frames))])
             true_body = majority_body(track_bodies(tracks, seg))
             score = evaluate_identification(ident, gt, self.scene, true_body, tracks.visible.sum(axis=1) >= 2)
+            self._show_pairs(ident, gt, true_body)
         else:
             return {"note": "image tracks are scored only with record.segmentation = true (each track's body)"}
         types = [j.type for j in self.scene.joints]
@@ -275,6 +287,14 @@ class Run:
                 for j, v in zip(self.scene.joints, _in_units(score.joint_rmse, types))
             },
         }
+
+    def _show_pairs(self, ident, gt, true_body: np.ndarray | None) -> None:
+        """Each identified joint beside the simulator joint the evaluation pairs it with."""
+        from obik_vision.evaluate import joint_pairs
+        from obik_vision.viz.series import paired_joints
+
+        pairs = paired_joints(ident, gt, joint_names(ident), joint_pairs(ident, gt, self.scene, true_body))
+        self.viz.joint_pairs(ident.trajectory.times, pairs)
 
     def servo(self) -> None:
         s = self.pipe.servo
@@ -309,7 +329,7 @@ class Run:
         )
 
         def body(command: str) -> dict:
-            servo_cli.servo_to_folder(options, viz=self.viz.part("servo_frame", "servo_time"))
+            servo_cli.servo_to_folder(options, viz=self.viz.part("servo_frame", "servo_time", also_default=True))
             data = read_npz(self.folder / "servo" / "servo.npz", "obik.servo/1", ("times", "true_joints", "goal_sim"))
             times, q, goal = data["times"], data["true_joints"], data["goal_sim"]
             types = [j.type for j in self.scene.joints]
@@ -342,28 +362,12 @@ def _preflight(pipe: Pipeline) -> Scene:
     return scene
 
 
-def summary_markdown(summary: dict) -> str:
-    """run.json in words: a table of the stages and their key figures."""
-    lines = [
-        f"# obik-run {summary['pipeline']}: {summary['status']}",
-        "",
-        "| stage | status | s | figures |",
-        "|---|---|---|---|",
-    ]
-    skip = {"status", "seconds", "command"}
-    for name, st in summary["stages"].items():
-        figures = "; ".join(f"{k}: {json.dumps(v)}" for k, v in st.items() if k not in skip)
-        lines.append(f"| {name} | {st['status']} | {st.get('seconds', '')} | {figures} |")
-    lines += ["", f"total {summary['seconds']} s"]
-    return "\n".join(lines) + "\n"
-
-
 def run_cmd(args: argparse.Namespace) -> int:
     pipe = read_pipeline(args.pipeline, tuple(args.overrides))
     scene = _preflight(pipe)
     out = pathlib.Path(args.out or pathlib.Path("runs") / pipe.name).absolute()
     check_output_dir(out, args.overwrite, pipe.input_paths())  # fail before any work
-    from obik_vision.viz.rerun_viz import Viz
+    from obik_vision.viz.rerun_viz import Viz, run_summary_markdown
 
     t0 = time.perf_counter()
     summary: dict[str, Any] = {
@@ -381,7 +385,6 @@ def run_cmd(args: argparse.Namespace) -> int:
         with Viz(
             rrd=rrd, spawn=args.spawn, connect=args.connect, name=f"obik-run {pipe.name}", app_id="obik-run"
         ) as viz:
-            viz.run_layout(servo=pipe.servo is not None)
             job = Run(pipe, scene, stage, viz)
             try:
                 job.record()
@@ -394,7 +397,7 @@ def run_cmd(args: argparse.Namespace) -> int:
             summary["status"] = "failed" if failure else "undecided" if "undecided" in statuses else "complete"
             summary["stages"] = job.stages
             summary["seconds"] = round(time.perf_counter() - t0, 2)
-            viz.document("run", summary_markdown(summary))
+            viz.document("run", run_summary_markdown(summary))
         write_json(stage / "run.json", summary)
     if failure is not None:
         raise StageError(f"{failure}; the stages before it are in {out} (see run.json)")

@@ -280,7 +280,8 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
                 bar = progress(None, step.n_frames, "servoing")
             bar.update()
             v.set_frame(step.index, step.time_s)
-            v.servo_step(step.joint_names, step.observation.joint_values, step.goal, step.commands)
+            types = [j.type for j in model.joints]
+            v.servo_step(step.joint_names, types, step.observation.joint_values, step.goal, step.commands)
 
         session = run_servo(
             model,

@@ -15,12 +15,15 @@ import pathlib
 
 import matplotlib
 import numpy as np
-from matplotlib.colors import ListedColormap
+from matplotlib.colors import to_rgb
+from matplotlib.patches import Patch
+from mpl_toolkits.axes_grid1 import make_axes_locatable
 from scipy.cluster.hierarchy import dendrogram, linkage
 from scipy.spatial.distance import squareform
 
 from obik_vision.identify.types import Identification, PairMotion
 from obik_vision.tracks import Tracks
+from obik_vision.viz.series import joint_unit, shown
 
 matplotlib.use("Agg")  # files only, no display: before pyplot is imported
 
@@ -30,7 +33,7 @@ DPI = 100
 SURPRISE_CLIP = (-5.0, 50.0)  # colour range of the surprise heat map
 Q_CUT = 0.8  # the paper's suggested cut on its q-value
 MAX_TICKS = 60  # label every point on an axis only up to this many points
-VISIBILITY_COLOURS = ("#3b2413", "#f5d33b")  # hidden, visible (the paper's dark brown and yellow)
+HIDDEN_COLOUR = "#3b2413"  # a point's hidden frames (the paper's dark brown)
 MISSING_COLOUR = "#b0b0b0"  # points outside any body, NaN cells
 BELOW_CUT_COLOUR = "#1f5fa8"
 ABOVE_CUT_COLOUR = "#7f7f7f"
@@ -69,11 +72,6 @@ def _ranges(indices: np.ndarray) -> str:
     return ", ".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
-def _joint_unit(joint_type: str) -> tuple[float, str]:
-    """Factor from SI to the shown unit and its name: degrees for revolute, mm for prismatic."""
-    return (180.0 / np.pi, "deg") if joint_type == "revolute" else (1000.0, "mm")
-
-
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     """Lines of a Markdown table."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -110,6 +108,12 @@ def _label_points(ax: plt.Axes, axis: str, points: np.ndarray, labels: np.ndarra
         tick.set_color(_body_colour(int(label)))
 
 
+def _by_body(points: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Order of ``points`` by their body ``labels`` (points outside any body last), then index."""
+    key = np.where(labels < 0, np.iinfo(np.int64).max, labels)
+    return np.lexsort((points, key))
+
+
 def _body_order(ident: Identification) -> tuple[np.ndarray, np.ndarray]:
     """Order of the used points by body (points outside any body last), and their labels.
 
@@ -122,31 +126,36 @@ def _body_order(ident: Identification) -> tuple[np.ndarray, np.ndarray]:
     """
     used = ident.clustering.used_points
     labels = ident.clustering.labels[used]
-    key = np.where(labels < 0, np.iinfo(np.int64).max, labels)
-    order = np.lexsort((used, key))
+    order = _by_body(used, labels)
     return order, labels[order]
+
+
+def _body_legend(ax: plt.Axes, labels: np.ndarray, loc: str = "upper right") -> None:
+    """A legend of the body colours among ``labels`` (grey: no body), beside any other."""
+    present = sorted({int(v) for v in labels})
+    handles = [Patch(color=_body_colour(b), label="no body" if b < 0 else f"body {b}") for b in present]
+    ax.add_artist(ax.legend(handles=handles, loc=loc, fontsize=7, title="points", title_fontsize=7))
 
 
 # --- figures ------------------------------------------------------------------------------------
 
 
 def plot_visibility(path: pathlib.Path, tracks: Tracks, labels: np.ndarray) -> pathlib.Path:
-    """The N x T visibility matrix (paper Fig. 2): points on y, frames on x."""
+    """The N x T visibility matrix (paper Fig. 2): points on y, ordered by body, frames on x;
+    a point's visible frames in its body's colour."""
     n, t = tracks.visible.shape
+    order = _by_body(np.arange(n), labels)
+    colours = np.array([to_rgb(_body_colour(int(b))) for b in labels[order]])
+    image = np.where(tracks.visible[order][..., None], colours[:, None, :], np.array(to_rgb(HIDDEN_COLOUR)))
     fig, ax = plt.subplots(figsize=(8, max(3.0, min(10.0, 1.5 + 0.12 * n))))
-    ax.imshow(
-        tracks.visible,
-        cmap=ListedColormap(VISIBILITY_COLOURS),
-        vmin=0,
-        vmax=1,
-        aspect="auto",
-        interpolation="nearest",
-        extent=(-0.5, t - 0.5, n - 0.5, -0.5),
-    )
-    _label_points(ax, "y", np.arange(n), labels, np.arange(n))
+    ax.imshow(image, aspect="auto", interpolation="nearest", extent=(-0.5, t - 0.5, n - 0.5, -0.5))
+    _label_points(ax, "y", order, labels[order], np.arange(n))
+    if n > MAX_TICKS:
+        ax.set_yticks([])
+    _body_legend(ax, labels)
     ax.set_xlabel("frame")
-    ax.set_ylabel("point (coloured by body, grey: none)")
-    ax.set_title(f"Visibility of {n} points over {t} frames (yellow: visible)")
+    ax.set_ylabel("point, by body")
+    ax.set_title(f"Visibility of {n} points over {t} frames, coloured by body (dark: hidden)")
     fig.tight_layout()
     return _save(fig, path)
 
@@ -193,7 +202,7 @@ def _finite_square(matrix: np.ndarray, fill: float | None = None) -> np.ndarray:
     return m
 
 
-def _draw_dendrogram(
+def draw_dendrogram(
     ax: plt.Axes,
     Z: np.ndarray,
     points: np.ndarray,
@@ -214,16 +223,23 @@ def _draw_dendrogram(
         below = threshold is not None and heights[1] <= threshold
         ax.plot(xs, heights, color=BELOW_CUT_COLOUR if below else ABOVE_CUT_COLOUR, lw=1.0)
     leaves = np.asarray(tree["leaves"])
-    positions = 5.0 + 10.0 * np.arange(len(leaves))
-    size = max(3.0, min(8.0, 500.0 / max(1, len(leaves))))
-    ax.set_xticks(positions, [str(p) for p in points[leaves]], rotation=90, fontsize=size)
-    for tick, label in zip(ax.get_xticklabels(), labels[leaves]):
-        tick.set_color(_body_colour(int(label)))
     ax.set_xlim(0.0, 10.0 * len(leaves))
+    if len(leaves) <= MAX_TICKS:
+        _label_points(ax, "x", points[leaves], labels[leaves], 5.0 + 10.0 * np.arange(len(leaves)))
+        ax.set_xlabel("point (coloured by body, grey: none)")
+    else:
+        # too many leaves to label each: a strip of their bodies' colours under them instead
+        ax.set_xticks([])
+        strip = make_axes_locatable(ax).append_axes("bottom", size="5%", pad=0.05, sharex=ax)
+        colours = np.array([to_rgb(_body_colour(int(b))) for b in labels[leaves]])
+        strip.imshow(colours[None], aspect="auto", extent=(0.0, 10.0 * len(leaves), 0.0, 1.0))
+        strip.set_yticks([])
+        strip.set_xticks([])
+        strip.set_xlabel(f"{len(leaves)} points, coloured by body (grey: none)")
+    _body_legend(ax, labels)
     if threshold is not None:
         ax.axhline(threshold, color="tab:red", ls="--", lw=1.0, label=f"cut at {threshold:g}")
         ax.legend(loc="upper left")
-    ax.set_xlabel("point (coloured by body, grey: none)")
 
 
 def _dendrogram_figure(n_leaves: int) -> tuple[plt.Figure, plt.Axes]:
@@ -236,7 +252,7 @@ def plot_dendrogram_std(path: pathlib.Path, ident: Identification) -> pathlib.Pa
     used = ident.clustering.used_points
     Z = linkage(squareform(_finite_square(ident.dissimilarity.std_m * 1000.0), checks=False), "complete")
     fig, ax = _dendrogram_figure(len(used))
-    _draw_dendrogram(ax, Z, used, ident.clustering.labels[used])
+    draw_dendrogram(ax, Z, used, ident.clustering.labels[used])
     sigma_mm = ident.sigma_m * 1000.0
     ax.axhline(np.sqrt(2.0) * sigma_mm, color="tab:green", ls=":", lw=1.0, label="sqrt(2) sigma: noise of a distance")
     ax.legend(loc="upper left")
@@ -253,7 +269,7 @@ def plot_dendrogram_q(path: pathlib.Path, ident: Identification) -> pathlib.Path
     used = ident.clustering.used_points
     Z = linkage(squareform(_finite_square(ident.dissimilarity.q_paper, fill=1.0), checks=False), "complete")
     fig, ax = _dendrogram_figure(len(used))
-    _draw_dendrogram(ax, Z, used, ident.clustering.labels[used], Q_CUT)
+    draw_dendrogram(ax, Z, used, ident.clustering.labels[used], Q_CUT)
     ax.set_ylim(0.0, 1.05)
     ax.set_ylabel("paper's q-value")
     ax.set_title("Complete linkage on the paper's q-value (paper Fig. 5)")
@@ -279,7 +295,7 @@ def plot_dendrogram_surprise(path: pathlib.Path, ident: Identification) -> pathl
     well-seen points; the others joined a body afterwards)."""
     c = ident.clustering
     fig, ax = _dendrogram_figure(len(c.linkage_points))
-    _draw_dendrogram(ax, c.linkage, c.linkage_points, c.labels[c.linkage_points], c.threshold)
+    draw_dendrogram(ax, c.linkage, c.linkage_points, c.labels[c.linkage_points], c.threshold)
     _surprise_axis(ax, float(c.linkage[:, 2].min()), float(c.linkage[:, 2].max()), c.threshold)
     ax.set_ylabel("family-wise surprise (symlog)")
     ax.set_title("Complete linkage on the family-wise surprise (the clustering's own)")
@@ -287,14 +303,38 @@ def plot_dendrogram_surprise(path: pathlib.Path, ident: Identification) -> pathl
     return _save(fig, path)
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of every run of True in ``mask``."""
+    edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1))
+
+
+def _no_closed_form(ax: plt.Axes, times: np.ndarray, missing: np.ndarray, bodies: list[str]) -> None:
+    """Shade the frames ``missing`` where the closed form has no value: it needs the poses of
+    both bodies of the joint in the frame, and ``bodies`` (those without a pose there) had none;
+    the refinement still gives values there from the other bodies' points through the chain."""
+    half = 0.5 * float(np.median(np.diff(times))) if len(times) > 1 else 0.5
+    for n, (a, b) in enumerate(_runs(missing)):
+        label = f"no closed form: no pose of {', '.join(bodies)}" if n == 0 else None
+        ax.axvspan(times[a] - half, times[b] + half, color="tab:orange", alpha=0.12, lw=0, label=label)
+
+
 def plot_joints(path: pathlib.Path, ident: Identification) -> pathlib.Path:
-    """Joint values over time, refined (solid) and closed form (dashed), deg or mm."""
-    joints, traj = ident.structure.joints, ident.trajectory
+    """Joint values over time, refined (solid) and closed form (dashed), deg (unwrapped) or mm;
+    the frames where the closed form has no value are shaded, naming the bodies without a pose."""
+    joints, traj, valid = ident.structure.joints, ident.trajectory, ident.poses.valid
     fig, axes = plt.subplots(len(joints), 1, figsize=(8, 1.0 + 2.2 * len(joints)), sharex=True, squeeze=False)
     for j, (ax, joint) in enumerate(zip(axes[:, 0], joints)):
-        factor, unit = _joint_unit(joint.type)
-        ax.plot(traj.times, traj.values[:, j] * factor, color="tab:blue", label="refined" if traj.refined else "final")
-        ax.plot(traj.times, traj.closed_form[:, j] * factor, color="tab:orange", ls="--", label="closed form")
+        unit = joint_unit(joint.type)[1]
+        values, closed = shown(traj.values[:, j], joint.type), shown(traj.closed_form[:, j], joint.type)
+        if joint.type == "revolute" and np.isfinite(values - closed).any():
+            closed -= 360.0 * np.round(np.nanmedian(closed - values) / 360.0)  # on the same turn
+        ax.plot(traj.times, values, color="tab:blue", label="refined" if traj.refined else "final")
+        ax.plot(traj.times, closed, color="tab:orange", ls="--", label="closed form")
+        missing = np.isnan(closed) & np.isfinite(values)
+        if missing.any():
+            nodes = [n for n in (joint.parent, joint.child) if n > 0 and not valid[missing, n - 1].any()]
+            _no_closed_form(ax, traj.times, missing, [node_name(n) for n in nodes] or ["one of its bodies"])
         ax.set_ylabel(unit)
         ax.set_title(f"joint {j}: {node_name(joint.parent)} -> {node_name(joint.child)} ({joint.type})", fontsize=10)
         ax.grid(alpha=0.3)
@@ -345,25 +385,42 @@ def _md_noise(ident: Identification) -> list[str]:
     return ["## Noise", "", f"Keypoint noise sigma = {ident.sigma_m * 1000.0:.3f} mm per axis ({ident.sigma_source})."]
 
 
+def point_groups(ident: Identification) -> dict[str, np.ndarray]:
+    """Every point in exactly one group (sorted indices), as the report counts them.
+
+    ``"body b"``: the points of body b (some of them may have been excluded from the pairwise
+    test and joined the body afterwards by its motion); ``"discarded"``: used in the pairwise
+    test but in no body; ``"excluded"``: excluded from the pairwise test (too few frames shared
+    with other points) and in no body.
+    """
+    labels, used = ident.clustering.labels, ident.stats.used
+    groups = {f"body {b}": np.flatnonzero(labels == b) for b in range(ident.clustering.n_bodies)}
+    groups["discarded"] = np.flatnonzero(used & (labels < 0))
+    groups["excluded"] = np.flatnonzero(~used & (labels < 0))
+    return groups
+
+
 def _md_points(ident: Identification, tracks: Tracks) -> list[str]:
-    c = ident.clustering
-    n_used = int(ident.stats.used.sum())
+    groups = point_groups(ident)
+    in_bodies = sum(len(v) for k, v in groups.items() if k.startswith("body"))
+    joined = int((~ident.stats.used & (ident.clustering.labels >= 0)).sum())
+    n_disc, n_excl = len(groups["discarded"]), len(groups["excluded"])
     lines = [
         "## Points",
         "",
-        f"{tracks.n_points} points in total: {n_used} used, {tracks.n_points - n_used} excluded "
-        f"(too few frames shared with other points), {len(c.discarded)} discarded (in clusters too small "
-        f"to be a body), {int((c.labels >= 0).sum())} in bodies.",
+        f"{tracks.n_points} points = {in_bodies} in bodies + {n_disc} discarded + {n_excl} excluded. "
+        f"In bodies: {in_bodies - joined} from the clustering and {joined} joined afterwards by the "
+        "body's motion (excluded from the pairwise test first). Discarded: in the pairwise test, but in "
+        "clusters too small to be a body or seen too little to join exactly one. Excluded: too few "
+        "frames shared with other points for the pairwise test, and joined no body.",
         "",
     ]
     rows = []
-    for b in range(c.n_bodies):
-        members = np.flatnonzero(c.labels == b)
-        role = "static" if b in ident.structure.static_bodies else "moving"
-        rows.append([f"body {b}", role, str(len(members)), _ranges(members)])
-    excluded = np.flatnonzero(~ident.stats.used)
-    rows.append(["excluded", "-", str(len(excluded)), _ranges(excluded)])
-    rows.append(["discarded", "-", str(len(c.discarded)), _ranges(c.discarded)])
+    for name, members in groups.items():
+        role = "-"
+        if name.startswith("body"):
+            role = "static" if int(name.split()[1]) in ident.structure.static_bodies else "moving"
+        rows.append([name, role, str(len(members)), _ranges(members)])
     return lines + _table(["body", "motion", "points", "point indices"], rows)
 
 
@@ -411,7 +468,7 @@ def _md_joints(ident: Identification) -> list[str]:
         return lines + ["No joint was identified."]
     rows = []
     for j, joint in enumerate(joints):
-        factor, unit = _joint_unit(joint.type)
+        factor, unit = joint_unit(joint.type)
         observed = float(np.isfinite(values[:, j]).mean()) if len(values) else 0.0
         alternatives = ", ".join(node_name(a) for a in joint.alternatives) or "-"
         rows.append(

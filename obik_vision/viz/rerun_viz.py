@@ -9,13 +9,22 @@ Entity layout (later stages extend it)::
     world/camera/keypoints/<set>  2D keypoints on the image
     world/keypoints/<set>         3D keypoints, coloured by body
     world/bodies/<name>           body frames
-    plot/joints/<set>/<joint>     joint values over time
-    plot/servo/...                a servo run: estimate, goal, error per joint, actuator inputs
-    report                        the identification report (Markdown)
-    run                           obik-run's summary (Markdown)
+    plot/joints/<unit>/<joint>/true        the simulator's joint values (unit: deg or mm)
+    plot/joints/<unit>/<joint>/estimated   the identified joint the evaluation pairs with it,
+                                           in the simulator's sign and zero (obik-run)
+    plot/joint_error/<unit>/<joint>        estimated - true, degrees wrapped to (-180, 180]
+    plot/identified/<unit>/<joint>         the identified joint values (obik-identify)
+    plot/commands/<actuator>               the excitation's actuator inputs
+    plot/tracks/{live,lost,reidentified}   track counts per frame (obik-track)
+    plot/servo/<unit>/<joint>/{estimate,goal}, plot/servo_error/<unit>/<joint> (wrapped),
+    plot/servo_inputs/actuator<a>          a servo run
+    report                                 the identification report (Markdown)
+    run                                    obik-run's summary (Markdown)
 
-Timelines: ``frame`` (sequence) and ``time`` (seconds of the recording); obik-run logs its
-servo stage on ``servo_frame`` and ``servo_time``, a run of its own after the recording.
+Every plot's entities share one unit, named in the path, so that a view over one path shows
+one unit. Timelines: ``frame`` (sequence) and ``time`` (seconds of the recording); obik-run
+logs its servo stage on ``servo_frame`` and ``servo_time``, a run of its own after the
+recording, and on ``frame`` and ``time`` too, so that the default timeline shows it.
 """
 
 from __future__ import annotations
@@ -30,8 +39,14 @@ import rerun.blueprint as rrb
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.io.common import StagedFile
+from obik_vision.viz.series import JointPair, joint_unit, shown, shown_error
 
 APP_ID = "obik-vision"
+TRUE_COLOUR = [170, 170, 170]  # the simulator's values: a wide grey line under the estimate
+TRUE_WIDTH = 5.0
+ESTIMATE_COLOUR = [31, 119, 180]
+GOAL_COLOUR = [214, 39, 40]
+DEFAULT_TIMELINES = ("frame", "time")
 
 
 def body_colours(n: int) -> np.ndarray:
@@ -79,8 +94,9 @@ class Viz:
         self._tmp: pathlib.Path | None = None
         self._staging: StagedFile | None = None
         self._owner = True
-        self._timelines = ("frame", "time")
+        self._timelines: tuple[tuple[str, str], ...] = (DEFAULT_TIMELINES,)
         self._images = True
+        self._styled: set[str] = set()  # series whose style is logged (shared by the parts)
         self.rec: rr.RecordingStream | None = None
         if not self.enabled:
             return
@@ -107,16 +123,25 @@ class Viz:
         """Where the recording is written until it is complete (None: no ``--rrd``)."""
         return self._tmp
 
-    def part(self, frame_timeline: str = "frame", time_timeline: str = "time", images: bool = True) -> Viz:
+    def part(
+        self,
+        frame_timeline: str = "frame",
+        time_timeline: str = "time",
+        images: bool = True,
+        also_default: bool = False,
+    ) -> Viz:
         """The same recording for one stage of a larger run, on the given timelines.
 
         Closing the part (a stage's ``with`` block ending) leaves the recording open; the
         timeline cursors are reset so that a stage does not inherit the previous one's frame.
         ``images=False``: :meth:`frame` only sets the time (an earlier stage logged the images).
+        ``also_default``: log on ``frame`` and ``time`` as well (a view follows the timeline
+        the viewer shows, and it opens on ``frame``).
         """
         part = copy.copy(self)
         part._owner = False
-        part._timelines = (frame_timeline, time_timeline)
+        own = (frame_timeline, time_timeline)
+        part._timelines = (own, DEFAULT_TIMELINES) if also_default and own != DEFAULT_TIMELINES else (own,)
         part._images = images
         if self.rec is not None:
             self.rec.reset_time()
@@ -146,8 +171,9 @@ class Viz:
     def set_frame(self, index: int, time_s: float) -> None:
         if self.rec is None:
             return
-        self.rec.set_time(self._timelines[0], sequence=int(index))
-        self.rec.set_time(self._timelines[1], duration=float(time_s))
+        for frames, seconds in self._timelines:
+            self.rec.set_time(frames, sequence=int(index))
+            self.rec.set_time(seconds, duration=float(time_s))
 
     def camera(self, intrinsics: CameraIntrinsics) -> None:
         """The colour camera's pinhole model at ``world/camera`` (static)."""
@@ -223,14 +249,43 @@ class Viz:
         for k, name in enumerate(names):
             col = np.asarray(values[:, k], float)
             ok = np.isfinite(col)
-            self.rec.send_columns(
-                f"{path}/{name}",
-                indexes=[
-                    rr.TimeColumn(self._timelines[0], sequence=frames[ok]),
-                    rr.TimeColumn(self._timelines[1], duration=times_s[ok]),
-                ],
-                columns=rr.Scalars.columns(scalars=col[ok]),
-            )
+            indexes = []
+            for frame_timeline, time_timeline in self._timelines:
+                indexes += [
+                    rr.TimeColumn(frame_timeline, sequence=frames[ok]),
+                    rr.TimeColumn(time_timeline, duration=np.asarray(times_s)[ok]),
+                ]
+            self.rec.send_columns(f"{path}/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=col[ok]))
+
+    def _style(self, path: str, name: str, colour: list[int] | None = None, width: float | None = None) -> None:
+        """The legend name (and colour, line width) of the series at ``path``, logged once (static)."""
+        if path in self._styled:
+            return
+        self._styled.add(path)
+        self.rec.log(path, rr.SeriesLines(names=name, colors=colour, widths=width), static=True)
+
+    def joint_truth(self, times_s: np.ndarray, values: np.ndarray, names, types) -> None:
+        """The simulator's joint values ``values`` (T, J), radians or metres, shown in degrees
+        (unwrapped) or mm at ``plot/joints/<unit>/<name>/true``."""
+        if self.rec is None:
+            return
+        for j, (name, joint_type) in enumerate(zip(names, types)):
+            path = f"plot/joints/{joint_unit(joint_type)[1]}/{name}"
+            self._style(f"{path}/true", f"{name} (simulator)", TRUE_COLOUR, TRUE_WIDTH)
+            self.series(path, times_s, shown(values[:, j], joint_type)[:, None], ("true",))
+
+    def joint_pairs(self, times_s: np.ndarray, pairs: list[JointPair]) -> None:
+        """Each identified joint beside the simulator joint it is (see
+        :func:`obik_vision.viz.series.joint_pair`), and their wrapped difference."""
+        if self.rec is None:
+            return
+        for p in pairs:
+            path = f"plot/joints/{p.unit}/{p.name}"
+            self._style(f"{path}/estimated", f"identified {p.identified}", ESTIMATE_COLOUR)
+            self.series(path, times_s, p.estimated[:, None], ("estimated",))
+            errors = f"plot/joint_error/{p.unit}"
+            self._style(f"{errors}/{p.name}", f"{p.name} ({p.identified})")
+            self.series(errors, times_s, p.error[:, None], (p.name,))
 
     def identification(self, ident, tracks, names: list[str]) -> None:
         """Identification results: keypoints coloured by body, body frames, joint axes per frame,
@@ -283,18 +338,9 @@ class Viz:
                     rr.Arrows3D(origins=origins, vectors=vectors, labels=labels_j, colors=[255, 200, 0], radii=0.004),
                 )
         traj = ident.trajectory
-        shown = (
-            np.column_stack(
-                [
-                    np.degrees(traj.values[:, j]) if jt.type == "revolute" else 1000 * traj.values[:, j]
-                    for j, jt in enumerate(joints)
-                ]
-            )
-            if joints
-            else np.zeros((tracks.n_frames, 0))
-        )
-        units = [f"{n}_{'deg' if jt.type == 'revolute' else 'mm'}" for n, jt in zip(names, joints)]
-        self.series("plot/joints/identified", traj.times, shown, tuple(units))
+        for j, (jt, name) in enumerate(zip(joints, names)):
+            values = shown(traj.values[:, j], jt.type)[:, None]
+            self.series(f"plot/identified/{joint_unit(jt.type)[1]}", traj.times, values, (name,))
 
     def tracked(self, tf, trails: dict) -> None:
         """Live tracks on the image (coloured by id, with recent trails), lost and re-identified
@@ -318,16 +364,22 @@ class Viz:
         self.rec.log("plot/tracks/lost", rr.Scalars(float(len(tf.lost))))
         self.rec.log("plot/tracks/reidentified", rr.Scalars(float(tf.reidentified.sum())))
 
-    def servo_step(self, names, estimate: np.ndarray, goal: np.ndarray, command: np.ndarray) -> None:
-        """One control step: estimated and goal joint values, the error, the actuator inputs."""
+    def servo_step(self, names, types, estimate: np.ndarray, goal: np.ndarray, command: np.ndarray) -> None:
+        """One control step: estimated and goal joint values (SI, shown in degrees or mm), the
+        error goal - estimate (degrees wrapped to (-180, 180]), the actuator inputs."""
         if self.rec is None:
             return
-        for name, e, g in zip(names, estimate, goal):
-            self.rec.log(f"plot/servo/estimate/{name}", rr.Scalars(float(e)))
-            self.rec.log(f"plot/servo/goal/{name}", rr.Scalars(float(g)))
-            self.rec.log(f"plot/servo/error/{name}", rr.Scalars(float(g - e)))
+        for name, joint_type, e, g in zip(names, types, estimate, goal):
+            factor, unit = joint_unit(joint_type)
+            path = f"plot/servo/{unit}/{name}"
+            self._style(f"{path}/estimate", f"{name} estimate", ESTIMATE_COLOUR)
+            self._style(f"{path}/goal", f"{name} goal", GOAL_COLOUR)
+            self.rec.log(f"{path}/estimate", rr.Scalars(factor * float(e)))
+            self.rec.log(f"{path}/goal", rr.Scalars(factor * float(g)))
+            error = shown_error(np.array([g - e], float), joint_type)[0]
+            self.rec.log(f"plot/servo_error/{unit}/{name}", rr.Scalars(float(error)))
         for a, u in enumerate(command):
-            self.rec.log(f"plot/servo/command/actuator{a}", rr.Scalars(float(u)))
+            self.rec.log(f"plot/servo_inputs/actuator{a}", rr.Scalars(float(u)))
 
     def observed(self, mechanism, kinematics, observed, intrinsics: CameraIntrinsics) -> None:
         """One frame of obik-observe: the model's keypoints found (image and 3D, coloured by
@@ -352,8 +404,8 @@ class Viz:
                 continue
             axis, point = kinematics.joint_axis_at(np.nan_to_num(theta), j)
             self.rec.log(path, rr.Arrows3D(origins=[point - 0.1 * axis], vectors=[0.2 * axis], labels=[jt.name]))
-            value = np.degrees(obs.joint_values[j]) if jt.revolute else 1000.0 * obs.joint_values[j]
-            self.rec.log(f"plot/joints/observed/{jt.name}_{'deg' if jt.revolute else 'mm'}", rr.Scalars(float(value)))
+            factor, unit = joint_unit(jt.type)
+            self.rec.log(f"plot/observed/{unit}/{jt.name}", rr.Scalars(factor * float(obs.joint_values[j])))
         self.rec.log("plot/latency_ms", rr.Scalars(1000.0 * observed.latency_s))
 
     def document(self, path: str, markdown: str) -> None:
@@ -362,40 +414,129 @@ class Viz:
             return
         self.rec.log(path, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
 
-    def run_layout(self, servo: bool) -> None:
-        """obik-run's blueprint: the image with tracks and the 3D scene with the identified
-        bodies and joint axes on the left; joint plots, the servo run, the report and the run's
-        summary on the right."""
+    def run_layout(
+        self, joints: list[tuple[str, str]], servo: bool, image_tracks: bool, mechanism: np.ndarray | None = None
+    ) -> None:
+        """Send obik-run's blueprint (see :func:`run_blueprint`) as the active and default one."""
         if self.rec is None:
             return
-        plots = [
-            rrb.TimeSeriesView(origin="plot/joints", name="joint values (frame timeline)"),
-            rrb.TimeSeriesView(origin="plot/commands", name="excitation inputs"),
-        ]
-        if servo:
-            plots.append(rrb.TimeSeriesView(origin="plot/servo", name="servo (servo_time timeline)"))
-        blueprint = rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(
-                    rrb.Spatial2DView(
-                        origin="world/camera",
-                        contents=["+ $origin/**", "- $origin/depth"],
-                        name="image and tracks",
-                    ),
-                    rrb.Spatial3DView(origin="world", name="3D: keypoints by body, bodies, joint axes"),
-                ),
-                rrb.Vertical(
-                    rrb.Tabs(*plots, name="plots"),
-                    rrb.Tabs(
-                        rrb.TextDocumentView(origin="report", name="identification report"),
-                        rrb.TextDocumentView(origin="run", name="run summary"),
-                        rrb.Spatial2DView(origin="world/camera/depth", name="depth"),
-                        name="documents",
-                    ),
-                ),
-                column_shares=[3, 2],
-            ),
-            rrb.TimePanel(timeline="frame"),
-            collapse_panels=False,
-        )
+        blueprint = run_blueprint(joints, servo, image_tracks, mechanism)
         self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
+
+
+def _eye(points: np.ndarray) -> rrb.EyeControls3D:
+    """A 3D eye on the mechanism: looking at the centre of its keypoints ``points`` (N, 3),
+    camera frame) from above the camera's shoulder, at three times their extent, so that the
+    mechanism fills the view, not the depth behind it (the camera frame is RDF: up is -y)."""
+    finite = points[np.isfinite(points).all(axis=1)]
+    centre = np.median(finite, axis=0)
+    extent = max(float(np.percentile(np.linalg.norm(finite - centre, axis=1), 95)), 0.05)
+    direction = np.array([-0.35, -0.45, -1.0])
+    position = centre + 3.0 * extent * direction / np.linalg.norm(direction)
+    return rrb.EyeControls3D(position=position, look_target=centre, eye_up=[0.0, -1.0, 0.0])
+
+
+def _plot(origin: str, name: str) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop))
+
+
+def run_blueprint(
+    joints: list[tuple[str, str]], servo: bool, image_tracks: bool, mechanism: np.ndarray | None = None
+) -> rrb.Blueprint:
+    """obik-run's blueprint, read at a glance.
+
+    Left: the image with the tracks, and the 3D scene centred on ``mechanism`` (keypoints,
+    (N, 3) in the camera frame; the viewer's own fit when None) with the back-projected depth
+    hidden (it would fill the view; the viewer can show it). Middle: one plot per simulator
+    joint ``joints`` ((name, type), model order), its true and identified values in one unit;
+    the identification's error per unit; the track counts (``image_tracks``). Right: the servo
+    run per unit (``servo``), then the run summary, the report and the excitation inputs.
+    """
+    units = list(dict.fromkeys(joint_unit(t)[1] for _, t in joints))
+    middle: list[rrb.View] = [
+        _plot(f"plot/joints/{joint_unit(t)[1]}/{name}", f"{name} ({joint_unit(t)[1]}): simulator and identified")
+        for name, t in joints
+    ]
+    middle += [_plot(f"plot/joint_error/{u}", f"identified - simulator ({u})") for u in units]
+    if image_tracks:
+        middle.append(_plot("plot/tracks", "tracks (count): live, lost, re-identified"))
+    right: list[rrb.View | rrb.Container] = []
+    if servo:
+        right += [_plot(f"plot/servo/{u}", f"servo: estimate and goal ({u})") for u in units]
+        right += [_plot(f"plot/servo_error/{u}", f"servo: goal - estimate ({u})") for u in units]
+        right.append(_plot("plot/servo_inputs", "servo: actuator inputs"))
+    right.append(
+        rrb.Tabs(
+            rrb.TextDocumentView(origin="run", name="run summary"),
+            rrb.TextDocumentView(origin="report", name="identification report"),
+            _plot("plot/commands", "excitation: actuator inputs"),
+            rrb.Spatial2DView(origin="world/camera/depth", name="depth"),
+            name="documents",
+        )
+    )
+    left = rrb.Vertical(
+        rrb.Spatial2DView(
+            origin="world/camera",
+            contents=["+ $origin/**", "- $origin/depth"],
+            name="image: keypoints by body, tracks",
+        ),
+        rrb.Spatial3DView(
+            origin="world",
+            name="3D: keypoints by body, body frames, joint axes",
+            overrides={"world/camera/depth": rrb.EntityBehavior(visible=False)},
+            eye_controls=None if mechanism is None else _eye(mechanism),
+        ),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left, rrb.Vertical(*middle), rrb.Vertical(*right), column_shares=[2, 1.3, 1.3]),
+        # the views take the window: the blueprint and selection panels open on a click
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="frame", state="collapsed"),
+    )
+
+
+def _figure(value) -> str:
+    """One of run.json's figures as text: numbers with their unit (from the key), lists joined."""
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list):
+        return ", ".join(_figure(v) for v in value)
+    if isinstance(value, dict) and set(value) == {"name", "type"}:
+        return f"{value['name']} ({value['type']})"
+    return str(value)
+
+
+def _figure_rows(key: str, value) -> list[tuple[str, str]]:
+    """(label, text) rows of one figure; nested tables flattened into ``a / b`` labels, a unit
+    suffix of the key (``_deg``, ``_mm``) moved to the value."""
+    if isinstance(value, dict) and set(value) != {"name", "type"}:
+        label = key.replace("_", " ")
+        return [(f"{label} / {k}", v) for sub, val in value.items() for k, v in _figure_rows(sub, val)]
+    for suffix in ("_deg", "_mm"):
+        if key.endswith(suffix) and isinstance(value, int | float):
+            return [(key.removesuffix(suffix).replace("_", " "), f"{_figure(value)} {suffix[1:]}")]
+    return [(key.replace("_", " "), _figure(value))]
+
+
+def run_summary_markdown(summary: dict) -> str:
+    """run.json in words: a table of the stages, one of their figures, and their commands."""
+    lines = [
+        f"# obik-run {summary['pipeline']}: {summary['status']}",
+        "",
+        f"total {summary['seconds']:g} s",
+        "",
+        "| stage | status | seconds |",
+        "|---|---|---|",
+    ]
+    stages = summary["stages"]
+    lines += [f"| {name} | {st['status']} | {st.get('seconds', '')} |" for name, st in stages.items()]
+    lines += ["", "| stage | figure | value |", "|---|---|---|"]
+    skip = {"status", "seconds", "command", "traceback"}
+    for name, st in stages.items():
+        for key, value in st.items():
+            if key not in skip:
+                lines += [f"| {name} | {label} | {text} |" for label, text in _figure_rows(key, value)]
+    lines += ["", "Each stage's command:", ""]
+    lines += [f"- {name}: `{st['command']}`" for name, st in stages.items() if "command" in st]
+    return "\n".join(lines) + "\n"
