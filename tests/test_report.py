@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import re
 
 import matplotlib.pyplot as plt
@@ -11,6 +12,7 @@ import pytest
 from matplotlib.colors import to_rgb
 from scipy.cluster.hierarchy import linkage
 
+from obik_vision.identify.numbering import number_bodies, renumber
 from obik_vision.identify.pipeline import identify
 from obik_vision.io.frames import FramesFolder
 from obik_vision.report.identify_report import (
@@ -128,3 +130,46 @@ def test_dendrogram_labels_leaves_only_while_readable(n_leaves):
         (strip,) = strips  # the leaves' bodies as a strip of colours
         assert strip.get_images()[0].get_array().shape[:2] == (1, n_leaves)
     plt.close(fig)
+
+
+def _numbering(ident):
+    """What the body numbering decides: labels, joints, static bodies, F, joint values."""
+    st = ident.structure
+    joints = [(j.parent, j.child, j.type) for j in st.joints]
+    return ident.clustering.labels, joints, st.static_bodies, st.dof_matrix, ident.trajectory.values
+
+
+def _assert_same_numbering(a, b):
+    (la, ja, sa, fa, va), (lb, jb, sb, fb, vb) = _numbering(a), _numbering(b)
+    np.testing.assert_array_equal(la, lb)
+    assert ja == jb and sa == sb
+    np.testing.assert_array_equal(fa, fb)
+    np.testing.assert_allclose(va, vb, atol=1e-9)
+
+
+def test_bodies_are_numbered_ground_first_then_parents_before_children(identified):
+    _, ident = identified
+    st = ident.structure
+    assert st.static_bodies == tuple(range(len(st.static_bodies)))
+    assert all(j.parent < j.child for j in st.joints)
+    assert [j.child for j in st.joints] == sorted(j.child for j in st.joints)
+
+
+@pytest.mark.parametrize("order", list(itertools.permutations(range(3))))
+def test_any_numbering_of_the_same_bodies_is_numbered_back(identified, order):
+    _, ident = identified
+    assert ident.clustering.n_bodies == 3
+    shuffled = renumber(ident, list(order))
+    if list(order) != [0, 1, 2]:
+        assert not np.array_equal(shuffled.clustering.labels, ident.clustering.labels)
+    _assert_same_numbering(number_bodies(shuffled), ident)
+
+
+def test_body_numbering_does_not_depend_on_the_tracks_order(identified):
+    tracks, ident = identified
+    perm = np.random.default_rng(1).permutation(tracks.n_points)
+    again = identify(_subset(tracks, perm), SIGMA_M)
+    np.testing.assert_array_equal(again.clustering.labels, ident.clustering.labels[perm])
+    assert [(j.parent, j.child) for j in again.structure.joints] == [
+        (j.parent, j.child) for j in ident.structure.joints
+    ]

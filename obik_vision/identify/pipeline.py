@@ -22,6 +22,7 @@ from obik_vision.identify.attach import (
 from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.joints import analyse_all_pairs, analyse_pair, near_revolute
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
+from obik_vision.identify.numbering import number_bodies
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
@@ -336,7 +337,7 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         values0 = closed_form_values(poses, structure)
         trajectory = JointTrajectory(values0, values0.copy(), tracks.times.copy(), False, np.nan)
     notes.extend(structure.notes)
-    return Identification(
+    ident = Identification(
         sigma_m=float(dis.sigma_m),
         sigma_source=source,
         stats=stats,
@@ -348,3 +349,4 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         trajectory=trajectory,
         notes=tuple(notes),
     )
+    return number_bodies(ident)  # one stable numbering, whatever order the stages found the bodies in
