@@ -119,6 +119,7 @@ def test_servo_steps_in_degrees_with_wrapped_errors_on_the_default_timeline_too(
     assert stream.timelines == {"servo_frame", "servo_time", "frame", "time"}
     assert stream.scalars["plot/servo/deg/a/goal"] == [pytest.approx(-45.0)]
     assert stream.scalars["plot/servo_error/deg/a"] == [pytest.approx(-0.01)]
+    assert stream.scalars["plot/servo/deg/a/estimate"] == [pytest.approx(-44.99)]  # on the goal's turn
     assert stream.scalars["plot/servo/mm/b/estimate"] == [pytest.approx(100.0)]
     assert stream.scalars["plot/servo_inputs/actuator0"] == [0.5]
     for path in stream.scalars:

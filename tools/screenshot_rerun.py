@@ -10,7 +10,8 @@ the viewer in headless Chromium (Debian: ``apt-get install chromium``) rendering
 (SwiftShader, through ANGLE), and takes screenshots over the DevTools protocol until two in a
 row are alike: the viewer ingests a few chunks per rendered frame, and on the CPU renderer a
 frame of this layout takes seconds, so loading takes minutes. The last one is cropped to the
-views (no side or time panels) and scaled down with PIL. Needs the ``websockets`` package (in
+views (no top bar or time panel) and scaled down with PIL. The viewer shows the first
+blueprint a recording holds. Needs the ``websockets`` package (in
 the venv: mujoco-studio, a dependency of MuJoCo, requires it).
 """
 
@@ -118,9 +119,10 @@ def main() -> int:
     p.add_argument("--window", default="1600x1000", help="browser window, WxH (default 1600x1000)")
     p.add_argument(
         "--crop",
-        default="200,38,1300,850",
+        default="0,36,1600,972",
         help="box kept of the window, left,top,right,bottom px (default: the views of a 1600x1000 window, "
-        "without the side and time panels; 'none' keeps all)",
+        "without the top bar and the time panel: obik-run's blueprint collapses the side panels; "
+        "'none' keeps all)",
     )
     p.add_argument("--width", type=int, default=1100, help="width of the saved PNG, px (default 1100)")
     p.add_argument("--least", type=float, default=60.0, help="seconds before the first capture (default 60)")

@@ -42,9 +42,12 @@ from obik_vision.io.common import StagedFile
 from obik_vision.viz.series import JointPair, joint_unit, shown, shown_error
 
 APP_ID = "obik-vision"
-TRUE_COLOUR = [170, 170, 170]  # the simulator's values: a wide grey line under the estimate
-TRUE_WIDTH = 5.0
+# a joint's identified values as a wide light band, the simulator's as a thin dark line in it
+# (series are drawn in path order: .../estimated under .../true)
+TRUE_COLOUR = [40, 40, 40]
 ESTIMATE_COLOUR = [31, 119, 180]
+ESTIMATE_BAND = [120, 175, 230]
+ESTIMATE_WIDTH = 6.0
 GOAL_COLOUR = [214, 39, 40]
 DEFAULT_TIMELINES = ("frame", "time")
 
@@ -271,7 +274,7 @@ class Viz:
             return
         for j, (name, joint_type) in enumerate(zip(names, types)):
             path = f"plot/joints/{joint_unit(joint_type)[1]}/{name}"
-            self._style(f"{path}/true", f"{name} (simulator)", TRUE_COLOUR, TRUE_WIDTH)
+            self._style(f"{path}/true", f"{name} (simulator)", TRUE_COLOUR)
             self.series(path, times_s, shown(values[:, j], joint_type)[:, None], ("true",))
 
     def joint_pairs(self, times_s: np.ndarray, pairs: list[JointPair]) -> None:
@@ -281,7 +284,7 @@ class Viz:
             return
         for p in pairs:
             path = f"plot/joints/{p.unit}/{p.name}"
-            self._style(f"{path}/estimated", f"identified {p.identified}", ESTIMATE_COLOUR)
+            self._style(f"{path}/estimated", f"identified {p.identified}", ESTIMATE_BAND, ESTIMATE_WIDTH)
             self.series(path, times_s, p.estimated[:, None], ("estimated",))
             errors = f"plot/joint_error/{p.unit}"
             self._style(f"{errors}/{p.name}", f"{p.name} ({p.identified})")
@@ -365,8 +368,9 @@ class Viz:
         self.rec.log("plot/tracks/reidentified", rr.Scalars(float(tf.reidentified.sum())))
 
     def servo_step(self, names, types, estimate: np.ndarray, goal: np.ndarray, command: np.ndarray) -> None:
-        """One control step: estimated and goal joint values (SI, shown in degrees or mm), the
-        error goal - estimate (degrees wrapped to (-180, 180]), the actuator inputs."""
+        """One control step: estimated and goal joint values (SI, shown in degrees or mm; an
+        angle's estimate on the goal's turn, as the error is), the error goal - estimate
+        (degrees wrapped to (-180, 180]), the actuator inputs."""
         if self.rec is None:
             return
         for name, joint_type, e, g in zip(names, types, estimate, goal):
@@ -374,9 +378,9 @@ class Viz:
             path = f"plot/servo/{unit}/{name}"
             self._style(f"{path}/estimate", f"{name} estimate", ESTIMATE_COLOUR)
             self._style(f"{path}/goal", f"{name} goal", GOAL_COLOUR)
-            self.rec.log(f"{path}/estimate", rr.Scalars(factor * float(e)))
-            self.rec.log(f"{path}/goal", rr.Scalars(factor * float(g)))
             error = shown_error(np.array([g - e], float), joint_type)[0]
+            self.rec.log(f"{path}/estimate", rr.Scalars(factor * float(g) - float(error)))
+            self.rec.log(f"{path}/goal", rr.Scalars(factor * float(g)))
             self.rec.log(f"plot/servo_error/{unit}/{name}", rr.Scalars(float(error)))
         for a, u in enumerate(command):
             self.rec.log(f"plot/servo_inputs/actuator{a}", rr.Scalars(float(u)))
@@ -426,13 +430,14 @@ class Viz:
 
 def _eye(points: np.ndarray) -> rrb.EyeControls3D:
     """A 3D eye on the mechanism: looking at the centre of its keypoints ``points`` (N, 3),
-    camera frame) from above the camera's shoulder, at three times their extent, so that the
-    mechanism fills the view, not the depth behind it (the camera frame is RDF: up is -y)."""
+    camera frame) from above the camera's shoulder, at 1.8 times their extent (the radius
+    that a view of about 60 degrees fits), so that the mechanism fills the view, not the depth
+    behind it (the camera frame is RDF: up is -y)."""
     finite = points[np.isfinite(points).all(axis=1)]
     centre = np.median(finite, axis=0)
     extent = max(float(np.percentile(np.linalg.norm(finite - centre, axis=1), 95)), 0.05)
     direction = np.array([-0.35, -0.45, -1.0])
-    position = centre + 3.0 * extent * direction / np.linalg.norm(direction)
+    position = centre + 1.8 * extent * direction / np.linalg.norm(direction)
     return rrb.EyeControls3D(position=position, look_target=centre, eye_up=[0.0, -1.0, 0.0])
 
 
