@@ -279,7 +279,7 @@ class Viz:
 
     def joint_pairs(self, times_s: np.ndarray, pairs: list[JointPair]) -> None:
         """Each identified joint beside the simulator joint it is (see
-        :func:`obik_vision.viz.series.joint_pair`), and their wrapped difference."""
+        :func:`obik_vision.viz.series.paired_joints`), and their wrapped difference."""
         if self.rec is None:
             return
         for p in pairs:
