@@ -156,7 +156,7 @@ def test_identified_joints_paired_with_the_simulator_as_the_evaluation_pairs_the
         # the estimate on the truth's turn, in its sign and zero: within a few noise-sized degrees
         assert np.nanmax(np.abs(p.estimated - p.true)) < 5.0
         logged = np.array(stream.scalars[f"plot/joints/deg/{p.name}/estimated"])
-        np.testing.assert_allclose(logged, p.estimated[np.isfinite(p.estimated)])
+        np.testing.assert_allclose(logged, p.estimated)  # NaN where not observed: a gap
         assert stream.column_timelines[f"plot/joints/deg/{p.name}/true"] == {"frame", "time"}
 
 

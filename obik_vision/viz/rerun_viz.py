@@ -245,20 +245,22 @@ class Viz:
             )
 
     def series(self, path: str, times_s: np.ndarray, values: np.ndarray, names: tuple[str, ...]) -> None:
-        """Whole time series at once: ``values`` (T, K), one entity ``path/<name>`` per column."""
+        """Whole time series at once: ``values`` (T, K), one entity ``path/<name>`` per column.
+        Frames without a value are sent as NaN: the plot shows a gap there, not a straight line
+        across (seen in the web viewer)."""
         if self.rec is None:
             return
         frames = np.arange(len(times_s))
+        indexes = []
+        for frame_timeline, time_timeline in self._timelines:
+            indexes += [
+                rr.TimeColumn(frame_timeline, sequence=frames),
+                rr.TimeColumn(time_timeline, duration=np.asarray(times_s, float)),
+            ]
         for k, name in enumerate(names):
             col = np.asarray(values[:, k], float)
-            ok = np.isfinite(col)
-            indexes = []
-            for frame_timeline, time_timeline in self._timelines:
-                indexes += [
-                    rr.TimeColumn(frame_timeline, sequence=frames[ok]),
-                    rr.TimeColumn(time_timeline, duration=np.asarray(times_s)[ok]),
-                ]
-            self.rec.send_columns(f"{path}/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=col[ok]))
+            col = np.where(np.isfinite(col), col, np.nan)
+            self.rec.send_columns(f"{path}/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=col))
 
     def _style(self, path: str, name: str, colour: list[int] | None = None, width: float | None = None) -> None:
         """The legend name (and colour, line width) of the series at ``path``, logged once (static)."""
