@@ -14,7 +14,7 @@ from obik_vision.sim.groundtruth import groundtruth_tracks
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 
-from .helpers import TOL, mechanism_doc
+from .helpers import TOL, mechanism_doc, one_frame_doc, one_frame_model
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +69,24 @@ def test_a_hidden_body_gives_missing_joints_not_stale_ones(identified):
     assert second.observed[0]
     with pytest.raises(InputError, match="expected"):
         obs.observe(np.zeros((3, 3)), 0.1)
+
+
+def test_points_no_joint_value_explains_give_no_value_not_a_wrong_one(identified):
+    """Every moving body's points moved rigidly 5 cm along the first joint's axis: each body
+    still fits its own shape, so each has a pose and the closed form gives values, but no
+    joint values put the points there, and the chain fit rejects them all. A fit the points do
+    not support is no answer. (On 3r's new recording a turret pose from three nearly collinear
+    points started such a fit, which then kept the inliers it had rejected: 16-21 degrees
+    wrong, reported as seen.)"""
+    tracks, ident, model = identified
+    obs = Observer(model)
+    assert obs.observe(tracks.positions[:, 0], 0.0).observed.all()
+    moved = tracks.positions[:, 1].copy()
+    moving = np.isin(model.keypoint_body, [j.child_body for j in model.joints])
+    moved[moving] += 0.05 * np.asarray(model.joints[0].axis)
+    seen = obs.observe(moved, 1 / 30)
+    assert np.isfinite(seen.T_cam_from_ref[[j.child_body for j in model.joints]]).all()  # each body fits
+    assert not seen.observed.any() and np.isnan(seen.joint_values).all()
 
 
 def test_observer_settings_are_its_knobs():
@@ -157,6 +175,32 @@ def test_the_compiled_kinematics_are_the_reference_arithmetic(identified):
         last = np.flatnonzero(node != model.joints[-1].child)  # none of the last joint's points
         fitted = kin.fit(start, free, x[last], target[last], node[last])
         assert fitted[-1] == start[-1]
+
+
+def test_revolute_joint_values_are_scipys_quaternion_twist():
+    """The twist about an axis from the rotation's quaternion, taken as scipy takes it (the
+    same branch, the same sign), one rotation at a time and in batches."""
+    from scipy.spatial.transform import Rotation
+
+    from obik_vision.kinematics import relative_joint_value
+
+    rng = np.random.default_rng(4)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    rotations = np.concatenate(
+        [
+            Rotation.random(500, random_state=5).as_matrix(),
+            Rotation.from_rotvec(np.outer([np.pi, 0.0], axis)).as_matrix(),
+        ]
+    )
+    M = np.tile(np.eye(4), (len(rotations), 1, 1))
+    M[:, :3, :3] = rotations
+    q = Rotation.from_matrix(rotations).as_quat()
+    want = 2 * np.arctan2(q[:, :3] @ axis, q[:, 3])
+    batch = relative_joint_value(M, "revolute", axis, np.zeros(3))
+    one = np.array([relative_joint_value(m, "revolute", axis, np.zeros(3)) for m in M])
+    np.testing.assert_allclose(batch, want, rtol=0, atol=TOL["rounding"])
+    np.testing.assert_allclose(one, want, rtol=0, atol=TOL["rounding"])
 
 
 def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
@@ -337,51 +381,6 @@ def test_model_keypoints_refuse_another_camera_size():
         ModelKeypoints(model, CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5))
 
 
-def _one_frame_model(sim, q_ref):
-    """:func:`_one_frame_doc`'s mechanism."""
-    return parse_model(_one_frame_doc(sim, q_ref))
-
-
-def _one_frame_doc(sim, q_ref):
-    """A model.json document of paper-2r from one rendered frame at ``q_ref``: the tracker's corners as
-    keypoints (bodies from the segmentation, one descriptor each) and the simulator's joints."""
-    from obik_vision.camera import RGBDFrame
-    from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
-
-    sim.reset(q_ref)
-    rgb, depth, seg = sim.render(segmentation=True)
-    truth = sim.truth(depth)
-    tracker = KeypointTracker(sim.intrinsics, TrackerSettings(max_tracks=1500, min_distance_px=4))
-    tf = tracker.step(RGBDFrame(0, 0.0, rgb, depth, sim.intrinsics))
-    u, v = np.rint(tf.pixels).astype(int).T
-    names = sim.scene.body_names
-    groups = [(0, names.index("base")), (names.index("link1"),), (names.index("link2"),)]
-    bodies = []
-    for g in groups:
-        idx = np.flatnonzero(np.isin(seg[v, u], g))
-        bodies.append(
-            {
-                "keypoints": idx.tolist(),
-                "reference_positions_m": tf.points_cam[idx].tolist(),
-                "descriptors": [bytes(tracker.descriptors[int(tf.ids[i])]).hex() for i in idx],
-            }
-        )
-    joints = [
-        {
-            "name": f"j{j}",
-            "parent": parent,
-            "child": child,
-            "type": "revolute",
-            "axis": truth.joint_axes_cam[j].tolist(),
-            "pivot_m": truth.joint_anchors_cam[j].tolist(),
-        }
-        for j, (parent, child) in enumerate(((0, 2), (2, 3)))
-    ]
-    intr = sim.intrinsics
-    cam = {"width": intr.width, "height": intr.height, "K": intr.K.tolist()}
-    return mechanism_doc(len(tf.ids), bodies, joints, 1e-4, static_bodies=(0,), camera=cam)
-
-
 @pytest.mark.slow
 def test_goal_from_one_rendered_image_of_a_known_pose():
     """The goal from one colour+depth frame alone: the links turned 34 and 17 degrees from the
@@ -397,7 +396,7 @@ def test_goal_from_one_rendered_image_of_a_known_pose():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
-    model = _one_frame_model(sim, q_ref)
+    model = one_frame_model(sim, q_ref)
     sim.reset(q_goal)
     rgb, depth, _ = sim.render()
     sim.close()
@@ -428,7 +427,7 @@ def test_a_link_with_too_few_keypoints_is_placed_with_the_link_below_it():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref, q_goal = np.array([0.3, 0.5]), np.array([0.9, 0.2])
-    doc = _one_frame_doc(sim, q_ref)
+    doc = one_frame_doc(sim, q_ref)
     link1 = doc["bodies"][1]
     for key in ("keypoints", "reference_positions_m", "descriptors"):
         link1[key] = link1[key][:2]
@@ -459,7 +458,7 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     q_ref = np.array([0.3, 0.5])
-    model = _one_frame_model(sim, q_ref)
+    model = one_frame_model(sim, q_ref)
     fronts = {on: ModelKeypoints(model, sim.intrinsics, focus=FocusSettings(enabled=on)) for on in (True, False)}
     observers = {on: Observer(model, sigma_m=1e-3) for on in fronts}
     base = model.bodies[0].keypoints
@@ -496,21 +495,24 @@ def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
     """paper-2r's second link hidden (its pixels painted out) while the joints turn 12
     and 36 degrees: its joint is missing, and once it is back the front end looks for it as in a frame
     with no history and follows it again (the last value it was seen at is too far by then)."""
+    from obik_vision.control.plant import MujocoPlant, Occlusion
     from obik_vision.control.servo import ImageEyes
     from obik_vision.observe.following import FollowSettings, ModelKeypoints
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
+    plant = MujocoPlant(sim)
     q_ref = np.array([0.3, 0.5])
-    model = _one_frame_model(sim, q_ref)
+    model = one_frame_model(sim, q_ref)
     eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
     obs = Observer(model, sigma_m=1e-3)
     link2 = sim.scene.body_names.index("link2")
     errors, seen = [], []
     for k in range(24):
         q = q_ref + np.radians([1.0, -3.0]) * min(k, 12)
-        sim.reset(q)
-        hidden = (link2,) if 3 <= k < 12 else ()
-        o = obs.observe(eyes.see(sim, hidden), k / 30.0)
+        plant.reset(q)
+        if 3 <= k < 12:
+            plant.occlude((Occlusion(link2, 0.0, 1.0),))
+        o = obs.observe(eyes.see(plant), k / 30.0)
         seen.append(o.observed.copy())
         errors.append(np.degrees(o.joint_values - (q - q_ref)))
     sim.close()
