@@ -200,3 +200,23 @@ def test_run_refuses_bad_input_before_any_work(tmp_path):
     proc = run_cli("obik-run", str(pipe), "--out", str(out))
     assert "p.toml: [record]: unknown scene 'crane9'" in one_error_line(proc, "obik-run")
     assert not out.exists() and not list(tmp_path.glob(".*partial"))
+
+
+@pytest.mark.slow
+def test_a_pipeline_of_ones_own_mjcf_servoes_it(tmp_path):
+    """``model =`` in [record] (any MJCF, here paper-2r's copied out of the package) runs every
+    stage, the servo included, on that file."""
+    import shutil
+
+    from obik_vision.resources import SCENES_DIR
+
+    shutil.copytree(SCENES_DIR, tmp_path / "mine")
+    (tmp_path / "mine" / "paper-2r.xml").rename(tmp_path / "mine" / "arm.xml")
+    pipe = write(tmp_path / "own.toml", TINY.replace('scene = "paper-2r"', 'model = "mine/arm.xml"'))
+    out = tmp_path / "run"
+    proc = run_cli("obik-run", str(pipe), "--out", str(out), "-q")
+    assert proc.returncode == 0, proc.stderr
+    st = json.loads((out / "run.json").read_text())["stages"]
+    assert [s["status"] for s in st.values()] == ["done"] * 4
+    assert " --model " in st["servo"]["command"] and "arm.xml" in st["servo"]["command"]
+    assert all(abs(v) < 3.0 for v in st["servo"]["final_error"].values())  # degrees, after 3 s
