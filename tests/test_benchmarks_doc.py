@@ -188,6 +188,7 @@ SERVO = {
             **_scores(),
         },
     },
+    "outside": {"seed": 33, "bodies": 3, "structure": "chain", **_scores(2), "units": ["mm", "deg"], "stop": None},
 }
 
 

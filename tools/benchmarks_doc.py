@@ -563,6 +563,24 @@ def servo_image(d: dict) -> list[str]:
     return out
 
 
+def servo_outside(d: dict) -> list[str]:
+    if "error" in d:
+        return [f"Random mechanism {d['seed']}: {d['error']}; not servoed.", ""]
+    final = " / ".join(f"{_num(v, '+.2f')} {u}" for v, u in zip(d["final"], d["units"]))
+    return _table(
+        ["mechanism", "final error", "largest error in the last 2 s", "settling to 1 deg / 5 mm", "safety stop"],
+        [
+            [
+                f"random {d['seed']} ({d['bodies']} bodies, {d['structure']})",
+                final,
+                _join(d["last2s_max"]),
+                _settle(d["settle_s"]),
+                d.get("stop") or "none",
+            ]
+        ],
+    )
+
+
 def observe_scenes(rows: list) -> list[str]:
     out = []
     for r in rows:
@@ -653,6 +671,7 @@ BENCHES = (
             Section("occlusion", "occlusion", "Occlusion", servo_occlusion),
             Section("latency", "latency", "Observer latency", servo_latency),
             Section("image", "image", "From images: the goal as an image, image tracking in the loop", servo_image),
+            Section("outside", "outside", "A mechanism from outside data/: image eyes, an image goal", servo_outside),
         ),
     ),
     Bench(
