@@ -3,6 +3,8 @@
 - :func:`evaluate_identification`: bodies, point assignment (adjusted Rand index), joint types
   and topology against the MJCF, and each joint's RMSE against the simulator's joint values
   (sign fixed by the true axis, values relative to the reference frame).
+- :func:`with_uniform_outliers`: wrong observations as the robustness benchmark and tests make
+  them.
 - :func:`cramer_rao_std`: the physical limit. Per frame, the Fisher information of the joint
   values from the visible keypoints, sum_i J_i^T J_i / sigma^2 with J_i = d p_i / d q from
   MuJoCo's ``mj_jac``; its inverse's diagonal is the variance bound of an unbiased estimate.
@@ -222,3 +224,21 @@ def cramer_rao_std(scene: Scene, gt: GroundTruth, sigma_m: float) -> np.ndarray:
             cov = np.linalg.pinv(info[sub])
             out[k, observable] = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return out
+
+
+def with_uniform_outliers(
+    positions: np.ndarray, fraction: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """``fraction`` of the seen observations replaced by points drawn uniformly in the box of all
+    seen positions (the scene's), the way wrong descriptor matches land.
+
+    Returns the new positions (N, T, 3) and which entries were replaced (N, T)."""
+    out = np.array(positions, float, copy=True)
+    seen = np.isfinite(out).all(axis=2)
+    lo, hi = out[seen].min(axis=0), out[seen].max(axis=0)
+    idx = np.flatnonzero(seen.ravel())
+    wrong = np.zeros(seen.size, bool)
+    wrong[rng.choice(idx, int(round(fraction * len(idx))), replace=False)] = True
+    wrong = wrong.reshape(seen.shape)
+    out[wrong] = rng.uniform(lo, hi, (int(wrong.sum()), 3))
+    return out, wrong

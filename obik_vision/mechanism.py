@@ -166,10 +166,12 @@ class Camera:
 @dataclass(frozen=True)
 class Noise:
     """Keypoint noise per axis (metres) identification used, and where it came from
-    (``given``, ``calibration``, ``estimated``)."""
+    (``given``, ``calibration``, ``estimated``); ``data_sigma_m``: what the data show (the
+    estimate, also when a noise was given; None where it could not be made)."""
 
     sigma_m: float
     source: str
+    data_sigma_m: float | None = None
 
 
 @dataclass(frozen=True)

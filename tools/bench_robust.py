@@ -42,21 +42,6 @@ def _frames(scene_name: str) -> int:
     return 100 if scene_name == "paper-2r" else 150
 
 
-def with_uniform_outliers(positions: np.ndarray, fraction: float, rng: np.random.Generator):
-    """``fraction`` of the seen observations replaced by uniform points in the box of all seen
-    positions; returns (positions, which entries were replaced)."""
-    out = np.array(positions, float, copy=True)
-    seen = np.isfinite(out).all(axis=2)
-    lo, hi = np.nanmin(out[seen], axis=0), np.nanmax(out[seen], axis=0)
-    idx = np.flatnonzero(seen.ravel())
-    pick = rng.choice(idx, int(round(fraction * len(idx))), replace=False)
-    wrong = np.zeros(seen.size, bool)
-    wrong[pick] = True
-    wrong = wrong.reshape(seen.shape)
-    out[wrong] = rng.uniform(lo, hi, (int(wrong.sum()), 3))
-    return out, wrong
-
-
 def _undecided(ident) -> str:
     """Why identification left the model open ('' when it decided everything)."""
     s = ident.structure
@@ -102,7 +87,7 @@ def run_scene(scene_name: str, seed: int, fractions, factors) -> list[dict]:
     from bench_identify import _simulate  # (tools/ is on the path of a script run from it)
 
     from obik_vision.errors import InputError
-    from obik_vision.evaluate import cramer_rao_std
+    from obik_vision.evaluate import cramer_rao_std, with_uniform_outliers
     from obik_vision.identify.pipeline import identify
     from obik_vision.sim.groundtruth import groundtruth_tracks
 

@@ -1,6 +1,7 @@
 """``obik-identify``: a mechanism model from keypoint tracks (the paper's sections 4.1-4.3).
 
     obik-identify runs/demo/tracks.npz --out runs/demo/identify [--noise-mm 1 | --noise calib/FILE.json]
+    obik-identify --poses door.txt [PART.txt ...] --out runs/door    # TUM pose trajectories, one a part
 
 Writes model.json, joints.npz, report.md with its figures; the noise sigma is given, read from a
 calibration, or estimated from the static points, and always reported.
@@ -15,10 +16,12 @@ from typing import TYPE_CHECKING
 
 from obik_vision.cli.common import Viewer, add_common_args, open_viz, positive_float, run
 from obik_vision.errors import InputError
+from obik_vision.identify.from_poses import identify_poses
 from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.types import Identification
 from obik_vision.io.common import staged_dir
 from obik_vision.io.model import joint_names, mechanism_from, read_noise_calibration, write_joints, write_model
+from obik_vision.io.poses import read_tum_trajectory
 from obik_vision.io.tracks import read_tracks
 
 if TYPE_CHECKING:
@@ -31,7 +34,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="obik-identify", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    p.add_argument("tracks", help="a tracks.npz (obik-gt-tracks, obik-track)")
+    p.add_argument("tracks", nargs="?", help="a tracks.npz (obik-gt-tracks, obik-track)")
+    p.add_argument(
+        "--poses",
+        nargs="+",
+        metavar="PART.txt",
+        help="instead of tracks: one TUM trajectory a part (timestamp tx ty tz qx qy qz qw, metres, one "
+        "common frame, the ground); the types are decided by evidence, the noise is the poses' jitter",
+    )
     p.add_argument("--out", required=True, help="the folder to write model.json, joints.npz and report.md into")
     noise = p.add_mutually_exclusive_group()
     noise.add_argument("--noise-mm", type=positive_float, help="keypoint noise sigma per axis, millimetres")
@@ -50,12 +60,13 @@ class IdentifyOptions:
     estimated from the static points (give one of the two at most).
     """
 
-    tracks: str
+    tracks: str | None
     out: str
     noise_mm: float | None = None
     noise: str | None = None
     refine: bool = True
     report: bool = True
+    poses: tuple[str, ...] = ()
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> IdentifyOptions:
@@ -66,11 +77,12 @@ class IdentifyOptions:
             noise=args.noise,
             refine=not args.no_refine,
             report=not args.no_report,
+            poses=tuple(args.poses or ()),
         )
 
     def argv(self) -> list[str]:
         """The command line that states these options (after ``obik-identify``)."""
-        argv = [self.tracks, "--out", self.out]
+        argv = ([self.tracks] if self.tracks else ["--poses", *self.poses]) + ["--out", self.out]
         if self.noise_mm is not None:
             argv += ["--noise-mm", f"{self.noise_mm:g}"]
         elif self.noise is not None:
@@ -92,20 +104,27 @@ def identify_to_folder(
     o = options
     if o.noise_mm is not None and o.noise is not None:
         raise InputError("give the noise sigma (noise_mm) or a noise calibration (noise), not both")
-    tracks = read_tracks(o.tracks)
+    if (o.tracks is None) == (not o.poses):
+        raise InputError("give a tracks.npz or --poses PART.txt [...], one of the two")
     if o.noise_mm is not None:
         sigma = o.noise_mm / 1000.0
     elif o.noise:
         sigma = read_noise_calibration(o.noise)
     else:
         sigma = None
+    source = o.tracks or " ".join(o.poses)
+    trajectories = [read_tum_trajectory(p) for p in o.poses]  # (its errors name the file and line)
     try:
-        ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
+        if o.poses:
+            ident, tracks = identify_poses(trajectories, sigma, IdentifySettings(refine=o.refine))
+        else:
+            tracks = read_tracks(o.tracks)
+            ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
     except InputError as exc:
-        raise InputError(f"{o.tracks}: {exc}") from exc
+        raise InputError(f"{source}: {exc}") from exc
     names = joint_names(ident)
     with open_viz(viz, "obik-identify") as v, staged_dir(o.out, overwrite) as stage:
-        write_model(stage / "model.json", mechanism_from(ident, tracks, str(o.tracks)))
+        write_model(stage / "model.json", mechanism_from(ident, tracks, source))
         write_joints(stage / "joints.npz", ident)
         if o.report:
             from obik_vision.report.identify_report import write_identify_report

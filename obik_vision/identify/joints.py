@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from obik_vision.identify.evidence import relation_evidence
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, PairMotion
 
@@ -121,6 +122,13 @@ def analyse_pair(
             kind, dof = "more", 2
     else:
         kind, dof = "more", 2
+    if settings.joints.by_evidence:  # the ranks are kept for the record; the fits decide
+        ev = relation_evidence(R, u, c_m, shape_m, settings)
+        kind = "revolute" if revolute else ev.kind
+        dof = {"rigid": 0, "prismatic": 1, "revolute": 1}.get(kind, 2)
+        axis, pivot = ev.axes.get(kind, nan3), ev.pivots.get(kind, nan3)
+        axis = _canonical(axis) if dof == 1 else nan3
+        return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K, ev)
     return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K)
 
 

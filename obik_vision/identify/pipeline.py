@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -24,6 +25,7 @@ from obik_vision.identify.joints import analyse_all_pairs, analyse_pair, near_re
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
+from obik_vision.identify.robust import wrong_observations
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.structure import build_structure, edge, is_tree, tree_edges, tree_words
 from obik_vision.identify.types import Identification, JointTrajectory
@@ -31,6 +33,8 @@ from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
 
 __all__ = ["IdentifySettings", "identify"]
+
+log = logging.getLogger(__name__)
 
 
 def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats, settings: IdentifySettings) -> tuple[float, str]:
@@ -47,6 +51,31 @@ def _estimate_sigma(pos: np.ndarray, vis: np.ndarray, stats, settings: IdentifyS
         f"estimated from the rigid distances ({1000 * from_pairs:.3g} mm; the {n_static} static points "
         f"alone give {1000 * from_static:.3g} mm)"
     )
+
+
+def _checked_sigma(given: float, stats, scales: np.ndarray | None, settings: IdentifySettings):
+    """(sigma, source, the data's estimate or None): the noise given, unless the rigid distances
+    show one ``noise.misstated_ratio`` times larger or smaller; then theirs, with one warning
+    giving both figures. Every test of identification is stated in units of the noise, so a
+    noise five times too large passes a joint as rigid and one five times too small calls noise
+    a joint. (The rigid distances, not the static points: a link that moves slowly passes for
+    static and can read several times the noise; their robust scales where the pre-pass made
+    them, ``scales``, which the wrong observations it missed do not inflate.)"""
+    used = np.flatnonzero(stats.used)
+    try:
+        spread = stats.std_m if scales is None else scales  # (a scale is a robust standard deviation)
+        data = estimate_noise_from_pairs(spread[np.ix_(used, used)], settings)
+    except InputError:
+        return given, "given", None
+    ratio, floor = settings.noise.misstated_ratio, settings.rigidity.sigma_floor_m
+    if max(data, floor) / ratio <= max(given, floor) <= max(data, floor) * ratio:
+        return given, "given", data
+    words = (
+        f"the noise given, {1000 * given:.3g} mm, is far from the {1000 * data:.3g} mm the rigid distances "
+        "show: theirs is used"
+    )
+    log.warning("%s", words)
+    return data, words, data
 
 
 def _motions(pos, vis, clustering, sigma_m, ref, settings):
@@ -161,6 +190,42 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, se
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - n_in_bodies
 
 
+def _check_explained(poses, sigma_m: float, settings: IdentifySettings) -> None:
+    """InputError where a body's points do not move as one: its pose fits leave them, in the
+    median frame, ``structure.max_rms_factor`` times their 3D noise (sqrt(3) sigma) or more.
+    Bodies that mix points of several links (too many wrong observations to tell them apart)
+    fit no chain, and no chain is better than a wrong one. (The median over frames: the wrong
+    observations left in a right body spoil a few frames, not most.)"""
+    bound = settings.structure.max_rms_factor * np.sqrt(3.0) * sigma_m
+    for b in range(poses.valid.shape[1]):
+        r = poses.rms_residual_m[poses.valid[:, b], b]
+        typical = float(np.median(r)) if len(r) else 0.0
+        if typical > bound:
+            raise InputError(
+                f"cannot decide: body {b}'s pose fits leave its points {1000 * typical:.3g} mm RMS in the median "
+                f"frame, {typical / (np.sqrt(3.0) * sigma_m):.0f} times their noise ({1000 * sigma_m:.3g} mm a "
+                "coordinate): it is not one body (too many wrong observations, or a noise far too small)"
+            )
+
+
+def _evidence_notes(structure, pairs) -> list[str]:
+    """Where evidence decided the types: each joint's fits, and the relations it left undecided."""
+    by_edge = {edge(p.parent, p.child): p for p in pairs if p.evidence is not None}
+    out = []
+    for j, jt in enumerate(structure.joints):
+        p = by_edge.get(edge(jt.parent, jt.child))
+        if p is not None:
+            out.append(f"joint {j} ({jt.type}) by evidence: {p.evidence.words()}")
+    for b in structure.unidentified:
+        undecided = [p for e, p in by_edge.items() if b + 1 in e and p.kind == "more"]
+        for p in undecided:
+            out.append(
+                f"the evidence does not decide the relation of {tree_words(frozenset([edge(p.parent, p.child)]))}: "
+                + p.evidence.words()
+            )
+    return out
+
+
 def spanning_trees(
     structure, pairs, limit: int = DEFAULT_SETTINGS.structure.max_trees
 ) -> list[frozenset[frozenset[int]]]:
@@ -236,7 +301,12 @@ def decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: Id
     return (*(result if same else fit(decided)), [note])
 
 
-def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySettings | None = None) -> Identification:
+def identify(
+    tracks: Tracks,
+    sigma_m: float | None = None,
+    settings: IdentifySettings | None = None,
+    sigma_source: str | None = None,
+) -> Identification:
     """Bodies, joints, structure and joint values from keypoint tracks.
 
     Parameters
@@ -247,6 +317,9 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
     settings : IdentifySettings, optional
         Every stage's tuned numbers (see :mod:`~obik_vision.identify.settings`); the defaults
         when ``None``.
+    sigma_source : str, optional
+        Where ``sigma_m`` came from, when not from the user (``from_poses``: the poses' jitter):
+        it is then taken as it is, not checked against the rigid distances.
 
     Raises
     ------
@@ -270,11 +343,25 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         )
     if sigma_m is not None and not (np.isfinite(sigma_m) and sigma_m >= 0):
         raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
+    scales = None
+    if settings.robust:
+        # wrong matches cost their own observation, not their track (see identify.robust)
+        wrong, scales = wrong_observations(pos, vis, settings)
+        if wrong.any():
+            vis = vis & ~wrong
+            pos = np.where(vis[..., None], pos, np.nan)
+            notes.append(
+                f"{int(wrong.sum())} of {int(tracks.visible.sum())} observations set aside before clustering: "
+                f"fewer than {settings.outliers.min_agree} of their rigid partners at their usual distance"
+            )
     stats = pair_stats(pos, vis, settings)
     if sigma_m is None:
         sigma_m, source = _estimate_sigma(pos, vis, stats, settings)
+        sigma_data = sigma_m
+    elif sigma_source is not None:
+        source, sigma_data = sigma_source, float(sigma_m)
     else:
-        source = "given"
+        sigma_m, source, sigma_data = _checked_sigma(float(sigma_m), stats, scales, settings)
     excluded = int((~stats.used).sum())
     if excluded:
         notes.append(
@@ -318,6 +405,7 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
                     f"{len(off)} points set aside from their bodies: their typical residual is beyond the outlier "
                     "bound of the body's noise"
                 )
+    _check_explained(poses, float(dis.sigma_m), settings)
     notes.extend(found)
     if settings.refine and structure.joints:
 
@@ -336,6 +424,7 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         values0 = closed_form_values(poses, structure)
         trajectory = JointTrajectory(values0, values0.copy(), tracks.times.copy(), False, np.nan)
     notes.extend(structure.notes)
+    notes.extend(_evidence_notes(structure, pairs))
     return Identification(
         sigma_m=float(dis.sigma_m),
         sigma_source=source,
@@ -347,4 +436,5 @@ def identify(tracks: Tracks, sigma_m: float | None = None, settings: IdentifySet
         structure=structure,
         trajectory=trajectory,
         notes=tuple(notes),
+        sigma_data_m=None if sigma_data is None else float(sigma_data),
     )

@@ -72,6 +72,11 @@ class NoiseSettings:
         rigid distance, taken as sigma^2 when the noise is estimated from rigid distances.
         Higher than ``noise_quantile``: this estimate also sees the moving links' points,
         which jitter more than the background's, and it must cover them.
+    misstated_ratio : float
+        A noise given that is this many times larger or smaller than the data's estimate is
+        replaced by it, with a warning: the estimate is within a factor of about 1.5 of the true
+        noise (a high quantile over points), so a factor of 2 leaves room for that, while a
+        noise stated 5 times too large or too small changes the rank tests' verdicts.
     partner_rank : int
         The rigid partner a point's own noise is read from: its k-th most rigid distance. A
         point of a body of ``clustering.min_body_points`` (4) has 3 partners whose distance
@@ -84,7 +89,64 @@ class NoiseSettings:
     static_spread: float = 30.0
     noise_quantile: float = 0.75
     pair_noise_quantile: float = 0.9
+    misstated_ratio: float = 2.0
     partner_rank: int = 3
+
+
+@dataclass(frozen=True)
+class OutlierSettings:
+    """Wrong observations found before clustering (``outliers``, see ``identify.robust``).
+
+    Attributes
+    ----------
+    max_frames : int
+        Frames (evenly spaced) a pair's distance mode is taken over: the mode needs a few dozen
+        values, and the work grows with N^2 times this.
+    mode_fraction : float
+        Fraction of a pair's co-visible frames its mode interval holds. A quarter: a rigid pair's
+        clean frames form that peak while a quarter or more of them are clean for both points,
+        which holds up to half of all observations wrong (0.5^2).
+    min_frames : int
+        Fewest sampled co-visible frames for a pair's mode: its quarter must be five values or
+        more, or the shortest interval is narrow by chance.
+    partners : int
+        Smallest-scale partners each observation is judged against ...
+    partner_scale_ratio : float
+        ... those of them whose scale is at most this many times the ``min_agree``-th smallest
+        (one small by chance sets no bound): a body's own pairs have scales within a factor of
+        about 1.5 of each other (the noise and the wrong observations of two points), a pair
+        across a joint several times more ...
+    partner_support_ratio : float
+        ... and whose support (the fraction of frames at the mode) is at least this fraction of
+        the best's: a body's own pairs hold their mode wherever both points are right, a pair
+        across a joint only while the joint rests ...
+    min_agree : int
+        ... of which this many, seen in the frame, must be at their mode distance: three distances
+        fix a point relative to a body (up to a mirror image), and with 35% of observations wrong
+        a point has three clean partners of eight in all but a few frames in a hundred.
+    gate : float
+        An agreeing distance is within this many of its pair's scale of its mode. Five: noise alone does not go so far.
+    band : float
+        The values within this many mode-interval widths of the mode are the pair's clean
+        ones, whose median absolute deviation is its scale: five, about 3 standard deviations
+        where every frame is clean (no truncation to speak of) and 8 where two fifths are.
+    max_rejected_fraction : float
+        A point whose observations disagree with its partners in more than this fraction of the
+        frames it is judged in is not judged: its partners are not its body. Three quarters:
+        with 35% of observations wrong, a right one of a body of six loses a quarter of its
+        frames to its partners' wrong ones, so half of a point's frames can go.
+    """
+
+    max_frames: int = 150
+    mode_fraction: float = 0.25
+    min_frames: int = 20
+    partners: int = 8
+    partner_scale_ratio: float = 2.0
+    partner_support_ratio: float = 0.7
+    min_agree: int = 3
+    gate: float = 5.0
+    band: float = 5.0
+    max_rejected_fraction: float = 0.75
 
 
 @dataclass(frozen=True)
@@ -175,11 +237,35 @@ class JointSettings:
     min_pair_frames : int
         Fewest frames with both poses for a relation to be tested; with fewer it is reported
         as 2 or more DoF (untested): a rank of a 3 x K matrix needs K well above 3.
+    by_evidence : bool
+        Decide each relation's type by evidence (``identify.evidence``: rigid, prismatic and
+        revolute fitted and compared by BIC) instead of by the ranks, which need the noise:
+        for pose trajectories, whose points are exactly rigid and show no noise of their own.
     """
 
     rank_factor: float = 2.0
     near_factor: float = 2.0
     min_pair_frames: int = 5
+    by_evidence: bool = False
+
+
+@dataclass(frozen=True)
+class EvidenceSettings:
+    """The joint type by evidence (``evidence``, see ``identify.evidence``).
+
+    Attributes
+    ----------
+    outlier_factor : float
+        A frame whose RMS residual under the better single-DoF fit is beyond this many times its
+        median over frames is set aside (a pose jump): five, as the other outlier bounds.
+    decisive_bic : float
+        The best model's BIC must beat the next one's by this much, or the evidence does not
+        decide: 10, "very strong" evidence on Kass and Raftery's scale (a likelihood ratio of
+        about 150).
+    """
+
+    outlier_factor: float = 5.0
+    decisive_bic: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -288,10 +374,15 @@ class StructureSettings:
         The spanning trees of the single-DoF relations are each fitted whole when the
         relations form cycles and there are at most this many; with more, none is (each costs
         a full refinement).
+    max_rms_factor : float
+        Identification says it cannot decide where a body's pose fits leave its points this many
+        times their 3D noise RMS or more in the median frame: a body leaves about one, one
+        mixing links' points tens.
     """
 
     parent_rms_ratio: float = 1.2
     max_trees: int = 8
+    max_rms_factor: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -343,7 +434,7 @@ class IdentifySettings:
     refine : bool
         Run the maximum-likelihood refinement of the joints and their values (``values``);
         without it the closed-form values are reported.
-    rigidity, noise, clustering, poses, joints, attach, structure, values
+    rigidity, noise, outliers, clustering, poses, joints, evidence, attach, structure, values
         The settings of each stage (:class:`RigiditySettings`, :class:`NoiseSettings`, ...).
     """
 
@@ -351,9 +442,11 @@ class IdentifySettings:
     refine: bool = True
     rigidity: RigiditySettings = field(default_factory=RigiditySettings)
     noise: NoiseSettings = field(default_factory=NoiseSettings)
+    outliers: OutlierSettings = field(default_factory=OutlierSettings)
     clustering: ClusteringSettings = field(default_factory=ClusteringSettings)
     poses: PoseSettings = field(default_factory=PoseSettings)
     joints: JointSettings = field(default_factory=JointSettings)
+    evidence: EvidenceSettings = field(default_factory=EvidenceSettings)
     attach: AttachSettings = field(default_factory=AttachSettings)
     structure: StructureSettings = field(default_factory=StructureSettings)
     values: ValueSettings = field(default_factory=ValueSettings)

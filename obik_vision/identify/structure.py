@@ -24,7 +24,10 @@ from obik_vision.identify.types import Joint, PairMotion, Structure
 
 
 def _fit_residual(p: PairMotion) -> float:
-    """How far a 1-DoF relation is from exact (largest residual singular value / threshold)."""
+    """How far a 1-DoF relation is from exact (largest residual singular value / threshold; its
+    fit's RMS residual where evidence decided it)."""
+    if p.evidence is not None:
+        return float(p.evidence.rms_m[p.kind])
     sv = p.sv_pivot if p.kind == "revolute" else p.sv_translation[1:]
     return float(np.nanmax(sv) / p.threshold)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -148,6 +149,8 @@ class PairMotion:
         A point on a revolute axis (camera frame at the reference), metres; NaN otherwise.
     frames : int
         Frames where both poses were valid.
+    evidence : Evidence or None
+        The fits that decided the type, where it was decided by evidence (``joints.by_evidence``).
     """
 
     parent: int
@@ -161,6 +164,7 @@ class PairMotion:
     axis: np.ndarray
     pivot: np.ndarray
     frames: int
+    evidence: Any = None  # identify.evidence.Evidence (that module imports this one)
 
 
 @dataclass(frozen=True)
@@ -255,3 +259,4 @@ class Identification:
     structure: Structure
     trajectory: JointTrajectory
     notes: tuple[str, ...] = field(default_factory=tuple)
+    sigma_data_m: float | None = None  # the noise the data show (also when one was given); None: not estimable

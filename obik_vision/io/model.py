@@ -110,7 +110,7 @@ def mechanism_from(ident: Identification, tracks: Tracks, tracks_path: str = "")
         joints=tuple(joints),
         n_keypoints=tracks.n_points,
         keypoint_body=np.asarray(cl.labels, np.int64),
-        noise=Noise(float(ident.sigma_m), ident.sigma_source),
+        noise=Noise(float(ident.sigma_m), ident.sigma_source, ident.sigma_data_m),
         camera=Camera(intr.width, intr.height, np.asarray(intr.K, float)),
         reference_frame=int(poses.reference_frame),
         reference_time_s=float(tracks.times[poses.reference_frame]),
@@ -132,6 +132,15 @@ def mechanism_from(ident: Identification, tracks: Tracks, tracks_path: str = "")
         tracks=tracks_path,
         version=__version__,
     )
+
+
+def _noise_doc(noise) -> dict[str, Any]:
+    """model.json's ``noise``; ``data_sigma_m`` only where the data gave an estimate (older
+    models have none, and read the same)."""
+    doc: dict[str, Any] = {"sigma_m": noise.sigma_m, "source": noise.source}
+    if noise.data_sigma_m is not None:
+        doc["data_sigma_m"] = noise.data_sigma_m
+    return doc
 
 
 def model_dict(mechanism: Mechanism) -> dict[str, Any]:
@@ -183,7 +192,7 @@ def model_dict(mechanism: Mechanism) -> dict[str, Any]:
         "schema": MODEL_SCHEMA,
         "obik_vision_version": m.version,
         "tracks": m.tracks,
-        "noise": {"sigma_m": m.noise.sigma_m, "source": m.noise.source},
+        "noise": _noise_doc(m.noise),
         "camera": {"width": m.camera.width, "height": m.camera.height, "K": m.camera.K.tolist()},
         "reference_frame": m.reference_frame,
         "reference_time_s": m.reference_time_s,
@@ -495,7 +504,13 @@ def parse_model(doc: Any, path: pathlib.Path | str = "model.json") -> Mechanism:
         joints=tuple(joints),
         n_keypoints=n_kp,
         keypoint_body=keypoint_body,
-        noise=Noise(sigma, r.string(noise.get("source", "given"), "noise.source")),
+        noise=Noise(
+            sigma,
+            r.string(noise.get("source", "given"), "noise.source"),
+            None
+            if noise.get("data_sigma_m") is None
+            else r.number(noise["data_sigma_m"], "noise.data_sigma_m", lo=0.0),
+        ),
         camera=Camera(width, height, K),
         reference_frame=r.integer(doc["reference_frame"], "reference_frame", 0),
         reference_time_s=r.number(doc.get("reference_time_s", 0.0), "reference_time_s"),

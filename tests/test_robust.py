@@ -1,0 +1,132 @@
+"""Identification on data that breaks its assumptions: wrong observations, a misstated noise."""
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from obik_vision.evaluate import with_uniform_outliers
+from obik_vision.identify.clustering import adjusted_rand_index
+from obik_vision.identify.pipeline import identify
+from obik_vision.identify.robust import distance_modes, wrong_observations
+
+from .helpers import chain_world
+
+
+def _corrupted(world, fraction, seed=1):
+    p, wrong = with_uniform_outliers(world.tracks.positions, fraction, np.random.default_rng(seed))
+    return replace(world.tracks, positions=p), wrong
+
+
+def _right(ident, world) -> bool:
+    labels = ident.clustering.labels
+    kept = labels >= 0
+    types = [j.type for j in ident.structure.joints]
+    parents = [(j.parent, j.child) for j in ident.structure.joints]
+    return (
+        ident.clustering.n_bodies == 3
+        and adjusted_rand_index(labels[kept], world.body[kept]) == 1.0
+        and types == [j.type for j in world.joints]
+        and len({p for p, _ in parents}) == 2  # a chain: ground -> 1 -> 2
+        and not ident.structure.unidentified
+    )
+
+
+def test_uniform_outliers_replace_the_fraction_asked_within_the_box():
+    w = chain_world(sigma_m=0.001, missing=0.2)
+    p, wrong = with_uniform_outliers(w.tracks.positions, 0.2, np.random.default_rng(0))
+    seen = w.tracks.visible
+    assert wrong.sum() == round(0.2 * seen.sum()) and not (wrong & ~seen).any()
+    box = w.tracks.positions[seen]
+    assert (p[wrong] >= box.min(axis=0)).all() and (p[wrong] <= box.max(axis=0)).all()
+    assert np.array_equal(p[seen & ~wrong], w.tracks.positions[seen & ~wrong])
+
+
+def test_distance_mode_of_a_rigid_pair_survives_a_third_of_its_frames_wrong():
+    rng = np.random.default_rng(0)
+    n_frames = 120
+    a = rng.normal(0, 0.001, (n_frames, 3))
+    b = np.array([0.1, 0.0, 0.0]) + rng.normal(0, 0.001, (n_frames, 3))
+    bad = rng.random(n_frames) < 0.35
+    b[bad] = rng.uniform(-0.5, 0.5, (int(bad.sum()), 3))
+    P = np.stack([a, b])
+    mode, scale, support = distance_modes(P, np.ones((2, n_frames), bool))
+    assert abs(mode[0, 1] - 0.1) < 0.001  # the mean is centimetres off
+    assert abs(np.mean(np.linalg.norm(a - b, axis=1)) - 0.1) > 0.05
+    # a distance's noise is sqrt(2) mm; the frames at the mode are the clean ones
+    assert 0.001 < scale[0, 1] < 0.002
+    assert abs(support[0, 1] - (~bad).mean()) < 0.05
+
+
+@pytest.mark.parametrize("fraction", [0.05, 0.2, 0.35])
+def test_wrong_observations_are_found_and_cost_little_else(fraction):
+    w = chain_world(sigma_m=0.001, missing=0.1, n_frames=100)
+    tracks, wrong = _corrupted(w, fraction)
+    found, _ = wrong_observations(tracks.positions, tracks.visible)
+    assert (found & wrong).sum() >= 0.97 * wrong.sum()
+    clean = tracks.visible & ~wrong
+    # a right observation is lost where fewer than 3 of its partners are right there too
+    assert (found & clean).sum() <= 0.3 * clean.sum()
+
+
+def test_clean_tracks_lose_no_observation():
+    w = chain_world(sigma_m=0.001, missing=0.1, n_frames=100)
+    found, _ = wrong_observations(w.tracks.positions, w.tracks.visible)
+    assert found.sum() <= 0.002 * w.tracks.visible.sum()
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.05, 0.2, 0.35])
+def test_identification_with_wrong_observations_is_right(fraction):
+    w = chain_world(sigma_m=0.001, missing=0.1, n_frames=100)
+    tracks, _ = _corrupted(w, fraction)
+    ident = identify(tracks, 0.001)
+    assert _right(ident, w), [(j.parent, j.child, j.type) for j in ident.structure.joints]
+
+
+def test_without_the_robust_steps_a_few_wrong_observations_break_it():
+    """The control: the plain pipeline (the paper's) on the same tracks finds no chain."""
+    from obik_vision.errors import InputError
+    from obik_vision.identify.settings import IdentifySettings
+
+    w = chain_world(sigma_m=0.001, missing=0.1, n_frames=100)
+    tracks, _ = _corrupted(w, 0.05)
+    try:
+        ident = identify(tracks, 0.001, IdentifySettings(robust=False))
+    except InputError:
+        return
+    assert not _right(ident, w)
+
+
+@pytest.mark.parametrize("factor", [0.5, 1.0, 2.0, 5.0])
+def test_a_misstated_noise_does_not_change_the_types(factor, caplog):
+    w = chain_world(sigma_m=0.001, missing=0.1, n_frames=100, types=("revolute", "prismatic"))
+    with caplog.at_level(logging.WARNING, logger="obik_vision"):
+        ident = identify(w.tracks, factor * 0.001)
+    assert _right(ident, w)
+    warned = [r.getMessage() for r in caplog.records if "far from" in r.getMessage()]
+    if factor == 5.0:
+        assert len(warned) == 1 and "5 mm" in warned[0]
+        assert ident.sigma_source == warned[0]
+        assert 0.0007 < ident.sigma_m < 0.002
+    elif factor == 1.0:  # (at 0.5 and 2, the estimate's own error decides whether it warns)
+        assert not warned and ident.sigma_source == "given"
+
+
+def test_a_body_whose_points_do_not_move_as_one_means_cannot_decide():
+    """The check identification makes before it writes a chain: a body whose pose fits leave
+    its points, in the median frame, 5 times their 3D noise or more is not one body."""
+    from types import SimpleNamespace
+
+    from obik_vision.errors import InputError
+    from obik_vision.identify.pipeline import _check_explained
+    from obik_vision.identify.settings import DEFAULT_SETTINGS
+
+    sigma = 0.001
+    rms = np.full((40, 2), np.sqrt(3) * sigma)
+    rms[:5, 1] = 0.1  # a few frames spoilt by wrong observations: still one body
+    poses = SimpleNamespace(valid=np.ones((40, 2), bool), rms_residual_m=rms)
+    _check_explained(poses, sigma, DEFAULT_SETTINGS)
+    rms[:, 1] = 6 * np.sqrt(3) * sigma
+    with pytest.raises(InputError, match="cannot decide: body 1's pose fits"):
+        _check_explained(poses, sigma, DEFAULT_SETTINGS)
