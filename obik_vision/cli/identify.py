@@ -143,7 +143,12 @@ def identify_to_folder(
         len(st.joints),
         ", ".join(j.type for j in st.joints) or "none",
         1000 * ident.sigma_m,
-        ident.sigma_source,
+        ident.sigma_source
+        + (
+            f"; the data show {1000 * ident.sigma_data_m:.3g} mm"
+            if ident.sigma_source == "given" and ident.sigma_data_m
+            else ""
+        ),
     )
     for note in ident.notes:  # what the data could not decide is a warning; bookkeeping is not
         (log.warning if note in st.notes else log.info)("%s", note)
