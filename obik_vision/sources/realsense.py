@@ -23,6 +23,7 @@ import pathlib
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -172,8 +173,8 @@ class _BagStreams:
     align: DepthToColour
 
 
-def _first(bag: rosbag.Bag, topic: str, what: str) -> memoryview:
-    """The first message of ``topic``, serialised, or an error saying what the recording lacks."""
+def _first(bag: rosbag.Bag, topic: str, what: str) -> Any:
+    """The first message of ``topic``, deserialised, or an error saying what the recording lacks."""
     if bag.count(topic) == 0:
         raise InputError(f"{bag.path}: the recording has no {what} (topic {topic})")
     return bag.message(topic)
@@ -214,8 +215,8 @@ def _bag_metadata(bag: rosbag.Bag, colour_topic: str, depth_topic: str) -> _BagS
     # identity), so depth -> colour goes through the reference.
     depth_to_colour = _extrinsics(bag, colour, "colour") @ np.linalg.inv(_extrinsics(bag, depth, "depth"))
     device = {}
-    for k in range(bag.count("/device_0/info")):
-        key, value = rosbag.key_value(bag.message("/device_0/info", k), f"{path}: device info")
+    for _, _, message in bag.messages(["/device_0/info"]):
+        key, value = rosbag.key_value(message, f"{path}: device info")
         device[key] = value
     intrinsics = CameraIntrinsics.from_K(c_info.K, c_info.width, c_info.height)
     info = StreamInfo(
@@ -305,7 +306,7 @@ class RSBagSource:
             self.frame_count = len(self._pairs)
             first = colour_s[self._pairs[0][0]]
             self.times = np.array([colour_s[c] - first for c, _ in self._pairs])
-            self._frame(bag, 0)  # the first frame decodes, or the bag is refused now
+            next(self._frames(bag))  # the first frame decodes, or the bag is refused now
         self.dropped_frames: tuple[FrameGap, ...] = find_gaps(self.times, 1.0 / self.fps)
         log_gaps(str(self.path), self.dropped_frames, 1.0 / self.fps)
         self.real_timestamps = True
@@ -320,14 +321,33 @@ class RSBagSource:
 
     def __iter__(self) -> Iterator[RGBDFrame]:
         with rosbag.Bag(self.path) as bag:
-            for k in range(self.frame_count):
-                yield self._frame(bag, k)
+            yield from self._frames(bag)
 
-    def _frame(self, bag: rosbag.Bag, k: int) -> RGBDFrame:
+    def _frames(self, bag: rosbag.Bag) -> Iterator[RGBDFrame]:
+        """The frames in order, from one pass over the two streams (each chunk decompressed once):
+        a frame's messages are kept from the first of them read until the later one is."""
+        wanted = {
+            self.colour_topic: {c: k for k, (c, _) in enumerate(self._pairs)},
+            self.depth_topic: {d: k for k, (_, d) in enumerate(self._pairs)},
+        }
+        held: dict[int, dict[str, object]] = {}
+        k_next = 0
+        for topic, rank, message in bag.messages([self.colour_topic, self.depth_topic]):
+            k = wanted[topic].get(rank)
+            if k is None:
+                continue  # a frame without a partner
+            held.setdefault(k, {})[topic] = message
+            while len(held.get(k_next, ())) == 2:
+                parts = held.pop(k_next)
+                yield self._frame(k_next, parts[self.colour_topic], parts[self.depth_topic])
+                k_next += 1
+        if k_next < self.frame_count:
+            raise InputError(f"{self.path}: frame {k_next}: its messages are in the index but not in the file")
+
+    def _frame(self, k: int, colour_message: object, depth_message: object) -> RGBDFrame:
         what = f"{self.path}: frame {k}"
-        colour_k, depth_k = self._pairs[k]
-        colour = rosbag.image(bag.message(self.colour_topic, colour_k), f"{what} (colour)")
-        depth = rosbag.image(bag.message(self.depth_topic, depth_k), f"{what} (depth)")
+        colour = rosbag.image(colour_message, f"{what} (colour)")
+        depth = rosbag.image(depth_message, f"{what} (depth)")
         K, camera = self.intrinsics, self.align.depth
         if colour.encoding.upper() not in _COLOUR_CHANNELS or colour.pixels.shape[:2] != (K.height, K.width):
             raise InputError(
