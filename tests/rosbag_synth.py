@@ -115,13 +115,15 @@ def synthetic_bag(
     colour: bool = True,
     compression: str = "none",
     depth_missing: tuple[int, ...] = (),
+    depth_offset_s: float = 0.0,
 ) -> pathlib.Path:
     """A RealSense bag of ``len(times_s)`` frames recorded at ``times_s`` (seconds from the start),
     with the connection records of ``real_bag`` (None: rosbags' ROS 1 definitions); its chunks
     ``none``, ``bz2`` or ``lz4`` compressed.
 
     Frame k: colour (k, 2k, 3k) everywhere (RGB), depth 1000 + k units of 1 mm everywhere (none
-    recorded for the frames in ``depth_missing``).
+    recorded for the frames in ``depth_missing``), recorded and stamped ``depth_offset_s`` after
+    the colour (at least 0.01 s before it).
     """
     connections = real_connections(real_bag) if real_bag is not None else ros_connections()
     K = [0.9 * width, 0.0, width / 2 - 0.5, 0.0, 0.9 * width, height / 2 - 0.5, 0.0, 0.0, 1.0]
@@ -145,10 +147,11 @@ def synthetic_bag(
             (f"{COLOUR}/tf/0", t0, _transform()),
         ]
     for k, t in enumerate(times_s):
-        ns = 1_000_000 + round(t * 1e9)
+        ns = 10_000_000 + round(t * 1e9)
         if k not in depth_missing:
             depth = np.full((height, width), 1000 + k, "<u2")
-            msgs.append((f"{DEPTH}/image/data", ns, _image(200 + k, ns, "mono16", depth)))
+            depth_ns = ns + round(depth_offset_s * 1e9)
+            msgs.append((f"{DEPTH}/image/data", depth_ns, _image(200 + k, depth_ns, "mono16", depth)))
         if colour:
             rgb = np.empty((height, width, 3), np.uint8)
             rgb[:] = (k, 2 * k, 3 * k)

@@ -107,7 +107,8 @@ def test_real_bag_colour_is_paired_with_the_depth_frame_recorded_nearest(bag_rea
         colour_ns = bag.index.message_times_ns[source.colour_topic]
         nearest = int(np.argmin(np.abs(depth_ns - colour_ns[0])))
         raw = rosbag.image(bag.message(source.depth_topic, nearest), "nearest depth frame").pixels
-    assert nearest == 0  # 54 ms before the colour frame; the other is 114 ms after it
+    # 54 ms before the colour frame; the other, which librealsense pairs (see RSBagSource), is 114 ms after it
+    assert nearest == 0
     aligned = source.align(raw)
     np.testing.assert_array_equal(np.isnan(frames[0].depth_m), aligned == 0)
     np.testing.assert_allclose(frames[0].depth_m[aligned > 0], aligned[aligned > 0] / 1000.0, rtol=TOL["float32_rel"])
@@ -136,6 +137,57 @@ def test_bag_backprojection_matches_open3ds_point_cloud(bag_read, open3d_bag_fra
     both = np.isfinite(ours).all(axis=1)
     assert both.mean() > 0.9
     assert np.abs(ours[both] - theirs[v, u][both]).max() < 1e-3
+
+
+def _librealsense_framesets(path: pathlib.Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """pyrealsense2's playback of a bag, every frame (not real time): per colour+depth frameset,
+    (colour, raw depth, depth aligned to colour by its rs2::align)."""
+    rs = pytest.importorskip("pyrealsense2", reason="pyrealsense2 (the [realsense] extra) is not installed")
+    pipe, config = rs.pipeline(), rs.config()
+    rs.config.enable_device_from_file(config, str(path), repeat_playback=False)
+    profile = pipe.start(config)
+    profile.get_device().as_playback().set_real_time(False)
+    align, out = rs.align(rs.stream.color), []
+    try:
+        while True:
+            ok, frames = pipe.try_wait_for_frames(1000)  # playback's end: no frame for 1 s
+            if not ok:
+                return out
+            colour, depth = frames.get_color_frame(), frames.get_depth_frame()
+            if colour and depth:
+                aligned = align.process(frames).get_depth_frame()
+                out.append(tuple(np.asanyarray(f.get_data()).copy() for f in (colour, depth, aligned)))
+    finally:
+        pipe.stop()
+
+
+def test_real_bag_alignment_is_pyrealsense2s_bit_for_bit_with_its_rounding(bag_read):
+    """pyrealsense2 2.59 rounds a projected corner by truncation (librealsense's generic path),
+    Open3D's librealsense to nearest (its SSE path): each is matched exactly in its own mode."""
+    source, frames = bag_read
+    [(colour, raw, theirs)] = _librealsense_framesets(_need(BAG))
+    with rosbag.Bag(_need(BAG)) as bag:
+        second = rosbag.image(bag.message(source.depth_topic, 1), "depth frame 1").pixels
+    np.testing.assert_array_equal(raw, second)  # it pairs the colour frame with depth message 1, as Open3D does
+    np.testing.assert_array_equal(colour, frames[0].rgb)
+    a = source.align
+    truncating = DepthToColour(a.depth, a.colour, a.depth_to_colour, source.depth_units_per_m, rounding="truncate")
+    np.testing.assert_array_equal(truncating(raw), theirs)
+    # the two roundings move box edges by one pixel: a third of this frame's pixels differ
+    assert 0.2 < (a(raw) != theirs).mean() < 0.5
+
+
+@pytest.mark.parametrize("depth_offset_s", [0.005, -0.005])
+def test_librealsense_pairs_streams_in_step_as_we_do(tmp_path, depth_offset_s):
+    """At 30 fps with depth 5 ms after or before colour, every colour+depth pair librealsense's
+    pipeline gives is ours (it may drop the first colour frame where depth came first)."""
+    times = [k / 30 for k in range(8)]
+    bag = synthetic_bag(tmp_path / "step.bag", _need(BAG), times, depth_offset_s=depth_offset_s)
+    source = RSBagSource(bag)
+    assert source._pairs == [(k, k) for k in range(8)]
+    # frame k is colour (k, 2k, 3k) and depth 1000 + k: the values name the messages paired
+    theirs = [(int(c[0, 0, 0]), int(d[0, 0]) - 1000) for c, d, _ in _librealsense_framesets(bag)]
+    assert len(theirs) >= 7 and theirs == source._pairs[-len(theirs) :]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -5,21 +5,34 @@ viewpoint, colour from the RGB camera's, with each stream's intrinsics and the t
 them. Every depth pixel is lifted to 3D, moved into the colour camera and projected; it covers
 the colour pixels between the projections of its top-left and bottom-right corners (one pixel
 when the depth image is the finer of the two), and where several depth pixels land on one colour
-pixel the nearest wins. This follows librealsense's own arithmetic (float32, its rounding and
-distortion handling), so an aligned frame is bit for bit the one its SDK (and Open3D's bag reader,
-which calls it) gives; the test suite checks that on a real D435 recording.
+pixel the nearest wins. This follows librealsense's own arithmetic (float32, its distortion
+handling), in either of its two roundings of a projected corner, which move a box edge by one
+pixel where they differ (a third of the pixels of the real D435 frame):
+
+- ``rounding="even"`` (the default): its SSE path, ``(p + 0.5)`` rounded to nearest, ties to
+  even, as the librealsense inside Open3D (0.20) aligns, live (:class:`RealSenseSource`) and in
+  its bag reader;
+- ``rounding="truncate"``: its generic path, ``static_cast<int>(p + 0.5f)``, as the pyrealsense2
+  2.59 wheels align.
+
+The test suite checks each, on the real D435 recording, against the library that uses it: every
+pixel the same, bit for bit (Open3D's ``RSBagReader`` and pyrealsense2's ``rs2::align`` given the
+same depth frame; tests/test_sources.py).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
+from numba import njit
 
 # librealsense's distortion model names, as its recorder writes them into camera_info.
 _INVERSE_BROWN_CONRADY = "Inverse Brown Conrady"
 _MODIFIED_BROWN_CONRADY = "Modified Brown Conrady"
 MAX_BOX_PX = 32  # widest box of colour pixels one depth pixel fills (a 6x coarser depth image: 10)
+Rounding = Literal["even", "truncate"]
 
 
 @dataclass(frozen=True)
@@ -79,9 +92,10 @@ def _corner_rays(depth: StreamCamera, offset: float) -> tuple[np.ndarray, np.nda
 
 
 def _colour_pixels(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, colour: StreamCamera, depth_to_colour: np.ndarray
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, colour: StreamCamera, depth_to_colour: np.ndarray, rounding: Rounding
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Integer colour pixel of each (x z, y z, z) point, rounded as librealsense's SSE path does."""
+    """Integer colour pixel of each (x z, y z, z) point, rounded as librealsense's path of that
+    ``rounding`` does."""
     f32 = np.float32
     R, t = depth_to_colour[:3, :3].astype(f32), depth_to_colour[:3, 3].astype(f32)
     px, py = z * x, z * y
@@ -94,10 +108,12 @@ def _colour_pixels(
         qx, qy = _modified_brown_conrady(qx, qy, colour.coeffs.astype(f32))
     u = qx * f32(colour.K[0, 0]) + f32(colour.K[0, 2])
     v = qy * f32(colour.K[1, 1]) + f32(colour.K[1, 2])
-    # (p + 0.5) rounded to nearest, ties to even (_mm_cvtps_epi32), not truncated; then clipped
-    # to one pixel beyond the image (a margin the caller drops), which keeps every box's part
-    # inside the image; a point behind the camera or at infinity goes to the margin.
-    u, v = np.rint(u + f32(0.5)), np.rint(v + f32(0.5))
+    # (p + 0.5) rounded to nearest, ties to even (_mm_cvtps_epi32), or truncated toward zero
+    # (static_cast<int>); then clipped to one pixel beyond the image (a margin the caller drops),
+    # which keeps every box's part inside the image; a point behind the camera or at infinity
+    # goes to the margin.
+    to_int = np.rint if rounding == "even" else np.trunc
+    u, v = to_int(u + f32(0.5)), to_int(v + f32(0.5))
     bad = ~(np.isfinite(u) & np.isfinite(v))
     u[bad], v[bad] = -1, -1
     np.clip(u, -1, colour.width, out=u)
@@ -115,9 +131,22 @@ class DepthToColour:
         Rigid transform taking points in the depth camera's frame into the colour camera's.
     units_per_m : float
         Raw depth units per metre.
+    rounding : {"even", "truncate"}
+        How a projected corner becomes a pixel: as librealsense's SSE path (Open3D's build) or
+        its generic path (pyrealsense2's wheels) does (see the module's description).
     """
 
-    def __init__(self, depth: StreamCamera, colour: StreamCamera, depth_to_colour: np.ndarray, units_per_m: float):
+    def __init__(
+        self,
+        depth: StreamCamera,
+        colour: StreamCamera,
+        depth_to_colour: np.ndarray,
+        units_per_m: float,
+        rounding: Rounding = "even",
+    ):
+        if rounding not in ("even", "truncate"):
+            raise ValueError(f"rounding {rounding!r}: choose 'even' or 'truncate'")
+        self.rounding: Rounding = rounding
         self.depth, self.colour = depth, colour
         self.depth_to_colour = np.asarray(depth_to_colour, dtype=np.float64)
         self.scale = np.float32(1.0 / units_per_m)
@@ -137,30 +166,43 @@ class DepthToColour:
         """(depth.height, depth.width) uint16 raw depth -> (colour.height, colour.width) uint16, 0 = none."""
         if raw.shape != (self.depth.height, self.depth.width):
             raise ValueError(f"depth image {raw.shape}, expected {(self.depth.height, self.depth.width)}")
-        flat = raw.ravel()
-        have = np.flatnonzero(flat)
-        values = flat[have].astype(np.uint32)  # the output's type: ufunc.at is slow on mixed types
+        # every pixel projected, those without a reading (0) skipped when filling: cheaper than
+        # gathering the others first (a D435 frame has a reading almost everywhere)
+        values = raw.ravel()
         z = values.astype(np.float32) * self.scale
-        x, y = self._top_left
-        u0, v0 = _colour_pixels(x[have], y[have], z, self.colour, self.depth_to_colour)
+        u0, v0 = _colour_pixels(*self._top_left, z, self.colour, self.depth_to_colour, self.rounding)
         if self._bottom_right is not None:
-            x, y = self._bottom_right
-            u1, v1 = _colour_pixels(x[have], y[have], z, self.colour, self.depth_to_colour)
+            u1, v1 = _colour_pixels(*self._bottom_right, z, self.colour, self.depth_to_colour, self.rounding)
         else:
             u1, v1 = u0, v0
-        W, H = self.colour.width, self.colour.height
-        none = np.iinfo(np.uint32).max
-        out = np.full((H + 2) * (W + 2), none, np.uint32)  # the image with a one-pixel margin
-        span_u, span_v = u1 - u0, v1 - v0
-        first = (v0 + 1) * (W + 2) + (u0 + 1)
+        return _fill_boxes(u0, v0, u1, v1, values, self.colour.width, self.colour.height)
+
+
+@njit(cache=True)
+def _fill_boxes(
+    u0: np.ndarray, v0: np.ndarray, u1: np.ndarray, v1: np.ndarray, values: np.ndarray, W: int, H: int
+) -> np.ndarray:
+    """(H, W) uint16: each depth value but 0 written over its box of colour pixels (corners
+    ``u0, v0`` to ``u1, v1``, clipped to one pixel beyond the image), the nearest where boxes
+    overlap, 0 where none lands. One compiled pass (cached beside the module): numpy's ``minimum.at`` over each box
+    offset took most of a frame's time."""
+    none = np.uint16(0xFFFF)  # above any depth: a pixel no box reached (0 is "no reading" in raw)
+    out = np.full((H + 2, W + 2), none, np.uint16)  # the image with a one-pixel margin
+    for i in range(values.shape[0]):
         # a box whose corners cross covers nothing; one wider than MAX_BOX_PX comes from a point
         # near the colour camera's plane, whose projection means nothing (librealsense smears it)
-        boxed = np.flatnonzero((span_u >= 0) & (span_v >= 0) & (span_u <= MAX_BOX_PX) & (span_v <= MAX_BOX_PX))
-        for dv in range(int(span_v.max(initial=0)) + 1):
-            rows = boxed[span_v[boxed] >= dv] if dv else boxed
-            for du in range(int(span_u[rows].max(initial=0)) + 1):
-                take = rows[span_u[rows] >= du] if du else rows
-                np.minimum.at(out, first[take] + (dv * (W + 2) + du), values[take])  # the nearest depth wins
-        out[out == none] = 0
-        out = out.reshape(H + 2, W + 2)[1:-1, 1:-1]
-        return out.astype(np.uint16).reshape(H, W)
+        if u1[i] < u0[i] or v1[i] < v0[i] or u1[i] - u0[i] > MAX_BOX_PX or v1[i] - v0[i] > MAX_BOX_PX:
+            continue
+        d = values[i]
+        if d == 0:
+            continue  # no reading
+        for v in range(v0[i] + 1, v1[i] + 2):
+            for u in range(u0[i] + 1, u1[i] + 2):
+                if d < out[v, u]:
+                    out[v, u] = d  # the nearest depth wins
+    inner = out[1:-1, 1:-1].copy()
+    for v in range(H):
+        for u in range(W):
+            if inner[v, u] == none:
+                inner[v, u] = 0
+    return inner

@@ -2,11 +2,12 @@
 
 A recording is read directly: a RealSense ``.bag`` is a ROS bag (:mod:`obik_vision.sources.rosbag`)
 holding each stream as the camera took it, with its intrinsics and the transform between the
-streams, and depth is aligned to colour here as librealsense does it
-(:mod:`obik_vision.sources.align`), bit for bit. Reading it ourselves rather than through Open3D's
-``RSBagReader`` makes a pass deterministic and as fast as the disk: that reader plays the file in
-real time and drops frames whenever its thread falls behind, without saying which; it also names
-no fault of a file it cannot open, and hides the frames' times.
+streams, read with ``rosbags``, and depth is aligned to colour here as librealsense does it
+(:mod:`obik_vision.sources.align`, bit for bit with the librealsense in Open3D). Reading it
+ourselves rather than through Open3D's ``RSBagReader`` makes a pass deterministic and as fast as
+the disk: that reader plays the file in real time and drops frames whenever its thread falls
+behind, without saying which; it also names no fault of a file it cannot open, and hides the
+frames' times.
 
 A live camera goes through librealsense as Open3D ships it (``open3d.t.io.RealSenseSensor``),
 which aligns depth to colour (``rs2::align``), so a frame's depth is registered to its colour image
@@ -236,7 +237,14 @@ class RSBagSource:
 
     Each colour frame is paired with the depth frame recorded nearest to it, closest pairs first
     and each depth frame at most once, within one colour frame period; a colour frame left without
-    depth is not yielded (a warning says how many).
+    depth is not yielded (a warning says how many). For streams in step this is librealsense's
+    pairing (its pipeline gives the same pairs, checked at 30 fps with depth 5 ms either side,
+    though it may drop the first colour frame). Where a colour frame has no depth frame within
+    half a period, librealsense leaves the frames unsynchronised and its pipeline completes the
+    set with the next depth frame to arrive; here the nearest is taken: the real D435 test bag's
+    colour frame gets depth message 0 (54 ms before it), librealsense and Open3D message 1 (114 ms
+    after it), so 258,288 of the 307,200 aligned pixels differ from theirs. Aligning their depth
+    frame gives theirs exactly (:mod:`obik_vision.sources.align`).
 
     Parameters
     ----------
