@@ -301,8 +301,8 @@ class ValueSettings:
     Attributes
     ----------
     max_nfev : int
-        Levenberg-Marquardt iterations allowed to the refinement; from the closed-form start
-        it converges in a handful.
+        Residual evaluations allowed to the refinement's solver (scipy's ``least_squares``);
+        from the closed-form start it converges in a handful to a few dozen.
     max_refine_points : int
         Best-seen points per body carried in the refinement; the rest follow in closed form.
         A body's motion is pinned by its points' noise over the root of their number: past a

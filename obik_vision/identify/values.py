@@ -10,17 +10,18 @@ frame's joint values; its residuals are the keypoint observations over sigma. Ea
 motion is thereby constrained to its single identified DoF, about one axis fitted to all frames,
 and frames where a body shows only three or four points borrow strength from the rest: this is
 what approaches the Cramer-Rao bound. The gauge is fixed by zero joint values at the reference
-frame and pivots kept perpendicular to the initial axis.
+frame and pivots kept perpendicular to the initial axis. scipy's trust-region least squares
+solves it on the sparse Jacobian (``refine``; tools/bench_values.py compares solvers).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
-from scipy.sparse import csr_matrix, diags
-from scipy.sparse.linalg import spsolve
+from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
 
 from obik_vision.identify.joints import node_poses
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
@@ -127,10 +128,6 @@ class _Model:
             _fill_gaps(values0[:, j], jt.type == "revolute")[f]
             for j, (f, jt) in enumerate(zip(self.theta_frames, self.joints))
         ]
-        self.theta_cols = np.arange(self.geom_off[-1], self.pts_off)
-        self.theta_frame = np.concatenate(self.theta_frames).astype(int)
-        self.theta_joint = np.concatenate([np.full(len(f), j) for j, f in enumerate(self.theta_frames)]).astype(int)
-        self.other_cols = np.setdiff1d(np.arange(self.pts_off + 3 * len(self.pt_index)), self.theta_cols)
         self.x0 = np.concatenate([np.zeros(self.geom_off[-1]), *theta0, x0.reshape(-1)])
         self._seed_gaps(values0)
 
@@ -241,40 +238,6 @@ class _Model:
         M[..., :3, :3], M[..., :3, 3], M[..., 3, 3] = R, t, 1.0
         return {n: M[:, n] for n in range(kin.n_nodes)}
 
-    def schur_solve(self, A, b):
-        """Solve A x = b by eliminating the joint values, whose blocks are per frame (J x J).
-
-        Joint values of different frames never share an observation, so A restricted to them is
-        block diagonal: invert it frame by frame, solve the small dense system that remains for
-        the geometry and the points, then back-substitute.
-        """
-        th = self.theta_cols
-        g = self.other_cols
-        A = A.tocsr()
-        Att = A[th][:, th].tocoo()
-        n_j = len(self.joints)
-        B = np.zeros((self.n_frames, n_j, n_j))  # identity padding for absent (joint, frame) pairs
-        present = np.zeros((self.n_frames, n_j), bool)
-        present[self.theta_frame, self.theta_joint] = True
-        B[:, np.arange(n_j), np.arange(n_j)] = np.where(present, 0.0, 1.0)
-        np.add.at(B, (self.theta_frame[Att.row], self.theta_joint[Att.row], self.theta_joint[Att.col]), Att.data)
-        Binv = np.linalg.inv(B)
-        # the inverse as a sparse matrix over the theta columns
-        f, jr, jc = np.nonzero(present[:, :, None] & present[:, None, :])
-        pos = np.full((self.n_frames, n_j), -1)
-        pos[self.theta_frame, self.theta_joint] = np.arange(len(th))
-        Tinv = csr_matrix((Binv[f, jr, jc], (pos[f, jr], pos[f, jc])), shape=(len(th), len(th)))
-        Agt = A[g][:, th]
-        Agg = A[g][:, g].toarray()
-        AgtTinv = Agt @ Tinv
-        S = Agg - (AgtTinv @ Agt.T).toarray()
-        rhs = b[g] - AgtTinv @ b[th]
-        xg = np.linalg.solve(S, rhs)
-        xt = Tinv @ (b[th] - Agt.T @ xg)
-        out = np.empty_like(b)
-        out[g], out[th] = xg, xt
-        return out
-
     def predict(self, x):
         """(O, 3) predicted positions of the observations, and the motions used."""
         motion = self.node_motion(x)
@@ -339,50 +302,6 @@ class _Model:
         return J
 
 
-@dataclass(frozen=True)
-class _Fit:
-    x: np.ndarray
-    fun: np.ndarray
-    success: bool
-    iterations: int
-
-
-def levenberg_marquardt(fun, jac, x0: np.ndarray, solve=None, max_iter: int = 50, rtol: float = 1e-7) -> _Fit:
-    """Sparse Levenberg-Marquardt on the normal equations (J^T J + lambda diag(J^T J)).
-
-    ``solve(A, b)`` solves a damped system (default: sparse LU). The refinement passes a Schur
-    complement solver, as in bundle adjustment: from the closed-form start it converges in a
-    handful of steps, an order of magnitude faster than an iterative trust-region solver.
-    """
-    solve = solve or (lambda A, b: spsolve(A.tocsc(), b))
-    x = np.asarray(x0, float).copy()
-    r = fun(x)
-    cost = float(r @ r)
-    lam = 1e-3
-    for it in range(1, max_iter + 1):
-        J = jac(x)
-        A = (J.T @ J).tocsr()
-        g = J.T @ r
-        diag = A.diagonal()
-        diag = np.where(diag > 0, diag, 1.0)
-        while True:
-            step = solve(A + diags(lam * diag), -g)
-            x_new = x + step
-            r_new = fun(x_new)
-            cost_new = float(r_new @ r_new)
-            if np.isfinite(cost_new) and cost_new <= cost:
-                break
-            lam *= 10.0
-            if lam > 1e12:
-                return _Fit(x, r, True, it)
-        gain = (cost - cost_new) / max(cost, 1e-300)
-        x, r, cost = x_new, r_new, cost_new
-        lam = max(lam / 10.0, 1e-12)
-        if gain < rtol or np.linalg.norm(step) < rtol * (1 + np.linalg.norm(x)):
-            return _Fit(x, r, True, it)
-    return _Fit(x, r, False, max_iter)
-
-
 def refine(
     structure: Structure,
     clustering: Clustering,
@@ -405,12 +324,23 @@ def refine(
         return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
     model = _Model(structure, clustering, poses, positions, visible, values0, settings, sigma_m)
     sigma = max(sigma_m, settings.rigidity.sigma_floor_m)
-    fit = levenberg_marquardt(
+    # scipy's trust-region solver on the sparse Jacobian, unknowns scaled by its columns (axis
+    # and pivot offsets, joint values in radians and points in metres differ in scale by orders
+    # of magnitude). tools/bench_values.py measured it against the Levenberg-Marquardt with a
+    # Schur complement it replaced, from the same start: the same cost (within 3e-7 relative)
+    # and joint values (within 0.02 degrees or mm) on ground-truth keypoint tracks of every
+    # scene and of a 1000-keypoint, 1000-frame chain, at 1.1 to 1.8 times its time (7.0 s
+    # against 5.0 s on the chain); on an image-track model it converged (a lower cost, values
+    # within 0.06 degrees) in a quarter to a third of the time the Levenberg-Marquardt took to
+    # use its 50 iterations unconverged.
+    fit = least_squares(
         lambda x: model.residuals(x, sigma),
-        lambda x: model.jacobian(x, sigma),
         model.x0,
-        solve=model.schur_solve,
-        max_iter=settings.values.max_nfev,
+        jac=lambda x: model.jacobian(x, sigma),
+        method="trf",
+        tr_solver="lsmr",
+        x_scale="jac",
+        max_nfev=settings.values.max_nfev,
     )
     axes, pivots, thetas, _ = model.unpack(fit.x)
     values = np.full_like(values0, np.nan)
