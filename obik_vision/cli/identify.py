@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from obik_vision.cli.common import Viewer, add_common_args, open_viz, positive_float, run
+from obik_vision.diagnosis import failure_notes
 from obik_vision.errors import InputError
 from obik_vision.identify.pipeline import IdentifySettings, identify
 from obik_vision.identify.types import Identification
@@ -103,6 +104,8 @@ def identify_to_folder(
         ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
     except InputError as exc:
         raise InputError(f"{o.tracks}: {exc}") from exc
+    failures = failure_notes(ident, tracks)  # what limits it, in words: into model.json and the log
+    ident = replace(ident, notes=ident.notes + failures)
     names = joint_names(ident)
     with open_viz(viz, "obik-identify") as v, staged_dir(o.out, overwrite) as stage:
         write_model(stage / "model.json", mechanism_from(ident, tracks, str(o.tracks)))
@@ -127,7 +130,7 @@ def identify_to_folder(
         ident.sigma_source,
     )
     for note in ident.notes:  # what the data could not decide is a warning; bookkeeping is not
-        (log.warning if note in st.notes else log.info)("%s", note)
+        (log.warning if note in st.notes or note in failures else log.info)("%s", note)
     return ident
 
 

@@ -1,0 +1,90 @@
+"""Why a body could not be identified, said in words from the tracks alone (no ground truth).
+
+:func:`failure_notes` reads an identification and its tracks and names what limits it, each in
+one line for the CLI, model.json and the report:
+
+- moving tracks left out of every body: "a region moving with N tracks only";
+- a moving body with few tracks a frame (a pose needs three points, an estimate many more);
+- a body narrow in the image: "body B is Z px wide in the image" (tracks cannot be spaced on it);
+- a joint that barely moved: "joint J moved X degrees: excite it more".
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from obik_vision.identify.types import Identification
+from obik_vision.tracks import Tracks
+
+# A track "moves" when its image position spans more than this over its life.
+MOVING_PX = 3.0
+# Fewest tracks a frame on a body for its pose to be estimated well (three make a pose).
+MIN_TRACKS_PER_FRAME = 6.0
+# A body narrower than this in the image holds too few well-spaced corners (the issue's 12 px).
+MIN_WIDTH_PX = 12.0
+# Least motion of a joint for its axis and values to stand out of the noise.
+MIN_TURN_RAD = np.radians(10.0)
+MIN_TRAVEL_M = 0.01
+
+
+def failure_notes(ident: Identification, tracks: Tracks) -> tuple[str, ...]:
+    """One line per limit found (see the module docstring); empty when nothing stands out."""
+    labels = ident.clustering.labels
+    st = ident.structure
+    notes = []
+    moving_px = _pixel_span(tracks) > MOVING_PX
+    left_out = (labels < 0) & moving_px
+    if left_out.sum() >= 3:
+        per_frame = tracks.visible[left_out].sum(axis=0)
+        notes.append(
+            f"a region moving with {int(left_out.sum())} tracks only ({per_frame.mean():.1f} a frame, too few or "
+            "too short-lived to form a body): a moving part may be missing; film it closer or longer"
+        )
+    for b in range(ident.clustering.n_bodies):
+        if b in st.static_bodies:
+            continue
+        mine = labels == b
+        per_frame = tracks.visible[mine].sum(axis=0)
+        seen = per_frame[per_frame > 0]
+        if len(seen) and np.median(seen) < MIN_TRACKS_PER_FRAME:
+            notes.append(f"body {b + 1} moves with {int(mine.sum())} tracks only ({np.median(seen):.0f} a frame)")
+        width = _width_px(tracks, mine)
+        if np.isfinite(width) and width < MIN_WIDTH_PX:
+            notes.append(f"body {b + 1} is {width:.0f} px wide in the image: film it closer or with a narrower lens")
+    for j, joint in enumerate(st.joints):
+        values = ident.trajectory.values[:, j]
+        if not np.isfinite(values).any():
+            continue
+        moved = float(np.nanmax(values) - np.nanmin(values))
+        if joint.type == "revolute" and moved < MIN_TURN_RAD:
+            notes.append(f"joint {j + 1} (revolute) moved {np.degrees(moved):.1f} degrees: excite it more")
+        elif joint.type == "prismatic" and moved < MIN_TRAVEL_M:
+            notes.append(f"joint {j + 1} (prismatic) moved {1000 * moved:.1f} mm: excite it more")
+    for b in st.unidentified:
+        notes.append(f"body {b + 1} moves but no 1-DoF joint to another body explains its motion")
+    return tuple(notes)
+
+
+def _pixel_span(tracks: Tracks) -> np.ndarray:
+    """(N,) largest extent of each track's image positions over its visible frames, px."""
+    px = np.where(tracks.visible[..., None], tracks.pixels, np.nan)
+    with warnings.catch_warnings():  # a track never seen has no extent: all-NaN rows are expected
+        warnings.simplefilter("ignore", RuntimeWarning)
+        span = np.nanmax(px, axis=1) - np.nanmin(px, axis=1)
+    return np.nan_to_num(span, nan=0.0).max(axis=1)
+
+
+def _width_px(tracks: Tracks, mine: np.ndarray) -> float:
+    """A body's width in the image: the median over frames of its tracks' spread across their
+    main direction (sqrt(12) times the smaller principal axis's sigma: a uniform strip's width)."""
+    widths = []
+    for k in range(tracks.n_frames):
+        sel = mine & tracks.visible[:, k]
+        if sel.sum() < 4:
+            continue
+        p = tracks.pixels[sel, k].astype(float)
+        cov = np.cov((p - p.mean(axis=0)).T)
+        widths.append(np.sqrt(12 * max(np.linalg.eigvalsh(cov)[0], 0.0)))
+    return float(np.median(widths)) if widths else float("nan")
