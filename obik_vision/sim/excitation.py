@@ -329,6 +329,8 @@ def _reached(sim: Simulator, policy, n_frames: int) -> float:
 def _warn_short(sim: Simulator, policy, n_frames: int, gains: np.ndarray) -> None:
     """One warning per joint the calibrated ``policy`` moves less than :func:`wanted_swing`."""
     swings = _swings(sim, policy, n_frames)
+    fastest = _excursion(sim, policy, n_frames)[2]
+    cap = _speed_caps(sim)
     m = sim.model
     ctrl_lo, ctrl_hi = m.actuator_ctrlrange.T
     limit = np.where(m.actuator_ctrllimited.astype(bool), np.maximum(np.abs(ctrl_lo), np.abs(ctrl_hi)), np.inf)
@@ -348,16 +350,21 @@ def _warn_short(sim: Simulator, policy, n_frames: int, gains: np.ndarray) -> Non
             )
             continue
         if a is None:
-            why = "no actuator drives it (it moves only by its neighbours' reaction)"
+            why = "no actuator drives it (it moves only by its neighbours' reaction): give it one"
+        elif fastest[a] >= 0.95 * cap[a]:
+            why = (
+                f"it turns as fast as the camera can follow ({np.degrees(cap[a]):.0f} degrees a frame): "
+                "record more frames"
+            )
         elif input_form(m, a) != "position" and abs(gains[a]) >= 0.999 * limit[a]:
-            why = f"its actuator {sim.scene.actuator_names[a]!r} is at its full strength: too weak for it"
+            why = f"its actuator {sim.scene.actuator_names[a]!r} is at its full strength: too weak to excite it more"
         else:
-            why = "held back by a limit or by coupling with another joint"
+            why = "held back by a limit or by coupling with another joint: excite it more"
         unit = (
             (lambda x: f"{np.degrees(x):.1f} degrees") if joint.type == "revolute" else (lambda x: f"{1000 * x:.1f} mm")
         )
         log.warning(
-            "excitation: joint %r moved %s in %d frames, less than the %s wanted: %s; excite it more",
+            "excitation: joint %r moved %s in %d frames, less than the %s wanted: %s",
             joint.name,
             unit(swing),
             n_frames,
