@@ -5,15 +5,15 @@ scores against. What it varies, each drawn from the seed:
 
 - 1-4 joints, revolute (hinge) and prismatic (slide) mixed, in a chain or a tree (some link
   carries two);
-- links 3-60 cm long, thin (8 mm) to thick (10 cm), never wider than they are long;
+- links 3-60 cm long, 2 to 15 times longer than wide (8 mm to 10 cm);
 - textures from four families: the painted textures of ``data/textures``, a checker, a plain
   colour with sparse specks, a plain colour with no texture at all;
 - one or two lights, with or without hard shadows, and the headlight's ambient level;
 - gravity or none; torque motors or position servos on every joint, sized from the links'
   inertia and weight so that an excitation can move them;
 - the camera placed at random (azimuth, elevation 15-70 degrees, fovy 35-70 degrees) looking at
-  the mechanism, which over its motion spans 10-70% of the image (its projected bounding box's
-  larger side over the image's);
+  the mechanism, which at its home pose spans 10-70% of the image (its projected bounding box's
+  larger side over the image's; less where its motion would otherwise leave the image);
 - 640x480 or 1280x720, and what a real camera adds: sensor noise, motion blur, auto-exposure
   steps (the MJCF's ``obik_camera_effects``) and, for the recording, the D435 depth model with
   its holes at depth edges (``calib/d435.json``).
@@ -41,6 +41,7 @@ TEXTURE_FAMILIES = ("painted", "checker", "speckled", "plain")
 RESOLUTIONS = ((640, 480), (1280, 720))
 LENGTH_RANGE_M = (0.03, 0.60)
 WIDTH_RANGE_M = (0.008, 0.10)
+ASPECT_RANGE = (2.0, 15.0)  # a link's length over its width
 FILL_RANGE = (0.10, 0.70)
 DENSITY = 2700.0  # aluminium, as data/'s scenes
 # The bandwidth the actuators are sized for: a joint swings over half its range at this
@@ -89,7 +90,8 @@ class RandomMechanism:
     xml : str, the MJCF text (absolute texture paths: it loads from anywhere)
     links : tuple of Link, in model order
     width, height : int, the image size to record it at
-    fill : float, the share of the image its motion's bounding box spans (larger side)
+    fill : float, the share of the image the mechanism at its home pose spans (its bounding
+        box's larger side over the image's)
     link_widths_px : (L,) float64, each link's thinner side in pixels at the home pose
     shadows : bool, a light casts hard shadows
     gravity : bool
@@ -156,8 +158,7 @@ def generate(seed: int) -> RandomMechanism:
     bodies = _bodies_xml(links, frames, pedestal, dynamics)
     actuators = _actuators_xml(links, dynamics, actuator)
     model = _compile(mjcf(bodies, actuators=actuators))
-    fill = float(rng.uniform(*FILL_RANGE))
-    camera, widths_px = _place_camera(rng, model, links, poses, fill, width, height)
+    camera, fill, widths_px = _place_camera(rng, model, links, poses, float(rng.uniform(*FILL_RANGE)), width, height)
     xml = mjcf(bodies, camera, actuators)
     _compile(xml)  # the final text loads
     return RandomMechanism(
@@ -181,8 +182,9 @@ def _draw_links(rng: np.random.Generator) -> tuple[Link, ...]:
         else:
             parent = i - 1
         length = float(np.exp(rng.uniform(np.log(LENGTH_RANGE_M[0]), np.log(LENGTH_RANGE_M[1]))))
-        width = float(np.exp(rng.uniform(np.log(WIDTH_RANGE_M[0]), np.log(WIDTH_RANGE_M[1]))))
-        width = min(width, 0.8 * length)
+        # thin (15 times longer than wide) to thick (twice): the link's shape, at any size
+        aspect = float(np.exp(rng.uniform(np.log(ASPECT_RANGE[0]), np.log(ASPECT_RANGE[1]))))
+        width = float(np.clip(length / aspect, WIDTH_RANGE_M[0], min(WIDTH_RANGE_M[1], 0.8 * length)))
         thickness = float(np.clip(width * rng.uniform(0.5, 1.5), WIDTH_RANGE_M[0], 0.8 * length))
         kind = "prismatic" if rng.random() < 0.35 else "revolute"
         if kind == "prismatic":
@@ -497,13 +499,15 @@ def _place_camera(
     fill: float,
     width: int,
     height: int,
-) -> tuple[str, np.ndarray]:
-    """The ``<camera>`` element that sees the links' corners over ``poses`` span ``fill`` of
-    the image (the larger side of their bounding box over the image's), centred; and each
-    link's thinner side in pixels at the home pose."""
+) -> tuple[str, float, np.ndarray]:
+    """The ``<camera>`` element that sees the links at their home pose span ``fill`` of the
+    image (the larger side of their bounding box over the image's), their motion over ``poses``
+    centred and inside the image (farther where it would leave it); the home span reached, and
+    each link's thinner side in pixels at the home pose."""
     geoms = _link_geoms(model, links)
     points = np.concatenate([_corners_world(model, d, geoms) for d in _posed(model, links, poses)])
     home = next(_posed(model, links, poses[:1]))
+    at_home = _corners_world(model, home, geoms)
     centres = np.array([home.geom_xpos[g] for g in geoms])
     fovy = float(rng.uniform(35.0, 70.0))
     intr = intrinsics_from_fovy(fovy, width, height)
@@ -516,20 +520,24 @@ def _place_camera(
     target = 0.5 * (points.min(axis=0) + points.max(axis=0))
     span = float(np.ptp(points, axis=0).max())
     distance = span / (2 * fill * np.tan(np.radians(fovy) / 2)) + span
-    for _ in range(8):  # the image size goes as 1/distance: a few fixed-point steps, recentring
+
+    def spans(pts: np.ndarray, pos: np.ndarray):
+        uv = intr.project((pts - pos) @ R_world_from_cv)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        return max((hi[0] - lo[0]) / width, (hi[1] - lo[1]) / height), lo, hi
+
+    for _ in range(12):  # the image size goes as 1/distance: a few fixed-point steps, recentring
         pos = target + distance * back
         cam = (points - pos) @ R_world_from_cv
         if cam[:, 2].min() < 0.05 * distance:
             distance *= 1.5
             continue
-        uv = intr.project(cam)
-        lo, hi = uv.min(axis=0), uv.max(axis=0)
-        now = max((hi[0] - lo[0]) / width, (hi[1] - lo[1]) / height)
+        swept, lo, hi = spans(points, pos)
         shift = 0.5 * (lo + hi) - np.array([intr.cx, intr.cy])
         target = target + R_world_from_cv[:, :2] @ (shift * np.median(cam[:, 2]) / intr.fx)
-        distance *= now / fill
+        distance *= max(spans(at_home, pos)[0] / fill, swept / 0.96)
     pos = target + distance * back
     depth = (centres - pos) @ R_world_from_cv[:, 2]
     widths = np.array([min(k.width_m, k.thickness_m) for k in links]) * intr.fx / depth
     element = f'<camera name="obik_camera" pos="{_f(pos)}" xyaxes="{_f(x)} {_f(y)}" fovy="{fovy:.4g}"/>'
-    return element, widths
+    return element, spans(at_home, pos)[0], widths
