@@ -17,7 +17,8 @@ through the same functions as obik-record, obik-track and obik-identify. Scored 
   joint's RMSE against the bound of the tracks' own noise: the Cramer-Rao bound of the
   mechanism's box-corner keypoints at the noise sigma the identification found in the tracks,
   relative to the reference frame as in tools/bench_identify.py;
-- time per frame of each stage (one core per case).
+- time per frame of each stage (one core per case; recording's includes the excitation's
+  calibration, simulated runs without rendering).
 
 The table has a row per mechanism; the summary gives the aggregate figures and those of the
 subset whose every link is at least 12 px wide in the image (the issue's target: right in 90%).
