@@ -259,6 +259,8 @@ def _draw_look(rng: np.random.Generator, links: tuple[Link, ...]) -> dict:
         "colours": colours,
         "painted": [LINK_TEXTURES[int(rng.integers(len(LINK_TEXTURES)))] for _ in links],
         "repeat": rng.uniform(1.0, 4.0, size=len(links) + 2),
+        # a checker's square, over the link's width: a pattern at the link's own scale
+        "square": rng.uniform(0.25, 1.0, size=len(links) + 2),
         "table": str(rng.choice(["painted", "checker", "plain"])),
         "base": str(rng.choice(["painted", "plain"])),
         "shadows": bool(rng.random() < 0.5),
@@ -290,15 +292,19 @@ def _materials_xml(look: dict, links: tuple[Link, ...]) -> str:
     for name in ("table", "base", *LINK_TEXTURES):
         lines.append(f'<texture name="tex_{name}" type="2d" file="{TEXTURE_DIR / (name + ".png")}"/>')
     for i, link in enumerate(links):
-        lines.append(_material(f"mat_{link.name}", link.texture, look, i, look["painted"][i]))
+        lines.append(_material(f"mat_{link.name}", link.texture, look, i, look["painted"][i], link.width_m))
     lines.append(_material("mat_table", look["table"], look, len(links), "table"))
     lines.append(_material("mat_base", look["base"], look, len(links) + 1, "base"))
     return "\n    ".join(lines)
 
 
-def _material(name: str, family: str, look: dict, i: int, painted: str) -> str:
+def _material(name: str, family: str, look: dict, i: int, painted: str, width_m: float | None = None) -> str:
     rgb = look["colours"][i]
     rep = f'texrepeat="{look["repeat"][i]:.3g} {look["repeat"][i]:.3g}" texuniform="true"'
+    if family == "checker" and width_m is not None:
+        # texuniform repeats per metre; a tile holds 2 x 2 squares
+        per_m = 1.0 / (2.0 * look["square"][i] * width_m)
+        rep = f'texrepeat="{per_m:.3g} {per_m:.3g}" texuniform="true"'
     if family == "painted":
         return f'<material name="{name}" texture="tex_{painted}" {rep}/>'
     if family == "checker":
@@ -536,6 +542,9 @@ def _place_camera(
         shift = 0.5 * (lo + hi) - np.array([intr.cx, intr.cy])
         target = target + R_world_from_cv[:, :2] @ (shift * np.median(cam[:, 2]) / intr.fx)
         distance *= max(spans(at_home, pos)[0] / fill, swept / 0.96)
+    # the last step may have come too near: nothing of the motion at or behind the camera
+    while (((points - (target + distance * back)) @ R_world_from_cv)[:, 2] < 0.05 * distance).any():
+        distance *= 1.5
     pos = target + distance * back
     depth = (centres - pos) @ R_world_from_cv[:, 2]
     widths = np.array([min(k.width_m, k.thickness_m) for k in links]) * intr.fx / depth
