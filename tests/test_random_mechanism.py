@@ -72,7 +72,8 @@ def test_the_camera_sees_the_mechanism_at_its_fill(tmp_path):
 
 
 def test_camera_effects_noise_blur_and_auto_exposure(tmp_path):
-    m = generate(1)
+    # a weightless motor-driven one: a constant torque keeps its links turning faster and faster
+    m = next(m for m in map(generate, range(40)) if m.actuator == "motor" and not m.gravity)
     scene = load_scene(model_file=write(tmp_path / "m.xml", m.xml))
     sim = Simulator(scene, 160, 120)
     still = ConstantInputs(np.zeros(scene.model.nu))
