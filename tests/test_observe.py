@@ -13,8 +13,7 @@ from obik_vision.observe.stream import ObservedJoints, observe_stream
 from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 
-from .helpers import TOL, one_error_line, run_cli
-from .test_observer import _one_frame_model
+from .helpers import TOL, one_error_line, one_frame_model, run_cli
 
 pytestmark = pytest.mark.slow  # end-to-end: the commands run on rendered recordings
 
@@ -27,7 +26,7 @@ def moving_arm(tmp_path_factory):
     """paper-2r seen at 640x480 while both joints turn (the second link hidden in frames 6 to 9),
     written as a frames/ folder; with a model of it from one frame at the reference pose."""
     sim = Simulator(load_scene("paper-2r"), 640, 480)
-    model = _one_frame_model(sim, Q_REF)
+    model = one_frame_model(sim, Q_REF)
     folder = tmp_path_factory.mktemp("observe") / "frames"
     writer = FramesWriter(folder, sim.intrinsics, 30.0, {"kind": "test"})
     link2 = sim.scene.body_names.index("link2")

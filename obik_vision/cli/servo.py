@@ -23,6 +23,7 @@ probing phase, apply them. Writes servo.npz and a plot.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import pathlib
@@ -43,6 +44,7 @@ from obik_vision.cli.common import (
     positive_float,
     print_result,
     progress,
+    progress_steps,
     run,
     seed,
 )
@@ -300,12 +302,16 @@ def servo_to_folder(options: ServoOptions, *, overwrite: bool = False, viz: Viz 
         occlusions=occlusions,
         bandwidth_hz=o.bandwidth_hz,
     )
-    with open_viz(viz, "obik-servo") as v:
+    with open_viz(viz, "obik-servo") as v, contextlib.ExitStack() as before:
+        # the goal and the probe (seconds with image eyes) show their elapsed time until the
+        # loop's first frame, then the loop's own bar takes over
+        before.enter_context(progress_steps("servo", ["goal and probe"]))("goal and probe")
         bar = None
 
         def show(step: ServoStep) -> None:
             nonlocal bar
             if bar is None:
+                before.close()
                 bar = progress(None, step.n_frames, "servoing")
             bar.update()
             v.set_frame(step.index, step.time_s)
