@@ -216,9 +216,13 @@ def judge(prog: str, outcome: Outcome, before: dict, after: dict) -> tuple[str, 
     if added:
         return "partial", f"exit {outcome.code}, left {added[:3]}"
     lines = [ln for ln in outcome.stderr.splitlines() if ln.strip()]
-    if outcome.code != 1 or len(lines) != 1 or not lines[0].startswith(f"{prog}: error: "):
+    # one error line, the last; before it at most the command's own warnings about other things
+    # (a 3-frame recording's excitation is short, and says so)
+    errors = [ln for ln in lines if ln.startswith(f"{prog}: error: ")]
+    ours = all(ln.startswith(f"{prog}: ") for ln in lines)
+    if outcome.code != 1 or len(errors) != 1 or lines[-1] != errors[0] or not ours:
         return "unclear", f"exit {outcome.code}: {outcome.stderr.strip()[-300:]!r}"
-    return "clean", lines[0]
+    return "clean", lines[-1]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -149,4 +149,9 @@ def test_every_dependency_is_bounded_and_the_pins_are_inside_the_bounds():
         ops = {spec.operator for spec in req.specifier}
         assert {">=", "<"} <= ops, f"{req}: needs a lower and an upper bound"
         assert req.specifier.contains(pins[req.name.lower()]), f"{req}: pinned {pins[req.name.lower()]}"
-        assert req.specifier.contains(importlib.metadata.version(req.name)), f"{req}: installed"
+        try:
+            installed = importlib.metadata.version(req.name)
+        except importlib.metadata.PackageNotFoundError:  # an optional extra this machine lacks
+            assert req.name in {Requirement(r).name for r in extras}, f"{req}: a dependency that is not installed"
+            continue
+        assert req.specifier.contains(installed), f"{req}: installed"

@@ -32,10 +32,13 @@ fi
 
 # Reinstall only when the package's requirements changed.
 stamp="$venv/.obik-setup"
-want=$(cat "$root/pyproject.toml" "$root/tools/constraints.txt" | sha256sum | cut -d' ' -f1)
+want=$(cat "$root/pyproject.toml" "$root/tools/constraints.txt" "$root/tools/setup.sh" | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "setup: installing obik-vision and its dependencies into $venv" >&2
   "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/tools/constraints.txt" -e "$root[dev]"
+  # librealsense's reader, the tests' oracle for our bag alignment: where a wheel exists
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/tools/constraints.txt" -e "$root[realsense]" ||
+    echo "setup: pyrealsense2 has no wheel for this machine: the alignment oracle tests will skip" >&2
   echo "$want" >"$stamp"
 fi
