@@ -130,3 +130,7 @@ def test_a_body_whose_points_do_not_move_as_one_means_cannot_decide():
     rms[:, 1] = 6 * np.sqrt(3) * sigma
     with pytest.raises(InputError, match="cannot decide: body 1's pose fits"):
         _check_explained(poses, sigma, DEFAULT_SETTINGS)
+    # every body leaves the same, far above the noise estimated from rigid distances: the pose
+    # jitter image tracks share (paper-2r from pixels: 0.5 mm against 0.04 mm), not a mixed body
+    rms[:] = 12 * np.sqrt(3) * sigma
+    _check_explained(poses, sigma, DEFAULT_SETTINGS)

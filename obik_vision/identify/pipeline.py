@@ -193,20 +193,27 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, se
 
 def _check_explained(poses, sigma_m: float, settings: IdentifySettings) -> None:
     """InputError where a body's points do not move as one: its pose fits leave them, in the
-    median frame, ``structure.max_rms_factor`` times their 3D noise (sqrt(3) sigma) or more.
-    Bodies that mix points of several links (too many wrong observations to tell them apart)
-    fit no chain, and no chain is better than a wrong one. (The median over frames: the wrong
-    observations left in a right body spoil a few frames, not most.)"""
-    bound = settings.structure.max_rms_factor * np.sqrt(3.0) * sigma_m
+    median frame, ``structure.max_rms_factor`` times their 3D noise (sqrt(3) sigma) or more, and
+    as many times the best-fitting body's. Bodies that mix points of several links (too many
+    wrong observations to tell them apart) fit no chain, and no chain is better than a wrong
+    one. (The median over frames: the wrong observations left in a right body spoil a few
+    frames, not most. The best body's level too: the noise estimated from rigid distances does
+    not see the pose jitter all of a body's points share, which image tracks have: paper-2r
+    from pixels leaves 0.5 mm on every body against 0.04 mm of estimated noise.)"""
+    typical = []
     for b in range(poses.valid.shape[1]):
         r = poses.rms_residual_m[poses.valid[:, b], b]
-        typical = float(np.median(r)) if len(r) else 0.0
-        if typical > bound:
-            raise InputError(
-                f"cannot decide: body {b}'s pose fits leave its points {1000 * typical:.3g} mm RMS in the median "
-                f"frame, {typical / (np.sqrt(3.0) * sigma_m):.0f} times their noise ({1000 * sigma_m:.3g} mm a "
-                "coordinate): it is not one body (too many wrong observations, or a noise far too small)"
-            )
+        typical.append(float(np.median(r)) if len(r) else np.nan)
+    typical = np.array(typical)
+    noise = np.sqrt(3.0) * sigma_m
+    level = max(noise, float(np.nanmin(typical))) if np.isfinite(typical).any() else noise
+    for b in np.flatnonzero(typical > settings.structure.max_rms_factor * level):
+        raise InputError(
+            f"cannot decide: body {b}'s pose fits leave its points {1000 * typical[b]:.3g} mm RMS in the median "
+            f"frame, {typical[b] / noise:.0f} times their noise ({1000 * sigma_m:.3g} mm a coordinate) and "
+            f"{typical[b] / level:.0f} times the best-fitting body's: it is not one body (too many wrong "
+            "observations, or a noise far too small)"
+        )
 
 
 def _evidence_notes(structure, pairs) -> list[str]:

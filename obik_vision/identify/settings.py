@@ -376,8 +376,8 @@ class StructureSettings:
         a full refinement).
     max_rms_factor : float
         Identification says it cannot decide where a body's pose fits leave its points this many
-        times their 3D noise RMS or more in the median frame: a body leaves about one, one
-        mixing links' points tens.
+        times their 3D noise RMS, and this many times the best-fitting body's, or more in the
+        median frame: a body leaves about one, one mixing links' points tens.
     """
 
     parent_rms_ratio: float = 1.2
