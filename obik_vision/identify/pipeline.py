@@ -191,27 +191,30 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, se
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - n_in_bodies
 
 
-def _check_explained(poses, sigma_m: float, settings: IdentifySettings) -> None:
+def _check_explained(poses, sigma_m: float, settings: IdentifySettings, static: tuple[int, ...] = ()) -> None:
     """InputError where a body's points do not move as one: its pose fits leave them, in the
     median frame, ``structure.max_rms_factor`` times their 3D noise (sqrt(3) sigma) or more, and
-    as many times the best-fitting body's. Bodies that mix points of several links (too many
-    wrong observations to tell them apart) fit no chain, and no chain is better than a wrong
-    one. (The median over frames: the wrong observations left in a right body spoil a few
-    frames, not most. The best body's level too: the noise estimated from rigid distances does
-    not see the pose jitter all of a body's points share, which image tracks have: paper-2r
-    from pixels leaves 0.5 mm on every body against 0.04 mm of estimated noise.)"""
-    typical = []
+    as many times the moving bodies' own level (their lower median). Bodies that mix points of
+    several links (too many wrong observations to tell them apart) fit no chain, and no chain
+    is better than a wrong one. (The median over frames: the wrong observations left in a right
+    body spoil a few frames, not most. The moving bodies' level: the noise estimated from rigid
+    distances does not see the pose jitter all of a moving body's points share, which image
+    tracks have: paper-2r from pixels leaves 0.5 mm on its moving bodies against 0.04 mm of
+    estimated noise, 0.08 mm on the still ground. A mechanism with one moving body is compared
+    with the noise alone... and with itself, so only a second moving body can show it mixed.)"""
+    typical = np.full(poses.valid.shape[1], np.nan)
     for b in range(poses.valid.shape[1]):
         r = poses.rms_residual_m[poses.valid[:, b], b]
-        typical.append(float(np.median(r)) if len(r) else np.nan)
-    typical = np.array(typical)
+        if len(r):
+            typical[b] = float(np.median(r))
     noise = np.sqrt(3.0) * sigma_m
-    level = max(noise, float(np.nanmin(typical))) if np.isfinite(typical).any() else noise
+    moving = np.array([b not in static for b in range(len(typical))]) & np.isfinite(typical)
+    level = max(noise, float(np.percentile(typical[moving], 50, method="lower"))) if moving.any() else noise
     for b in np.flatnonzero(typical > settings.structure.max_rms_factor * level):
         raise InputError(
             f"cannot decide: body {b}'s pose fits leave its points {1000 * typical[b]:.3g} mm RMS in the median "
             f"frame, {typical[b] / noise:.0f} times their noise ({1000 * sigma_m:.3g} mm a coordinate) and "
-            f"{typical[b] / level:.0f} times the best-fitting body's: it is not one body (too many wrong "
+            f"{typical[b] / level:.0f} times the moving bodies' level: it is not one body (too many wrong "
             "observations, or a noise far too small)"
         )
 
@@ -413,7 +416,7 @@ def identify(
                     f"{len(off)} points set aside from their bodies: their typical residual is beyond the outlier "
                     "bound of the body's noise"
                 )
-    _check_explained(poses, float(dis.sigma_m), settings)
+    _check_explained(poses, float(dis.sigma_m), settings, tuple(structure.static_bodies))
     notes.extend(found)
     if settings.refine and structure.joints:
 
