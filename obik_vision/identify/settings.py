@@ -125,7 +125,10 @@ class OutlierSettings:
         fix a point relative to a body (up to a mirror image), and with 35% of observations wrong
         a point has three clean partners of eight in all but a few frames in a hundred.
     gate : float
-        An agreeing distance is within this many of its pair's scale of its mode. Five: noise alone does not go so far.
+        An agreeing distance is within this many of its pair's scale of its mode. Eight: noise
+        alone does not go so far, nor do image tracks' distances, which drift by a fraction of a
+        pixel as KLT follows them (at five, paper-2r from pixels lost its elbow: 385
+        observations of 25,527 set aside, and the elbow's relation was no longer single-DoF).
     band : float
         The values within this many mode-interval widths of the mode are the pair's clean
         ones, whose median absolute deviation is its scale: five, about 3 standard deviations
@@ -144,7 +147,7 @@ class OutlierSettings:
     partner_scale_ratio: float = 2.0
     partner_support_ratio: float = 0.7
     min_agree: int = 3
-    gate: float = 5.0
+    gate: float = 8.0
     band: float = 5.0
     max_rejected_fraction: float = 0.75
 
