@@ -9,9 +9,10 @@ import pytest
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.io.tracks import read_tracks
+from obik_vision.sim.scene import load_scene
 from obik_vision.sim.simulator import Simulator
 from obik_vision.tracking.backproject import backproject_pixels, sample_depth
-from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings
+from obik_vision.tracking.tracker import KeypointTracker, TrackerSettings, track_source
 
 from .helpers import TOL, one_error_line, run_cli
 from .test_sim import _marker_scene
@@ -413,3 +414,24 @@ def test_the_ratio_test_matches_one_to_one_among_the_allowed_pairs():
     assert len(rows) == len(cols) == 0
     rows, _ = ratio_match(np.zeros((0, 3)), 40, 0.75)
     assert rows.shape == (0,)
+
+
+@pytest.mark.slow
+def test_paper_2r_from_pixels_at_640x480_is_the_right_chain():
+    """The paper's mechanism from its own images, as bench_observe and obik-run paper-2r-image take
+    it (640x480, the paper's 100 frames, tracked, identified with the noise estimated): three
+    bodies, two revolute joints in a chain. At 160x120 the links show too few corners for this,
+    so the small tests could not see two regressions here (a wrong-observation gate that set
+    aside the elbow's tracks; a 'cannot decide' level below the pose jitter of image tracks)."""
+    from obik_vision.identify.pipeline import identify
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.simulator import SimulatedSource
+
+    sim = Simulator(load_scene("paper-2r"), 640, 480)
+    policy = make_policy("paper", sim, 100, np.random.default_rng(0))
+    tracks = track_source(SimulatedSource(sim, policy, 100), sim.intrinsics)
+    sim.close()
+    ident = identify(tracks)
+    assert ident.clustering.n_bodies == 3
+    assert ident.structure.kind == "chain"
+    assert [j.type for j in ident.structure.joints] == ["revolute", "revolute"]
