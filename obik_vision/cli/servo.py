@@ -388,15 +388,14 @@ _INTERRUPT_CODES = {"Ctrl-C": 130, "SIGTERM": 143, "SIGHUP": 129}
 
 def servo_cmd(args: argparse.Namespace) -> int:
     session = servo_to_folder(ServoOptions.from_args(args), overwrite=args.overwrite, viz=Viewer.from_args(args))
-    stop = session.servo.stop
-    if stop is None:
+    result = session.servo
+    if result.stop is None:
         return 0
     where = f"the run up to it is in {args.out}"
-    for signal_name, code in _INTERRUPT_CODES.items():
-        if stop == f"interrupted ({signal_name})":
-            print(f"obik-servo: {stop}: commands zeroed; {where}", file=sys.stderr)
-            return code
-    raise SafetyStopError(f"safety stop: {stop}; commands zeroed; {where}")
+    if result.interrupted_by is not None:
+        print(f"obik-servo: {result.stop}: commands zeroed; {where}", file=sys.stderr)
+        return _INTERRUPT_CODES[result.interrupted_by]
+    raise SafetyStopError(f"safety stop: {result.stop}; commands zeroed; {where}")
 
 
 class SafetyStopError(ObikError):

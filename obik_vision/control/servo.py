@@ -51,6 +51,8 @@ class ServoResult:
     mapping : ActuatorMapping
     stop : str or None, why the run ended before its frames ran out (a joint out of its
         identified range, an interrupt), else None
+    interrupted_by : str or None, what interrupted it ("Ctrl-C", "SIGTERM", "SIGHUP"); None for
+        a run that ran out or a safety stop
     """
 
     times: np.ndarray
@@ -64,6 +66,7 @@ class ServoResult:
     held: np.ndarray
     mapping: ActuatorMapping
     stop: str | None = None
+    interrupted_by: str | None = None
 
 
 class GroundTruthEyes:
@@ -310,7 +313,7 @@ def servo(
     n_act = len(plant.actuator_names)
     rows: dict[str, list] = {k: [] for k in ("times", "true", "est", "cmd", "torque", "integral", "held")}
     n_sim = None
-    stop = None
+    stop = interrupted_by = None
     last_t = None
     try:
         for k in range(n_frames):
@@ -341,7 +344,8 @@ def servo(
                 break
     except (KeyboardInterrupt, Terminated) as exc:
         plant.send(np.zeros(n_act))
-        stop = f"interrupted ({exc})" if isinstance(exc, Terminated) else "interrupted (Ctrl-C)"
+        interrupted_by = str(exc) if isinstance(exc, Terminated) else "Ctrl-C"
+        stop = f"interrupted ({interrupted_by})"
         log.warning("%s: commands zeroed after %d frames", stop, len(rows["times"]))
     except BaseException:
         plant.send(np.zeros(n_act))  # nothing keeps pushing after a failure
@@ -361,4 +365,5 @@ def servo(
         np.array(rows["held"], bool),
         mapping,
         stop,
+        interrupted_by,
     )

@@ -336,14 +336,15 @@ class Observer:
         least = self.settings.min_points
 
         def robust_fit(theta: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+            """(theta, MSAC cost, the inliers of theta itself): fitted to ``use``, then again to
+            the inliers of that fit where they differ and are enough."""
             theta = self._fit(theta, free, x[use], p[use], node[use])
             r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
             again = r2 < tol2
             if (again != use).any() and again.sum() >= least:
                 theta = self._fit(theta, free, x[again], p[again], node[again])
                 r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
-                use = r2 < tol2
-            return theta, float(np.minimum(r2, tol2).sum()), use
+            return theta, float(np.minimum(r2, tol2).sum()), r2 < tol2
 
         theta, cost, use = robust_fit(np.where(seen, values, 0.0), first)
         last = self._last
@@ -364,8 +365,6 @@ class Observer:
         # the inliers of the answer itself: a fit that the points no longer support (its start a
         # wrong body pose, the points it was fitted to rejected on the way) is no answer; a joint
         # is observed where at least min_points inliers move with it
-        r2 = ((self._where(theta, x, node) - p) ** 2).sum(axis=1)
-        use = r2 < tol2
         seen &= self._moves[:, node[use]].sum(axis=1) >= least
         return np.where(seen, theta, np.nan)
 
