@@ -322,6 +322,11 @@ def servo_plant(
     s = settings
     gains = [check_array(k, getattr(s, k), (len(model.joints),), float) for k in ("kp", "ki", "kd", "limit")]
     goal = check_array("goal", goal, (len(model.joints),), float)
+    # refused before anything moves
+    if s.bandwidth_hz is not None and actuation is not None:
+        raise InputError("gains from the probe (bandwidth_hz) need a probe: not with a stored actuator mapping")
+    if s.occlusions and not isinstance(plant, MujocoPlant):
+        raise InputError("occlusions are a simulated plant's (MujocoPlant)")
     if eyes is None:
         from obik_vision.observe.following import ModelKeypoints
 
@@ -343,8 +348,6 @@ def servo_plant(
     for j in np.flatnonzero(~mapping.decided):
         log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
     if s.bandwidth_hz is not None:
-        if actuation is not None:
-            raise InputError("gains from the probe (bandwidth_hz) need a probe: not with a stored actuator mapping")
         gains[0], gains[2] = pd_gains_from_probe(mapping, s.bandwidth_hz)
         log.info("PD gains from the probe at %g Hz: kp %s, kd %s", s.bandwidth_hz, _g(gains[0]), _g(gains[2]))
 
@@ -352,8 +355,6 @@ def servo_plant(
         plant.reset(plant.start_q)  # a simulator runs from where the probe started, at rest
     eyes.restart()
     if s.occlusions:
-        if not isinstance(plant, MujocoPlant):
-            raise InputError("occlusions are a simulated plant's (MujocoPlant)")
         plant.occlude(s.occlusions)
     observer = Observer(model, np.random.default_rng(s.seed), sigma_m=observer_sigma_m)
     frames = int(round(s.seconds / plant.period_s))
