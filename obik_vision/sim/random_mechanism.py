@@ -20,7 +20,7 @@ scores against. What it varies, each drawn from the seed:
 
 The mechanism stands on a pedestal over the table, high enough that no link dips below the
 table anywhere in its joints' ranges. Textures and the depth model are found beside
-:data:`obik_vision.sim.scene.DATA_DIR`, by absolute paths in the MJCF.
+:mod:`obik_vision.resources`, by absolute paths in the MJCF.
 """
 
 from __future__ import annotations
@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from obik_vision.sim.scene import DATA_DIR
+from obik_vision.resources import CALIB_DIR, TEXTURES_DIR
 from obik_vision.sim.simulator import CAMERA_EFFECTS_TEXT, CameraEffects, intrinsics_from_fovy
 
-TEXTURE_DIR = DATA_DIR / "textures"
-D435_MODEL = DATA_DIR.parent / "calib" / "d435.json"
+TEXTURE_DIR = TEXTURES_DIR
+D435_MODEL = CALIB_DIR / "d435.json"
 LINK_TEXTURES = ("link_red", "link_green", "link_blue", "link_yellow", "link_purple", "link_cyan")
 TEXTURE_FAMILIES = ("painted", "checker", "speckled", "plain")
 RESOLUTIONS = ((640, 480), (1280, 720))
