@@ -19,7 +19,7 @@ scores against. What it varies, each drawn from the seed:
   its holes at depth edges (``calib/d435.json``).
 
 The mechanism stands on a pedestal over the table, high enough that no link dips below the
-table anywhere in its joints' ranges. Textures and the depth model are found beside
+table anywhere in its joints' ranges. Textures and the depth model are found through
 :mod:`obik_vision.resources`, by absolute paths in the MJCF.
 """
 
