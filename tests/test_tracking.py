@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -46,15 +47,42 @@ def test_backprojection_of_a_rendered_plane(tmp_path):
     sim.close()
 
 
-def test_a_point_on_a_depth_edge_is_rejected():
+def test_a_point_on_a_depth_edge_takes_the_nearer_surface_on_its_side():
+    """At a depth edge the point is the nearer surface's where it lies on that side (a link's
+    silhouette corner), and none where it lies on the far side (a background corner beside the
+    link); with holes along the edge, as a stereo camera leaves them, the same."""
+    from obik_vision.tracking.backproject import DepthSampling
+
     depth = np.full((60, 80), 1.5, np.float32)
     depth[:, :40] = 1.0  # a link in front of the background
-    z = sample_depth(depth, np.array([[39.6, 30.0], [20.0, 30.0], [60.3, 30.2]]))
-    assert np.isnan(z[0])
-    np.testing.assert_allclose(z[1:], [1.0, 1.5])
+    px = np.array([[39.0, 30.0], [39.4, 30.0], [40.0, 30.0], [41.5, 30.0], [20.0, 30.0], [60.3, 30.2]])
+    np.testing.assert_allclose(sample_depth(depth, px), [1.0, 1.0, np.nan, np.nan, 1.0, 1.5])
+    plane_only = sample_depth(depth, px, DepthSampling(near_surface=False))
+    np.testing.assert_allclose(plane_only, [np.nan, np.nan, np.nan, np.nan, 1.0, 1.5])
     holes = depth.copy()
+    holes[:, 39:41] = np.nan  # a pixel lost each side of the edge
+    np.testing.assert_allclose(sample_depth(holes, px[[1, 3]]), [1.0, 1.5])
+    square = np.full((60, 80), 1.5, np.float32)
+    square[20:40, 20:40] = 1.0  # a plain link's corners: its own, and the background's diagonal
+    corners = np.array([[20.0, 20.0], [19.0, 19.0], [39.0, 39.0], [40.0, 40.0]])
+    np.testing.assert_allclose(sample_depth(square, corners), [1.0, np.nan, 1.0, np.nan])
+    few = holes.copy()
+    few[:, :39] = np.nan  # the nearer side too small a share of the window
+    few[28:32, 36:39] = 1.0
+    assert np.isnan(sample_depth(few, np.array([[38.0, 30.0]]))[0])
     holes[28:33, 18:23] = np.nan
     assert np.isnan(sample_depth(holes, np.array([[20.0, 30.0]]))[0])
+
+
+def test_a_crease_is_one_surface_and_a_step_within_it_is_not():
+    """Where three faces of a box meet the window is continuous but not a plane: the depth is
+    the pixel's own. A step of a few centimetres in a window is an edge, not a crease."""
+    v, u = np.mgrid[0:60, 0:80]
+    roof = (1.0 + 0.01 * np.abs(u - 40) + 0.004 * np.abs(v - 30)).astype(np.float32)
+    np.testing.assert_allclose(sample_depth(roof, np.array([[40.0, 30.0], [40.5, 30.0]])), [1.0, 1.005], atol=1e-6)
+    step = roof.copy()
+    step[:31, 41:] += 0.03  # two surfaces, neither one a plane near the pixel
+    assert np.isnan(sample_depth(step, np.array([[40.5, 30.5]]))[0])
 
 
 def _sample_depth_reference(depth, pixels, r, edge_tol_m, min_tol_m, min_valid_fraction, fit_depth):
@@ -101,7 +129,12 @@ def test_depth_sampling_follows_its_rule_on_slopes_edges_holes_and_noise():
     noisy = depth + rng.normal(0, 0.0035, depth.shape).astype(np.float32)  # spreads about the tolerance
     px = rng.uniform(-3, [83, 63], (3000, 2))
     for d in (depth, noisy):
-        for s in (DepthSampling(), DepthSampling(fit_depth=True, edge_tol_m=0.01)):
+        # (the plane test alone: the nearer surface at an edge has its own test above)
+        plane_only = (
+            DepthSampling(near_surface=False),
+            DepthSampling(fit_depth=True, edge_tol_m=0.01, near_surface=False),
+        )
+        for s in plane_only:
             z = sample_depth(d, px, s)
             ref = _sample_depth_reference(
                 d, px, s.radius_px, s.edge_tol_m, s.min_tol_m, s.min_valid_fraction, s.fit_depth
@@ -435,3 +468,62 @@ def test_paper_2r_from_pixels_at_640x480_is_the_right_chain():
     assert ident.clustering.n_bodies == 3
     assert ident.structure.kind == "chain"
     assert [j.type for j in ident.structure.joints] == ["revolute", "revolute"]
+
+
+def _thin_bar_over_a_busy_background(settings: TrackerSettings, n_frames: int = 30):
+    """A 12 px wide textured bar sliding over a textured background that fills the budget;
+    returns the tracks on the bar per frame (mean over the last 10)."""
+    rng = np.random.default_rng(7)
+    background = _texture(rng)
+    bar = _texture(rng, 12, 90)
+    tracker = KeypointTracker(INTR, settings)
+    on_bar = []
+    for k in range(n_frames):
+        img = background.copy()
+        depth = np.full((240, 320), 1.5, np.float32)
+        x0, y0 = 100 + 2 * k, 110
+        img[y0 : y0 + 12, x0 : x0 + 90] = bar
+        depth[y0 : y0 + 12, x0 : x0 + 90] = 1.0
+        tf = tracker.step(RGBDFrame(k, k / 30.0, img, depth, INTR))
+        u, v = tf.pixels[:, 0], tf.pixels[:, 1]
+        on_bar.append(int(((u >= x0) & (u < x0 + 90) & (v >= y0) & (v < y0 + 12)).sum()))
+    return float(np.mean(on_bar[-10:]))
+
+
+def test_the_track_budget_goes_where_the_image_moves():
+    """With the background able to take every track (100 at the usual spacing), a thin moving
+    bar gets room (the still background's tracks beyond 3/4 of the budget retire, those farthest
+    from the motion first) and tracks at the moving parts' spacing until they are
+    ``sparse_tracks`` within a few cells: more than twice what it gets without the motion
+    budget (7.8 against 3.0 when written; at the usual spacing one row of tracks fits across
+    the bar, and the budget is the background's)."""
+    budget = TrackerSettings(max_tracks=100)
+    plain = replace(budget, moving_spacing_px=0)
+    with_budget, without = _thin_bar_over_a_busy_background(budget), _thin_bar_over_a_busy_background(plain)
+    assert with_budget >= budget.sparse_tracks and with_budget >= 2 * without, (with_budget, without)
+
+
+def test_a_plain_link_is_tracked_by_its_corners():
+    """A plain square moving over a plain background has no feature but its corners, each on a
+    depth edge: the tracker follows them there, with the square's depth (without the nearer
+    surface's depth it has none), and none of the tracks is the background's."""
+    from obik_vision.tracking.backproject import DepthSampling
+
+    def run(settings):
+        tracker = KeypointTracker(INTR, settings)
+        good = bad = 0
+        for k in range(20):
+            img = np.full((240, 320, 3), 60, np.uint8)
+            depth = np.full((240, 320), 1.5, np.float32)
+            box = cv2.boxPoints(((120.0 + 2 * k, 110.0), (50.0, 30.0), 20.0 + k))  # turning as it slides
+            cv2.fillConvexPoly(img, np.rint(box * 16).astype(np.int32), (200, 180, 40), cv2.LINE_AA, 4)
+            cv2.fillConvexPoly(depth, np.rint(box).astype(np.int32), 1.0)
+            tf = tracker.step(RGBDFrame(k, k / 30.0, img, depth, INTR))
+            if k >= 10:
+                on = np.isclose(tf.points_cam[:, 2], 1.0, atol=0.01)
+                good, bad = good + int(on.sum()), bad + int((~on).sum())
+        return good / 10, bad
+
+    corners, wrong = run(TrackerSettings())
+    assert corners >= 3 and wrong == 0, (corners, wrong)
+    assert run(TrackerSettings(depth=DepthSampling(near_surface=False)))[0] == 0

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from obik_vision.camera import CameraIntrinsics
-from obik_vision.tracking.kernels import sample_depth_windows
+from obik_vision.tracking.kernels import near_surface_depths, sample_depth_windows
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,11 @@ class DepthSampling:
     min_tol_m: float = 0.004
     min_valid_fraction: float = 0.6
     fit_depth: bool = False
+    near_surface: bool = True
+    near_radius_px: int = 4
+    near_min_fraction: float = 0.15
+    near_gap_m: float = 0.02
+    near_side_slack_px: float = 0.5
 
 
 def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSampling = DepthSampling()) -> np.ndarray:
@@ -66,6 +71,21 @@ def sample_depth(depth_m: np.ndarray, pixels: np.ndarray, settings: DepthSamplin
         sample_depth_windows(
             depth_m, pixels, s.radius_px, s.edge_tol_m, s.min_tol_m, s.min_valid_fraction, s.fit_depth, out
         )
+        missing = np.flatnonzero(np.isnan(out))
+        if s.near_surface and len(missing):
+            near = np.empty(len(missing))
+            near_surface_depths(
+                depth_m,
+                pixels[missing],
+                s.near_radius_px,
+                s.edge_tol_m,
+                s.min_tol_m,
+                s.near_min_fraction,
+                s.near_gap_m,
+                s.near_side_slack_px,
+                near,
+            )
+            out[missing] = near
     return out
 
 

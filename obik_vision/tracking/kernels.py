@@ -117,6 +117,29 @@ def gauss_newton_step(
 
 
 @njit(cache=True, fastmath=_FAST)
+def _plane(
+    s1: float, su: float, sv: float, suu: float, suv: float, svv: float, sz: float, suz: float, svz: float
+) -> tuple[float, float, float]:
+    """The plane z = c0 + c1 du + c2 dv from its normal equations' sums,
+    [s1 su sv; su suu suv; sv suv svv] c = [sz suz svz], by the adjugate (a tiny ridge, as
+    numpy's least squares had)."""
+    s1 += 1e-9
+    suu += 1e-9
+    svv += 1e-9
+    m00 = suu * svv - suv * suv
+    m01 = sv * suv - su * svv
+    m02 = su * suv - sv * suu
+    det = s1 * m00 + su * m01 + sv * m02
+    m11 = s1 * svv - sv * sv
+    m12 = su * sv - s1 * suv
+    m22 = s1 * suu - su * su
+    c0 = (m00 * sz + m01 * suz + m02 * svz) / det
+    c1 = (m01 * sz + m11 * suz + m12 * svz) / det
+    c2 = (m02 * sz + m12 * suz + m22 * svz) / det
+    return c0, c1, c2
+
+
+@njit(cache=True, fastmath=_FAST)
 def sample_depth_windows(
     depth: np.ndarray,
     pixels: np.ndarray,
@@ -167,21 +190,7 @@ def sample_depth_windows(
                     svz += dv * z
         if s1 < min_valid_fraction * n * n:
             continue
-        # [s1 su sv; su suu suv; sv suv svv] c = [sz suz svz], by the adjugate (a tiny ridge, as
-        # numpy's least squares had)
-        s1 += 1e-9
-        suu += 1e-9
-        svv += 1e-9
-        m00 = suu * svv - suv * suv
-        m01 = sv * suv - su * svv
-        m02 = su * suv - sv * suu
-        det = s1 * m00 + su * m01 + sv * m02
-        m11 = s1 * svv - sv * sv
-        m12 = su * sv - s1 * suv
-        m22 = s1 * suu - su * su
-        c0 = (m00 * sz + m01 * suz + m02 * svz) / det
-        c1 = (m01 * sz + m11 * suz + m12 * svz) / det
-        c2 = (m02 * sz + m12 * suz + m22 * svz) / det
+        c0, c1, c2 = _plane(s1, su, sv, suu, suv, svv, sz, suz, svz)
         spread = 0.0
         for a in range(n):
             for b in range(n):
@@ -200,3 +209,118 @@ def sample_depth_windows(
             continue
         gu = 1.0 - fu
         out[i] = (1.0 - fv) * (gu * win[r, r] + fu * win[r, r + 1]) + fv * (gu * win[r + 1, r] + fu * win[r + 1, r + 1])
+
+
+@njit(cache=True, fastmath=_FAST)
+def _continuous(depth: np.ndarray, u0: int, v0: int, r: int, step_m: float) -> bool:
+    """Whether the window about the cell (u0, v0) is all valid, with no two neighbouring depths
+    more than ``step_m`` apart."""
+    n = 2 * r + 2
+    for a in range(n):
+        for b in range(n):
+            z = depth[v0 - r + a, u0 - r + b]
+            if not (z > 0.0 and z < np.inf):
+                return False
+            if b > 0 and abs(z - depth[v0 - r + a, u0 - r + b - 1]) > step_m:
+                return False
+            if a > 0 and abs(z - depth[v0 - r + a - 1, u0 - r + b]) > step_m:
+                return False
+    return True
+
+
+@njit(cache=True, fastmath=_FAST)
+def near_surface_depths(
+    depth: np.ndarray,
+    pixels: np.ndarray,
+    r: int,
+    edge_tol_m: float,
+    min_tol_m: float,
+    min_near_fraction: float,
+    gap_m: float,
+    side_slack_px: float,
+    out: np.ndarray,
+) -> None:
+    """Depth where :func:`sample_depth_windows` found no single plane: the nearer surface at a
+    depth edge, or the surface itself at a crease (``out`` (K,) written, NaN where neither).
+
+    A link's corners are the best features a plain link has: against what lies behind it, its
+    window is two surfaces; where three of its faces meet, one surface that is not a plane.
+
+    - Edge: the window's valid depths are split at their largest gap (at least ``gap_m``, or
+      the plane tolerance six times over). The nearer side must fill ``min_near_fraction`` of
+      the window and be one plane (as in :func:`sample_depth_windows`), and the sub-pixel
+      position must be on its side of the edge: no farther from the nearer surface's pixels
+      than from the farther one's, give or take ``side_slack_px`` (a background corner beside a
+      link's edge is the background's). The depth is that plane's at the position.
+    - Crease: no gap, and no two neighbouring pixels of the window apart by half of it: the
+      surface is continuous, so the bilinear depth of the pixel's cell is its depth.
+    """
+    h, w = depth.shape
+    n = 2 * r + 2
+    zs = np.empty(n * n)
+    us = np.empty(n * n)
+    vs = np.empty(n * n)
+    for i in range(pixels.shape[0]):
+        u, v = pixels[i, 0], pixels[i, 1]
+        out[i] = np.nan
+        if not (u >= r and v >= r and u <= w - 1 - r - 1 and v <= h - 1 - r - 1):
+            continue
+        u0, v0 = int(np.floor(u)), int(np.floor(v))
+        fu, fv = u - u0, v - v0
+        m = 0
+        for a in range(n):
+            for b in range(n):
+                z = float(depth[v0 - r + a, u0 - r + b])
+                if z > 0.0 and z < np.inf:
+                    zs[m] = z
+                    us[m] = b - r
+                    vs[m] = a - r
+                    m += 1
+        if m < min_near_fraction * n * n:
+            continue
+        srt = np.sort(zs[:m])
+        gap, cut = 0.0, 0.0
+        for k in range(m - 1):
+            d = srt[k + 1] - srt[k]
+            if d > gap:
+                gap, cut = d, 0.5 * (srt[k + 1] + srt[k])
+        near_z = srt[0]
+        tol = max(edge_tol_m * near_z * near_z, min_tol_m) / 2.0
+        jump = max(gap_m, 6.0 * tol)
+        if gap < jump:
+            if _continuous(depth, u0, v0, r, 0.5 * jump):
+                z00, z01 = depth[v0, u0], depth[v0, u0 + 1]
+                z10, z11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
+                out[i] = (1.0 - fv) * ((1.0 - fu) * z00 + fu * z01) + fv * ((1.0 - fu) * z10 + fu * z11)
+            continue
+        s1 = su = sv = suu = suv = svv = sz = suz = svz = 0.0
+        d_near = d_far = np.inf  # squared distances to the nearest pixel of each surface
+        for k in range(m):
+            d = (us[k] - fu) ** 2 + (vs[k] - fv) ** 2
+            if zs[k] < cut:
+                d_near = min(d_near, d)
+            else:
+                d_far = min(d_far, d)
+        for k in range(m):
+            if zs[k] < cut:
+                du, dv, z = us[k], vs[k], zs[k]
+                s1 += 1.0
+                su += du
+                sv += dv
+                suu += du * du
+                suv += du * dv
+                svv += dv * dv
+                sz += z
+                suz += du * z
+                svz += dv * z
+        if np.sqrt(d_near) > np.sqrt(d_far) + side_slack_px or s1 < min_near_fraction * n * n:
+            continue
+        c0, c1, c2 = _plane(s1, su, sv, suu, suv, svv, sz, suz, svz)
+        spread = 0.0
+        for k in range(m):
+            if zs[k] < cut:
+                e = abs(zs[k] - (c0 + c1 * us[k] + c2 * vs[k]))
+                if e > spread:
+                    spread = e
+        if spread <= tol:
+            out[i] = c0 + c1 * fu + c2 * fv

@@ -70,6 +70,33 @@ class TrackerSettings:
         turning link's corner looks different later, and the run-time observer finds keypoints
         by any of their views.
     view_min_bits : int
+    moving_spacing_px : int
+        Least spacing between tracks where the image has moved lately (0: no such budget):
+        the mechanism's links, however small in the image, get tracks as dense as this, while
+        the static background keeps ``min_distance_px``.
+    moving_fast_threshold : int
+        FAST threshold where the image has moved lately: a plain or faintly textured link's
+        few corners are weak.
+    sparse_tracks : int
+        A moving area is sparse with fewer live tracks than this within 2 cells of the usual
+        spacing (a 5 x 5 block of ``min_distance_px`` cells).
+    bare_tracks : int
+        Where fewer live tracks than this are about a moving area's corner (a plain link's),
+        it may be born on a depth edge or crease, and its depth is then the nearer surface's
+        (``DepthSampling.near_surface``): the only corners such a link has. Elsewhere edges
+        are left alone: a textured surface has better corners, and an edge's include those
+        where a link's edge crosses the background's, which slide.
+    static_share : float
+        New corners on the still background stop once its live tracks are this share of
+        ``max_tracks``: the rest of the budget is the moving parts'.
+    motion_grey : float
+        A pixel has moved when its grey level (smoothed over 5 x 5) changed by this much since
+        the last frame, well above the sensor noise ...
+    motion_memory : int
+        ... within this many frames (a link at rest between moves stays "moving").
+    motion_reach_px : int
+        How far about a moving pixel the region reaches (a link's interior changes little
+        while it moves; its edges do).
     depth_noise_per_m : float
         The depth camera's RMS error coefficient c, in ``sigma_z = c z^2`` (1/m; 0 for an ideal
         camera): from a camera model (``calib/d435.json``) or measured by
@@ -101,6 +128,14 @@ class TrackerSettings:
     depth_jump_factor: float = 2.0
     view_every: int = 5
     view_min_bits: int = 24
+    moving_spacing_px: int = 4
+    moving_fast_threshold: int = 10
+    sparse_tracks: int = 6
+    bare_tracks: int = 1
+    static_share: float = 0.75
+    motion_grey: float = 10.0
+    motion_memory: int = 30
+    motion_reach_px: int = 12
     depth_noise_per_m: float = 0.0
     depth_noise_sigmas: float = 4.0
     depth: DepthSampling = field(default_factory=DepthSampling)
@@ -167,7 +202,15 @@ class KeypointTracker:
         self._win = (s.win_px, s.win_px)
         self._orb = OrbAtPixels()
         self._fast = cv2.FastFeatureDetector_create(threshold=self.settings.fast_threshold, nonmaxSuppression=True)
+        low = min(s.fast_threshold, s.moving_fast_threshold)
+        self._fast_low = cv2.FastFeatureDetector_create(threshold=low, nonmaxSuppression=True)
+        # frames since each pixel last moved (saturating at 255), and the last smoothed grey image
+        self._still_for: np.ndarray | None = None
+        self._smooth_prev: np.ndarray | None = None
+        self._seen_motion = False
+        self._motion_reach = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * s.motion_reach_px + 1,) * 2)
         self._depth_settings, refine = s.for_depth_noise()
+        self._depth_plane = replace(self._depth_settings, near_surface=False)
         self._templates = AffineTemplates(refine) if refine.enabled else None
         self._prev: np.ndarray | None = None
         self.ids = np.zeros(0, np.int64)
@@ -177,6 +220,8 @@ class KeypointTracker:
         self._last_point = np.zeros((0, 3))
         self._last_view = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         self._rate_z = np.zeros(0)  # each track's last change of depth, m a frame (NaN: none yet)
+        self._edge = np.zeros(0, bool)  # born on a depth edge or crease (its depth: the nearer surface's)
+        self._moved_at = np.zeros(0, np.int64)  # the last frame each track moved in the image
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
         self._lost: dict[int, int] = {}  # id -> frame lost
         self._pts = np.zeros((0, 3))  # last 3D point of each live track (NaN: none)
@@ -217,7 +262,15 @@ class KeypointTracker:
         if n <= cap:
             return
         new = max(n, 2 * cap, 256)
-        for name, fill in (("_desc", 0), ("_last_point", np.nan), ("_last_view", 0), ("_rate_z", np.nan)):
+        per_id = (
+            ("_desc", 0),
+            ("_last_point", np.nan),
+            ("_last_view", 0),
+            ("_rate_z", np.nan),
+            ("_edge", False),
+            ("_moved_at", -(10**9)),
+        )
+        for name, fill in per_id:
             a = getattr(self, name)
             b = np.full((new,) + a.shape[1:], fill, a.dtype)
             b[:cap] = a
@@ -263,6 +316,8 @@ class KeypointTracker:
         self._opencv_s += time.perf_counter() - t0
         # (OpenCV 5's Python binding takes images here, not prebuilt pyramids)
         self._changed = self.depth_change_mask(frame.depth_m)
+        if region is None and s.moving_spacing_px > 0:
+            self._note_motion(gray)
         lost = self._track(gray, frame.depth_m)
         self._prev = gray
         # a track that stands still over depth that did not change has last frame's point
@@ -270,7 +325,7 @@ class KeypointTracker:
         points = np.empty((len(self.ids), 3))
         points[same] = self._pts_prev[same]
         other = np.flatnonzero(~same)
-        points[other] = self._points(frame.depth_m, self.pixels[other])
+        points[other] = self._points(frame.depth_m, self.pixels[other], self._edge[self.ids[other]])
         jumped = self._depth_jumps(points)  # (its points are finite)
         # a track whose depth fails sits on a depth edge or a hole: near a silhouette it is about
         # to slide onto the body behind; end it (it may come back through re-identification)
@@ -283,24 +338,42 @@ class KeypointTracker:
             keep = ~gone
             self.ids, self.pixels, points = self.ids[keep], self.pixels[keep], points[keep]
             self._uv_prev, self._pts_prev = self._uv_prev[keep], self._pts_prev[keep]
+        budget = region is None and s.moving_spacing_px > 0
+        if budget:
+            moved = (np.abs(self.pixels - self._uv_prev) > 0.25).any(axis=1)
+            self._moved_at[self.ids[moved]] = self._frame
+        due = self._frame - self._last_detect >= s.detect_every
+        if budget and due and self._seen_motion:
+            keep = self._within_share()
+            if not keep.all():  # (retired, not lost: they do not come back)
+                self.ids, self.pixels, points = self.ids[keep], self.pixels[keep], points[keep]
+                self._uv_prev, self._pts_prev = self._uv_prev[keep], self._pts_prev[keep]
         born = np.zeros(len(self.ids), bool)
         reid = np.zeros(len(self.ids), bool)
-        due = self._frame - self._last_detect >= s.detect_every
         # (near seeds the count says nothing: only the few corners there are wanted)
         urgent = len(self.ids) < 0.5 * s.max_tracks and seeds is None
         if len(self.ids) < s.redetect_fraction * s.max_tracks and (due or urgent):
             self._last_detect = self._frame
-            new_px, new_pts, new_desc = self._detect(gray, frame.depth_m, seeds, seed_radius_px)
+            new_px, new_pts, new_desc, new_edge = self._detect(gray, frame.depth_m, seeds, seed_radius_px)
             if len(new_px):
                 new_ids, came_back = self._assign(new_pts, new_desc)
+                self._edge[new_ids] = new_edge
+                moving = self.moving_mask()
+                if moving is not None:  # born where the image moves: on a moving part, until still
+                    h, w = moving.shape
+                    q = np.minimum(np.rint(new_px).astype(np.intp), (w - 1, h - 1))
+                    self._moved_at[new_ids[moving[q[:, 1], q[:, 0]]]] = self._frame
                 self.ids = np.concatenate([self.ids, new_ids])
                 self.pixels = np.concatenate([self.pixels, new_px.astype(np.float32)])
                 points = np.concatenate([points, new_pts])
                 born = np.concatenate([born, ~came_back])
                 reid = np.concatenate([reid, came_back])
                 if self._templates is not None:
-                    # a track that comes back starts from the patch where it is found again
-                    self._templates.add(new_ids, gray, frame.depth_m, new_px)
+                    # a track that comes back starts from the patch where it is found again; a
+                    # bare area's corner runs as plain KLT: its patch is mostly an edge, whose
+                    # affine warp the alignment cannot pin down (it squeezes it and ends it)
+                    t = ~new_edge
+                    self._templates.add(new_ids[t], gray, frame.depth_m, new_px[t])
         seen = np.isfinite(points).all(axis=1)
         # each carried-on track's change of depth this frame, for the next frame's jump test (the
         # carried-on tracks come first, aligned with last frame's points; new and found again: none)
@@ -448,6 +521,50 @@ class KeypointTracker:
         self._opencv_s += time.perf_counter() - t0
         return changed
 
+    def _note_motion(self, gray: np.ndarray) -> None:
+        """Update how long each pixel has been still: its smoothed grey level against the last
+        frame's, the changes widened by ``motion_reach_px``."""
+        s = self.settings
+        t0 = time.perf_counter()
+        smooth = cv2.GaussianBlur(gray, (5, 5), 0)
+        prev, self._smooth_prev = self._smooth_prev, smooth
+        if prev is None or prev.shape != smooth.shape:
+            self._still_for = np.full(gray.shape, 255, np.uint8)  # nothing seen moving yet
+        else:
+            moved = cv2.dilate(cv2.compare(cv2.absdiff(smooth, prev), s.motion_grey, cv2.CMP_GT), self._motion_reach)
+            cv2.add(self._still_for, 1, dst=self._still_for)  # (saturates at 255)
+            self._still_for[moved > 0] = 0
+            self._seen_motion = self._seen_motion or cv2.countNonZero(moved) > 0
+        self._opencv_s += time.perf_counter() - t0
+
+    def _still_tracks(self) -> np.ndarray:
+        """(K,) bool, the live tracks that have not moved within ``motion_memory`` frames."""
+        return self._frame - self._moved_at[self.ids] > self.settings.motion_memory
+
+    def _within_share(self) -> np.ndarray:
+        """(K,) bool, the live tracks to keep: the still ones beyond ``static_share`` of the
+        budget go, when the moving parts lack room (the budget is full), those farthest from
+        where the image moved first (they say least about the mechanism's ground)."""
+        s = self.settings
+        still = np.flatnonzero(self._still_tracks())
+        beyond_share = len(still) - int(s.static_share * s.max_tracks)
+        excess = min(beyond_share, len(self.ids) - int(s.redetect_fraction * s.max_tracks))
+        keep = np.ones(len(self.ids), bool)
+        if excess <= 0:
+            return keep
+        away = cv2.distanceTransform(np.where(self.moving_mask(), 0, 255).astype(np.uint8), cv2.DIST_L2, 3)
+        h, w = away.shape
+        q = np.minimum(np.rint(self.pixels[still]).astype(np.intp), (w - 1, h - 1))
+        keep[still[np.argsort(-away[q[:, 1], q[:, 0]], kind="stable")[: excess + 1]]] = False
+        return keep
+
+    def moving_mask(self) -> np.ndarray | None:
+        """(H, W) bool, pixels that moved within the last ``motion_memory`` frames (None: no
+        motion budget, or within a region)."""
+        if self._still_for is None or self._region is not None:
+            return None
+        return self._still_for <= self.settings.motion_memory
+
     def _standing(self, pixels: np.ndarray, previous: np.ndarray) -> np.ndarray:
         """(K,) bool: tracks that did not move since the last frame, over unchanged depth."""
         if self._changed is None or len(pixels) == 0:
@@ -480,8 +597,13 @@ class KeypointTracker:
             jump = (np.abs(dz) > allow) & ~(np.abs(dz - self._rate_z[self.ids]) <= allow)
         return jump & np.isfinite(z) & np.isfinite(self._pts_prev[:, 2])
 
-    def _points(self, depth_m: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-        z = sample_depth(depth_m, pixels, self._depth_settings)
+    def _points(self, depth_m: np.ndarray, pixels: np.ndarray, edge: np.ndarray | bool = False) -> np.ndarray:
+        """(K, 3) camera-frame points of ``pixels``; ``edge`` (K,) bool or one for all: the
+        tracks that may sit on a depth edge or crease (born there: :meth:`_budget`)."""
+        z = sample_depth(depth_m, pixels, self._depth_plane)
+        redo = np.flatnonzero(np.isnan(z) & edge) if self._depth_settings.near_surface else ()
+        if len(redo):
+            z[redo] = sample_depth(depth_m, pixels[redo], self._depth_settings)
         return self.intrinsics.backproject(pixels.astype(np.float64), z)
 
     def _detect(self, gray: np.ndarray, depth_m: np.ndarray, seeds: np.ndarray | None, seed_radius_px: int):
@@ -493,7 +615,7 @@ class KeypointTracker:
         where Shi-Tomasi over the whole image costs several.
         """
         s = self.settings
-        empty = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
+        empty = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8), np.zeros(0, bool)
         need = s.max_tracks - len(self.ids)
         x0, y0, x1, y1 = self._clip_region(gray.shape)
         near_seed = None
@@ -510,8 +632,10 @@ class KeypointTracker:
             rows = np.clip(seeds[:, 1:2] - y0 + span, 0, y1 - y0 - 1)
             cols = np.clip(seeds[:, 0:1] - x0 + span, 0, x1 - x0 - 1)
             near_seed[rows[:, :, None], cols[:, None, :]] = True
+        moving = self.moving_mask()
+        fast = self._fast if moving is None else self._fast_low
         t0 = time.perf_counter()
-        kps = self._fast.detect(gray[y0:y1, x0:x1], None) if x1 > x0 and y1 > y0 else ()
+        kps = fast.detect(gray[y0:y1, x0:x1], None) if x1 > x0 and y1 > y0 else ()
         px = cv2.KeyPoint_convert(kps) if kps else None
         self._opencv_s += time.perf_counter() - t0
         if not kps:
@@ -526,12 +650,77 @@ class KeypointTracker:
         px = px.astype(np.float64)
         if x0 or y0:
             px += (x0, y0)
+        tight = np.zeros(len(px), bool)  # corners of bare moving areas (see _budget)
+        if moving is None:
+            pick = self._spread(px, resp, self.pixels, s.min_distance_px, need, gray.shape)
+        else:
+            pick, tight = self._budget(px, resp, moving, need, gray.shape)
+        got, desc = self._orb.compute(gray, px[pick], crop=self._region is not None)
+        if len(got) == 0:
+            return empty
+        px, tight = px[pick[got]], tight[pick[got]]
+        pts = self._points(depth_m, px, tight)  # (edges and creases only where bare)
+        ok = np.isfinite(pts).all(axis=1)
+        return px[ok], pts[ok], desc[ok], tight[ok]
+
+    def _budget(
+        self, px: np.ndarray, resp: np.ndarray, moving: np.ndarray, need: int, shape: tuple[int, int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Which corners ``px`` (K, 2) to take, given the pixels that moved lately: indices, and
+        (K,) bool, the corners of bare moving areas (fewer live tracks than ``bare_tracks``
+        about them: a plain link's), which may be born on its depth edges and creases.
+
+        Where the image moved and few tracks are live (fewer than ``sparse_tracks`` within
+        about ``3 * min_distance_px``: a small, far or plain link), corners are taken first,
+        from weaker ones (``moving_fast_threshold``) at ``moving_spacing_px``; elsewhere on the
+        moving parts at the usual strength and spacing; on the still background last, up to
+        ``static_share`` of the budget (before anything has moved, the background takes what it
+        finds).
+        """
+        s = self.settings
+        h, w = shape
+        q = np.minimum(np.rint(px).astype(np.intp), (w - 1, h - 1))
+        on = moving[q[:, 1], q[:, 0]]
+        live = np.minimum(np.rint(self.pixels).astype(np.intp), (w - 1, h - 1))
+        live_on = ~self._still_tracks()
+        # live tracks that moved lately (not the background's beside a link: they stand still),
+        # counted in cells of the usual spacing, summed over 5 x 5
         cell = max(1, s.min_distance_px)
-        h, w = gray.shape
+        grid = np.zeros((h // cell + 1, w // cell + 1), np.float32)
+        np.add.at(grid, (live[live_on, 1] // cell, live[live_on, 0] // cell), 1.0)
+        near = cv2.boxFilter(grid, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sparse = on & (near[q[:, 1] // cell, q[:, 0] // cell] < s.sparse_tracks)
+        strong = resp >= s.fast_threshold
+        first = np.flatnonzero(sparse & (resp >= s.moving_fast_threshold))
+        pick_t = first[self._spread(px[first], resp[first], self.pixels, s.moving_spacing_px, need, shape)]
+        taken = np.concatenate([self.pixels, px[pick_t].astype(np.float32)])
+        rest = np.flatnonzero(on & ~sparse & strong)
+        pick_m = rest[self._spread(px[rest], resp[rest], taken, s.min_distance_px, need - len(pick_t), shape)]
+        room = need - len(pick_t) - len(pick_m)
+        if self._seen_motion:
+            room = min(room, int(s.static_share * s.max_tracks) - int((~live_on).sum()))
+        still = np.flatnonzero(~on & strong)
+        pick_s = np.zeros(0, np.intp)
+        if room > 0 and len(still):
+            taken = np.concatenate([taken, px[pick_m].astype(np.float32)])
+            pick_s = still[self._spread(px[still], resp[still], taken, s.min_distance_px, room, shape)]
+        bare = np.zeros(len(px), bool)
+        bare[pick_t] = near[q[pick_t, 1] // cell, q[pick_t, 0] // cell] < s.bare_tracks
+        return np.concatenate([pick_t, pick_m, pick_s]), bare
+
+    @staticmethod
+    def _spread(
+        px: np.ndarray, resp: np.ndarray, live: np.ndarray, spacing: int, need: int, shape: tuple[int, int]
+    ) -> np.ndarray:
+        """Indices of up to ``need`` corners ``px`` (K, 2), strongest first by ``resp``, at most one
+        per free cell of a grid of ``spacing`` px (the cells of the ``live`` (L, 2) pixels and
+        their eight neighbours are taken)."""
+        cell = max(1, int(spacing))
+        h, w = shape
         gw = w // cell + 2
         taken = np.zeros((h // cell + 2) * gw, bool)
-        if len(self.pixels):  # the cells of the live tracks and their eight neighbours
-            c = (self.pixels // cell).astype(int)
+        if len(live):  # the cells of the live tracks and their eight neighbours
+            c = (live // cell).astype(int)
             near = np.arange(-1, 2)
             rows = np.maximum(c[:, 1:2] + near, 0) * gw
             cols = np.maximum(c[:, 0:1] + near, 0)
@@ -542,14 +731,7 @@ class KeypointTracker:
         order, cells = order[free], cells[free]
         _, first = np.unique(cells, return_index=True)  # strongest corner of each free cell
         pick = order[np.sort(first)][: 2 * need]
-        pick = pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
-        got, desc = self._orb.compute(gray, px[pick], crop=self._region is not None)
-        if len(got) == 0:
-            return empty
-        px = px[pick[got]]
-        pts = self._points(depth_m, px)
-        ok = np.isfinite(pts).all(axis=1)
-        return px[ok], pts[ok], desc[ok]
+        return pick[np.argsort(-resp[pick])][:need] if len(pick) > need else pick
 
     def _assign(self, pts: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ids for new corners: a lost track's, if it matches unambiguously, else a fresh one."""
