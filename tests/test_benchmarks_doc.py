@@ -233,12 +233,77 @@ OBSERVE = {
 }
 
 
+_GENERAL_FIGURES = {
+    "cases": 2,
+    "excitation_ok": 2,
+    "right": 1,
+    "right_fraction": 0.5,
+    "errors": 0,
+    "median_tracks_per_moving_body": 6.5,
+    "median_purity": 0.95,
+    "median_moving_drift_mm": 0.7,
+    "median_rmse_over_bound": 1.1,
+}
+GENERAL = {
+    "summary": {"all": _GENERAL_FIGURES, "links_ge_12px": {"cases": 0}},
+    "cases": [
+        {
+            "seed": 2,
+            "size": [320, 240],
+            "kind": "chain",
+            "joint_types": ["revolute"],
+            "textures": ["checker"],
+            "min_link_px": 12.1,
+            "swing_over_wanted": [2.4],
+            "tracks_per_moving_body": {"link1": 6.6},
+            "purity": 1.0,
+            "n_bodies": 1,
+            "n_bodies_true": 2,
+            "bodies_ok": False,
+            "structure_ok": False,
+            "notes": ["a region moving with 55 tracks only"],
+        },
+        {
+            "seed": 7,
+            "size": [640, 360],
+            "kind": "chain",
+            "joint_types": ["prismatic"],
+            "min_link_px": 35.5,
+            "error": "identify: too few points",
+            "bodies_ok": False,
+            "structure_ok": False,
+        },
+    ],
+}
+_ROBUST_GROUP = {"n": 5, "right": 4, "undecided": 1, "wrong": 0, "worst_ratio": 1.48}
+ROBUST = {
+    "summary": {
+        "outliers": {"0.0": _ROBUST_GROUP, "0.2": _ROBUST_GROUP},
+        "noise": {"0.5": _ROBUST_GROUP, "None": _ROBUST_GROUP, "types_same": {"same": 5, "of": 5}},
+    },
+    "cases": [
+        {
+            "section": "outliers",
+            "scene": "gantry",
+            "fraction": 0.2,
+            "factor": 1.0,
+            "right": False,
+            "wrong": False,
+            "undecided": "body 3's points do not move as one",
+        },
+        {"section": "noise", "scene": "rp", "fraction": 0.0, "factor": 0.5, "right": True},
+    ],
+}
+
+
 def test_every_section_renders(doc, tmp_path):
     bench = tmp_path / "bench"
     _write(bench, "identify.json", IDENTIFY)
     _write(bench, "track.json", TRACK)
     _write(bench, "servo.json", SERVO)
     _write(bench, "observe.json", {**OBSERVE, "meta": META})
+    _write(bench, "general.json", {**GENERAL, "meta": META})
+    _write(bench, "robust.json", {**ROBUST, "meta": META})
     text, problems = doc.build(bench, ROOT / "docs" / "benchmark-notes.md")
     assert problems == []
     assert "not recognised" not in text and "Not measured" not in text
@@ -248,6 +313,8 @@ def test_every_section_renders(doc, tmp_path):
     assert "1 (3/3 bodies)" in text and "0 (3/3 bodies; x)" in text  # failed seeds named
     assert "## Measured by hand" in text  # the notes' own sections at the end
     assert "1.43 (1.43)" in text and "no simulator joint" in text  # the observe benchmark's table
+    assert "| 1 (50%) |" in text and "wrong: a region moving with 55 tracks only" in text  # general's, with its note
+    assert "| 20% | 4 of 5 | 1 | 0 | 1.48 |" in text and "body 3's points do not move as one" in text  # robust's
 
 
 def test_missing_and_unknown_are_named(doc, tmp_path):

@@ -5,7 +5,7 @@
     .venv/bin/python tools/bench_servo.py
     .venv/bin/python tools/benchmarks_doc.py     # -> docs/benchmarks.md
 
-Reads runs/bench/{identify,track,servo,observe}.json and the per-section files ``--only`` writes
+Reads runs/bench/{identify,track,servo,general,robust,observe}.json and the per-section files ``--only`` writes
 (identify-speed.json, ...); for each section it takes the newest file that has it (by the date
 recorded in its ``meta``, else the file's time) and says which run that was (commit, date,
 command) where the JSON records it. Each section becomes a table with the command that produces
@@ -50,6 +50,11 @@ def _num(v, spec: str = ".2f") -> str:
     if math.isinf(v):
         return "not settled" if v > 0 else "-inf"
     return format(v, spec)
+
+
+def _pct(fraction) -> str:
+    text = _num(None if fraction is None else 100 * float(fraction), ".1f")
+    return text if text == "-" else text + "%"
 
 
 def _join(values, spec: str = ".2f", sep: str = " / ") -> str:
@@ -617,13 +622,132 @@ def observe_scenes(rows: list) -> list[str]:
     return out
 
 
+def general_summary(d: dict) -> list[str]:
+    rows = []
+    for name, a in d.items():
+        if not a.get("cases"):
+            rows.append([name.replace("_", " "), "0", "", "", "", "", "", "", ""])
+            continue
+        rows.append(
+            [
+                name.replace("links_ge_", "every link >= ").replace("px", " px").replace("_", " "),
+                str(a["cases"]),
+                str(a["excitation_ok"]),
+                f"{a['right']} ({100 * a['right_fraction']:.0f}%)",
+                str(a["errors"]),
+                _num(a.get("median_tracks_per_moving_body"), ".1f"),
+                _pct(a.get("median_purity")),
+                _num(a.get("median_moving_drift_mm")),
+                _num(a.get("median_rmse_over_bound")),
+            ]
+        )
+    header = [
+        "mechanisms",
+        "cases",
+        "excitation enough",
+        "bodies, types, structure right",
+        "stage errors",
+        "tracks per moving body a frame (median)",
+        "purity",
+        "moving drift mm",
+        "RMSE / bound (right joints, median)",
+    ]
+    return _table(header, rows)
+
+
+def general_cases(rows: list) -> list[str]:
+    cells = []
+    for r in rows:
+        per_body = r.get("tracks_per_moving_body", {})
+        moved = r.get("swing_over_wanted") or [float("nan")]
+        ratio = [a / b for a, b in zip(r.get("rmse", []), r.get("bound", [])) if b]
+        ok = r.get("bodies_ok") and r.get("structure_ok")
+        verdict = "right" if ok else ("error: " + r["error"] if "error" in r else "wrong")
+        notes = r.get("notes") or []
+        cells.append(
+            [
+                str(r["seed"]),
+                f"{r['kind']} {''.join(t[0].upper() for t in r['joint_types'])}",
+                f"{r['size'][0]}x{r['size'][1]}",
+                f"{r['min_link_px']:.0f}",
+                ", ".join(r.get("textures", [])),
+                f"{min(moved):.2f}",
+                _num(min(per_body.values()) if per_body else None, ".1f"),
+                _pct(r.get("purity")),
+                f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}",
+                _num(max(ratio) if ratio else None),
+                verdict if ok or not notes else f"{verdict}: {notes[-1]}",
+            ]
+        )
+    header = [
+        "seed",
+        "mechanism",
+        "size",
+        "thinnest link px",
+        "textures",
+        "moved / wanted",
+        "tracks per moving body (least)",
+        "purity",
+        "bodies",
+        "RMSE / bound (worst)",
+        "result",
+    ]
+    return _table(header, cells)
+
+
+def _robust_rows(groups: dict, label) -> list[list[str]]:
+    rows = []
+    for key, g in groups.items():
+        if not isinstance(g, dict) or "n" not in g:
+            continue
+        rows.append(
+            [label(key), f"{g['right']} of {g['n']}", str(g["undecided"]), str(g["wrong"]), _num(g.get("worst_ratio"))]
+        )
+    return rows
+
+
+def robust_summary(d: dict) -> list[str]:
+    out = ["Wrong observations (uniform random points in place of a fraction of the observations):", ""]
+    out += _table(
+        ["fraction wrong", "right", "cannot decide", "wrong", "worst RMSE / clean bound"],
+        _robust_rows(d["outliers"], lambda k: f"{100 * float(k):.0f}%"),
+    )
+    noise = d["noise"]
+    out += ["", "Noise misstated (`--noise-mm` a multiple of the true noise; none: estimated from the data):", ""]
+    out += _table(
+        ["noise given", "right", "cannot decide", "wrong", "worst RMSE / bound"],
+        _robust_rows(noise, lambda k: "none" if k == "None" else f"{float(k):g} x true"),
+    )
+    same = noise.get("types_same")
+    if same:
+        out += ["", f"The type decisions are the same at every noise given on {same['same']} of {same['of']} scenes."]
+    return out + [""]
+
+
+def robust_cases(rows: list) -> list[str]:
+    bad = [r for r in rows if not r.get("right")]
+    if not bad:
+        return ["Every case right.", ""]
+    cells = [
+        [
+            r["section"],
+            r["scene"],
+            f"{100 * r['fraction']:.0f}%" if r["section"] == "outliers" else f"{r['factor']} x",
+            "wrong" if r.get("wrong") else "cannot decide",
+            r.get("undecided") or "",
+        ]
+        for r in bad
+    ]
+    return _table(["section", "scene", "setting", "result", "what it said"], cells)
+
+
 # -- the document -------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class Section:
     key: str  # in the JSON
-    only: str  # the script's --only name
+    only: str  # the script's --only name ("": the script has none)
     title: str
     render: Callable
 
@@ -672,6 +796,24 @@ BENCHES = (
             Section("latency", "latency", "Observer latency", servo_latency),
             Section("image", "image", "From images: the goal as an image, image tracking in the loop", servo_image),
             Section("outside", "outside", "A mechanism from outside data/: image eyes, an image goal", servo_outside),
+        ),
+    ),
+    Bench(
+        "general",
+        "Generality: random mechanisms from pixels",
+        "tools/bench_general.py",
+        (
+            Section("summary", "", "Summary", general_summary),
+            Section("cases", "", "Every mechanism", general_cases),
+        ),
+    ),
+    Bench(
+        "robust",
+        "Robust identification: wrong observations, misstated noise",
+        "tools/bench_robust.py",
+        (
+            Section("summary", "", "Summary", robust_summary),
+            Section("cases", "", "The cases not right", robust_cases),
         ),
     ),
     Bench(
@@ -775,11 +917,10 @@ def build(folder: pathlib.Path, notes_path: pathlib.Path, remark: str = "") -> t
             body += [f"### {sec.title}", ""]
             have = [s for s in sources if sec.key in s.data]
             if not have:
-                run = f"{PY} {bench.script} --only {sec.only}"
+                run = f"{PY} {bench.script}" + (f" --only {sec.only}" if sec.only else "")
                 problems.append(f"{bench.name} section {sec.key!r}: not in {_short(folder)} (run {run})")
                 body += [
-                    f"*Not measured in this version: no {bench.name} JSON in runs/bench has it "
-                    f"(`{PY} {bench.script} --only {sec.only}` writes it).*",
+                    f"*Not measured in this version: no {bench.name} JSON in runs/bench has it (`{run}` writes it).*",
                     "",
                 ]
             else:
