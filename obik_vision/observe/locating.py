@@ -9,6 +9,13 @@ thin link's patch and changes with the pose, so a descriptor only has to be near
 joint value no corners agree on is not found. A link that shows too few keypoints to be placed
 alone (a small turret at the root of a chain) is placed together with a link below it, both
 joints searched at once: the lower link's keypoints turn with both.
+
+Descriptors are compared only where the geometry lets a corner be a keypoint (a sweep of
+angles is 36 descriptors a corner): a static body's keypoint with the corners within the gate
+of where identification saw it; a joint's child's keypoints, once its parent is placed, with
+the corners within the gate of the circle (or line) each sweeps as the joint moves; and a link
+searched with the joint above it, with the corners within the reach of that joint's axis.
+No other corner could count for the keypoint at any value the search tries.
 """
 
 from __future__ import annotations
@@ -19,8 +26,9 @@ import numpy as np
 
 from obik_vision.camera import CameraIntrinsics
 from obik_vision.mechanism import Joint, Mechanism
-from obik_vision.observe.matching import KeypointMatcher
+from obik_vision.observe.matching import KeypointMatcher, Swept
 from obik_vision.tracking.tracker import TrackedFrame
+from obik_vision.tracks import DESCRIPTOR_BYTES
 
 
 @dataclass(frozen=True)
@@ -135,6 +143,27 @@ class Locator:
         self.settings = settings or LocateSettings()
         self.kinematics = mechanism.kinematics()
         self.static_nodes = mechanism.static_nodes
+        self._placed = np.isfinite(self.kinematics.keypoint_ref).all(axis=1)  # keypoints with a place
+        self._reach = [self._reach_of(j) for j in range(len(self.joints))]
+
+    def _reach_of(self, j: int) -> float:
+        """How far from joint ``j``'s point (:meth:`KinematicModel.joint_axis_at` at the
+        reference configuration) the keypoints below it can be, at any joint values the search
+        tries, metres: distances on a rigid body keep, so its own keypoints' distance, or a
+        joint below's distance plus that joint's reach (the triangle inequality); a prismatic
+        joint adds its widest travel."""
+        kin = self.kinematics
+        zero = np.zeros(len(self.joints))
+        _, point = kin.joint_axis_at(zero, j)
+        child = self.joints[j].child
+        own = kin.keypoint_ref[(kin.keypoint_node == child) & np.isfinite(kin.keypoint_ref).all(axis=1)]
+        r = float(np.linalg.norm(own - point, axis=1).max(initial=0.0))
+        for k, kt in enumerate(self.joints):
+            if kt.parent == child:
+                r = max(r, float(np.linalg.norm(kin.joint_axis_at(zero, k)[1] - point)) + self._reach_of(k))
+        if self.joints[j].type == "prismatic":
+            r += float(np.abs(self._grid(j)).max())
+        return r
 
     def locate(self, gray: np.ndarray, tracked: TrackedFrame, given: np.ndarray | None = None) -> Located:
         """Which of ``tracked``'s corners (the tracker's step on the frame whose grey image is
@@ -153,13 +182,15 @@ class Locator:
         """
         kin, s = self.kinematics, self.settings
         points = tracked.points_cam
-        near = self.matcher.near(gray, tracked.pixels, s.angle_step_deg, s.max_hamming)
-        near &= np.isfinite(points).all(axis=1)[:, None]
         node = kin.keypoint_node
         theta = np.zeros(len(self.joints))
         support = np.zeros((len(self.joints), 2), np.int64)
         known = {0} | self.static_nodes
         gate2 = (s.gate_px * points[:, 2] / self.intrinsics.fx) ** 2  # (K,), NaN where no point
+        pairs = _Pairs(self.matcher, gray, tracked.pixels, np.isfinite(points).all(axis=1), s)
+        near = pairs.near  # (K, N) bool, filled as the search asks (see the module's note)
+        static = np.flatnonzero(_nodes_in(node, self.static_nodes))
+        pairs.ask(static, self._gated(theta, static, points, gate2))
 
         def hits(th: np.ndarray, kps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Per keypoint of ``kps`` its nearest agreeing corner within the gate (-1: none)."""
@@ -191,18 +222,21 @@ class Locator:
             if jt.parent not in known:
                 theta[j] = np.nan
                 continue
+            child = np.flatnonzero((node == jt.child) & self._placed)
             if given is not None and np.isfinite(given[j]):  # placed already: taken as it is
                 theta[j] = given[j]
                 known.add(jt.child)
+                pairs.ask(child, self._gated(theta, child, points, gate2))
                 continue
-            kps = np.flatnonzero((node == jt.child) & near.any(axis=0))
+            pairs.ask(child, self._swept_by(theta, j, child, points, gate2))
+            kps = child[near[:, child].any(axis=0)]
             if len(kps) >= s.min_keypoints:
                 ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
                 grid = self._grid(j)
                 score = self._scores(theta, j, grid, kps, ck, points[cc], gate2[cc])
                 top = int(np.argmax(score))
                 theta[j] = grid[top]
-                support[j] = score[top], score[self._far(theta, j, grid, kps)].max(initial=0)
+                support[j] = score[top], score[self._far(theta, j, grid, child)].max(initial=0)
                 theta, corner = refine(theta, [j], kps)
                 if clear(*support[j]) and (corner >= 0).sum() >= s.min_keypoints:
                     known.add(jt.child)
@@ -210,6 +244,8 @@ class Locator:
             # a small link (a turret, a wrist) shows too few keypoints to be placed alone: placed
             # with a link below it, whose keypoints both joints move
             for k in [k for k, kt in enumerate(self.joints) if kt.parent == jt.child and k > j]:
+                lower = np.flatnonzero((node == self.joints[k].child) & self._placed)
+                pairs.ask(lower, self._within_reach(theta, j, lower, points, gate2))
                 pair = self._locate_pair(theta, j, k, near, points, gate2)
                 if pair is None:
                     continue
@@ -241,6 +277,44 @@ class Locator:
             else np.zeros(self.mechanism.n_bodies, int)
         )
         return Located(out, theta, found.astype(np.int64), support)
+
+    def _gated(self, theta: np.ndarray, kps: np.ndarray, points: np.ndarray, gate2: np.ndarray) -> np.ndarray:
+        """(n, K) bool, the corners (``points`` (K, 3), squared gates ``gate2`` (K,)) within the
+        gate of where ``theta`` puts each of the keypoints ``kps`` (n,)."""
+        pred = self.kinematics.keypoints_at(np.where(np.isfinite(theta), theta, 0.0), kps)
+        return ((pred[:, None, :] - points[None]) ** 2).sum(axis=2) < gate2[None]
+
+    def _swept_by(
+        self, theta: np.ndarray, j: int, kps: np.ndarray, points: np.ndarray, gate2: np.ndarray
+    ) -> np.ndarray:
+        """(n, K) bool, the corners within the gate of the circle (revolute joint ``j``) or the
+        line (prismatic) each keypoint of ``kps`` (n,) sweeps as joint ``j`` moves, the joints
+        above it at ``theta``."""
+        kin = self.kinematics
+        th = theta.copy()
+        th[j] = 0.0
+        y = kin.keypoints_at(th, kps)
+        axis, pivot = kin.joint_axis_at(th, j)
+        rc, ry = points - pivot, y - pivot  # (K, 3), (n, 3)
+        if self.joints[j].type == "revolute":  # distance from the corner to the keypoint's circle
+            hc, hy = rc @ axis, ry @ axis
+            dc = np.linalg.norm(rc - hc[:, None] * axis, axis=1)
+            dy = np.linalg.norm(ry - hy[:, None] * axis, axis=1)
+            d2 = (hc[None] - hy[:, None]) ** 2 + (dc[None] - dy[:, None]) ** 2
+        else:  # ... to its line
+            off = rc[None] - ry[:, None]
+            d2 = ((off - (off @ axis)[..., None] * axis) ** 2).sum(axis=2)
+        return d2 < gate2[None]
+
+    def _within_reach(
+        self, theta: np.ndarray, j: int, kps: np.ndarray, points: np.ndarray, gate2: np.ndarray
+    ) -> np.ndarray:
+        """(n, K) bool, for each of ``kps`` (n,) (below joint ``j``) the corners within the
+        reach of joint ``j``'s point (:meth:`_reach_of`) and the gate, the joints above at ``theta``."""
+        _, point = self.kinematics.joint_axis_at(np.where(np.isfinite(theta), theta, 0.0), j)
+        r = self._reach[j] + np.sqrt(gate2)
+        inside = np.linalg.norm(points - point, axis=1) < r
+        return np.broadcast_to(inside, (len(kps), len(points)))
 
     def _scores(
         self,
@@ -334,7 +408,7 @@ class Locator:
         # the runner-up: the best pair that puts the keypoints elsewhere, distinct_gates gates
         # RMS from where the best puts them (the pair's peak is a ridge: one joint turned, the
         # other back, the lower link barely moves), and one of the values distinct from the best's
-        both = np.concatenate([kj, kk])
+        both = np.flatnonzero(np.isin(node, [self.joints[j].child, self.joints[k].child]) & self._placed)
         best_at = kin.keypoints_at(out, both)
         gate_m = s.gate_px / self.intrinsics.fx * np.median(best_at[:, 2])
         apart = self._apart(j, grid_j, out[j])[:, None] | self._apart(k, grid_k, out[k])[None, :]
@@ -355,6 +429,49 @@ class Locator:
         lo, hi = prismatic_range(jt)
         pad = s.prismatic_margin * (hi - lo)
         return np.arange(lo - pad, hi + pad + s.prismatic_step_m, s.prismatic_step_m)
+
+
+class _Pairs:
+    """Which (corner, keypoint) pairs are near by descriptor (``LocateSettings.max_hamming``,
+    at any of the sweep's angles), found for the pairs asked: each corner swept once, when a
+    pair first needs it, and compared with its keypoint's views alone.
+
+    Attributes
+    ----------
+    near : (K, N) bool, the answer for the pairs asked (False for the others)
+    """
+
+    def __init__(
+        self, matcher: KeypointMatcher, gray: np.ndarray, pixels: np.ndarray, usable: np.ndarray, s: LocateSettings
+    ) -> None:
+        self.matcher, self.gray, self.pixels, self.usable, self.settings = matcher, gray, pixels, usable, s
+        self.near = np.zeros((len(pixels), matcher.n_keypoints), bool)
+        self._asked = np.zeros_like(self.near)
+        n_angles = len(np.arange(0.0, 360.0, s.angle_step_deg))  # (as the sweep takes them)
+        self._swept = Swept(
+            np.zeros((len(pixels), n_angles, DESCRIPTOR_BYTES // 8), np.uint64), np.zeros((len(pixels), n_angles), bool)
+        )
+        self._done = np.zeros(len(pixels), bool)  # corners swept
+
+    def ask(self, kps: np.ndarray, candidates: np.ndarray) -> None:
+        """Settle the pairs of keypoints ``kps`` (n,) and the corners ``candidates`` (n, K) bool
+        marks, with a 3D point, not settled already."""
+        k, c = np.nonzero(candidates & self.usable[None] & ~self._asked[:, kps].T)
+        if len(k) == 0:
+            return
+        kp = kps[k]
+        self._asked[c, kp] = True
+        new = np.unique(c[~self._done[c]])
+        if len(new):  # (on the part of the image around them: the same descriptors)
+            swept = self.matcher.sweep(self.gray, self.pixels[new], self.settings.angle_step_deg, crop=True)
+            self._swept.words[new], self._swept.kept[new] = swept.words, swept.kept
+            self._done[new] = True
+        self.near[c, kp] = self.matcher.near_pairs(self._swept, c, kp, self.settings.max_hamming)
+
+
+def _nodes_in(node: np.ndarray, nodes: set[int]) -> np.ndarray:
+    """(N,) bool, which entries of ``node`` (N,) are among ``nodes``."""
+    return np.isin(node, list(nodes)) if nodes else np.zeros(len(node), bool)
 
 
 def _distinct_hits(inside: np.ndarray, keypoint: np.ndarray, n: int) -> np.ndarray:
