@@ -491,34 +491,79 @@ def test_the_front_end_follows_only_the_bodies_the_joints_need():
 
 
 @pytest.mark.slow
-def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
-    """paper-2r's second link hidden (its pixels painted out) while the joints turn 12
-    and 36 degrees: its joint is missing, and once it is back the front end looks for it as in a frame
-    with no history and follows it again (the last value it was seen at is too far by then)."""
+def _hidden_while_it_moved(follow, n_frames):
+    """paper-2r's second link hidden (its pixels painted out) in frames 3 to 11 while the joints
+    turn 12 and 36 degrees, then still, seen by the image front end with ``follow``: per frame
+    (n_frames, 2) whether each joint is observed and its error, degrees; and the search's pieces
+    run on each frame (:meth:`Locator.search`'s steps)."""
     from obik_vision.control.plant import MujocoPlant, Occlusion
     from obik_vision.control.servo import ImageEyes
-    from obik_vision.observe.following import FollowSettings, ModelKeypoints
+    from obik_vision.observe.following import ModelKeypoints
+    from obik_vision.observe.locating import Locator
 
     sim = Simulator(load_scene("paper-2r"), 640, 480)
     plant = MujocoPlant(sim)
     q_ref = np.array([0.3, 0.5])
     model = one_frame_model(sim, q_ref)
-    eyes = ImageEyes(ModelKeypoints(model, sim.intrinsics))
+    front = ModelKeypoints(model, sim.intrinsics, follow=follow)
+    eyes = ImageEyes(front)
     obs = Observer(model, sigma_m=1e-3)
     link2 = sim.scene.body_names.index("link2")
-    errors, seen = [], []
-    for k in range(24):
-        q = q_ref + np.radians([1.0, -3.0]) * min(k, 12)
-        plant.reset(q)
-        if 3 <= k < 12:
-            plant.occlude((Occlusion(link2, 0.0, 1.0),))
-        o = obs.observe(eyes.see(plant), k / 30.0)
-        seen.append(o.observed.copy())
-        errors.append(np.degrees(o.joint_values - (q - q_ref)))
-    sim.close()
-    seen, errors = np.array(seen), np.array(errors)
+    errors, seen, pieces = [], [], []
+    search = Locator.search
+
+    def counted(self, *args, **kwargs):  # the pieces of each search, counted on the frame they run
+        steps = search(self, *args, **kwargs)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                return done.value
+            pieces[-1] += 1
+            yield
+
+    Locator.search = counted
+    try:
+        for k in range(n_frames):
+            pieces.append(0)
+            q = q_ref + np.radians([1.0, -3.0]) * min(k, 12)
+            plant.reset(q)
+            if 3 <= k < 12:
+                plant.occlude((Occlusion(link2, 0.0, 1.0),))
+            o = obs.observe(eyes.see(plant), k / 30.0)
+            seen.append(o.observed.copy())
+            errors.append(np.degrees(o.joint_values - (q - q_ref)))
+    finally:
+        Locator.search = search
+        sim.close()
+    return np.array(seen), np.array(errors), np.array(pieces)
+
+
+def test_a_link_hidden_while_it_moved_is_found_again_when_it_returns():
+    """The link's joint is missing while it is hidden, and once it is back the front end looks
+    for it as in a frame with no history and follows it again (the last value it was seen at is
+    too far by then): with no budget, on the frame the next search starts."""
+    from obik_vision.observe.following import FollowSettings
+
+    follow = FollowSettings(search_budget_s=np.inf)
+    seen, errors, _ = _hidden_while_it_moved(follow, 24)
     assert seen[:3].all() and not seen[4:12, 1].any() and seen[:12, 0].all()
-    back = 12 + FollowSettings().relocate_every + 1  # (the next search once it is back)
+    back = 12 + follow.relocate_every + 1  # (the next search once it is back)
     assert back < 22
     assert seen[back:].all(), seen[12:]
     assert np.abs(errors[back:]).max() < TOL["image_joint_deg"], errors[back:]
+
+
+def test_a_search_is_spread_over_frames():
+    """With no time for it (a piece a frame, on one frame in ``search_every``), the searches
+    for the link run over many frames, no frame does more than one piece, no two frames in a
+    row do one, and the link is found all the same once it is back."""
+    from obik_vision.observe.following import FollowSettings
+
+    follow = FollowSettings(search_budget_s=0.0, search_every=2)
+    seen, errors, pieces = _hidden_while_it_moved(follow, 60)
+    later = pieces[1:]  # (the first frame is located whole)
+    assert later.max() == 1 and later.sum() > 10 and (later[:-1] + later[1:]).max() == 1, pieces
+    back = int(np.flatnonzero(~seen[:, 1])[-1]) + 1
+    assert 12 + follow.relocate_every + 1 < back < 60 - 5, seen[:, 1]
+    assert seen[back:].all() and np.abs(errors[back:]).max() < TOL["image_joint_deg"], errors[back:]

@@ -17,6 +17,8 @@ joints need, and looks for new corners only around them (:class:`FocusSettings`)
 
 from __future__ import annotations
 
+import time
+from collections.abc import Generator
 from dataclasses import dataclass, replace
 
 import cv2
@@ -110,13 +112,24 @@ class FollowSettings:
     relocate_after, relocate_every : int
         A body not placed is looked for where it was last placed; after ``relocate_after``
         frames, corners are taken over the whole image and the body is searched for as in a
-        frame with no history (near where it could be: locating costs many frames' following),
-        and again every ``relocate_every`` frames while it is not found.
+        frame with no history (near where it could be), and again ``relocate_every`` frames
+        after a search that did not find it.
+    search_every : int
+        A search costs many frames' following (a link searched with the joint above it: every
+        pair of their values), so no frame pays for it whole: it is run a piece at a time on one
+        frame in this many ...
+    search_budget_s : float
+        ... for this long (wall time; the piece under way is finished, and one piece at least
+        is done), on the corners of the
+        frame it started on; what it finds is taken for the tracks that still live. A body the
+        model lacks is searched for all along, and the frames keep their latency.
     """
 
     min_followed: int = 3
     relocate_after: int = 5
     relocate_every: int = 6
+    search_every: int = 3
+    search_budget_s: float = 0.008
 
 
 class ModelKeypoints:
@@ -193,6 +206,11 @@ class ModelKeypoints:
         self._next_focus: tuple[tuple[int, int, int, int] | None, np.ndarray | None] = (None, None)
         self._near: dict[int, np.ndarray] = {}  # track id -> (N,) bool, keypoints near by descriptor
         self._dropped: set[int] = set()  # track ids that carry no keypoint again
+        # a search for the bodies not placed (:meth:`_relocate`), under way over frames: its steps
+        # and the track ids of the corners it searches; frames since one ended, and since started
+        self._search: tuple[Generator[None, None, Located], np.ndarray] | None = None
+        self._since_search = self.follow.relocate_every
+        self._search_frames = 0
 
     def _match(self, track_ids: np.ndarray, allowed: np.ndarray | None = None) -> None:
         """Give new tracks the model keypoint their descriptor picks out, when unambiguous
@@ -237,10 +255,7 @@ class ModelKeypoints:
         elif self.kinematics is not None:
             placed = self._follow(tf, self.tracker.gray)
             self._unplaced_for = 0 if np.isfinite(self._theta).all() else self._unplaced_for + 1
-            f = self.follow
-            k = self._unplaced_for - f.relocate_after - 1  # (a frame of corners over the whole image first)
-            if k >= 0 and k % f.relocate_every == 0:
-                placed = self._relocate(frame, tf)
+            placed = self._relocate(frame, tf, placed)
             new = (tf.born | tf.reidentified) & ~_member(tf.ids, self._keypoint_of, self._dropped)
             # descriptors alone where the kinematics do not place the body now
             self._match(tf.ids[new], ~placed & self._wanted)
@@ -255,26 +270,57 @@ class ModelKeypoints:
         out[kp[rows]] = tf.points_cam[rows]
         return out
 
-    def _relocate(self, frame: RGBDFrame, tf: TrackedFrame) -> np.ndarray:
+    def _relocate(self, frame: RGBDFrame, tf: TrackedFrame, placed: np.ndarray) -> np.ndarray:
         """Locate the bodies the joints do not place now (a body that was hidden, and moved
         meanwhile) as in a frame with no history (:meth:`locate`, the joints placed now taken
         as they are), on the corners that carry no keypoint within the reach of the missing
-        joints, and take the joints it finds clearly; their keypoints go to the corners
-        locating gave them. Returns (N,) bool, the keypoints of the bodies placed now."""
-        kin = self.kinematics
-        node = kin.keypoint_node
-        rows = np.flatnonzero(~_member(tf.ids, self._keypoint_of, self._dropped) & self._within_reach(tf.pixels))
-        sub = replace(tf, ids=tf.ids[rows], pixels=tf.pixels[rows], points_cam=tf.points_cam[rows])
-        found = self.locate(frame, sub, given=self._theta)
+        joints: a search started ``relocate_after`` frames after a body was lost (a frame of
+        corners over the whole image first), run a piece at a time (:class:`FollowSettings`).
+        Returns (N,) bool, the keypoints of the bodies placed now: ``placed``, and those the
+        search found when it ends on this frame."""
+        f = self.follow
+        if self._unplaced_for == 0:  # every body placed: nothing to look for
+            self._search = None
+            return placed
+        if self._search is None:
+            self._since_search += 1
+            if self._unplaced_for <= f.relocate_after or self._since_search <= f.relocate_every:
+                return placed
+            rows = np.flatnonzero(~_member(tf.ids, self._keypoint_of, self._dropped) & self._within_reach(tf.pixels))
+            sub = replace(tf, ids=tf.ids[rows], pixels=tf.pixels[rows], points_cam=tf.points_cam[rows])
+            gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+            self._search, self._search_frames = (self.locator.search(gray, sub, given=self._theta.copy()), sub.ids), 0
+        self._search_frames += 1
+        if (self._search_frames - 1) % f.search_every:
+            return placed
+        steps, ids = self._search
+        start = time.perf_counter()
+        try:
+            next(steps)  # (a piece at least: a search always ends)
+            while time.perf_counter() - start < f.search_budget_s:
+                next(steps)
+            return placed
+        except StopIteration as done:
+            self._search, self._since_search = None, 0
+            self.last_located = done.value
+            return self._adopt(done.value, ids, tf)
+
+    def _adopt(self, found: Located, ids: np.ndarray, tf: TrackedFrame) -> np.ndarray:
+        """Take a search's answer (``found``, on the corners of the tracks ``ids`` of the frame it
+        started on): the joints not placed now that it found clearly, and their keypoints for the
+        tracks that still live (``tf``, this frame's). Returns (N,) bool, the keypoints of the
+        bodies placed now."""
+        node = self.kinematics.keypoint_node
         missing = ~np.isfinite(self._theta) & np.isfinite(found.joint_values)
         if missing.any():
             self._theta = np.where(missing, found.joint_values, self._theta)
             self._held = np.where(np.isfinite(self._theta), self._theta, self._held)
             bodies = {self.joints[j].child for j in np.flatnonzero(missing)}
-            carried = self._carried()
+            carried, live = self._carried(), set(tf.ids.tolist())
             for kp in np.flatnonzero(found.corner_of_keypoint >= 0):
-                if node[kp] in bodies and not carried[kp]:
-                    self._keypoint_of[int(sub.ids[found.corner_of_keypoint[kp]])] = int(kp)
+                track = int(ids[found.corner_of_keypoint[kp]])
+                if node[kp] in bodies and not carried[kp] and track in live and track not in self._keypoint_of:
+                    self._keypoint_of[track] = int(kp)
         known = {0} | self.static_nodes
         for j, jt in enumerate(self.joints):
             if jt.parent in known and np.isfinite(self._theta[j]):

@@ -20,6 +20,7 @@ No other corner could count for the keypoint at any value the search tries.
 
 from __future__ import annotations
 
+from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,6 +167,12 @@ class Locator:
         return r
 
     def locate(self, gray: np.ndarray, tracked: TrackedFrame, given: np.ndarray | None = None) -> Located:
+        """:meth:`search` run to its end."""
+        return finish(self.search(gray, tracked, given))
+
+    def search(
+        self, gray: np.ndarray, tracked: TrackedFrame, given: np.ndarray | None = None
+    ) -> Generator[None, None, Located]:
         """Which of ``tracked``'s corners (the tracker's step on the frame whose grey image is
         ``gray`` (H, W) uint8) are which model keypoints, by the model's kinematics and descriptors.
 
@@ -179,6 +186,10 @@ class Locator:
         rule on the pair); failing that it is left unknown, and so is all below it. Each keypoint
         then takes the nearest agreeing corner, each corner one keypoint. Joints with a finite
         value in ``given`` (J,) are taken at it, not searched.
+
+        A generator: it yields after each small piece of work (a few corners described, a few
+        values of a joint pair scored) and returns the :class:`Located`, so a caller can spread
+        one search over many frames (:func:`finish` runs it whole).
         """
         kin, s = self.kinematics, self.settings
         points = tracked.points_cam
@@ -190,7 +201,7 @@ class Locator:
         pairs = _Pairs(self.matcher, gray, tracked.pixels, np.isfinite(points).all(axis=1), s)
         near = pairs.near  # (K, N) bool, filled as the search asks (see the module's note)
         static = np.flatnonzero(_nodes_in(node, self.static_nodes))
-        pairs.ask(static, self._gated(theta, static, points, gate2))
+        yield from pairs.ask(static, self._gated(theta, static, points, gate2))
 
         def hits(th: np.ndarray, kps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Per keypoint of ``kps`` its nearest agreeing corner within the gate (-1: none)."""
@@ -226,14 +237,14 @@ class Locator:
             if given is not None and np.isfinite(given[j]):  # placed already: taken as it is
                 theta[j] = given[j]
                 known.add(jt.child)
-                pairs.ask(child, self._gated(theta, child, points, gate2))
+                yield from pairs.ask(child, self._gated(theta, child, points, gate2))
                 continue
-            pairs.ask(child, self._swept_by(theta, j, child, points, gate2))
+            yield from pairs.ask(child, self._swept_by(theta, j, child, points, gate2))
             kps = child[near[:, child].any(axis=0)]
             if len(kps) >= s.min_keypoints:
                 ck, cc = np.nonzero(near[:, kps].T)  # candidate pairs: keypoint (of kps), corner
                 grid = self._grid(j)
-                score = self._scores(theta, j, grid, kps, ck, points[cc], gate2[cc])
+                score = yield from self._scores(theta, j, grid, kps, ck, points[cc], gate2[cc])
                 top = int(np.argmax(score))
                 theta[j] = grid[top]
                 support[j] = score[top], score[self._far(theta, j, grid, child)].max(initial=0)
@@ -245,8 +256,8 @@ class Locator:
             # with a link below it, whose keypoints both joints move
             for k in [k for k, kt in enumerate(self.joints) if kt.parent == jt.child and k > j]:
                 lower = np.flatnonzero((node == self.joints[k].child) & self._placed)
-                pairs.ask(lower, self._within_reach(theta, j, lower, points, gate2))
-                pair = self._locate_pair(theta, j, k, near, points, gate2)
+                yield from pairs.ask(lower, self._within_reach(theta, j, lower, points, gate2))
+                pair = yield from self._locate_pair(theta, j, k, near, points, gate2)
                 if pair is None:
                     continue
                 th, sup = pair
@@ -325,15 +336,16 @@ class Locator:
         pair_kp: np.ndarray,
         pair_point: np.ndarray,
         pair_gate2: np.ndarray,
-    ) -> np.ndarray:
+    ) -> Generator[None, None, np.ndarray]:
         """(G,) per value of joint ``j`` on ``grid``, how many of ``kps`` land within the gate of a
         candidate corner: the pairs' keypoint (P,) (row of ``kps``), the corner's point (P, 3) and
-        squared gate (P,), metres."""
+        squared gate (P,), metres. Yields after each piece of the grid (:meth:`search`)."""
         out = np.zeros(len(grid), np.int64)
-        step = max(1, 200_000 // max(len(pair_kp), 1))  # grid values at a time: bounded memory
+        step = max(1, 20_000 // max(len(pair_kp), 1))  # grid values at a time: bounded memory and time
         for g in range(0, len(grid), step):
             pred = self.kinematics.keypoints_along(theta, j, grid[g : g + step], kps)[:, pair_kp]
             out[g : g + step] = _distinct_hits(((pred - pair_point) ** 2).sum(axis=2) < pair_gate2, pair_kp, len(kps))
+            yield
         return out
 
     def _apart(self, j: int, values: np.ndarray, value: float) -> np.ndarray:
@@ -361,7 +373,7 @@ class Locator:
 
     def _locate_pair(
         self, theta: np.ndarray, j: int, k: int, near: np.ndarray, points: np.ndarray, gate2: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray] | None:
+    ) -> Generator[None, None, tuple[np.ndarray, np.ndarray] | None]:
         """Joints ``j`` and ``k`` (``k``'s parent is ``j``'s child) searched together: every pair of
         their grid values, scored by the keypoints of both children on agreeing corners.
 
@@ -380,7 +392,7 @@ class Locator:
         grid_j, grid_k = self._grid(j), self._grid(k)
         # the child of j alone: its keypoints do not move with k
         cj, dj = np.nonzero(near[:, kj].T)
-        score_j = self._scores(theta, j, grid_j, kj, cj, points[dj], gate2[dj])
+        score_j = yield from self._scores(theta, j, grid_j, kj, cj, points[dj], gate2[dj])
         ck, dk = np.nonzero(near[:, kk].T)
         gate = np.sqrt(gate2[dk])
         revolute = self.joints[k].type == "revolute"
@@ -400,7 +412,9 @@ class Locator:
                 off = rc - ry
                 keep = np.linalg.norm(off - (off @ axis)[:, None] * axis, axis=1) < gate
             if keep.any():
-                score[g] = self._scores(th, k, grid_k, kk, ck[keep], points[dk[keep]], gate2[dk[keep]])
+                score[g] = yield from self._scores(th, k, grid_k, kk, ck[keep], points[dk[keep]], gate2[dk[keep]])
+            else:
+                yield
             score[g] += score_j[g]
         a, b = np.unravel_index(int(np.argmax(score)), score.shape)
         out = theta.copy()
@@ -419,6 +433,7 @@ class Locator:
             th[j], th[k] = grid_j[g], 0.0
             moved = kin.keypoints_along(th, k, grid_k, both) - best_at  # (G_k, n, 3)
             far[g] = contender[g] & (np.sqrt((moved**2).sum(axis=2).mean(axis=1)) > s.distinct_gates * gate_m)
+            yield
         return out, np.array([score[a, b], score[far].max(initial=0)], np.int64)
 
     def _grid(self, j: int) -> np.ndarray:
@@ -429,6 +444,10 @@ class Locator:
         lo, hi = prismatic_range(jt)
         pad = s.prismatic_margin * (hi - lo)
         return np.arange(lo - pad, hi + pad + s.prismatic_step_m, s.prismatic_step_m)
+
+
+# corners described at a time in a search (each 36 ORB descriptors): a piece of a frame's budget
+SWEEP_CHUNK = 16
 
 
 class _Pairs:
@@ -453,20 +472,32 @@ class _Pairs:
         )
         self._done = np.zeros(len(pixels), bool)  # corners swept
 
-    def ask(self, kps: np.ndarray, candidates: np.ndarray) -> None:
+    def ask(self, kps: np.ndarray, candidates: np.ndarray) -> Generator[None, None, None]:
         """Settle the pairs of keypoints ``kps`` (n,) and the corners ``candidates`` (n, K) bool
-        marks, with a 3D point, not settled already."""
+        marks, with a 3D point, not settled already; yields after each ``SWEEP_CHUNK`` corners
+        described (:meth:`Locator.search`)."""
         k, c = np.nonzero(candidates & self.usable[None] & ~self._asked[:, kps].T)
         if len(k) == 0:
             return
         kp = kps[k]
         self._asked[c, kp] = True
         new = np.unique(c[~self._done[c]])
-        if len(new):  # (on the part of the image around them: the same descriptors)
-            swept = self.matcher.sweep(self.gray, self.pixels[new], self.settings.angle_step_deg, crop=True)
-            self._swept.words[new], self._swept.kept[new] = swept.words, swept.kept
-            self._done[new] = True
+        for i in range(0, len(new), SWEEP_CHUNK):  # (on the part of the image around them: the same descriptors)
+            rows = new[i : i + SWEEP_CHUNK]
+            swept = self.matcher.sweep(self.gray, self.pixels[rows], self.settings.angle_step_deg, crop=True)
+            self._swept.words[rows], self._swept.kept[rows] = swept.words, swept.kept
+            self._done[rows] = True
+            yield
         self.near[c, kp] = self.matcher.near_pairs(self._swept, c, kp, self.settings.max_hamming)
+
+
+def finish(steps: Generator[None, None, Located]) -> Located:
+    """The answer of a search (:meth:`Locator.search`) run to its end."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
 
 
 def _nodes_in(node: np.ndarray, nodes: set[int]) -> np.ndarray:
