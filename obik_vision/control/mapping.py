@@ -9,7 +9,7 @@ the largest response to the next; a joint no actuator clearly drives is not serv
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -31,6 +31,10 @@ class ActuatorMapping:
         measured, e.g. a mapping stored with the model)
     early_s : float, optional
     push_s : float, optional, how long each push of ``response`` lasted
+    input_matrix : (A, J) float, optional, the actuator inputs per unit acceleration of each
+        joint (:func:`gains_from_probe`): then the controller's output per joint is the
+        acceleration it wants, and every actuator takes its share of every joint's (None: each
+        joint's output goes to its own actuator, with its sign)
     """
 
     actuator_of_joint: np.ndarray
@@ -40,13 +44,17 @@ class ActuatorMapping:
     early_response: np.ndarray | None = None
     early_s: float | None = None
     push_s: float | None = None
+    input_matrix: np.ndarray | None = None
 
     @property
     def decided(self) -> np.ndarray:
         return self.actuator_of_joint >= 0
 
     def inputs(self, joint_torques: np.ndarray, n_actuators: int) -> np.ndarray:
-        """(A,) actuator inputs that apply ``joint_torques`` (J,); undecided joints get nothing."""
+        """(A,) actuator inputs that apply ``joint_torques`` (J,) (accelerations, with an
+        ``input_matrix``); undecided joints get nothing."""
+        if self.input_matrix is not None:
+            return self.input_matrix @ np.where(self.decided, joint_torques, 0.0)
         u = np.zeros(n_actuators)
         for j, a in enumerate(self.actuator_of_joint):
             if a >= 0:
@@ -87,21 +95,26 @@ def mapping_from_response(response: np.ndarray, min_clarity: float = MIN_CLARITY
     return ActuatorMapping(actuator_of_joint, sign, clarity, response)
 
 
-def pd_gains_from_probe(
-    mapping: ActuatorMapping, bandwidth_hz: float, damping: float = 1.0
-) -> tuple[np.ndarray, np.ndarray]:
-    """(kp, kd) per joint, in its actuator's input per rad (or m) and per rad/s, for a closed
-    loop of ``bandwidth_hz`` with ``damping`` (1: critically damped), from the probe.
+def gains_from_probe(
+    mapping: ActuatorMapping, bandwidth_hz: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, ActuatorMapping]:
+    """(kp, ki, kd) per joint, per rad (or m), rad s and rad/s of the acceleration it wants, for
+    a closed loop of ``bandwidth_hz`` on every joint, and ``mapping`` with the ``input_matrix``
+    that turns those accelerations into actuator inputs, from the probe's full response.
 
-    ``early_s`` into a push from rest, joint j had moved ``r`` per unit input of its actuator
-    (``early_response``); as a mass (or inertia) from rest, ``r = early_s^2 / (2 m)``: the joint's
-    inertia per unit input is ``m = early_s^2 / (2 r)``, and the gains of a second-order loop
-    at omega = 2 pi bandwidth are ``kp = m omega^2``, ``kd = 2 damping m omega``. Early in the
-    push, because a joint limit or the link's damping later holds the motion back and would
-    make the inertia look larger than it is (gains too stiff: the loop oscillates); where the
-    joint was not seen then (a small link lost in a fast start), from the whole push
-    (``response`` over ``push_s``). For force and torque actuators; a joint no actuator decides,
-    or seen moving at neither time, gets zero gains.
+    ``early_s`` into a push from rest, each actuator's unit input had moved every joint (the
+    probe's ``early_response`` (A, J)); from rest, a constant input gives ``dq = G u t^2 / 2``,
+    so the joints' accelerations per unit input are ``G = 2 early^T / early_s^2`` (J, A): the
+    mechanism's inverse inertia times the transmission, with its coupling (a heavy slider's push
+    flings the light hinge it carries). The inputs that give the accelerations ``a`` are then
+    ``pinv(G) a``, every actuator countering what the others do to its joints, and each joint is
+    a double integrator. Gravity and springs push a joint with a force no probe of a few frames
+    sees (a light hinge hangs far from where it is held), so the loop has an integrator: PID
+    with its three poles at omega = 2 pi bandwidth, ``kp = 3 omega^2``, ``ki = omega^3``,
+    ``kd = 3 omega``. The accelerations are read early in the push, because a joint limit or the
+    link's damping later holds the motion back; an entry not seen then (a small link lost in a
+    fast start) is taken from the whole push (``response`` over ``push_s``). For force and
+    torque actuators; a joint no actuator decides gets zero gains and no inputs.
 
     Raises
     ------
@@ -110,13 +123,13 @@ def pd_gains_from_probe(
     """
     if mapping.early_response is None or mapping.early_s is None or mapping.push_s is None:
         raise InputError("gains from the probe need a probe: this actuator mapping was not measured here")
-    j = np.arange(len(mapping.actuator_of_joint))
-    a = np.clip(mapping.actuator_of_joint, 0, None)
-    early, whole = np.abs(mapping.early_response[a, j]), np.abs(mapping.response[a, j])
-    use_early = np.isfinite(early) & (early > 0)
-    r = np.where(use_early, early, whole)
-    t = np.where(use_early, mapping.early_s, mapping.push_s)
-    ok = mapping.decided & np.isfinite(r) & (r > 0)
-    m = np.where(ok, t**2 / (2.0 * np.where(ok, r, 1.0)), 0.0)
+    early = np.asarray(mapping.early_response, float)
+    accel = np.where(np.isfinite(early), 2.0 * early / mapping.early_s**2, 2.0 * mapping.response / mapping.push_s**2)
+    accel = np.nan_to_num(accel).T  # (J, A)
+    ok = mapping.decided & (np.abs(accel).max(axis=1, initial=0.0) > 0)
+    matrix = np.zeros(accel.T.shape)
+    if ok.any():
+        matrix[:, ok] = np.linalg.pinv(accel[ok])
     omega = 2.0 * np.pi * bandwidth_hz
-    return m * omega**2, 2.0 * damping * m * omega
+    kp, ki, kd = (np.where(ok, g, 0.0) for g in (3.0 * omega**2, omega**3, 3.0 * omega))
+    return kp, ki, kd, replace(mapping, input_matrix=matrix)

@@ -31,7 +31,7 @@ import numpy as np
 
 from obik_vision.camera import RGBDFrame
 from obik_vision.checks import check_array
-from obik_vision.control.mapping import ActuatorMapping, pd_gains_from_probe
+from obik_vision.control.mapping import ActuatorMapping, gains_from_probe
 from obik_vision.control.pid import PID
 from obik_vision.control.plant import MujocoPlant, Occlusion, Plant
 from obik_vision.control.safety import Safety, SafetySettings
@@ -84,9 +84,10 @@ class ServoSettings:
     reference_q : (J_sim,) float, optional, attached eyes only: the simulator's joint values at
         the model's reference frame (where its keypoints lay on the bodies)
     safety : SafetySettings, the limits every command passes (:mod:`obik_vision.control.safety`)
-    bandwidth_hz : float, optional, PD gains from the probe for a critically damped loop of this
-        bandwidth (:func:`~obik_vision.control.mapping.pd_gains_from_probe`) instead of ``kp`` and
-        ``kd``; torque and force actuators
+    bandwidth_hz : float, optional, PID gains from the probe for a critically damped loop of this
+        bandwidth, every actuator countering the others' coupling
+        (:func:`~obik_vision.control.mapping.gains_from_probe`, from the probe's full response)
+        instead of ``kp``, ``ki`` and ``kd``; torque and force actuators
     """
 
     kp: np.ndarray
@@ -348,8 +349,15 @@ def servo_plant(
     for j in np.flatnonzero(~mapping.decided):
         log.warning("joint %s: no actuator clearly drives it (clarity %.2f): not servoed", j, mapping.clarity[j])
     if s.bandwidth_hz is not None:
-        gains[0], gains[2] = pd_gains_from_probe(mapping, s.bandwidth_hz)
-        log.info("PD gains from the probe at %g Hz: kp %s, kd %s", s.bandwidth_hz, _g(gains[0]), _g(gains[2]))
+        gains[0], gains[1], gains[2], mapping = gains_from_probe(mapping, s.bandwidth_hz)
+        log.info(
+            "PID gains from the probe at %g Hz: kp %s, ki %s, kd %s (joint accelerations), inputs per acceleration %s",
+            s.bandwidth_hz,
+            _g(gains[0]),
+            _g(gains[1]),
+            _g(gains[2]),
+            np.round(mapping.input_matrix, 4).tolist(),
+        )
 
     if isinstance(plant, MujocoPlant):
         plant.reset(plant.start_q)  # a simulator runs from where the probe started, at rest
