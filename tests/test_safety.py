@@ -275,29 +275,33 @@ def test_a_plant_of_ones_own_is_servoed_to_an_image_goal_through_the_seam_alone(
     assert np.abs(np.degrees(final - q_goal)).max() < TOL["settled_deg"], np.degrees(final - q_goal)
 
 
-def test_pd_gains_from_the_probe_are_those_of_the_joints_inertia():
-    """A joint of inertia m per unit input, pushed from rest for t, moves t^2 / (2 m): the gains
-    of a critically damped loop at omega are m omega^2 and 2 m omega; an undecided joint gets
-    none."""
+def test_gains_from_the_probe_undo_the_joints_inertia_and_coupling():
+    """A joint pushed from rest for t by a unit input moves g t^2 / 2, g its acceleration per
+    unit input (a neighbour's reaction included): the inputs for the accelerations the loop
+    wants are the inverse of g, the loop's poles at omega; an undecided joint gets none."""
     from dataclasses import replace
 
-    from obik_vision.control.mapping import mapping_from_response, pd_gains_from_probe
+    from obik_vision.control.mapping import gains_from_probe, mapping_from_response
     from obik_vision.errors import InputError
 
     t, m = 0.2, np.array([0.05, 3.0])
     response = np.diag(t**2 / (2 * m)) * [1.0, -1.0]
     response[0, 1] = 0.1 * response[1, 1]  # a neighbour's reaction
+    accel = 2 * response.T / t**2  # (J, A)
     mapping = replace(mapping_from_response(9 * response), early_response=response, early_s=t, push_s=3 * t)
-    kp, kd = pd_gains_from_probe(mapping, 2.0)
+    kp, ki, kd, gained = gains_from_probe(mapping, 2.0)
     w = 2 * np.pi * 2.0
-    np.testing.assert_allclose(kp, m * w**2)
-    np.testing.assert_allclose(kd, 2 * m * w)
+    np.testing.assert_allclose([kp, ki, kd], [[3 * w**2] * 2, [w**3] * 2, [3 * w] * 2])
+    np.testing.assert_allclose(gained.input_matrix @ accel, np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(gained.inputs(np.array([1.0, 0.0]), 2), np.linalg.inv(accel)[:, 0])
     same = np.array([[1.0, 1.0], [1.0, 1.0]])
     undecided = replace(mapping_from_response(same), early_response=same, early_s=t, push_s=3 * t)
     assert not undecided.decided.any()
-    np.testing.assert_array_equal(pd_gains_from_probe(undecided, 2.0)[0], 0.0)
+    kp, _, _, none = gains_from_probe(undecided, 2.0)
+    np.testing.assert_array_equal(kp, 0.0)
+    np.testing.assert_array_equal(none.inputs(np.ones(2), 2), 0.0)
     # a joint not seen early (nan): from the whole push, 3 t long, which moved 9 times as far
     lost = replace(mapping, early_response=np.where(np.eye(2, dtype=bool), np.nan, response))
-    np.testing.assert_allclose(pd_gains_from_probe(lost, 2.0)[0], m * w**2)
+    np.testing.assert_allclose(gains_from_probe(lost, 2.0)[3].input_matrix, gained.input_matrix, atol=1e-12)
     with pytest.raises(InputError, match="need a probe"):
-        pd_gains_from_probe(mapping_from_response(response), 2.0)
+        gains_from_probe(mapping_from_response(response), 2.0)

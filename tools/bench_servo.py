@@ -685,9 +685,10 @@ def section_outside(seconds: float = 15.0) -> dict:
     generator's first mechanism of two joints or more, every link 12 px wide or more at 640x480
     and painted textures (bench_observe.first_random), identified from pixels (150 frames of
     multisine, seed 0); the start is the recording's first frame, the goal image is rendered at
-    its frame 100 (a pose the model saw). PD gains from the probe for a critically damped loop
-    of 0.5 Hz (obik-servo --bandwidth-hz 0.5): the generator sizes each actuator to its link, so no
-    one gain suits them all."""
+    its frame 100 (a pose the model saw). PID gains from the probe for a critically damped loop
+    of 0.5 Hz, every actuator countering the others' coupling (obik-servo --bandwidth-hz 0.5,
+    control.mapping.gains_from_probe): the generator sizes each actuator to its link, so no one
+    gain suits them all."""
     from bench_observe import first_random, scene_of
 
     from obik_vision.identify.pipeline import identify

@@ -219,8 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--bandwidth-hz",
         type=positive_float,
-        help="PD gains from the probe (each joint's inertia per unit input) for a critically damped loop "
-        "of this bandwidth, instead of --kp and --kd: torque and force actuators",
+        help="PID gains from the probe (the joints' accelerations per unit input of every actuator) for a "
+        "critically damped loop of this bandwidth, instead of --kp, --ki and --kd: torque and force actuators",
     )
     p.add_argument(
         "--limit",
