@@ -46,8 +46,12 @@ def test_near_pairs_are_every_angle_against_every_view(seen):
     r, v = np.nonzero(within)
     expected[rows[r], matcher.owner[v]] = True
     assert expected.sum() > 100
-    np.testing.assert_array_equal(matcher.near(gray, pixels, 10.0, 64), expected)
-    np.testing.assert_array_equal(matcher.near(gray, pixels[:20], 10.0, 64, crop=True), expected[:20])
+    corner, keypoint = (a.ravel() for a in np.indices(expected.shape))
+    near = matcher.near_pairs(matcher.sweep(gray, pixels, 10.0), corner, keypoint, 64)
+    np.testing.assert_array_equal(near.reshape(expected.shape), expected)
+    corner, keypoint = (a.ravel() for a in np.indices(expected[:20].shape))
+    near = matcher.near_pairs(matcher.sweep(gray, pixels[:20], 10.0, crop=True), corner, keypoint, 64)
+    np.testing.assert_array_equal(near.reshape(20, -1), expected[:20])
 
 
 def test_locating_compares_descriptors_only_where_a_corner_could_be_the_keypoint(seen, monkeypatch):

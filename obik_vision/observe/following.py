@@ -29,7 +29,7 @@ from obik_vision.errors import InputError
 from obik_vision.kinematics import KinematicModel
 from obik_vision.mechanism import Mechanism
 from obik_vision.observe.locating import Located, LocateSettings, Locator, prismatic_range
-from obik_vision.observe.matching import KeypointMatcher
+from obik_vision.observe.matching import KeypointMatcher, Swept
 from obik_vision.tracking.tracker import KeypointTracker, TrackedFrame, TrackerSettings
 
 
@@ -204,7 +204,8 @@ class ModelKeypoints:
         self._unplaced_for = 0  # frames since every joint was placed
         # the focus this frame ended with (:meth:`_unfocus`): the next frame's region and seeds
         self._next_focus: tuple[tuple[int, int, int, int] | None, np.ndarray | None] = (None, None)
-        self._near: dict[int, np.ndarray] = {}  # track id -> (N,) bool, keypoints near by descriptor
+        # track id -> its descriptor at the sweep's angles (:meth:`KeypointMatcher.sweep`), taken once
+        self._near: dict[int, Swept] = {}
         self._dropped: set[int] = set()  # track ids that carry no keypoint again
         # a search for the bodies not placed (:meth:`_relocate`), under way over frames: its steps
         # and the track ids of the corners it searches; frames since one ended, and since started
@@ -506,19 +507,22 @@ class ModelKeypoints:
         gate2 = (m.gate_px * pts[:, 2] / self.intrinsics.fx) ** 2
         inside = d2 < gate2[:, None]
         # descriptors swept over angles (as in locating), once a track, for the tracks with a
-        # free keypoint predicted near them
-        fresh = np.flatnonzero(inside.any(axis=1) & ~_member(tf.ids[cand], self._near))
+        # free keypoint predicted near them, and compared with those keypoints' views alone
+        rows = np.flatnonzero(inside.any(axis=1))
+        fresh = rows[~_member(tf.ids[cand[rows]], self._near)]
         if len(fresh):
             # (on the part of the image around them: the same descriptors, without the whole
             # image's pyramid)
-            swept = self.matcher.near(
-                gray, tf.pixels[cand[fresh]], self.locating.angle_step_deg, m.near_hamming, crop=True
-            )
-            for t, row in zip(tf.ids[cand[fresh]].tolist(), swept):
-                self._near[int(t)] = row
-        none = np.zeros(len(free_kp), bool)
-        near = np.stack([self._near[int(t)][free_kp] if int(t) in self._near else none for t in tf.ids[cand]])
-        d2 = np.where(near & inside, d2, np.inf)
+            swept = self.matcher.sweep(gray, tf.pixels[cand[fresh]], self.locating.angle_step_deg, crop=True)
+            for i, t in enumerate(tf.ids[cand[fresh]].tolist()):
+                self._near[int(t)] = Swept(swept.words[i : i + 1], swept.kept[i : i + 1])
+        near = np.zeros_like(inside)
+        if len(rows):
+            held = [self._near[int(t)] for t in tf.ids[cand[rows]].tolist()]
+            swept = Swept(np.concatenate([h.words for h in held]), np.concatenate([h.kept for h in held]))
+            r, c = np.nonzero(inside[rows])
+            near[rows[r], c] = self.matcher.near_pairs(swept, r, free_kp[c], m.near_hamming)
+        d2 = np.where(near, d2, np.inf)
         # nearest pairs first, each track and each keypoint once
         order = np.argsort(d2, axis=None)
         used_t, used_k = set(), set()

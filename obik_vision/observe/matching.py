@@ -112,16 +112,6 @@ class KeypointMatcher:
         corners, keypoints = np.asarray(corners, np.int64), np.asarray(keypoints, np.int64)
         return _near_pairs(swept.words, swept.kept, corners, keypoints, self._view_start, self._view_words, max_hamming)
 
-    def near(
-        self, gray: np.ndarray, pixels: np.ndarray, angle_step_deg: float, max_hamming: int, crop: bool = False
-    ) -> np.ndarray:
-        """(K, N) bool, whether the corner at each of ``pixels`` (K, 2) is within ``max_hamming``
-        bits of a view of each keypoint, with its ORB descriptor taken at keypoint angles
-        ``angle_step_deg`` apart all round (:meth:`sweep`): every pair."""
-        swept = self.sweep(gray, pixels, angle_step_deg, crop)
-        corner, keypoint = (a.ravel() for a in np.indices((len(pixels), self.n_keypoints)))
-        return self.near_pairs(swept, corner, keypoint, max_hamming).reshape(len(pixels), self.n_keypoints)
-
 
 @dataclass(frozen=True)
 class Swept:
