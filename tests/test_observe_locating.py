@@ -32,7 +32,7 @@ def seen():
 def test_near_pairs_are_every_angle_against_every_view(seen):
     """A corner is near a keypoint when one of its descriptors at the sweep's angles is within
     the distance of one of the keypoint's views: the compiled pairs give what the full distance
-    matrix gives, on the whole image and on a crop."""
+    matrix gives, on the whole image and on a crop; and so do the compiled nearest views."""
     import cv2
 
     model, frame = seen
@@ -52,6 +52,10 @@ def test_near_pairs_are_every_angle_against_every_view(seen):
     corner, keypoint = (a.ravel() for a in np.indices(expected[:20].shape))
     near = matcher.near_pairs(matcher.sweep(gray, pixels[:20], 10.0, crop=True), corner, keypoint, 64)
     np.testing.assert_array_equal(near.reshape(20, -1), expected[:20])
+    # the nearest view of each keypoint, one descriptor each (new tracks' ratio test)
+    nearest = np.full((len(desc), matcher.n_keypoints), np.inf)
+    np.minimum.at(nearest.T, matcher.owner, hamming(desc, matcher.descriptors).T)
+    np.testing.assert_array_equal(matcher.distances(desc), nearest)
 
 
 def test_locating_compares_descriptors_only_where_a_corner_could_be_the_keypoint(seen, monkeypatch):

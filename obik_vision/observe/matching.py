@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from obik_vision.features import OrbAtPixels, hamming, ratio_match
+from obik_vision.features import OrbAtPixels, ratio_match
 from obik_vision.mechanism import Mechanism
 from obik_vision.tracks import DESCRIPTOR_BYTES
 
@@ -59,7 +59,8 @@ class KeypointMatcher:
         # each keypoint's views, contiguous: keypoint k's are rows view_start[k]:view_start[k + 1]
         order = np.argsort(self.owner, kind="stable")
         self._view_words = _words(self.descriptors[order])
-        self._view_start = np.searchsorted(self.owner[order], np.arange(self.n_keypoints + 1)).astype(np.int64)
+        owners = self.owner[order]
+        self._view_start = np.searchsorted(owners, np.arange(self.n_keypoints + 1)).astype(np.int64)
 
     @property
     def n_views(self) -> int:
@@ -68,9 +69,7 @@ class KeypointMatcher:
     def distances(self, descriptors: np.ndarray) -> np.ndarray:
         """(n, N) float64 ORB distance (bits of 256) of each of ``descriptors`` (n, 32) uint8 to
         each keypoint: to the nearest of its views (inf for a keypoint with none)."""
-        out = np.full((len(descriptors), self.n_keypoints), np.inf)
-        np.minimum.at(out.T, self.owner, hamming(descriptors, self.descriptors).T)
-        return out
+        return _nearest_views(_words(descriptors), self._view_start, self._view_words)
 
     def match(
         self, descriptors: np.ndarray, max_hamming: int, ratio: float, allowed: np.ndarray | None = None
@@ -167,4 +166,21 @@ def _near_pairs(words, kept, corners, keypoints, view_start, view_words, max_ham
                     break
             if out[p]:
                 break
+    return out
+
+
+@njit(cache=True)
+def _nearest_views(words, view_start, view_words):
+    """:meth:`KeypointMatcher.distances`, compiled: (n, N) each descriptor's distance to the
+    nearest view of each keypoint (inf: none)."""
+    n_kp = len(view_start) - 1
+    out = np.full((len(words), n_kp), np.inf)
+    for i in range(len(words)):
+        for k in range(n_kp):
+            for v in range(view_start[k], view_start[k + 1]):
+                d = np.uint64(0)
+                for w in range(words.shape[1]):
+                    d += _popcount(words[i, w] ^ view_words[v, w])
+                if d < out[i, k]:
+                    out[i, k] = d
     return out
