@@ -573,8 +573,10 @@ def test_thespanning_trees_are_those_of_the_single_dof_relations_and_none_beyond
 
 def test_a_track_of_another_body_near_a_small_links_axis_is_set_aside_on_the_motion_fitted_without_it():
     """3r seed 11 (a variant of the tracker): a ground corner near the turret's axis joined the
-    turret's 13 points. It dragged the turret's poses and inflated the noise its bound is made
-    of, so it passed the test on the body's own fit; fitted without it, it fails by far."""
+    turret's 13 points. It dragged the turret's least-squares poses and inflated the noise its
+    bound is made of, so it passed the test on the body's own fit; fitted without it, it fails
+    by far. (The robust pose fits set it aside themselves; a body seen on fewer points a frame
+    than they judge has only the leave-out test.)"""
     rng = np.random.default_rng(5)
     joint = SyntheticJoint(0, "revolute", np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.5]))
     w = synthetic_world((joint,), [30, 8], 60, rng, sigma_m=0.0002, body_size_m=0.02, amplitude=(0.6, 0.0))
@@ -591,11 +593,18 @@ def test_a_track_of_another_body_near_a_small_links_axis_is_set_aside_on_the_mot
     labels[stray] = 1
     n = len(labels)
     clustering = Clustering(labels, np.zeros((0, 4)), np.arange(n), 2.0, np.zeros(0, np.int64), np.arange(n))
+    # least-squares poses (the robust pose fits off): the stray drags them and passes the first test
+    plain = replace(DEFAULT_SETTINGS, poses=replace(DEFAULT_SETTINGS.poses, robust_min_points=n + 1))
+    poses = body_poses(pos, vis, clustering, 0.0002, settings=plain)
+    noise = body_noise(poses, 0.0002, plain)
+    assert _first_test_misses(pos, vis, clustering, poses, noise, stray)
+    off = off_body_members(pos, vis, clustering, poses, noise, [1], 0.0002, plain)
+    assert off.tolist() == [stray]
+    # the robust pose fits set it aside in every frame: the first test catches it
     poses = body_poses(pos, vis, clustering, 0.0002)
     noise = body_noise(poses, 0.0002)
-    assert _first_test_misses(pos, vis, clustering, poses, noise, stray)
-    off = off_body_members(pos, vis, clustering, poses, noise, [1], 0.0002)
-    assert off.tolist() == [stray]
+    assert not _first_test_misses(pos, vis, clustering, poses, noise, stray)
+    assert off_body_members(pos, vis, clustering, poses, noise, [1], 0.0002).tolist() == [stray]
     # the link's own points stay, judged on its own poses and noise
     clean = replace(clustering, labels=w.body)
     clean_poses = body_poses(pos, vis, clean, 0.0002)

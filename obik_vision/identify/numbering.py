@@ -65,6 +65,7 @@ def renumber(ident: Identification, order: list[int]) -> Identification:
         n_visible=po.n_visible[:, order],
         rms_residual_m=po.rms_residual_m[:, order],
         rot_std_rad=po.rot_std_rad[:, order],
+        n_rejected=po.n_rejected[:, order],
     )
     # a pair is stored lower node first; one whose nodes swap order keeps its analysed figures
     pairs = []

@@ -113,7 +113,7 @@ def _find_bodies(pos, vis, stats, sigma_m, settings):
     return clustering, dis, poses, noise, pairs, notes
 
 
-def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings):
+def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
     """Bodies among the points no body took: cluster them alone (their own exclusion rule), up
     to ``attach.peel_rounds`` times.
 
@@ -138,13 +138,11 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings):
         # alone, which swings with any one point and can split a link into groups too small to
         # keep, nor the noisiest body's, which can be a mixture loose enough to let two links'
         # leftovers join.
-        used = np.flatnonzero(sub.used)
         try:
-            floor = max(sigma_m, moving_noise(poses, noise, settings))
-            sig = max(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)], settings))
+            sig, own = _leftover_noise(stats, sub, left, max(sigma_m, moving_noise(poses, noise, settings)), settings)
         except InputError:
             break
-        dis = dissimilarities(sub, sig, point_noise(sub, sig, settings), settings)
+        dis = dissimilarities(sub, sig, own, settings)
         cl = cluster_points(sub, dis, settings)
         if cl.n_bodies == 0:
             break
@@ -167,6 +165,27 @@ def _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings):
             break
         found += clustering.n_bodies - n0
     return clustering, poses, noise, pairs, found
+
+
+def _leftover_noise(stats, sub, left: np.ndarray, floor: float, settings: IdentifySettings):
+    """The noise of the leftover points ``left`` (those ``sub.used``), and each one's own (see
+    ``rigidity.point_noise``), read from each point's rigid partners among *all* points where it
+    has them. Among the leftovers alone, a point of a body already found (kept out of it by a few
+    wrong observations of its own) has no rigid partner: its scatter relative to them is a
+    joint's motion, centimetres, which would set the leftovers' noise and pass it, with that noise
+    of its own, as rigid to all of them, a stray track in a new group whose poses it spoils.
+
+    Raises InputError where no noise can be read (too few points with rigid partners)."""
+    own = np.full(len(stats.used), np.nan)
+    own[stats.used] = point_noise(stats, 0.0, settings)
+    mine = own[left[sub.used]]
+    known = np.isfinite(mine)
+    if known.sum() < settings.noise.min_static_points:
+        used = np.flatnonzero(sub.used)
+        sig = max(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)], settings))
+        return sig, point_noise(sub, sig, settings)
+    sig = max(floor, float(np.sqrt(np.quantile(mine[known] ** 2, settings.noise.pair_noise_quantile))))
+    return sig, np.where(known, np.maximum(mine, sig), point_noise(sub, sig, settings))
 
 
 def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, settings):
@@ -201,7 +220,10 @@ def _check_explained(poses, sigma_m: float, settings: IdentifySettings, static: 
     distances does not see the pose jitter all of a moving body's points share, which image
     tracks have: paper-2r from pixels leaves 0.5 mm on its moving bodies against 0.04 mm of
     estimated noise, 0.08 mm on the still ground. A mechanism with one moving body is compared
-    with the noise alone... and with itself, so only a second moving body can show it mixed.)"""
+    with the noise alone... and with itself, so only a second moving body can show it mixed.)
+    Or where its robust pose fits set aside ``structure.max_rejected_fraction`` of its points
+    or more in the median frame: they fit the largest group that moves as one, and leave a
+    mixed body's other points out, with small residuals on the rest."""
     typical = np.full(poses.valid.shape[1], np.nan)
     for b in range(poses.valid.shape[1]):
         r = poses.rms_residual_m[poses.valid[:, b], b]
@@ -210,6 +232,15 @@ def _check_explained(poses, sigma_m: float, settings: IdentifySettings, static: 
     noise = np.sqrt(3.0) * sigma_m
     moving = np.array([b not in static for b in range(len(typical))]) & np.isfinite(typical)
     level = max(noise, float(np.percentile(typical[moving], 50, method="lower"))) if moving.any() else noise
+    for b in range(len(typical)):
+        valid = poses.valid[:, b]
+        seen = poses.n_visible[valid, b] + poses.n_rejected[valid, b]
+        rejected = float(np.median(poses.n_rejected[valid, b] / np.maximum(seen, 1))) if valid.any() else 0.0
+        if rejected >= settings.structure.max_rejected_fraction:
+            raise InputError(
+                f"cannot decide: body {b}'s pose fits set aside {100 * rejected:.0f}% of its points in the median "
+                "frame: it is not one body (too many wrong observations)"
+            )
     for b in np.flatnonzero(typical > settings.structure.max_rms_factor * level):
         raise InputError(
             f"cannot decide: body {b}'s pose fits leave its points {1000 * typical[b]:.3g} mm RMS in the median "
@@ -394,7 +425,9 @@ def identify(
             stats = pair_stats(pos, vis, settings)
             clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
             found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
-        clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
+        clustering, poses, noise, pairs, peeled = _peel(
+            pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings
+        )
         if peeled:
             found.append(f"{peeled} bodies found among the points left over by the first clustering")
     structure = build_structure(pairs, clustering.n_bodies)

@@ -4,9 +4,24 @@ Each body's reference shape holds every one of its points, also those hidden in 
 frame: the shape is refined by generalised Procrustes (align every frame to the shape, average
 the back-transformed points, repeat), then expressed in the camera frame at the reference frame,
 so that the reference frame's pose is the identity.
+
+Every fit is robust (MSAC-like): a wrong observation that survived the earlier tests, or a
+point of another body that the clustering let in, pulls a least-squares pose by a fraction of
+its own error, and every joint value and noise figure after it. So, in each frame with
+``poses.robust_min_points`` points or more where the least-squares pose leaves a point beyond
+``poses.robust_gate`` times the body's typical residual (the median over frames of each
+frame's median, at least sqrt(3) sigma), the pose that leaves the smallest median residual
+among ``poses.robust_hypotheses`` three-point fits and the least-squares one picks the inliers,
+the points within that gate; the least-squares pose of those picks them again on its own
+residuals, and the pose is the least-squares fit of the last inliers. Gaussian noise puts a
+point that far out about once in 10^12 observations, so clean data loses nothing (and costs
+no hypothesis); a point anywhere else in the scene is set aside in that frame. A body seen on
+fewer points a frame has only the later tests (``attach.off_body_members``, the refinement's).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 
@@ -14,6 +29,9 @@ from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings, Po
 from obik_vision.identify.types import BodyPoses, Clustering
 
 MIN_POSE_POINTS = DEFAULT_SETTINGS.poses.min_points  # the default, for modules outside identification
+# Numbers in one block of hypotheses' residuals: a bound on memory, not a tuned threshold (every
+# block size gives the same poses), so it is no setting.
+_BLOCK_VALUES = 2**22
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,6 +96,85 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     return R, t, ok, n.astype(np.int64), rms, rot_std
 
 
+def _residuals(shape: np.ndarray, P: np.ndarray, W: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(n, T) distance of each point ``P`` (n, T, 3) from ``R`` (T, 3, 3), ``t`` (T, 3) applied to
+    ``shape`` (n, 3); NaN where ``W`` (n, T) is False."""
+    pred = np.einsum("tij,nj->nti", R, np.nan_to_num(shape)) + t[None]
+    return np.where(W, np.linalg.norm(np.where(W[..., None], P, 0.0) - pred, axis=2), np.nan)
+
+
+def _frame_medians(r: np.ndarray) -> np.ndarray:
+    """(T,) median over each frame's points of ``r`` (n, T) (NaN outside); NaN where none."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames with no point
+        return np.nanmedian(r, axis=0)
+
+
+def _best_hypotheses(
+    shape: np.ndarray, P: np.ndarray, W: np.ndarray, r_ls: np.ndarray, frames: np.ndarray, s: PoseSettings
+):
+    """(n, T) residuals under the pose of each of ``frames`` that leaves the smallest median
+    residual: the least-squares one (``r_ls``, kept in the other frames) or one of
+    ``s.robust_hypotheses`` fits to three of the frame's points drawn at random (a fixed seed:
+    the same data, the same poses)."""
+    rng = np.random.default_rng(0)
+    n = W.shape[0]
+    best_r, best_med = r_ls.copy(), _frame_medians(r_ls)
+    x = np.nan_to_num(shape)
+    # frames in blocks, so that the (H, n, frames) residuals stay within _BLOCK_VALUES numbers
+    block = max(1, _BLOCK_VALUES // max(1, s.robust_hypotheses * n))
+    for start in range(0, len(frames), block):
+        f = frames[start : start + block]
+        keys = np.where(W[:, f][None], rng.random((s.robust_hypotheses, n, len(f))), np.inf)
+        idx = np.argsort(keys, axis=1)[:, :3]  # (H, 3, F): three seen points a frame
+        src = x[idx].transpose(0, 2, 1, 3)  # (H, F, 3, 3)
+        dst = P[idx, f[None, None, :]].transpose(0, 2, 1, 3)
+        R, t = kabsch(np.nan_to_num(src), np.nan_to_num(dst))
+        pred = np.einsum("hfij,nj->hnfi", R, x) + t[:, None]
+        r = np.linalg.norm(np.nan_to_num(P[:, f])[None] - pred, axis=3)
+        r = np.where(W[:, f][None], r, np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(r, axis=1)  # (H, F)
+        h = np.argmin(np.where(np.isfinite(med), med, np.inf), axis=0)
+        better = med[h, np.arange(len(f))] < best_med[f]
+        take = f[better]
+        best_r[:, take] = r[h[better], :, np.flatnonzero(better)].T
+        best_med[take] = med[h[better], np.flatnonzero(better)]
+    return best_r
+
+
+def _inliers(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s: PoseSettings) -> np.ndarray:
+    """(n, T) bool: the observations ``W`` that the robust fits keep (see the module)."""
+    judged = W.sum(axis=0) >= s.robust_min_points
+    if not judged.any():
+        return W
+    R, t, ok, _, _, _ = _fit_frames(shape, P, W, sigma_m, s)
+    judged &= ok
+    r = _residuals(shape, P, W, R, t)
+    floor = np.sqrt(3.0) * sigma_m
+    # hypotheses only where the least-squares fit leaves a point beyond the gate: elsewhere it
+    # keeps every point, as the best hypothesis would
+    typical = max(floor, float(np.nanmedian(_frame_medians(r)[judged])))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames with no point
+        suspect = judged & (np.nanmax(r, axis=0) > s.robust_gate * typical)
+    if not suspect.any():
+        return W
+    keep = W.copy()
+    for r_pick in (_best_hypotheses(shape, P, W, r, np.flatnonzero(suspect), s), None):
+        if r_pick is None:  # the least-squares pose of the inliers picks them again
+            R, t, ok2, _, _, _ = _fit_frames(shape, P, keep, sigma_m, s)
+            judged &= ok2
+            r_pick = _residuals(shape, P, W, R, t)
+        typical = max(floor, float(np.nanmedian(_frame_medians(np.where(keep, r_pick, np.nan))[judged])))
+        out = judged[None] & W & (r_pick > s.robust_gate * typical)
+        # a frame keeps its points where too few would be left to fit (nothing to judge them by)
+        enough = (W & ~out).sum(axis=0) >= s.robust_min_points
+        keep = W & ~(out & enough[None])
+    return keep
+
+
 def body_poses(
     positions: np.ndarray,
     visible: np.ndarray,
@@ -110,6 +207,7 @@ def body_poses(
     n_vis = np.zeros((n_frames, n_bodies), np.int64)
     rms = np.full((n_frames, n_bodies), np.nan)
     rot_std = np.full((n_frames, n_bodies), np.nan)
+    n_out = np.zeros((n_frames, n_bodies), np.int64)
     shapes = []
     for b in range(n_bodies):
         pts = np.flatnonzero(labels == b)
@@ -119,8 +217,11 @@ def body_poses(
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
         for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)
-            R, t, ok, _, _, _ = _fit_frames(shape, P, V & known[:, None], sigma_m, s)
-            W = V & ok[None]
+            use = _inliers(shape, P, V & known[:, None], sigma_m, s)
+            R, t, ok, _, _, _ = _fit_frames(shape, P, use, sigma_m, s)
+            # the points the shape does not hold yet are placed by every frame's pose; the
+            # next round judges them
+            W = (use | (V & ~known[:, None])) & ok[None]
             back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P, 0.0) - t[None])  # R^T (p - t)
             cnt = W.sum(axis=1)
             new = np.where(cnt[:, None] > 0, (back * W[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None], np.nan)
@@ -129,11 +230,13 @@ def body_poses(
             shape = new
         known = np.isfinite(shape).all(axis=1)
         shapes.append(shape)
-        R, t, ok, n, r, rs = _fit_frames(shape, P, V & known[:, None], sigma_m, s)
+        use = _inliers(shape, P, V & known[:, None], sigma_m, s)
+        R, t, ok, n, r, rs = _fit_frames(shape, P, use, sigma_m, s)
         T[ok, b] = np.eye(4)
         T[ok, b, :3, :3], T[ok, b, :3, 3] = R[ok], t[ok]
         valid[:, b] = ok
         n_vis[:, b] = n
+        n_out[:, b] = (V & known[:, None] & ~use).sum(axis=0)
         rms[ok, b] = r[ok]
         rot_std[ok, b] = rs[ok]
-    return BodyPoses(T, valid, shapes, n_vis, rms, rot_std, ref)
+    return BodyPoses(T, valid, shapes, n_vis, rms, rot_std, ref, n_out)

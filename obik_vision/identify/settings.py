@@ -213,12 +213,24 @@ class PoseSettings:
         Generalised Procrustes rounds refining each body's reference shape: the first fills
         in the points hidden in the reference frame, the next average the noise over every
         frame; further rounds move the shape by much less than the noise.
+    robust_min_points : int
+        Fewest points a frame's fit judges (see ``poses``'s robust fits): with fewer, a
+        three-point fit explains too many of them exactly to tell a stray one.
+    robust_hypotheses : int
+        Three-point fits tried a frame: with a third of a body's points off it, 32 draws all
+        miss a clean triple once in 10^5 frames.
+    robust_gate : float
+        An observation is off its body's pose beyond this many times the body's typical
+        (median) residual: 7.7 sigma for Gaussian noise in 3D.
     """
 
     min_points: int = 3
     min_spread_m: float = 1e-3
     max_rot_std_rad: float = 0.3
     gpa_rounds: int = 3
+    robust_min_points: int = 6
+    robust_hypotheses: int = 32
+    robust_gate: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -381,11 +393,18 @@ class StructureSettings:
         Identification says it cannot decide where a body's pose fits leave its points this many
         times their 3D noise RMS, and this many times the best-fitting body's, or more in the
         median frame: a body leaves about one, one mixing links' points tens.
+    max_rejected_fraction : float
+        ... or where its robust pose fits (``poses``) set aside this fraction of its points or
+        more in the median frame: they fit the largest group of points that move as one, and
+        leave the rest out, so that a body mixing two links' points leaves small residuals on
+        the fit's inliers. The wrong observations that reach the pose fits are a few percent
+        of a frame's, spread over frames; a mixed body's minority is there in every frame.
     """
 
     parent_rms_ratio: float = 1.2
     max_trees: int = 8
     max_rms_factor: float = 5.0
+    max_rejected_fraction: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -412,6 +431,14 @@ class ValueSettings:
         the frame's values undecided, and they are not reported. Nine sigma^2 is a three-sigma
         difference; 10 degrees is well beyond the refinement's precision wherever a frame does
         decide its values.
+    robust_gate : float
+        After the refinement, an observation this many times the bodies' median residual (3D)
+        off the fitted motion is set aside and the refinement runs again without it: 7.7 sigma
+        for Gaussian noise, never reached by clean data, while a wrong observation left in
+        pulls every joint value its body carries.
+    robust_rounds : int
+        Times at most the refinement is run again so: a stray track pulls its body's first fit
+        towards itself, and the second fit, without it, shows what the first hid.
     """
 
     max_nfev: int = 50
@@ -419,6 +446,8 @@ class ValueSettings:
     gap_grid_steps: int = 72
     ambiguous_rad: float = math.radians(10.0)
     ambiguous_chi2: float = 9.0
+    robust_gate: float = 5.0
+    robust_rounds: int = 2
 
 
 @dataclass(frozen=True)

@@ -109,12 +109,14 @@ class BodyPoses:
     reference : list of (n_b, 3) float64
         Reference positions of each body's points (camera frame at the reference frame), m.
     n_visible : (T, B) int64
-        Points used per pose.
+        Points used per pose (the robust fit's inliers).
     rms_residual_m : (T, B) float64
-        RMS residual of the fit, metres (NaN where missing).
+        RMS residual of the fit over its inliers, metres (NaN where missing).
     rot_std_rad : (T, B) float64
         Predicted rotation uncertainty per axis from the noise and the visible points' spread.
     reference_frame : int
+    n_rejected : (T, B) int64
+        The body's points seen in the frame that the robust fit set aside.
     """
 
     T_cam_from_ref: np.ndarray
@@ -124,6 +126,7 @@ class BodyPoses:
     rms_residual_m: np.ndarray
     rot_std_rad: np.ndarray
     reference_frame: int
+    n_rejected: np.ndarray
 
 
 @dataclass(frozen=True)

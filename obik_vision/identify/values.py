@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import csr_matrix
+from scipy.sparse import csr_matrix, diags
 
 from obik_vision.identify.joints import node_poses
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
@@ -105,6 +105,7 @@ class _Model:
         obs_mask = visible[self.pt_index]  # (P, T)
         self.obs_p, self.obs_k = np.nonzero(obs_mask)
         self.obs = positions[self.pt_index[self.obs_p], self.obs_k]
+        self.weight = np.ones(len(self.obs))  # 0: an observation set aside (see refine)
         self.obs_node = self.pt_node[self.obs_p]
         self.node_obs = {n: np.flatnonzero(self.obs_node == n) for n in self.order}
         # which frames each joint's value is observable in: any point of its subtree visible
@@ -249,7 +250,7 @@ class _Model:
         return pred, motion
 
     def residuals(self, x, sigma):
-        return ((self.predict(x)[0] - self.obs) / sigma).reshape(-1)
+        return ((self.predict(x)[0] - self.obs) * (self.weight / sigma)[:, None]).reshape(-1)
 
     def jacobian(self, x, sigma):
         """Sparse Jacobian: analytic for points and joint values, finite differences for geometry."""
@@ -299,7 +300,51 @@ class _Model:
         J = csr_matrix(
             (np.concatenate(data) / sigma, (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n_obs, len(x))
         )
-        return J
+        return J if self.weight.all() else diags(np.repeat(self.weight, 3)) @ J
+
+
+def _solve(model: _Model, x0: np.ndarray, sigma: float, settings: IdentifySettings):
+    """scipy's ``least_squares`` result for ``model`` from ``x0``, residuals over ``sigma``."""
+    # scipy's trust-region solver on the sparse Jacobian, unknowns scaled by its columns (axis
+    # and pivot offsets, joint values in radians and points in metres differ in scale by orders
+    # of magnitude). tools/bench_values.py measured it against the Levenberg-Marquardt with a
+    # Schur complement it replaced, from the same start: the same cost (within 3e-7 relative)
+    # and joint values (within 0.02 degrees or mm) on ground-truth keypoint tracks of every
+    # scene and of a 1000-keypoint, 1000-frame chain, at 1.1 to 1.8 times its time (7.0 s
+    # against 5.0 s on the chain); on an image-track model it converged (a lower cost, values
+    # within 0.06 degrees) in a quarter to a third of the time the Levenberg-Marquardt took to
+    # use its 50 iterations unconverged.
+    return least_squares(
+        lambda x: model.residuals(x, sigma),
+        x0,
+        jac=lambda x: model.jacobian(x, sigma),
+        method="trf",
+        tr_solver="lsmr",
+        x_scale="jac",
+        max_nfev=settings.values.max_nfev,
+    )
+
+
+def _off_observations(model: _Model, x: np.ndarray, sigma: float, settings: IdentifySettings) -> np.ndarray:
+    """(O,) bool: the model's observations more than ``values.robust_gate`` times the bodies'
+    level off the motion ``x`` predicts (3D distances). The level is the lower median over the
+    moving bodies of each one's median residual, and at least the noise's (sqrt(3) ``sigma``):
+    a body's own median is no scale where a stray track pulls a small body's whole fit; the
+    noise alone is none for image tracks, whose bodies jitter as a whole by more than it; and a
+    body seen on three points a frame fits them exactly, a median of nothing. A body whose
+    observations would be half or more off is left whole: that is the motion failing them (a
+    wrong parent tried), not them failing the motion."""
+    r = np.linalg.norm(model.predict(x)[0] - model.obs, axis=1)
+    medians = [float(np.median(r[sel])) for sel in model.node_obs.values() if len(sel)]
+    off = np.zeros(len(r), bool)
+    if not medians:
+        return off
+    level = max(np.sqrt(3.0) * sigma, float(np.percentile(medians, 50, method="lower")))
+    for sel in model.node_obs.values():
+        out = r[sel] > settings.values.robust_gate * level
+        if out.mean() < 0.5:
+            off[sel] = out
+    return off
 
 
 def refine(
@@ -322,31 +367,26 @@ def refine(
     """
     if not structure.joints:
         return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
-    model = _Model(structure, clustering, poses, positions, visible, values0, settings, sigma_m)
     sigma = max(sigma_m, settings.rigidity.sigma_floor_m)
-    # scipy's trust-region solver on the sparse Jacobian, unknowns scaled by its columns (axis
-    # and pivot offsets, joint values in radians and points in metres differ in scale by orders
-    # of magnitude). tools/bench_values.py measured it against the Levenberg-Marquardt with a
-    # Schur complement it replaced, from the same start: the same cost (within 3e-7 relative)
-    # and joint values (within 0.02 degrees or mm) on ground-truth keypoint tracks of every
-    # scene and of a 1000-keypoint, 1000-frame chain, at 1.1 to 1.8 times its time (7.0 s
-    # against 5.0 s on the chain); on an image-track model it converged (a lower cost, values
-    # within 0.06 degrees) in a quarter to a third of the time the Levenberg-Marquardt took to
-    # use its 50 iterations unconverged.
-    fit = least_squares(
-        lambda x: model.residuals(x, sigma),
-        model.x0,
-        jac=lambda x: model.jacobian(x, sigma),
-        method="trf",
-        tr_solver="lsmr",
-        x_scale="jac",
-        max_nfev=settings.values.max_nfev,
-    )
+    model = _Model(structure, clustering, poses, positions, visible, values0, settings, sigma_m)
+    fit = _solve(model, model.x0, sigma, settings)
+    for _ in range(settings.values.robust_rounds):
+        # the same again, from there, without the observations far off the fitted motion
+        keep = ~_off_observations(model, fit.x, sigma, settings)
+        if np.array_equal(keep, model.weight > 0):
+            break
+        model.weight = keep.astype(float)
+        fit = _solve(model, fit.x, sigma, settings)
     axes, pivots, thetas, _ = model.unpack(fit.x)
     values = np.full_like(values0, np.nan)
     for j, f in enumerate(model.theta_frames):
         values[f, j] = thetas[j][f]
         values[model.ref, j] = 0.0
+        # a frame whose every observation of the joint's subtree was set aside decides nothing
+        kept = np.zeros(model.n_frames, bool)
+        kept[model.obs_k[model.in_subtree[j] & (model.weight > 0)]] = True
+        kept[model.ref] = True
+        values[~kept, j] = np.nan
     for k, js in model.ambiguous.items():
         values[k, js] = np.nan
     lone = np.stack(
@@ -365,6 +405,10 @@ def refine(
     # every moving point's reference position under the refined motion (closed form: the mean of
     # its back-transformed observations; the same as the fit for the points that were in it)
     motion = model.node_motion(fit.x)
+    off = model.weight == 0
+    if off.any():
+        visible = visible.copy()
+        visible[model.pt_index[model.obs_p[off]], model.obs_k[off]] = False
     reference = [r.copy() for r in poses.reference]
     for node in model.order:
         b = node - 1
@@ -376,7 +420,9 @@ def refine(
         reference[b] = np.where(
             cnt[:, None] > 0, (back * V[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None], np.nan
         )
-    rms = float(np.sqrt(np.mean((fit.fun * sigma) ** 2) * 3))  # per point, in 3D
+    # per point, in 3D, over every observation, also those set aside: trees are compared on it,
+    # and one that sheds what it cannot explain must not gain by it
+    rms = float(np.sqrt(np.mean(((model.predict(fit.x)[0] - model.obs) ** 2).sum(axis=1))))
     traj = JointTrajectory(values, values0.copy(), times, bool(fit.success), rms)
     notes = structure.notes
     if model.ambiguous:
