@@ -9,7 +9,10 @@ did) and tracks get Gaussian noise per axis. Joint values are relative to the re
 so their error includes the reference frame's own: the bound printed beside each RMSE is the
 Cramer-Rao bound of that difference, RMS over frames of sqrt(CRB_k^2 + CRB_ref^2), with CRB_k
 from the Fisher information of the visible keypoints (MuJoCo's mj_jac). ``offset-free`` is the
-RMSE once each joint's constant offset is removed, against CRB_k alone.
+RMSE once each joint's constant offset is removed, against CRB_k alone. ``the true model's fit``
+(other mechanisms) is each frame's least-squares joint values with the model known, on the same
+noise: the estimator the bound describes, so the RMSE over it is the loss of not knowing the
+model, free of the one reference frame's draw that the bound's ratio carries over a few seeds.
 Writes runs/bench/identify.json and docs/figures/fig6_joint_rmse.png.
 """
 
@@ -94,6 +97,7 @@ def run_cases(scene_name: str, excitation_seed: int, noise_seeds: list[int], noi
                     "bound": bound_rel.tolist(),
                     "offset_free_rmse": offset_free.tolist(),
                     "crb": np.sqrt(np.nanmean(crb**2, axis=0)).tolist(),
+                    "oracle_rmse": _oracle_rmse(scene, gt, tracks, ref).tolist(),
                     "seconds": dt,
                 }
             )
@@ -118,6 +122,44 @@ def _depth_noise_tracks(gt, intr, rng):
     p = p * scale[..., None]
     sigma = float(c * np.nanmedian(z) ** 2 / np.sqrt(3))
     return replace(tracks, positions=p, pixels=intr.project(p).astype(np.float32)), sigma
+
+
+def _oracle_rmse(scene, gt, tracks, ref: int) -> np.ndarray:
+    """(J,) RMS over frames of the errors of the true model's own estimate on these tracks' noise:
+    each frame's joint values fitted by least squares to its keypoints with the kinematics, the
+    axes and the keypoints' places on their bodies known (to first order, (A^T A)^-1 A^T n with
+    A the keypoints' Jacobians, MuJoCo's mj_jac, in the camera frame, and n their noise), relative
+    to the reference frame. The bound is this estimator's expected error; on one run's noise it
+    is the floor that run allows. Its reference frame's error is one draw per run, common to
+    every frame, so over a few seeds the bound and the RMSE differ by that draw's luck, and the
+    RMSE over this figure tells the estimator's own loss from it."""
+    import mujoco
+
+    m = scene.model
+    d = mujoco.MjData(m)
+    dofs = np.array([jt.dof_adr for jt in scene.joints])
+    n_frames, n_j = gt.joint_values.shape
+    eps = np.full((n_frames, n_j), np.nan)
+    jacp = np.zeros((3, m.nv))
+    for k in range(n_frames):
+        d.qpos[:] = scene.home_qpos
+        for jt, q in zip(scene.joints, gt.joint_values[k]):
+            d.qpos[jt.qpos_adr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        R_cam_from_world = gt.T_cam_from_body[k, 0, :3, :3]  # body 0 is MuJoCo's world
+        rows, noise = [], []
+        for i in np.flatnonzero(gt.keypoints_visible[:, k] & tracks.visible[:, k]):
+            b = int(scene.keypoint_body[i])
+            point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ scene.keypoint_local[i]
+            mujoco.mj_jac(m, d, jacp, None, point, b)
+            rows.append(R_cam_from_world @ jacp[:, dofs])
+            noise.append(tracks.positions[i, k] - gt.keypoints_cam[i, k])
+        if rows:
+            A = np.concatenate(rows)
+            seen = np.abs(A).sum(axis=0) > 0
+            eps[k, seen] = np.linalg.lstsq(A[:, seen], np.concatenate(noise), rcond=None)[0]
+    return np.sqrt(np.nanmean((eps - eps[ref]) ** 2, axis=0))  # (zero at the reference, as the RMSE's)
 
 
 def _offset_free_rmse(ident, gt, scene, t_idx):
@@ -276,11 +318,13 @@ def section_mechanisms(seeds: int, workers: int) -> dict:
             bd = float(np.sqrt(np.nanmean([r["bound"][j] ** 2 for r in good]))) if good else float("nan")
             of = float(np.sqrt(np.nanmean([r["offset_free_rmse"][j] ** 2 for r in good]))) if good else float("nan")
             cr = float(np.sqrt(np.nanmean([r["crb"][j] ** 2 for r in good]))) if good else float("nan")
+            orc = float(np.sqrt(np.nanmean([r["oracle_rmse"][j] ** 2 for r in good]))) if good else float("nan")
             print(
                 f"   joint {j} {ty:9s}: RMSE {_unit(ty, rm)}, bound {_unit(ty, bd)}, ratio {rm / bd:.2f}; "
-                f"offset-free {_unit(ty, of)} vs CRB {_unit(ty, cr)}, ratio {of / cr:.2f}"
+                f"offset-free {_unit(ty, of)} vs CRB {_unit(ty, cr)}, ratio {of / cr:.2f}; "
+                f"the true model's fit on the same noise {_unit(ty, orc)}, ratio {rm / orc:.2f}"
             )
-            joints.append({"type": ty, "rmse": rm, "bound": bd, "offset_free": of, "crb": cr})
+            joints.append({"type": ty, "rmse": rm, "bound": bd, "offset_free": of, "crb": cr, "oracle": orc})
         out[name] = {"seeds": seeds, "all_right": len(good), "joints": joints}
     return out
 
