@@ -213,6 +213,26 @@ def evaluate_identification(
     )
 
 
+def keypoint_jacobians(scene: Scene, gt: GroundTruth, k: int, points: np.ndarray, data) -> np.ndarray:
+    """(len(points), 3, J) world-frame Jacobians of keypoints ``points`` in frame k with respect
+    to the joint values (MuJoCo's mj_jac at the true configuration); ``data`` a scratch MjData."""
+    m = scene.model
+    data.qpos[:] = scene.home_qpos
+    for jt, q in zip(scene.joints, gt.joint_values[k]):
+        data.qpos[jt.qpos_adr] = q
+    mujoco.mj_kinematics(m, data)
+    mujoco.mj_comPos(m, data)
+    dofs = np.array([jt.dof_adr for jt in scene.joints])
+    jacp = np.zeros((3, m.nv))
+    out = np.zeros((len(points), 3, len(dofs)))
+    for n, i in enumerate(points):
+        b = int(scene.keypoint_body[i])
+        point = data.xpos[b] + data.xmat[b].reshape(3, 3) @ scene.keypoint_local[i]
+        mujoco.mj_jac(m, data, jacp, None, point, b)
+        out[n] = jacp[:, dofs]
+    return out
+
+
 def cramer_rao_std(scene: Scene, gt: GroundTruth, sigma_m: float) -> np.ndarray:
     """(T, J) lower bound on the std of each joint value per frame (rad or m); NaN where unobservable.
 
@@ -220,26 +240,12 @@ def cramer_rao_std(scene: Scene, gt: GroundTruth, sigma_m: float) -> np.ndarray:
     their bodies: what any camera-only estimate of the joints from these keypoints, with
     isotropic noise sigma per axis, cannot beat.
     """
-    m = scene.model
-    d = mujoco.MjData(m)
-    dofs = np.array([jt.dof_adr for jt in scene.joints])
+    d = mujoco.MjData(scene.model)
     n_frames, n_j = gt.joint_values.shape
     out = np.full((n_frames, n_j), np.nan)
-    jacp = np.zeros((3, m.nv))
     for k in range(n_frames):
-        d.qpos[:] = scene.home_qpos
-        for jt, q in zip(scene.joints, gt.joint_values[k]):
-            d.qpos[jt.qpos_adr] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        info = np.zeros((n_j, n_j))
-        for i in np.flatnonzero(gt.keypoints_visible[:, k]):
-            b = int(scene.keypoint_body[i])
-            point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ scene.keypoint_local[i]
-            mujoco.mj_jac(m, d, jacp, None, point, b)
-            J = jacp[:, dofs]
-            info += J.T @ J
-        info /= max(sigma_m, 1e-12) ** 2
+        J = keypoint_jacobians(scene, gt, k, np.flatnonzero(gt.keypoints_visible[:, k]), d)
+        info = np.einsum("nij,nik->jk", J, J) / max(sigma_m, 1e-12) ** 2
         observable = np.abs(info).sum(axis=1) > 0
         if observable.any():
             sub = np.ix_(observable, observable)

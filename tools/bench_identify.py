@@ -135,30 +135,21 @@ def _oracle_rmse(scene, gt, tracks, ref: int) -> np.ndarray:
     RMSE over this figure tells the estimator's own loss from it."""
     import mujoco
 
-    m = scene.model
-    d = mujoco.MjData(m)
-    dofs = np.array([jt.dof_adr for jt in scene.joints])
-    n_frames, n_j = gt.joint_values.shape
-    eps = np.full((n_frames, n_j), np.nan)
-    jacp = np.zeros((3, m.nv))
-    for k in range(n_frames):
-        d.qpos[:] = scene.home_qpos
-        for jt, q in zip(scene.joints, gt.joint_values[k]):
-            d.qpos[jt.qpos_adr] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
+    from obik_vision.evaluate import keypoint_jacobians
+
+    d = mujoco.MjData(scene.model)
+    eps = np.full(gt.joint_values.shape, np.nan)
+    for k in range(len(eps)):
+        seen = np.flatnonzero(gt.keypoints_visible[:, k] & tracks.visible[:, k])
+        if not len(seen):
+            continue
         R_cam_from_world = gt.T_cam_from_body[k, 0, :3, :3]  # body 0 is MuJoCo's world
-        rows, noise = [], []
-        for i in np.flatnonzero(gt.keypoints_visible[:, k] & tracks.visible[:, k]):
-            b = int(scene.keypoint_body[i])
-            point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ scene.keypoint_local[i]
-            mujoco.mj_jac(m, d, jacp, None, point, b)
-            rows.append(R_cam_from_world @ jacp[:, dofs])
-            noise.append(tracks.positions[i, k] - gt.keypoints_cam[i, k])
-        if rows:
-            A = np.concatenate(rows)
-            seen = np.abs(A).sum(axis=0) > 0
-            eps[k, seen] = np.linalg.lstsq(A[:, seen], np.concatenate(noise), rcond=None)[0]
+        A = np.einsum("ij,njk->nik", R_cam_from_world, keypoint_jacobians(scene, gt, k, seen, d)).reshape(
+            -1, eps.shape[1]
+        )
+        cols = np.abs(A).sum(axis=0) > 0
+        noise = (tracks.positions[seen, k] - gt.keypoints_cam[seen, k]).reshape(-1)
+        eps[k, cols] = np.linalg.lstsq(A[:, cols], noise, rcond=None)[0]
     return np.sqrt(np.nanmean((eps - eps[ref]) ** 2, axis=0))  # (zero at the reference, as the RMSE's)
 
 
