@@ -692,7 +692,10 @@ class KeypointTracker:
         sparse = on & (near[q[:, 1] // cell, q[:, 0] // cell] < s.sparse_tracks)
         strong = resp >= s.fast_threshold
         first = np.flatnonzero(sparse & (resp >= s.moving_fast_threshold))
-        pick_t = first[self._spread(px[first], resp[first], self.pixels, s.moving_spacing_px, need, shape)]
+        # (at most a quarter of the budget at once: where a link moves faster than its tracks can
+        # follow, they end within a frame or two, and births as fast as deaths only churn)
+        room_t = min(need, max(1, s.max_tracks // 4))
+        pick_t = first[self._spread(px[first], resp[first], self.pixels, s.moving_spacing_px, room_t, shape)]
         taken = np.concatenate([self.pixels, px[pick_t].astype(np.float32)])
         rest = np.flatnonzero(on & ~sparse & strong)
         pick_m = rest[self._spread(px[rest], resp[rest], taken, s.min_distance_px, need - len(pick_t), shape)]
