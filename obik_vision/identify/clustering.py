@@ -21,7 +21,9 @@ from obik_vision.identify.types import Clustering, Dissimilarity, PairStats
 _SURPRISE_CAP = 1e6
 
 
-def cluster_points(ps: PairStats, dis: Dissimilarity, settings: IdentifySettings = DEFAULT_SETTINGS) -> Clustering:
+def cluster_points(
+    ps: PairStats, dis: Dissimilarity, settings: IdentifySettings = DEFAULT_SETTINGS, core_frames: int | None = None
+) -> Clustering:
     """Cut the complete-linkage dendrogram at ``clustering.threshold``; drop clusters under
     ``clustering.min_body_points``.
 
@@ -33,6 +35,9 @@ def cluster_points(ps: PairStats, dis: Dissimilarity, settings: IdentifySettings
     joins the one body it is consistent with, if exactly one; a point consistent with several
     bodies is left out as ambiguous. Bodies are numbered by decreasing size (ties: lowest point
     index first).
+
+    ``core_frames``, when given, is the fewest frames a well-seen point is seen in instead (a
+    window of tracklets: see ``identify.tracklets``).
     """
     s = settings.clustering
     threshold, min_points = s.threshold, s.min_body_points
@@ -41,7 +46,7 @@ def cluster_points(ps: PairStats, dis: Dissimilarity, settings: IdentifySettings
     if len(used) < 2:
         return Clustering(labels, np.zeros((0, 4)), used, threshold, used.copy(), used.copy())
     seen = np.diag(ps.counts)[used]
-    core = seen >= max(s.min_core_frames, s.core_fraction * seen.max())
+    core = seen >= (max(s.min_core_frames, s.core_fraction * seen.max()) if core_frames is None else core_frames)
     if core.sum() < min_points:
         core[:] = True
     # linkage needs non-negative finite distances: shift the scale (order and cut are unchanged);

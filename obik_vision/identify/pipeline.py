@@ -29,7 +29,8 @@ from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noi
 from obik_vision.identify.robust import wrong_observations
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.structure import build_structure, edge, is_tree, tree_edges, tree_words
-from obik_vision.identify.types import Identification, JointTrajectory
+from obik_vision.identify.tracklets import expand, is_long, select_for_poses, tracklet_bodies
+from obik_vision.identify.types import Clustering, Dissimilarity, Identification, JointTrajectory, PairStats
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
 
@@ -312,6 +313,31 @@ def decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: Id
     return (*(result if same else fit(decided)), [note])
 
 
+def _long_bodies(pos, vis, sigma_m, settings):
+    """Bodies of a long recording from windows (see identify.tracklets), on its working set:
+    (working set, bodies, its clustering, poses, noise, pairs, sigma, sigma's source, notes)."""
+    bodies = tracklet_bodies(pos, vis, sigma_m, settings)
+    if (bodies.labels >= 0).sum() < settings.clustering.min_body_points:
+        raise InputError(f"no rigid group of {settings.clustering.min_body_points} or more points was found")
+    source = "given" if sigma_m is not None else f"estimated in each of {len(bodies.windows)} windows (their median)"
+    sigma_m = bodies.sigma_m if sigma_m is None else float(sigma_m)
+    selected = select_for_poses(bodies.labels, vis, settings)
+    p, v = pos[selected], vis[selected]
+    none = np.zeros(0, np.int64)
+    clustering = Clustering(
+        bodies.labels[selected], np.zeros((0, 4)), np.arange(len(selected)), settings.clustering.threshold, none, none
+    )
+    poses, noise, pairs = _motions(p, v, clustering, sigma_m, None, settings)
+    notes = list(bodies.notes)
+    if settings.robust:
+        clustering, poses, noise, pairs, merged, _ = _join_and_attach(
+            p, v, clustering, poses, noise, pairs, sigma_m, None, settings
+        )
+        if merged:
+            notes.append(f"{merged} chains joined to others they move rigidly with (on their own noise)")
+    return selected, bodies, clustering, poses, noise, pairs, sigma_m, source, notes
+
+
 def identify(
     tracks: Tracks,
     sigma_m: float | None = None,
@@ -355,7 +381,17 @@ def identify(
     if sigma_m is not None and not (np.isfinite(sigma_m) and sigma_m >= 0):
         raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
     scales = None
-    if settings.robust:
+    long = is_long(tracks.n_frames, settings)
+    if long:  # windows and chains, then the rest on a working set of the tracklets
+        all_pos, all_vis = pos, vis
+        selected, bodies, clustering, poses, noise, pairs, sigma_m, source, found = _long_bodies(
+            pos, vis, sigma_m, settings
+        )
+        pos, vis, sigma_data = pos[selected], vis[selected], sigma_m
+        empty = np.zeros((0, 0))
+        stats = PairStats(np.ones(len(selected), bool), empty.astype(np.int64), empty, empty)
+        dis = Dissimilarity(empty, empty, empty, sigma_m)
+    elif settings.robust:
         # wrong matches cost their own observation, not their track (see identify.robust)
         wrong, scales = wrong_observations(pos, vis, settings)
         if wrong.any():
@@ -365,38 +401,39 @@ def identify(
                 f"{int(wrong.sum())} of {int(tracks.visible.sum())} observations set aside before clustering: "
                 f"fewer than {settings.outliers.min_agree} of their rigid partners at their usual distance"
             )
-    stats = pair_stats(pos, vis, settings)
-    if sigma_m is None:
-        sigma_m, source = _estimate_sigma(pos, vis, stats, settings)
-        sigma_data = sigma_m
-    elif sigma_source is not None:
-        source, sigma_data = sigma_source, float(sigma_m)
-    else:
-        sigma_m, source, sigma_data = _checked_sigma(float(sigma_m), stats, scales, settings)
-    excluded = int((~stats.used).sum())
-    if excluded:
-        notes.append(
-            f"{excluded} points excluded: never seen, or sharing fewer than {min_shared} frames "
-            "with some other point (the paper's rule, applied greedily)"
-        )
-    if stats.used.sum() < min_points:
-        raise InputError(
-            f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
-            f"{min_shared} frames with another; identification needs at least {min_points}"
-        )
-    clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
-    if settings.robust:
-        outliers = observation_outliers(pos, vis, clustering, poses, noise, settings)
-        if outliers.any():
-            # the same again without the observations that no body's motion explains
-            vis = vis & ~outliers
-            pos = np.where(vis[..., None], pos, np.nan)
-            stats = pair_stats(pos, vis, settings)
-            clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
-            found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
-        clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
-        if peeled:
-            found.append(f"{peeled} bodies found among the points left over by the first clustering")
+    if not long:
+        stats = pair_stats(pos, vis, settings)
+        if sigma_m is None:
+            sigma_m, source = _estimate_sigma(pos, vis, stats, settings)
+            sigma_data = sigma_m
+        elif sigma_source is not None:
+            source, sigma_data = sigma_source, float(sigma_m)
+        else:
+            sigma_m, source, sigma_data = _checked_sigma(float(sigma_m), stats, scales, settings)
+        excluded = int((~stats.used).sum())
+        if excluded:
+            notes.append(
+                f"{excluded} points excluded: never seen, or sharing fewer than {min_shared} frames "
+                "with some other point (the paper's rule, applied greedily)"
+            )
+        if stats.used.sum() < min_points:
+            raise InputError(
+                f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
+                f"{min_shared} frames with another; identification needs at least {min_points}"
+            )
+        clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
+        if settings.robust:
+            outliers = observation_outliers(pos, vis, clustering, poses, noise, settings)
+            if outliers.any():
+                # the same again without the observations that no body's motion explains
+                vis = vis & ~outliers
+                pos = np.where(vis[..., None], pos, np.nan)
+                stats = pair_stats(pos, vis, settings)
+                clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
+                found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
+            clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
+            if peeled:
+                found.append(f"{peeled} bodies found among the points left over by the first clustering")
     structure = build_structure(pairs, clustering.n_bodies)
     if settings.robust:
         # members on no body's motion set aside (a track that slid along an edge, one on another
@@ -418,7 +455,7 @@ def identify(
                 )
     _check_explained(poses, float(dis.sigma_m), settings, tuple(structure.static_bodies))
     notes.extend(found)
-    if settings.refine and structure.joints:
+    if settings.refine and structure.joints and not long:  # (over tracklets: the closed form)
 
         def fit(s):
             v0 = closed_form_values(poses, s)
@@ -449,4 +486,6 @@ def identify(
         notes=tuple(notes),
         sigma_data_m=None if sigma_data is None else float(sigma_data),
     )
+    if long:
+        ident = expand(ident, bodies, selected, all_pos, all_vis, settings)
     return number_bodies(ident)  # one stable numbering, whatever order the stages found the bodies in

@@ -78,6 +78,38 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     return R, t, ok, n.astype(np.int64), rms, rot_std
 
 
+def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, s: PoseSettings) -> np.ndarray:
+    """(n, 3) start of a body's reference shape for tracklets: a sweep from the reference
+    frame forward, then back, each frame posed on the points known so far and every point seen
+    there given the running mean of its observations carried back through those poses.
+
+    Tracklets that never meet are related only through chains of others, and generalised
+    Procrustes from the reference frame's points spreads along such a chain one tracklet's life
+    per round and then straightens it slowly (a deformation over many lives changes each
+    round's fit little); the sweep reaches every point at once, with each carried through
+    poses fitted to many points seen many times.
+
+    P : (n, T, 3) metres, V : (n, T) bool.
+    """
+    n_frames = V.shape[1]
+    total = np.where(V[:, ref, None], P[:, ref], 0.0)
+    count = V[:, ref].astype(float)
+    for frames in (range(ref + 1, n_frames), range(ref - 1, -1, -1)):
+        for k in frames:
+            seen = np.flatnonzero(V[:, k])
+            known = seen[count[seen] > 0]
+            if len(known) < s.min_points:
+                continue
+            x = total[known] / count[known, None]
+            if np.sqrt(max(np.linalg.eigvalsh(np.cov(x.T))[1], 0.0)) <= s.min_spread_m:
+                continue  # collinear: the rotation about the line is free
+            R, t = kabsch(x, P[known, k])
+            total[seen] += (P[seen, k] - t) @ R  # R^T (p - t), row-wise
+            count[seen] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count[:, None] > 0, total / count[:, None], np.nan)
+
+
 def body_poses(
     positions: np.ndarray,
     visible: np.ndarray,
@@ -117,6 +149,8 @@ def body_poses(
         # start from the reference frame's points; generalised Procrustes rounds over all frames
         # fill in the points hidden there and average out the noise
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
+        if n_frames > settings.tracklets.long_frames:  # a long recording's tracklets (see swept_shape)
+            shape = swept_shape(P, V, ref, s)
         for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)
             R, t, ok, _, _, _ = _fit_frames(shape, P, V & known[:, None], sigma_m, s)

@@ -79,7 +79,9 @@ def exclude_points(counts: np.ndarray, min_shared: int = DEFAULT_SETTINGS.rigidi
     return keep
 
 
-def pair_stats(positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> PairStats:
+def pair_stats(
+    positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS, exclude: bool = True
+) -> PairStats:
     """Distance mean and standard deviation for every pair of points, over co-visible frames.
 
     Parameters
@@ -89,10 +91,15 @@ def pair_stats(positions: np.ndarray, visible: np.ndarray, settings: IdentifySet
     visible : (N, T) bool
     settings : IdentifySettings
         ``rigidity.min_shared_frames``: fewest co-visible frames a kept pair must have.
+    exclude : bool
+        Apply the paper's exclusion (:func:`exclude_points`); without it every point seen in
+        ``rigidity.min_shared_frames`` frames is used, and a pair that shares fewer is left
+        untested (tracklets, most of which never meet: see ``identify.tracklets``).
     """
     n_pts, n_frames = visible.shape
     counts = shared_frame_counts(visible)
-    used = exclude_points(counts, settings.rigidity.min_shared_frames)
+    min_shared = settings.rigidity.min_shared_frames
+    used = exclude_points(counts, min_shared) if exclude else np.diag(counts) >= min_shared
     mean = np.full((n_pts, n_pts), np.nan)
     std = np.full((n_pts, n_pts), np.nan)
     f = _features(positions, visible)

@@ -422,6 +422,45 @@ class ValueSettings:
 
 
 @dataclass(frozen=True)
+class TrackletSettings:
+    """Long recordings, made of many short tracklets (``tracklets``, see ``identify.tracklets``).
+
+    Attributes
+    ----------
+    long_frames : int
+        Recordings of more frames go through windows; up to it, every pair of points is tested
+        over the whole recording (the paper's rule). Over a long recording image tracks live a
+        small part of it each, most pairs never share a frame, and the whole-recording test
+        drops them; its cost also grows as N^2 T.
+    window_frames : int
+        Frames of one window: long enough for every joint of an excited mechanism to move well
+        beyond the noise (the 100 frames of a short recording suffice), short enough for many
+        tracklets to live through most of it.
+    step_frames : int
+        Frames between the starts of consecutive windows: half a window, so that every frame
+        is in two windows and a tracklet of half a window's life lies wholly in one.
+    min_frames : int
+        Frames a tracklet must be seen in within a window to be clustered there (the
+        clustering's own ``min_core_frames``: fewer barely move).
+    min_link_points : int
+        Tracklets two clusters of overlapping windows must share to be chained into one body:
+        more than one, so that a single tracklet put on the wrong body in one window (one near a
+        joint's axis, on both bodies at once) joins nothing.
+    pose_points : int
+        Tracklets per body and frame carried into the poses, joints and values, the longest
+        first: a pose's noise falls as one over the square root of its points, so past a few
+        dozen more points change little, while all of N tracklets over T frames cost N T.
+    """
+
+    long_frames: int = 450
+    window_frames: int = 150
+    step_frames: int = 75
+    min_frames: int = 10
+    min_link_points: int = 3
+    pose_points: int = 64
+
+
+@dataclass(frozen=True)
 class IdentifySettings:
     """Knobs of identification, stage by stage; the defaults are scene-independent.
 
@@ -437,7 +476,7 @@ class IdentifySettings:
     refine : bool
         Run the maximum-likelihood refinement of the joints and their values (``values``);
         without it the closed-form values are reported.
-    rigidity, noise, outliers, clustering, poses, joints, evidence, attach, structure, values
+    rigidity, noise, outliers, clustering, poses, joints, evidence, attach, structure, values, tracklets
         The settings of each stage (:class:`RigiditySettings`, :class:`NoiseSettings`, ...).
     """
 
@@ -453,6 +492,7 @@ class IdentifySettings:
     attach: AttachSettings = field(default_factory=AttachSettings)
     structure: StructureSettings = field(default_factory=StructureSettings)
     values: ValueSettings = field(default_factory=ValueSettings)
+    tracklets: TrackletSettings = field(default_factory=TrackletSettings)
 
 
 DEFAULT_SETTINGS = IdentifySettings()

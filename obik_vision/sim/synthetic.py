@@ -118,3 +118,32 @@ def synthetic_world(
     desc = rng.integers(0, 256, (len(pts), DESCRIPTOR_BYTES), dtype=np.uint8)
     tracks = Tracks(pos, visible, pixels, t * (n_frames - 1) / 30.0, desc, DEFAULT_INTRINSICS, {"source": "synthetic"})
     return SyntheticWorld(tracks, body, tuple(joints), values, pts)
+
+
+def tracklets_of(
+    world: SyntheticWorld, rng: np.random.Generator, lengths: tuple[int, int] = (20, 200), gap: int = 10
+) -> tuple[Tracks, np.ndarray]:
+    """``world``'s keypoints cut into tracklets, as an image tracker loses and finds again its
+    tracks: each keypoint's frames in runs of ``lengths`` frames (uniform, inclusive), each run
+    a new track, up to ``gap`` frames apart (uniform). Returns the tracks and each one's
+    keypoint (M,) int64."""
+    src = world.tracks
+    n, t = src.visible.shape
+    runs = []
+    for k in range(n):
+        f = int(rng.integers(0, gap + 1))
+        while f < t:
+            length = int(rng.integers(lengths[0], lengths[1] + 1))
+            runs.append((k, f, min(t, f + length)))
+            f += length + int(rng.integers(0, gap + 1))
+    pos = np.full((len(runs), t, 3), np.nan)
+    pixels = np.full((len(runs), t, 2), np.nan, np.float32)
+    visible = np.zeros((len(runs), t), bool)
+    for i, (k, a, b) in enumerate(runs):
+        visible[i, a:b] = src.visible[k, a:b]
+        pos[i, a:b] = np.where(visible[i, a:b, None], src.positions[k, a:b], np.nan)
+        pixels[i, a:b] = np.where(visible[i, a:b, None], src.pixels[k, a:b], np.nan)
+    keypoint = np.array([r[0] for r in runs], np.int64)
+    desc = rng.integers(0, 256, (len(runs), DESCRIPTOR_BYTES), dtype=np.uint8)
+    tracks = Tracks(pos, visible, pixels, src.times, desc, src.intrinsics, {"source": "synthetic tracklets"})
+    return tracks, keypoint

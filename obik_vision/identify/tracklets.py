@@ -1,0 +1,380 @@
+"""Bodies of a long recording made of many short tracklets: rigidity over windows, then chains.
+
+Over a long recording an image track lives a small part of it (it leaves the view, is occluded,
+is lost and found again as a new track), so most pairs of tracks never share a frame: the
+whole-recording pairwise test (``rigidity.pair_stats``) has nothing to say about them, and its
+N^2 T cost does not fit. So:
+
+1. **Windows.** The recording is cut into windows of ``tracklets.window_frames`` frames every
+   ``tracklets.step_frames``. In each, the tracklets seen in ``tracklets.min_frames`` frames or
+   more are tested and clustered exactly as a short recording is (its wrong observations set
+   aside, the pairwise test, complete linkage). For a fixed number of live tracks a window costs
+   the same wherever it is, so the whole grows linearly in T.
+2. **Chains.** A cluster of one window and one of an overlapping window that share
+   ``tracklets.min_link_points`` tracklets or more are one body. Links are taken strongest
+   first, and never between two chains that hold two different clusters of one window: those
+   the window's own test told apart. (A window where a joint rests holds both of its bodies in
+   one cluster; the strongest link decides which body that cluster continues, and the other
+   body's chain does not pass through it.)
+3. **Votes.** Each tracklet goes to the chain holding it in most of its frames (over the
+   windows it was clustered in), if that is more than half of them; bodies of fewer than
+   ``clustering.min_body_points`` tracklets are dropped.
+4. **A working set.** Poses, joints and values need only a few dozen points per body and
+   frame: the longest tracklets of each body are taken until every frame it is seen in holds
+   ``tracklets.pose_points`` of them (or all it has), and the rest of identification runs on
+   those (:func:`select_for_poses`). The others join their body afterwards, each at the mean of
+   its observations carried back through the body's poses (:func:`expand`).
+
+The pairwise statistics and dissimilarities reported are those of the window around the
+reference frame (a whole recording's are N x N and say nothing for pairs that never meet).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from obik_vision.errors import InputError
+from obik_vision.identify.clustering import cluster_points
+from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
+from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
+from obik_vision.identify.robust import wrong_observations
+from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
+from obik_vision.identify.types import Clustering, Dissimilarity, Identification, PairStats
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """One window's clustering.
+
+    Attributes
+    ----------
+    frames : slice
+        The window's frames.
+    points : (n,) int64
+        The tracklets clustered there (seen in ``tracklets.min_frames`` of its frames or more).
+    labels : (n,) int64
+        Their cluster in the window, -1 for none.
+    seen : (n,) int64
+        Frames each was seen in within the window.
+    sigma_m : float
+        The noise the window's test assumed, metres per axis.
+    """
+
+    frames: slice
+    points: np.ndarray
+    labels: np.ndarray
+    seen: np.ndarray
+    sigma_m: float
+
+
+@dataclass(frozen=True)
+class TrackletBodies:
+    """Bodies over the whole recording from the windows (see the module).
+
+    Attributes
+    ----------
+    labels : (N,) int64
+        Body of every tracklet, -1 for none.
+    clustered : (N,) bool
+        Tracklets clustered in at least one window (the used points).
+    sigma_m : float
+        The median of the windows' noise, metres per axis.
+    windows : tuple of WindowResult
+    notes : tuple of str
+    """
+
+    labels: np.ndarray
+    clustered: np.ndarray
+    sigma_m: float
+    windows: tuple[WindowResult, ...]
+    notes: tuple[str, ...]
+
+
+def is_long(n_frames: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> bool:
+    """Whether a recording of ``n_frames`` goes through windows (``tracklets.long_frames``)."""
+    return n_frames > settings.tracklets.long_frames
+
+
+def windows(n_frames: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> list[slice]:
+    """Windows of ``tracklets.window_frames`` every ``tracklets.step_frames``, covering every
+    frame; the last ends at the last frame."""
+    s = settings.tracklets
+    if n_frames <= s.window_frames:
+        return [slice(0, n_frames)]
+    starts = list(range(0, n_frames - s.window_frames, s.step_frames)) + [n_frames - s.window_frames]
+    return [slice(a, a + s.window_frames) for a in sorted(set(starts))]
+
+
+def _window_sigma(pos: np.ndarray, vis: np.ndarray, stats: PairStats, settings: IdentifySettings) -> float:
+    """The window's noise: the larger of its static points' scatter and its rigid distances'
+    (the whole recording's rule, on the window's own points)."""
+    used = np.flatnonzero(stats.used)
+    # only the pairs seen together long enough: a distance over a few frames varies by chance
+    # far less than its noise, and the k-th most rigid partner would be one of those
+    long_enough = stats.counts[np.ix_(used, used)] >= settings.tracklets.min_frames
+    from_pairs = estimate_noise_from_pairs(np.where(long_enough, stats.std_m[np.ix_(used, used)], np.nan), settings)
+    try:
+        from_static, _ = estimate_noise(pos, vis, settings)
+    except InputError:
+        return from_pairs
+    return max(from_static, from_pairs)
+
+
+def window_arrays(
+    positions: np.ndarray, visible: np.ndarray, frames: slice, settings: IdentifySettings
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tracklets live in ``frames`` (seen in ``tracklets.min_frames`` of them or more), and
+    their (n, W, 3) positions and (n, W) visibility there, wrong observations set aside when
+    ``settings.robust`` (see ``identify.robust``)."""
+    seen = visible[:, frames].sum(axis=1)
+    points = np.flatnonzero(seen >= settings.tracklets.min_frames)
+    vis = visible[points, frames]
+    pos = positions[points, frames]
+    if settings.robust and len(points) >= 2:
+        wrong, _ = wrong_observations(pos, vis, settings)
+        vis = vis & ~wrong
+        pos = np.where(vis[..., None], pos, np.nan)
+    return points, pos, vis
+
+
+def window_test(
+    pos: np.ndarray, vis: np.ndarray, sigma_m: float | None, settings: IdentifySettings
+) -> tuple[PairStats, Dissimilarity, Clustering]:
+    """The pairwise test and the clustering of one window's tracklets (``sigma_m`` None: the
+    window's own noise)."""
+    stats = pair_stats(pos, vis, settings, exclude=False)
+    if stats.used.sum() < 2:
+        raise InputError("fewer than two points share frames")
+    sigma = _window_sigma(pos, vis, stats, settings) if sigma_m is None else sigma_m
+    dis = dissimilarities(stats, sigma, point_noise(stats, sigma, settings) if settings.robust else None, settings)
+    # the dendrogram over the tracklets seen in more than half the window (and one frame): any
+    # two of them share two frames or more, so each pair of them is tested; two tracklets that
+    # never meet are no evidence, and a group of such would cluster at distance 0, whatever
+    # their bodies (the others join a body by their tested pairs with it)
+    return stats, dis, cluster_points(stats, dis, settings, core_frames=vis.shape[1] // 2 + 2)
+
+
+def cluster_window(
+    positions: np.ndarray, visible: np.ndarray, frames: slice, sigma_m: float | None, settings: IdentifySettings
+) -> WindowResult:
+    """Cluster the tracklets live in one window (see :func:`window_arrays`, :func:`window_test`)."""
+    points, pos, vis = window_arrays(positions, visible, frames, settings)
+    labels = np.full(len(points), -1, np.int64)
+    sigma = np.nan
+    if len(points) >= settings.clustering.min_body_points:
+        try:
+            _, dis, cl = window_test(pos, vis, sigma_m, settings)
+            labels, sigma = cl.labels, float(dis.sigma_m)
+        except InputError:  # a window with too few points, or none static or rigid: no evidence
+            pass
+    return WindowResult(frames, points, labels, vis.sum(axis=1), sigma)
+
+
+class _Chains:
+    """Union-find over the windows' clusters that never joins two clusters of one window."""
+
+    def __init__(self, window_of: np.ndarray):
+        self.parent = np.arange(len(window_of))
+        self.windows = [{int(w)} for w in window_of]
+
+    def find(self, a: int) -> int:
+        while self.parent[a] != a:
+            self.parent[a] = self.parent[self.parent[a]]
+            a = int(self.parent[a])
+        return a
+
+    def join(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra == rb or self.windows[ra] & self.windows[rb]:
+            return
+        self.parent[rb] = ra
+        self.windows[ra] |= self.windows[rb]
+
+
+def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
+    """(N,) int64 body of every tracklet from the windows' clusters (steps 2-3 of the module);
+    bodies numbered by decreasing size, -1 for none."""
+    # every window cluster a node: node = offset[w] + label
+    offset = np.concatenate([[0], np.cumsum([int(r.labels.max(initial=-1)) + 1 for r in results])])
+    window_of = np.repeat(np.arange(len(results)), np.diff(offset))
+    links = []
+    for i, a in enumerate(results):
+        for j in range(i + 1, len(results)):
+            b = results[j]
+            if b.frames.start >= a.frames.stop:
+                break
+            common, ia, ib = np.intersect1d(a.points, b.points, assume_unique=True, return_indices=True)
+            ok = (a.labels[ia] >= 0) & (b.labels[ib] >= 0)
+            pairs, counts = np.unique(
+                np.stack([offset[i] + a.labels[ia[ok]], offset[j] + b.labels[ib[ok]]]), axis=1, return_counts=True
+            )
+            links += [(int(c), int(u), int(v)) for (u, v), c in zip(pairs.T, counts) if c >= settings.tracklets.min_link_points]
+    chains = _Chains(window_of)
+    for _, u, v in sorted(links, key=lambda x: (-x[0], x[1], x[2])):
+        chains.join(u, v)
+    root = np.array([chains.find(k) for k in range(len(window_of))], np.int64)
+    # each tracklet's vote: the frames it was seen in, per chain
+    pt, ch, wt = [], [], []
+    for w, r in enumerate(results):
+        ok = r.labels >= 0
+        pt.append(r.points[ok])
+        ch.append(root[offset[w] + r.labels[ok]])
+        wt.append(r.seen[ok])
+    pt, ch, wt = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (pt, ch, wt))
+    labels = np.full(n_points, -1, np.int64)
+    if not len(pt):
+        return labels
+    key, inv = np.unique(np.stack([pt, ch]), axis=1, return_inverse=True)
+    votes = np.bincount(inv.ravel(), weights=wt)
+    total = np.bincount(pt, weights=wt, minlength=n_points)
+    best = np.full(n_points, -1.0)
+    np.maximum.at(best, key[0], votes)
+    win = votes == best[key[0]]
+    winner = np.full(n_points, -1, np.int64)
+    winner[key[0][win]] = key[1][win]
+    majority = best > 0.5 * total
+    labels[majority] = winner[majority]
+    # chains as bodies, by decreasing size (ties: lowest tracklet first); small ones dropped
+    out = np.full(n_points, -1, np.int64)
+    kept = [c for c in np.unique(labels[labels >= 0]) if (labels == c).sum() >= settings.clustering.min_body_points]
+    order = sorted(kept, key=lambda c: (-(labels == c).sum(), int(np.argmax(labels == c))))
+    for body, c in enumerate(order):
+        out[labels == c] = body
+    return out
+
+
+def tracklet_bodies(
+    positions: np.ndarray,
+    visible: np.ndarray,
+    sigma_m: float | None = None,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> TrackletBodies:
+    """Bodies of a long recording (steps 1-3 of the module).
+
+    Parameters
+    ----------
+    positions : (N, T, 3) float64, metres; NaN where missing
+    visible : (N, T) bool
+    sigma_m : float, optional
+        Keypoint noise per axis, metres; each window's own estimate when None.
+    settings : IdentifySettings
+        ``tracklets``: the windows and the chains; the rest as for a short recording.
+    """
+    results = [cluster_window(positions, visible, w, sigma_m, settings) for w in windows(visible.shape[1], settings)]
+    sigmas = np.array([r.sigma_m for r in results])
+    if not np.isfinite(sigmas).any():
+        raise InputError(
+            f"no window of {settings.tracklets.window_frames} frames holds a rigid group of "
+            f"{settings.clustering.min_body_points} or more points"
+        )
+    labels = chain(results, len(visible), settings)
+    clustered = np.zeros(len(visible), bool)
+    for r in results:
+        clustered[r.points[r.labels >= 0]] = True
+    n_win = len(results)
+    notes = [
+        f"bodies found in {n_win} windows of {settings.tracklets.window_frames} frames and chained through the "
+        f"tracklets they share: {int((labels >= 0).sum())} of {len(visible)} tracklets in {int(labels.max()) + 1} bodies"
+    ]
+    left = int((clustered & (labels < 0)).sum())
+    if left:
+        notes.append(f"{left} tracklets clustered in some window but in no body: their windows disagree")
+    return TrackletBodies(labels, clustered, float(np.nanmedian(sigmas)), tuple(results), tuple(notes))
+
+
+def select_for_poses(labels: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
+    """(n,) int64 sorted indices of the tracklets carried into poses (step 4 of the module):
+    per body, the longest first, each taken while a frame of its life holds fewer than
+    ``tracklets.pose_points`` taken ones."""
+    k = settings.tracklets.pose_points
+    seen = visible.sum(axis=1)
+    taken = []
+    for b in range(int(labels.max(initial=-1)) + 1):
+        members = np.flatnonzero(labels == b)
+        cover = np.zeros(visible.shape[1], np.int64)
+        for i in members[np.argsort(-seen[members], kind="stable")]:
+            frames = np.flatnonzero(visible[i])
+            if len(frames) and cover[frames].min() < k:
+                cover[frames] += 1
+                taken.append(i)
+    return np.sort(np.asarray(taken, np.int64))
+
+
+def _back_projected(positions, visible, members, T_cam_from_ref, valid) -> tuple[np.ndarray, np.ndarray]:
+    """Each member's mean observation carried back through its body's poses, (n, 3) metres, and
+    the frames that mean came from, (n,); NaN and 0 for a member seen in no posed frame."""
+    obs_p, obs_t = np.nonzero(visible[members] & valid[None])
+    p = positions[members[obs_p], obs_t]
+    M = T_cam_from_ref[obs_t]
+    back = np.einsum("nji,nj->ni", M[:, :3, :3], p - M[:, :3, 3])  # R^T (p - t)
+    cnt = np.bincount(obs_p, minlength=len(members))
+    total = np.stack([np.bincount(obs_p, weights=back[:, c], minlength=len(members)) for c in range(3)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt[:, None] > 0, total / cnt[:, None], np.nan), cnt
+
+
+def expand(
+    ident: Identification,
+    bodies: TrackletBodies,
+    selected: np.ndarray,
+    positions: np.ndarray,
+    visible: np.ndarray,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> Identification:
+    """The identification of the working set ``selected`` over every tracklet (step 4).
+
+    A tracklet left out of the working set joins the body its windows' body became there (the
+    one most of that body's working tracklets ended in), at its mean back-projected position; one
+    seen in no frame where that body has a pose joins none. The pairwise statistics reported
+    become those of the window around the reference frame (see the module)."""
+    n = len(visible)
+    sub = ident.clustering.labels
+    # what each windows' body became in the working set
+    became = {}
+    for b in range(int(bodies.labels.max(initial=-1)) + 1):
+        ended = sub[bodies.labels[selected] == b]
+        ended = ended[ended >= 0]
+        if len(ended):
+            became[b] = int(np.bincount(ended).argmax())
+    labels = np.full(n, -1, np.int64)
+    labels[selected] = sub
+    rest = np.setdiff1d(np.flatnonzero(bodies.labels >= 0), selected)
+    for b, new in became.items():
+        labels[rest[bodies.labels[rest] == b]] = new
+    poses = ident.poses
+    reference = []
+    for b in range(ident.clustering.n_bodies):
+        members = np.flatnonzero(labels == b)
+        shape, cnt = _back_projected(positions, visible, members, poses.T_cam_from_ref[:, b], poses.valid[:, b])
+        # the working set keeps the shape identification refined
+        mine = np.isin(selected[sub == b], members)
+        shape[np.searchsorted(members, selected[sub == b][mine])] = poses.reference[b][mine]
+        labels[members[(cnt == 0) & ~np.isin(members, selected)]] = -1
+        reference.append(shape[np.isin(members, np.flatnonzero(labels == b))])
+    stats, dis, window_cl = _reference_window(positions, visible, bodies, poses.reference_frame, ident.sigma_m, settings)
+    clustering = replace(
+        ident.clustering,
+        labels=labels,
+        linkage=window_cl.linkage,
+        used_points=window_cl.used_points,
+        threshold=window_cl.threshold,
+        discarded=np.flatnonzero(bodies.clustered & (labels < 0)),
+        linkage_points=window_cl.linkage_points,
+    )
+    return replace(
+        ident, stats=stats, dissimilarity=dis, clustering=clustering, poses=replace(poses, reference=reference)
+    )
+
+
+def _reference_window(positions, visible, bodies: TrackletBodies, ref: int, sigma_m: float, settings):
+    """The pairwise test of the window whose middle is nearest the reference frame, in the
+    whole recording's point indices: (PairStats with ``used`` over every tracklet and the
+    window's (n, n) matrices, Dissimilarity, Clustering of its points)."""
+    r = min(bodies.windows, key=lambda w: abs((w.frames.start + w.frames.stop) / 2 - ref))
+    points, pos, vis = window_arrays(positions, visible, r.frames, settings)
+    stats, dis, cl = window_test(pos, vis, sigma_m, settings)
+    used = points[np.flatnonzero(stats.used)]
+    window_cl = replace(cl, used_points=used, linkage_points=points[cl.linkage_points])
+    return replace(stats, used=bodies.clustered.copy()), dis, window_cl
