@@ -381,7 +381,7 @@ def identify(
     if sigma_m is not None and not (np.isfinite(sigma_m) and sigma_m >= 0):
         raise InputError(f"noise sigma must be a non-negative number of metres, got {sigma_m}")
     scales = None
-    long = is_long(tracks.n_frames, settings)
+    long = is_long(vis, settings)
     if long:  # windows and chains, then the rest on a working set of the tracklets
         all_pos, all_vis = pos, vis
         selected, bodies, clustering, poses, noise, pairs, sigma_m, source, found = _long_bodies(

@@ -132,6 +132,8 @@ def body_poses(
     settings : IdentifySettings
         ``poses``: when a frame's pose is used, and the shape's refinement.
     """
+    from obik_vision.identify.tracklets import is_long  # (tracklets imports attach, which imports this)
+
     labels = clustering.labels
     n_bodies = clustering.n_bodies
     n_frames = visible.shape[1]
@@ -149,7 +151,7 @@ def body_poses(
         # start from the reference frame's points; generalised Procrustes rounds over all frames
         # fill in the points hidden there and average out the noise
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
-        if n_frames > settings.tracklets.long_frames:  # a long recording's tracklets (see swept_shape)
+        if is_long(V, settings):  # a long recording's tracklets (see swept_shape)
             shape = swept_shape(P, V, ref, s)
         for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)

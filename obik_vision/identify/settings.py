@@ -442,6 +442,10 @@ class TrackletSettings:
     min_frames : int
         Frames a tracklet must be seen in within a window to be clustered there (the
         clustering's own ``min_core_frames``: fewer barely move).
+    window_points : int
+        Tracklets tested per window, the best-seen first: the test costs n^2 W in a window,
+        and a few hundred points find the bodies' motions; every other tracklet then joins the
+        body whose motion explains it (``attach``'s rule, see ``identify.tracklets``).
     min_link_points : int
         Tracklets two clusters of overlapping windows must share to be chained into one body:
         more than one, so that a single tracklet put on the wrong body in one window (one near a
@@ -456,6 +460,7 @@ class TrackletSettings:
     window_frames: int = 150
     step_frames: int = 75
     min_frames: int = 10
+    window_points: int = 400
     min_link_points: int = 3
     pose_points: int = 64
 

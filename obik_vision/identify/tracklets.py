@@ -7,23 +7,28 @@ N^2 T cost does not fit. So:
 
 1. **Windows.** The recording is cut into windows of ``tracklets.window_frames`` frames every
    ``tracklets.step_frames``. In each, the tracklets seen in ``tracklets.min_frames`` frames or
-   more are tested and clustered exactly as a short recording is (its wrong observations set
-   aside, the pairwise test, complete linkage). For a fixed number of live tracks a window costs
-   the same wherever it is, so the whole grows linearly in T.
-2. **Chains.** A cluster of one window and one of an overlapping window that share
-   ``tracklets.min_link_points`` tracklets or more are one body. Links are taken strongest
-   first, and never between two chains that hold two different clusters of one window: those
-   the window's own test told apart. (A window where a joint rests holds both of its bodies in
-   one cluster; the strongest link decides which body that cluster continues, and the other
-   body's chain does not pass through it.)
+   more (the ``tracklets.window_points`` best-seen) are tested and clustered as a short
+   recording is (the pairwise test on each point's own noise, complete linkage). For a fixed
+   number of live tracks a window costs the same wherever it is, so the whole grows linearly
+   in T. (A wrong observation makes its tracklet clash with its body in that window: it is
+   left out there, and judged by its motion in step 4.)
+2. **Chains.** Clusters of two windows that share ``tracklets.min_link_points`` tracklets or
+   more are one body (windows that overlap, and farther ones through tracklets that outlive a
+   window). Links are taken strongest first, and never between two chains that hold two
+   different clusters of one window: those the window's own test told apart. (A window where a
+   joint rests holds both of its bodies in one cluster; the strongest link decides which body
+   that cluster continues, and the other body's chain passes it by, through the tracklets that
+   live across it.)
 3. **Votes.** Each tracklet goes to the chain holding it in most of its frames (over the
    windows it was clustered in), if that is more than half of them; bodies of fewer than
    ``clustering.min_body_points`` tracklets are dropped.
 4. **A working set.** Poses, joints and values need only a few dozen points per body and
    frame: the longest tracklets of each body are taken until every frame it is seen in holds
    ``tracklets.pose_points`` of them (or all it has), and the rest of identification runs on
-   those (:func:`select_for_poses`). The others join their body afterwards, each at the mean of
-   its observations carried back through the body's poses (:func:`expand`).
+   those (:func:`select_for_poses`). Every other tracklet then joins the one body whose motion
+   explains it, by the rule for points left out of a short recording's clustering
+   (``attach.attach_by_motion``), at the mean of its observations carried back through that
+   body's poses (:func:`expand`).
 
 The pairwise statistics and dissimilarities reported are those of the window around the
 reference frame (a whole recording's are N x N and say nothing for pairs that never meet).
@@ -36,12 +41,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from obik_vision.errors import InputError
+from obik_vision.identify.attach import body_noise
 from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
-from obik_vision.identify.robust import wrong_observations
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import Clustering, Dissimilarity, Identification, PairStats
+
+# Observations per block of the motion fits (:func:`attach_rest`): a bound on memory, not a
+# tuned threshold (every block size gives the same fits), so it is no setting.
+_BLOCK_OBS = 2**20
 
 
 @dataclass(frozen=True)
@@ -92,9 +101,12 @@ class TrackletBodies:
     notes: tuple[str, ...]
 
 
-def is_long(n_frames: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> bool:
-    """Whether a recording of ``n_frames`` goes through windows (``tracklets.long_frames``)."""
-    return n_frames > settings.tracklets.long_frames
+def is_long(visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> bool:
+    """Whether tracks ``visible`` (N, T) go through windows: more than ``tracklets.long_frames``
+    frames, with most tracks seen in half of them or fewer. (Tracks seen in more than half the
+    frames all meet, and the whole-recording test holds for them.)"""
+    n_frames = visible.shape[1]
+    return n_frames > settings.tracklets.long_frames and float(np.median(visible.sum(axis=1))) <= n_frames / 2
 
 
 def windows(n_frames: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> list[slice]:
@@ -125,18 +137,15 @@ def _window_sigma(pos: np.ndarray, vis: np.ndarray, stats: PairStats, settings: 
 def window_arrays(
     positions: np.ndarray, visible: np.ndarray, frames: slice, settings: IdentifySettings
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The tracklets live in ``frames`` (seen in ``tracklets.min_frames`` of them or more), and
-    their (n, W, 3) positions and (n, W) visibility there, wrong observations set aside when
-    ``settings.robust`` (see ``identify.robust``)."""
+    """The tracklets tested in ``frames``: those seen in ``tracklets.min_frames`` of them or
+    more, at most ``tracklets.window_points``, the best-seen first (ties: lowest index); and their
+    (n, W, 3) positions and (n, W) visibility there."""
     seen = visible[:, frames].sum(axis=1)
     points = np.flatnonzero(seen >= settings.tracklets.min_frames)
-    vis = visible[points, frames]
-    pos = positions[points, frames]
-    if settings.robust and len(points) >= 2:
-        wrong, _ = wrong_observations(pos, vis, settings)
-        vis = vis & ~wrong
-        pos = np.where(vis[..., None], pos, np.nan)
-    return points, pos, vis
+    cap = settings.tracklets.window_points
+    if len(points) > cap:
+        points = np.sort(points[np.argsort(-seen[points], kind="stable")[:cap]])
+    return points, positions[points, frames], visible[points, frames]
 
 
 def window_test(
@@ -203,8 +212,6 @@ def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings
     for i, a in enumerate(results):
         for j in range(i + 1, len(results)):
             b = results[j]
-            if b.frames.start >= a.frames.stop:
-                break
             common, ia, ib = np.intersect1d(a.points, b.points, assume_unique=True, return_indices=True)
             ok = (a.labels[ia] >= 0) & (b.labels[ib] >= 0)
             pairs, counts = np.unique(
@@ -302,17 +309,61 @@ def select_for_poses(labels: np.ndarray, visible: np.ndarray, settings: Identify
     return np.sort(np.asarray(taken, np.int64))
 
 
-def _back_projected(positions, visible, members, T_cam_from_ref, valid) -> tuple[np.ndarray, np.ndarray]:
-    """Each member's mean observation carried back through its body's poses, (n, 3) metres, and
-    the frames that mean came from, (n,); NaN and 0 for a member seen in no posed frame."""
-    obs_p, obs_t = np.nonzero(visible[members] & valid[None])
-    p = positions[members[obs_p], obs_t]
-    M = T_cam_from_ref[obs_t]
-    back = np.einsum("nji,nj->ni", M[:, :3, :3], p - M[:, :3, 3])  # R^T (p - t)
-    cnt = np.bincount(obs_p, minlength=len(members))
-    total = np.stack([np.bincount(obs_p, weights=back[:, c], minlength=len(members)) for c in range(3)], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(cnt[:, None] > 0, total / cnt[:, None], np.nan), cnt
+def _motion_fits(positions, visible, points, T_cam_from_ref, valid, min_frames) -> tuple[np.ndarray, np.ndarray]:
+    """Each point under one body's motion (``attach.motion_residuals``, over the observations
+    alone): its mean observation carried back through the poses, (n, 3) metres, and its mean
+    squared residual per axis, (n,) m^2 (inf where seen in fewer than ``min_frames`` posed
+    frames). In blocks of points, so that memory follows the observations, not N x T."""
+    x = np.full((len(points), 3), np.nan)
+    msr = np.full(len(points), np.inf)
+    block = max(1, _BLOCK_OBS // max(1, visible.shape[1]))
+    for start in range(0, len(points), block):
+        pts = points[start : start + block]
+        obs_p, obs_t = np.nonzero(visible[pts] & valid[None])
+        if not len(obs_p):
+            continue
+        p = positions[pts[obs_p], obs_t]
+        R, t = T_cam_from_ref[obs_t, :3, :3], T_cam_from_ref[obs_t, :3, 3]
+        back = np.einsum("nji,nj->ni", R, p - t)  # R^T (p - t)
+        cnt = np.bincount(obs_p, minlength=len(pts))
+        mean = np.stack([np.bincount(obs_p, weights=back[:, c], minlength=len(pts)) for c in range(3)], axis=1)
+        mean /= np.maximum(cnt, 1)[:, None]
+        r2 = ((p - np.einsum("nij,nj->ni", R, mean[obs_p]) - t) ** 2).sum(axis=1)
+        ok = cnt >= min_frames
+        # 3 (n - 1) residual degrees of freedom: the position took three
+        msr[start : start + block][ok] = np.bincount(obs_p, weights=r2, minlength=len(pts))[ok] / (3 * (cnt[ok] - 1))
+        x[start : start + block][cnt > 0] = mean[cnt > 0]
+    return x, msr
+
+
+def attach_rest(
+    ident: Identification,
+    positions: np.ndarray,
+    visible: np.ndarray,
+    rest: np.ndarray,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The body of each tracklet of ``rest`` by its motion (``attach.attach_by_motion``'s rule:
+    within ``attach.attach_noise_factor`` times the body's noise, every other body
+    ``attach.attach_decisive`` times worse), -1 for none; and its reference position there,
+    (len(rest), 3) metres."""
+    s = settings.attach
+    poses = ident.poses
+    n_b = ident.clustering.n_bodies
+    noise = body_noise(poses, ident.sigma_m, settings)
+    xs, msr = np.full((n_b, len(rest), 3), np.nan), np.full((len(rest), n_b), np.inf)
+    for b in range(n_b):
+        xs[b], msr[:, b] = _motion_fits(
+            positions, visible, rest, poses.T_cam_from_ref[:, b], poses.valid[:, b], s.min_attach_frames
+        )
+    order = np.argsort(msr, axis=1)
+    best = order[:, 0]
+    m1 = msr[np.arange(len(rest)), best]
+    m2 = msr[np.arange(len(rest)), order[:, 1]] if n_b > 1 else np.full(len(rest), np.inf)
+    fits = m1 <= (s.attach_noise_factor * noise[best]) ** 2
+    decisive = m2 >= s.attach_decisive * np.maximum(m1, noise[best] ** 2)
+    join = fits & decisive & np.isfinite(m1)
+    return np.where(join, best, -1), xs[best, np.arange(len(rest))]
 
 
 def expand(
@@ -323,36 +374,23 @@ def expand(
     visible: np.ndarray,
     settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> Identification:
-    """The identification of the working set ``selected`` over every tracklet (step 4).
-
-    A tracklet left out of the working set joins the body its windows' body became there (the
-    one most of that body's working tracklets ended in), at its mean back-projected position; one
-    seen in no frame where that body has a pose joins none. The pairwise statistics reported
-    become those of the window around the reference frame (see the module)."""
-    n = len(visible)
-    sub = ident.clustering.labels
-    # what each windows' body became in the working set
-    became = {}
-    for b in range(int(bodies.labels.max(initial=-1)) + 1):
-        ended = sub[bodies.labels[selected] == b]
-        ended = ended[ended >= 0]
-        if len(ended):
-            became[b] = int(np.bincount(ended).argmax())
-    labels = np.full(n, -1, np.int64)
-    labels[selected] = sub
-    rest = np.setdiff1d(np.flatnonzero(bodies.labels >= 0), selected)
-    for b, new in became.items():
-        labels[rest[bodies.labels[rest] == b]] = new
+    """The identification of the working set ``selected`` over every tracklet (step 4): each
+    other one seen in ``attach.min_attach_frames`` frames or more joins the body whose motion
+    explains it (:func:`attach_rest`). The pairwise statistics reported become those of the
+    window around the reference frame (see the module)."""
+    labels = np.full(len(visible), -1, np.int64)
+    labels[selected] = ident.clustering.labels
+    rest = np.setdiff1d(np.flatnonzero(visible.sum(axis=1) >= settings.attach.min_attach_frames), selected)
+    labels[rest], x_rest = attach_rest(ident, positions, visible, rest, settings)
     poses = ident.poses
     reference = []
     for b in range(ident.clustering.n_bodies):
         members = np.flatnonzero(labels == b)
-        shape, cnt = _back_projected(positions, visible, members, poses.T_cam_from_ref[:, b], poses.valid[:, b])
-        # the working set keeps the shape identification refined
-        mine = np.isin(selected[sub == b], members)
-        shape[np.searchsorted(members, selected[sub == b][mine])] = poses.reference[b][mine]
-        labels[members[(cnt == 0) & ~np.isin(members, selected)]] = -1
-        reference.append(shape[np.isin(members, np.flatnonzero(labels == b))])
+        shape = np.full((len(members), 3), np.nan)
+        mine = np.isin(members, selected)
+        shape[mine] = poses.reference[b]  # the working set keeps the shape identification fitted
+        shape[~mine] = x_rest[np.searchsorted(rest, members[~mine])]
+        reference.append(shape)
     stats, dis, window_cl = _reference_window(positions, visible, bodies, poses.reference_frame, ident.sigma_m, settings)
     clustering = replace(
         ident.clustering,

@@ -1,0 +1,148 @@
+"""Long recordings of short tracklets: windows, chains, votes, the working set (identify.tracklets)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from obik_vision.identify.clustering import adjusted_rand_index
+from obik_vision.identify.pipeline import identify
+from obik_vision.identify.rigidity import pair_stats
+from obik_vision.identify.settings import DEFAULT_SETTINGS
+from obik_vision.identify.tracklets import (
+    WindowResult,
+    chain,
+    is_long,
+    select_for_poses,
+    tracklet_bodies,
+    windows,
+)
+from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world, tracklets_of
+
+JOINTS = (
+    SyntheticJoint(0, "revolute", np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.5])),
+    SyntheticJoint(1, "revolute", np.array([0.0, 1.0, 0.0]), np.array([0.2, 0.0, 1.5])),
+)
+
+
+@pytest.fixture(scope="module")
+def chopped():
+    """A 2R chain over 600 frames, 30 keypoints a body, each cut into tracklets of 20-120 frames."""
+    rng = np.random.default_rng(3)
+    world = synthetic_world(JOINTS, 30, 600, rng, sigma_m=0.0005)
+    tracks, keypoint = tracklets_of(world, rng, lengths=(20, 120))
+    return world, tracks, keypoint
+
+
+def test_windows_cover_every_frame_in_half_overlaps():
+    s = DEFAULT_SETTINGS.tracklets
+    ws = windows(1000)
+    assert ws[0].start == 0 and ws[-1].stop == 1000
+    assert all(w.stop - w.start == s.window_frames for w in ws)
+    assert all(b.start - a.start <= s.step_frames for a, b in zip(ws, ws[1:]))
+    assert windows(100) == [slice(0, 100)]
+    short_lives = np.zeros((5, s.long_frames + 1), bool)
+    short_lives[:, :100] = True
+    assert is_long(short_lives) and not is_long(short_lives[:, :-1])
+    assert not is_long(np.ones((5, 1000), bool))  # tracks that live long meet: the pairwise test
+
+
+def test_tracklets_of_keeps_each_keypoint_in_runs(chopped):
+    world, tracks, keypoint = chopped
+    life = tracks.visible.sum(axis=1)
+    assert life.min() >= 1 and life.max() <= 120
+    # no two tracklets of one keypoint overlap, and together they hold its observations
+    for k in (0, 17, 59):
+        mine = tracks.visible[keypoint == k]
+        assert mine.sum(axis=0).max() <= 1
+        assert mine.sum() <= world.tracks.visible[k].sum()
+
+
+def test_the_pairwise_rule_drops_tracklets_the_windows_chain(chopped):
+    """Tracklets of one body that never share a frame (one ends before the other starts) land in
+    one body through the tracklets that overlap both; the whole-recording rule excludes most."""
+    world, tracks, keypoint = chopped
+    truth = world.body[keypoint]
+    old = pair_stats(tracks.positions, tracks.visible)
+    assert old.used.mean() < 0.5  # the paper's rule: most tracklets share no frame with some other
+    bodies = tracklet_bodies(tracks.positions, tracks.visible, 0.0005)
+    kept = bodies.labels >= 0
+    assert int(bodies.labels.max()) + 1 == 3
+    assert kept.mean() > 0.8
+    assert adjusted_rand_index(bodies.labels[kept], truth[kept]) > 0.99
+    # two tracklets on one body that never meet, in one body
+    base = np.flatnonzero((truth == 1) & kept)
+    first = tracks.visible[base].argmax(axis=1)
+    last = tracks.visible.shape[1] - 1 - tracks.visible[base, ::-1].argmax(axis=1)
+    early, late = base[np.argmin(last)], base[np.argmax(first)]
+    assert not (tracks.visible[early] & tracks.visible[late]).any()
+    assert bodies.labels[early] == bodies.labels[late]
+
+
+def _window(start: int, points, labels, seen=50) -> WindowResult:
+    n = len(points)
+    return WindowResult(slice(start, start + 100), np.asarray(points), np.asarray(labels), np.full(n, seen), 1e-3)
+
+
+def test_chain_keeps_apart_what_one_window_told_apart():
+    """A middle window where a joint rests holds both bodies in one cluster; its neighbours
+    tell them apart, so they stay two bodies, and each tracklet follows the windows that
+    separate it."""
+    a, b = list(range(10)), list(range(10, 20))
+    results = [
+        _window(0, a + b, [0] * 10 + [1] * 10),
+        _window(50, a + b, [0] * 20),
+        _window(100, a + b, [0] * 10 + [1] * 10),
+    ]
+    labels = chain(results, 20)
+    assert len(set(labels[:10].tolist())) == 1 and len(set(labels[10:].tolist())) == 1
+    assert labels[0] != labels[10] and (labels >= 0).all()
+
+
+def test_chain_needs_several_shared_tracklets():
+    """One tracklet shared by clusters of two windows links nothing (it may sit on a joint's
+    axis, on both bodies at once)."""
+    results = [_window(0, list(range(8)), [0] * 8), _window(50, [7, 8, 9, 10, 11], [0] * 5)]
+    labels = chain(results, 12)
+    assert labels[0] != labels[8]
+
+
+def test_select_for_poses_covers_every_frame_up_to_the_bound(chopped):
+    _, tracks, _ = chopped
+    labels = np.zeros(tracks.n_points, np.int64)
+    s = DEFAULT_SETTINGS
+    sel = select_for_poses(labels, tracks.visible, s)
+    cover = tracks.visible[sel].sum(axis=0)
+    everything = tracks.visible.sum(axis=0)
+    assert (cover >= np.minimum(everything, s.tracklets.pose_points)).all()
+    assert len(sel) < tracks.n_points
+
+
+def test_identify_a_long_recording_of_tracklets(chopped):
+    world, tracks, keypoint = chopped
+    ident = identify(tracks, 0.0005)
+    truth = world.body[keypoint]
+    labels = ident.clustering.labels
+    kept = labels >= 0
+    assert ident.clustering.n_bodies == 3 and kept.mean() > 0.8
+    assert adjusted_rand_index(labels[kept], truth[kept]) > 0.99
+    assert ident.structure.kind == "chain"
+    assert [j.type for j in ident.structure.joints] == ["revolute", "revolute"]
+    # every body's reference shape holds each of its tracklets
+    for b in range(ident.clustering.n_bodies):
+        assert len(ident.poses.reference[b]) == (labels == b).sum()
+    assert ident.stats.used.shape == (tracks.n_points,)
+
+
+def test_points_that_move_at_random_give_no_joint():
+    """Tracklets of points each moving at random: no joint, said so (as over a short recording)."""
+    rng = np.random.default_rng(0)
+    world = synthetic_world(JOINTS, 3, 500, rng)
+    wild = rng.normal(0.0, 0.3, world.tracks.positions.shape) + [0.0, 0.0, 1.5]
+    world = replace(world, tracks=replace(world.tracks, positions=wild))
+    tracks, _ = tracklets_of(world, rng, lengths=(100, 200))
+    assert is_long(tracks.visible)
+    ident = identify(tracks, 0.0005)
+    assert ident.structure.kind == "partial" and not ident.structure.joints

@@ -1,0 +1,211 @@
+"""Benchmark of identification on long recordings made of short tracklets (identify.tracklets).
+
+    .venv/bin/python tools/bench_long.py                       # T = 750, 1500, 3000; N = 20,000 at 3000
+    .venv/bin/python tools/bench_long.py --frames 3000 --mechanisms chain2r
+    .venv/bin/python tools/bench_long.py --tracks-per-frame 300 --frames 750 1500   # smaller, faster
+
+Synthetic mechanisms in numpy (``sim.synthetic``): keypoints on every body under smooth joint
+motion with Gaussian noise per axis, each keypoint's life cut into tracklets of 20 to 200 frames
+with new ids, up to 10 frames apart (``sim.synthetic.tracklets_of``), as an image tracker loses and
+finds its tracks. The number of tracklets grows with T at a fixed number live per frame, so the
+time per frame shows how the cost grows with T. Every case runs in its own process: its peak
+memory (``ru_maxrss``) holds the tracks themselves and everything identification adds.
+
+The floor, measured in the same process before identification: one pass over the tracks that
+computes every frame's centroid of the visible points (numpy, O(N T)); identification's time is
+printed as a multiple of it, which carries over between machines and loads better than seconds.
+
+Scored against the truth: bodies (their number, and the adjusted Rand index of the tracklets in
+bodies), joint types and structure (every true joint found between the bodies holding its
+parent's and child's tracklets, with its type, and no other), and the joint values' RMSE.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+MECHANISMS = ("chain2r", "chain3r", "rp", "tree", "random0", "random1")
+
+_CHILD = r"""
+import json, resource, sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from bench_long import make_case, score
+name, n_frames, per_frame, seed = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+world, tracks, keypoint, sigma = make_case(name, n_frames, per_frame, seed)
+held_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+t0 = time.perf_counter()
+P, V = tracks.positions, tracks.visible
+for k in range(P.shape[1]):
+    P[V[:, k], k].mean(axis=0)
+floor = time.perf_counter() - t0
+from obik_vision.identify.pipeline import identify
+t0 = time.perf_counter()
+try:
+    ident = identify(tracks, sigma)
+    error = None
+except Exception as exc:
+    ident, error = None, str(exc)
+dt = time.perf_counter() - t0
+peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+out = {"mechanism": name, "frames": n_frames, "tracklets": tracks.n_points,
+       "live_per_frame": float(V.sum(axis=0).mean()), "mean_life": float(V.sum(axis=1).mean()),
+       "identify_s": dt, "floor_s": floor, "held_mb": held_mb, "peak_mb": peak_mb, "error": error}
+if ident is not None:
+    out.update(score(ident, world, keypoint))
+print(json.dumps(out))
+"""
+
+
+def _joints(name: str, rng: np.random.Generator):
+    """The joints of a named mechanism (``randomK``: 1-3 joints, types, parents and axes drawn)."""
+    from obik_vision.sim.synthetic import SyntheticJoint
+
+    def j(parent, kind, axis, pivot):
+        a = np.asarray(axis, float)
+        return SyntheticJoint(parent, kind, a / np.linalg.norm(a), np.asarray(pivot, float))
+
+    fixed = {
+        "chain2r": (j(0, "revolute", [0, 0, 1], [0, 0, 1.5]), j(1, "revolute", [0, 1, 0], [0.25, 0, 1.5])),
+        "chain3r": (
+            j(0, "revolute", [0, 1, 0], [0, 0, 1.5]),
+            j(1, "revolute", [0, 1, 0], [0.3, 0, 1.5]),
+            j(2, "revolute", [1, 0, 0], [0.6, 0, 1.5]),
+        ),
+        "rp": (j(0, "revolute", [0, 0, 1], [0, 0, 1.5]), j(1, "prismatic", [1, 0, 0], [0, 0, 0])),
+        "tree": (
+            j(0, "revolute", [0, 0, 1], [0, 0, 1.5]),
+            j(1, "revolute", [0, 1, 0], [0.3, 0, 1.5]),
+            j(1, "revolute", [1, 0, 0], [-0.3, 0, 1.5]),
+        ),
+    }
+    if name in fixed:
+        return fixed[name]
+    n = int(rng.integers(1, 4))
+    out = []
+    for k in range(n):
+        parent = int(rng.integers(0, k + 1))
+        kind = "prismatic" if rng.random() < 0.3 else "revolute"
+        pivot = np.array([0.3 * k * (1 if rng.random() < 0.5 else -1), 0.0, 1.5]) + rng.normal(0, 0.05, 3)
+        out.append(j(parent, kind, rng.normal(size=3), pivot))
+    return tuple(out)
+
+
+def make_case(name: str, n_frames: int, per_frame: int, seed: int):
+    """(world, tracklets, each tracklet's keypoint, sigma): ``per_frame`` tracklets live per frame
+    on average, over ``n_frames`` frames, 1 mm noise per axis."""
+    from obik_vision.sim.synthetic import synthetic_world, tracklets_of
+
+    rng = np.random.default_rng(seed)
+    joints = _joints(name, np.random.default_rng(1000 + int(name[6:]) if name.startswith("random") else 0))
+    n_bodies = len(joints) + 1
+    # a tracklet lives 110 frames on average and the next one of its keypoint starts 5 later
+    keypoints = int(np.ceil(per_frame * 115 / 110))
+    sigma = 0.001
+    world = synthetic_world(joints, -(-keypoints // n_bodies), n_frames, rng, sigma_m=sigma)
+    tracks, keypoint = tracklets_of(world, rng)
+    return world, tracks, keypoint, sigma
+
+
+def score(ident, world, keypoint) -> dict:
+    """Bodies, types, structure and joint RMSE of ``ident`` against ``world``'s truth."""
+    from obik_vision.identify.clustering import adjusted_rand_index
+
+    labels = ident.clustering.labels
+    truth = world.body[keypoint]
+    kept = labels >= 0
+    n_true = len(world.joints) + 1
+    # each found body's true body: the one most of its tracklets are on
+    true_of = {b: int(np.bincount(truth[labels == b]).argmax()) for b in range(ident.clustering.n_bodies)}
+    node = {0: None, **{b + 1: true_of[b] for b in true_of}}
+    static = set(ident.structure.static_bodies)
+    ground = {0} | {b + 1 for b in static}
+
+    def true_node(n):
+        return 0 if n in ground or node[n] == 0 else node[n]
+
+    found = {(true_node(jt.parent), true_node(jt.child), jt.type) for jt in ident.structure.joints}
+    wanted = {(jt.parent, k + 1, jt.type) for k, jt in enumerate(world.joints)}
+    rmse = []
+    for k, jt in enumerate(world.joints):
+        hits = [j for j, f in enumerate(ident.structure.joints) if true_node(f.child) == k + 1]
+        if not hits:
+            rmse.append(None)
+            continue
+        est = ident.trajectory.values[:, hits[0]]
+        ref = ident.poses.reference_frame
+        true_rel = world.values[:, k] - world.values[ref, k]
+        errs = [np.nanmean((s * est - true_rel) ** 2) for s in (1.0, -1.0)]
+        rmse.append(float(np.sqrt(min(errs))))
+    return {
+        "bodies": ident.clustering.n_bodies,
+        "bodies_true": n_true,
+        "ari": float(adjusted_rand_index(labels[kept], truth[kept])) if kept.any() else 0.0,
+        "in_bodies": float(kept.mean()),
+        "structure_ok": found == wanted and len(ident.structure.joints) == len(world.joints),
+        "kind": ident.structure.kind,
+        "joints": [jt.type for jt in ident.structure.joints],
+        "true_joints": [jt.type for jt in world.joints],
+        "rmse": rmse,
+    }
+
+
+def run_case(name: str, n_frames: int, per_frame: int, seed: int) -> dict:
+    """One case in its own process (its own peak memory)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, here, name, str(n_frames), str(per_frame), str(seed)],
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        raise SystemExit(proc.stderr)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _line(r: dict) -> str:
+    head = (
+        f"{r['mechanism']:8s} T={r['frames']:5d} N={r['tracklets']:6d} ({r['live_per_frame']:.0f} live/frame, "
+        f"life {r['mean_life']:.0f}): {r['identify_s']:6.1f} s = {r['identify_s'] / r['floor_s']:5.0f} x floor "
+        f"({r['floor_s']:.2f} s), {1000 * r['identify_s'] / r['frames']:5.1f} ms/frame, peak {r['peak_mb']:5.0f} MB "
+        f"(tracks held {r['held_mb']:.0f} MB)"
+    )
+    if r["error"]:
+        return head + f"\n    FAILED: {r['error']}"
+    rm = ", ".join("-" if e is None else (f"{np.degrees(e):.3f} deg" if t == "revolute" else f"{1000 * e:.3f} mm")
+                   for e, t in zip(r["rmse"], r["true_joints"]))
+    return head + (
+        f"\n    bodies {r['bodies']}/{r['bodies_true']} (ARI {r['ari']:.3f}, {100 * r['in_bodies']:.1f}% of tracklets "
+        f"in bodies); structure {'right' if r['structure_ok'] else 'WRONG'}: {r['kind']} {r['joints']} "
+        f"(true {r['true_joints']}); joint RMSE {rm}"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--frames", type=int, nargs="+", default=[750, 1500, 3000])
+    p.add_argument("--mechanisms", nargs="+", default=list(MECHANISMS), choices=MECHANISMS)
+    p.add_argument(
+        "--tracks-per-frame", type=int, default=733,
+        help="tracklets live per frame (default 733: N = 20,000 tracklets at T = 3000)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    rows = []
+    for name in args.mechanisms:
+        for n_frames in args.frames:
+            r = run_case(name, n_frames, args.tracks_per_frame, args.seed)
+            print(_line(r), flush=True)
+            rows.append(r)
+    ok = [r for r in rows if not r["error"] and r["bodies"] == r["bodies_true"] and r["structure_ok"]]
+    print(f"\nright bodies and structure: {len(ok)} of {len(rows)}")
+
+
+if __name__ == "__main__":
+    main()
