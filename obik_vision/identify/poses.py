@@ -14,6 +14,10 @@ from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings, Po
 from obik_vision.identify.types import BodyPoses, Clustering
 
 MIN_POSE_POINTS = DEFAULT_SETTINGS.poses.min_points  # the default, for modules outside identification
+# Frames posed at once in the sweep of :func:`swept_shape`: fewer than the shortest tracklet
+# that carries a pose lives (a tracklet seen first in a block is known from the next one), and
+# enough to fit them in one batch; a cost device, not a tuned threshold.
+_SWEEP_FRAMES = 8
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,10 +82,11 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     return R, t, ok, n.astype(np.int64), rms, rot_std
 
 
-def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, s: PoseSettings) -> np.ndarray:
+def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, sigma_m: float, s: PoseSettings) -> np.ndarray:
     """(n, 3) start of a body's reference shape for tracklets: a sweep from the reference
-    frame forward, then back, each frame posed on the points known so far and every point seen
-    there given the running mean of its observations carried back through those poses.
+    frame forward, then back, in blocks of ``_SWEEP_FRAMES`` frames, each block posed on the
+    points known before it and every point seen there given the running mean of its
+    observations carried back through those poses.
 
     Tracklets that never meet are related only through chains of others, and generalised
     Procrustes from the reference frame's points spreads along such a chain one tracklet's life
@@ -94,18 +99,19 @@ def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, s: PoseSettings) -> np.n
     n_frames = V.shape[1]
     total = np.where(V[:, ref, None], P[:, ref], 0.0)
     count = V[:, ref].astype(float)
-    for frames in (range(ref + 1, n_frames), range(ref - 1, -1, -1)):
-        for k in frames:
-            seen = np.flatnonzero(V[:, k])
-            known = seen[count[seen] > 0]
-            if len(known) < s.min_points:
-                continue
-            x = total[known] / count[known, None]
-            if np.sqrt(max(np.linalg.eigvalsh(np.cov(x.T))[1], 0.0)) <= s.min_spread_m:
-                continue  # collinear: the rotation about the line is free
-            R, t = kabsch(x, P[known, k])
-            total[seen] += (P[seen, k] - t) @ R  # R^T (p - t), row-wise
-            count[seen] += 1
+    after = range(ref + 1, n_frames, _SWEEP_FRAMES)
+    before = range(ref - 1, -1, -_SWEEP_FRAMES)
+    blocks = [np.arange(a, min(n_frames, a + _SWEEP_FRAMES)) for a in after]
+    blocks += [np.arange(a, max(-1, a - _SWEEP_FRAMES), -1) for a in before]
+    for frames in blocks:
+        known = count > 0
+        shape = np.where(known[:, None], total / np.maximum(count, 1.0)[:, None], 0.0)
+        W = V[:, frames] & known[:, None]
+        R, t, ok, _, _, _ = _fit_frames(shape, P[:, frames], W, sigma_m, s)
+        W = V[:, frames] & ok[None]
+        back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P[:, frames], 0.0) - t[None])  # R^T (p - t)
+        total += (back * W[..., None]).sum(axis=1)
+        count += W.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count[:, None] > 0, total / count[:, None], np.nan)
 
@@ -152,7 +158,7 @@ def body_poses(
         # fill in the points hidden there and average out the noise
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
         if is_long(V, settings):  # a long recording's tracklets (see swept_shape)
-            shape = swept_shape(P, V, ref, s)
+            shape = swept_shape(P, V, ref, sigma_m, s)
         for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)
             R, t, ok, _, _, _ = _fit_frames(shape, P, V & known[:, None], sigma_m, s)
