@@ -133,7 +133,7 @@ def score(ident, world, keypoint) -> dict:
     found = {(true_node(jt.parent), true_node(jt.child), jt.type) for jt in ident.structure.joints}
     wanted = {(jt.parent, k + 1, jt.type) for k, jt in enumerate(world.joints)}
     rmse = []
-    for k, jt in enumerate(world.joints):
+    for k in range(len(world.joints)):
         hits = [j for j, f in enumerate(ident.structure.joints) if true_node(f.child) == k + 1]
         if not hits:
             rmse.append(None)
@@ -178,8 +178,10 @@ def _line(r: dict) -> str:
     )
     if r["error"]:
         return head + f"\n    FAILED: {r['error']}"
-    rm = ", ".join("-" if e is None else (f"{np.degrees(e):.3f} deg" if t == "revolute" else f"{1000 * e:.3f} mm")
-                   for e, t in zip(r["rmse"], r["true_joints"]))
+    rm = ", ".join(
+        "-" if e is None else (f"{np.degrees(e):.3f} deg" if t == "revolute" else f"{1000 * e:.3f} mm")
+        for e, t in zip(r["rmse"], r["true_joints"])
+    )
     return head + (
         f"\n    bodies {r['bodies']}/{r['bodies_true']} (ARI {r['ari']:.3f}, {100 * r['in_bodies']:.1f}% of tracklets "
         f"in bodies); structure {'right' if r['structure_ok'] else 'WRONG'}: {r['kind']} {r['joints']} "
@@ -192,7 +194,9 @@ def main() -> None:
     p.add_argument("--frames", type=int, nargs="+", default=[750, 1500, 3000])
     p.add_argument("--mechanisms", nargs="+", default=list(MECHANISMS), choices=MECHANISMS)
     p.add_argument(
-        "--tracks-per-frame", type=int, default=733,
+        "--tracks-per-frame",
+        type=int,
+        default=733,
         help="tracklets live per frame (default 733: N = 20,000 tracklets at T = 3000)",
     )
     p.add_argument("--seed", type=int, default=0)

@@ -265,6 +265,22 @@ def fragments(
     return out
 
 
+def motion_choice(
+    msr: np.ndarray, noise_m: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> tuple[np.ndarray, np.ndarray]:
+    """For points with mean squared residuals ``msr`` (n, B) under each body's motion: the best
+    body of each, (n,), and whether it joins it, (n,) bool: within ``attach.attach_noise_factor``
+    times its noise ``noise_m`` (B,), every other body ``attach.attach_decisive`` times worse."""
+    s = settings.attach
+    order = np.argsort(msr, axis=1)
+    best = order[:, 0]
+    m1 = msr[np.arange(len(msr)), best]
+    m2 = msr[np.arange(len(msr)), order[:, 1]] if msr.shape[1] > 1 else np.full(len(msr), np.inf)
+    fits = m1 <= (s.attach_noise_factor * noise_m[best]) ** 2
+    decisive = m2 >= s.attach_decisive * np.maximum(m1, noise_m[best] ** 2)
+    return best, fits & decisive & np.isfinite(m1)
+
+
 def attach_by_motion(
     positions: np.ndarray,
     visible: np.ndarray,
@@ -282,14 +298,7 @@ def attach_by_motion(
     n_b = clustering.n_bodies
     if len(cand) == 0 or n_b == 0:
         return None
-    msr = motion_residuals(positions, visible, cand, poses, settings)
-    order = np.argsort(msr, axis=1)
-    best = order[:, 0]
-    m1 = msr[np.arange(len(cand)), best]
-    m2 = msr[np.arange(len(cand)), order[:, 1]] if n_b > 1 else np.full(len(cand), np.inf)
-    fits = m1 <= (s.attach_noise_factor * noise_m[best]) ** 2
-    decisive = m2 >= s.attach_decisive * np.maximum(m1, noise_m[best] ** 2)
-    join = fits & decisive & np.isfinite(m1)
+    best, join = motion_choice(motion_residuals(positions, visible, cand, poses, settings), noise_m, settings)
     if not join.any():
         return None
     new = labels.copy()

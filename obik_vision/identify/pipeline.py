@@ -431,7 +431,9 @@ def identify(
                 stats = pair_stats(pos, vis, settings)
                 clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
                 found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
-            clustering, poses, noise, pairs, peeled = _peel(pos, vis, clustering, poses, noise, pairs, sigma_m, settings)
+            clustering, poses, noise, pairs, peeled = _peel(
+                pos, vis, clustering, poses, noise, pairs, sigma_m, settings
+            )
             if peeled:
                 found.append(f"{peeled} bodies found among the points left over by the first clustering")
     structure = build_structure(pairs, clustering.n_bodies)

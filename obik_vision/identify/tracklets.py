@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from obik_vision.errors import InputError
-from obik_vision.identify.attach import body_noise
+from obik_vision.identify.attach import body_noise, motion_choice
 from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
@@ -217,7 +217,11 @@ def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings
             pairs, counts = np.unique(
                 np.stack([offset[i] + a.labels[ia[ok]], offset[j] + b.labels[ib[ok]]]), axis=1, return_counts=True
             )
-            links += [(int(c), int(u), int(v)) for (u, v), c in zip(pairs.T, counts) if c >= settings.tracklets.min_link_points]
+            links += [
+                (int(c), int(u), int(v))
+                for (u, v), c in zip(pairs.T, counts)
+                if c >= settings.tracklets.min_link_points
+            ]
     chains = _Chains(window_of)
     for _, u, v in sorted(links, key=lambda x: (-x[0], x[1], x[2])):
         chains.join(u, v)
@@ -280,10 +284,10 @@ def tracklet_bodies(
     clustered = np.zeros(len(visible), bool)
     for r in results:
         clustered[r.points[r.labels >= 0]] = True
-    n_win = len(results)
+    n_win, n_in = len(results), int((labels >= 0).sum())
     notes = [
         f"bodies found in {n_win} windows of {settings.tracklets.window_frames} frames and chained through the "
-        f"tracklets they share: {int((labels >= 0).sum())} of {len(visible)} tracklets in {int(labels.max()) + 1} bodies"
+        f"tracklets they share: {n_in} of {len(visible)} tracklets in {int(labels.max()) + 1} bodies"
     ]
     left = int((clustered & (labels < 0)).sum())
     if left:
@@ -291,7 +295,9 @@ def tracklet_bodies(
     return TrackletBodies(labels, clustered, float(np.nanmedian(sigmas)), tuple(results), tuple(notes))
 
 
-def select_for_poses(labels: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
+def select_for_poses(
+    labels: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> np.ndarray:
     """(n,) int64 sorted indices of the tracklets carried into poses (step 4 of the module):
     per body, the longest first, each taken while a frame of its life holds fewer than
     ``tracklets.pose_points`` taken ones."""
@@ -356,13 +362,7 @@ def attach_rest(
         xs[b], msr[:, b] = _motion_fits(
             positions, visible, rest, poses.T_cam_from_ref[:, b], poses.valid[:, b], s.min_attach_frames
         )
-    order = np.argsort(msr, axis=1)
-    best = order[:, 0]
-    m1 = msr[np.arange(len(rest)), best]
-    m2 = msr[np.arange(len(rest)), order[:, 1]] if n_b > 1 else np.full(len(rest), np.inf)
-    fits = m1 <= (s.attach_noise_factor * noise[best]) ** 2
-    decisive = m2 >= s.attach_decisive * np.maximum(m1, noise[best] ** 2)
-    join = fits & decisive & np.isfinite(m1)
+    best, join = motion_choice(msr, noise, settings)
     return np.where(join, best, -1), xs[best, np.arange(len(rest))]
 
 
@@ -391,7 +391,9 @@ def expand(
         shape[mine] = poses.reference[b]  # the working set keeps the shape identification fitted
         shape[~mine] = x_rest[np.searchsorted(rest, members[~mine])]
         reference.append(shape)
-    stats, dis, window_cl = _reference_window(positions, visible, bodies, poses.reference_frame, ident.sigma_m, settings)
+    stats, dis, window_cl = _reference_window(
+        positions, visible, bodies, poses.reference_frame, ident.sigma_m, settings
+    )
     clustering = replace(
         ident.clustering,
         labels=labels,
