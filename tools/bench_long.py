@@ -12,8 +12,10 @@ time per frame shows how the cost grows with T. Every case runs in its own proce
 memory (``ru_maxrss``) holds the tracks themselves and everything identification adds.
 
 The floor, measured in the same process before identification: one pass over the tracks that
-computes every frame's centroid of the visible points (numpy, O(N T)); identification's time is
-printed as a multiple of it, which carries over between machines and loads better than seconds.
+computes every frame's centroid of the visible points (numpy, O(N T)); identification's CPU time
+(``time.process_time``, which a loaded machine's other work does not inflate as it does the
+wall clock) is printed as a multiple of it, which carries over between machines better than
+seconds.
 
 Scored against the truth: bodies (their number, and the adjusted Rand index of the tracklets in
 bodies), joint types and structure (every true joint found between the bodies holding its
@@ -40,23 +42,23 @@ from bench_long import make_case, score
 name, n_frames, per_frame, seed = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 world, tracks, keypoint, sigma = make_case(name, n_frames, per_frame, seed)
 held_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-t0 = time.perf_counter()
+c0 = time.process_time()
 P, V = tracks.positions, tracks.visible
 for k in range(P.shape[1]):
     P[V[:, k], k].mean(axis=0)
-floor = time.perf_counter() - t0
+floor = time.process_time() - c0
 from obik_vision.identify.pipeline import identify
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 try:
     ident = identify(tracks, sigma)
     error = None
 except Exception as exc:
     ident, error = None, str(exc)
-dt = time.perf_counter() - t0
+dt, cpu = time.perf_counter() - t0, time.process_time() - c0
 peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 out = {"mechanism": name, "frames": n_frames, "tracklets": tracks.n_points,
        "live_per_frame": float(V.sum(axis=0).mean()), "mean_life": float(V.sum(axis=1).mean()),
-       "identify_s": dt, "floor_s": floor, "held_mb": held_mb, "peak_mb": peak_mb, "error": error}
+       "identify_s": dt, "cpu_s": cpu, "floor_s": floor, "held_mb": held_mb, "peak_mb": peak_mb, "error": error}
 if ident is not None:
     out.update(score(ident, world, keypoint))
 print(json.dumps(out))
@@ -172,8 +174,9 @@ def run_case(name: str, n_frames: int, per_frame: int, seed: int) -> dict:
 def _line(r: dict) -> str:
     head = (
         f"{r['mechanism']:8s} T={r['frames']:5d} N={r['tracklets']:6d} ({r['live_per_frame']:.0f} live/frame, "
-        f"life {r['mean_life']:.0f}): {r['identify_s']:6.1f} s = {r['identify_s'] / r['floor_s']:5.0f} x floor "
-        f"({r['floor_s']:.2f} s), {1000 * r['identify_s'] / r['frames']:5.1f} ms/frame, peak {r['peak_mb']:5.0f} MB "
+        f"life {r['mean_life']:.0f}): {r['identify_s']:6.1f} s wall, {r['cpu_s']:6.1f} s CPU = "
+        f"{r['cpu_s'] / r['floor_s']:5.0f} x floor ({r['floor_s']:.2f} s CPU), {1000 * r['cpu_s'] / r['frames']:5.1f} "
+        f"ms CPU/frame, peak {r['peak_mb']:5.0f} MB "
         f"(tracks held {r['held_mb']:.0f} MB)"
     )
     if r["error"]:
