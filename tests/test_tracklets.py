@@ -81,9 +81,10 @@ def test_the_pairwise_rule_drops_tracklets_the_windows_chain(chopped):
     assert bodies.labels[early] == bodies.labels[late]
 
 
-def _window(start: int, points, labels, seen=50) -> WindowResult:
-    n = len(points)
-    return WindowResult(slice(start, start + 100), np.asarray(points), np.asarray(labels), np.full(n, seen), 1e-3)
+def _window(start: int, points, labels, seen=50, apart=True) -> WindowResult:
+    n, k = len(points), max(labels) + 1
+    told = np.full((k, k), apart) & ~np.eye(k, dtype=bool)
+    return WindowResult(slice(start, start + 100), np.asarray(points), np.asarray(labels), np.full(n, seen), 1e-3, told)
 
 
 def test_chain_keeps_apart_what_one_window_told_apart():
@@ -99,6 +100,14 @@ def test_chain_keeps_apart_what_one_window_told_apart():
     labels = chain(results, 20)
     assert len(set(labels[:10].tolist())) == 1 and len(set(labels[10:].tolist())) == 1
     assert labels[0] != labels[10] and (labels >= 0).all()
+
+
+def test_chain_joins_two_halves_of_one_body_a_window_parted():
+    """Clusters one window parted on a few pairs (not told apart) still chain into one body."""
+    a = list(range(20))
+    results = [_window(0, a, [0] * 20), _window(50, a, [0] * 10 + [1] * 10, apart=False), _window(100, a, [0] * 20)]
+    labels = chain(results, 20)
+    assert len(set(labels.tolist())) == 1 and labels[0] >= 0
 
 
 def test_chain_needs_several_shared_tracklets():

@@ -15,7 +15,8 @@ N^2 T cost does not fit. So:
 2. **Chains.** Clusters of two windows that share ``tracklets.min_link_points`` tracklets or
    more are one body (windows that overlap, and farther ones through tracklets that outlive a
    window). Links are taken strongest first, and never between two chains that hold two
-   different clusters of one window: those the window's own test told apart. (A window where a
+   clusters of one window that its own test told apart (most of their tested pairs not rigid:
+   complete linkage parts two halves of one body on a single pair now and then). (A window where a
    joint rests holds both of its bodies in one cluster; the strongest link decides which body
    that cluster continues, and the other body's chain passes it by, through the tracklets that
    live across it.)
@@ -69,6 +70,8 @@ class WindowResult:
         Frames each was seen in within the window.
     sigma_m : float
         The noise the window's test assumed, metres per axis.
+    apart : (K, K) bool
+        Clusters the window tells apart: most of the tested pairs between them are not rigid.
     """
 
     frames: slice
@@ -76,6 +79,7 @@ class WindowResult:
     labels: np.ndarray
     seen: np.ndarray
     sigma_m: float
+    apart: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -171,22 +175,40 @@ def cluster_window(
     """Cluster the tracklets live in one window (see :func:`window_arrays`, :func:`window_test`)."""
     points, pos, vis = window_arrays(positions, visible, frames, settings)
     labels = np.full(len(points), -1, np.int64)
-    sigma = np.nan
+    sigma, apart = np.nan, np.zeros((0, 0), bool)
     if len(points) >= settings.clustering.min_body_points:
         try:
             _, dis, cl = window_test(pos, vis, sigma_m, settings)
             labels, sigma = cl.labels, float(dis.sigma_m)
+            apart = _apart(dis.surprise, labels[cl.used_points], settings.clustering.threshold)
         except InputError:  # a window with too few points, or none static or rigid: no evidence
             pass
-    return WindowResult(frames, points, labels, vis.sum(axis=1), sigma)
+    return WindowResult(frames, points, labels, vis.sum(axis=1), sigma, apart)
+
+
+def _apart(surprise: np.ndarray, labels: np.ndarray, threshold: float) -> np.ndarray:
+    """(K, K) bool: cluster pairs most of whose tested pairs fail the rigidity test. Complete
+    linkage keeps two clusters apart on a single failing pair, which noise gives two halves of
+    one body now and then; two bodies fail on most of theirs."""
+    k = int(labels.max(initial=-1)) + 1
+    apart = np.zeros((k, k), bool)
+    tested = np.isfinite(surprise)
+    clash = tested & ~(surprise < threshold)
+    for a in range(k):
+        for b in range(a + 1, k):
+            block = np.ix_(labels == a, labels == b)
+            n = tested[block].sum()
+            apart[a, b] = apart[b, a] = n > 0 and clash[block].sum() > n / 2
+    return apart
 
 
 class _Chains:
-    """Union-find over the windows' clusters that never joins two clusters of one window."""
+    """Union-find over the windows' clusters that never joins two clusters one window tells apart."""
 
-    def __init__(self, window_of: np.ndarray):
+    def __init__(self, window_of: np.ndarray, label_of: np.ndarray, apart: list[np.ndarray]):
         self.parent = np.arange(len(window_of))
-        self.windows = [{int(w)} for w in window_of]
+        self.apart = apart
+        self.members = [{int(w): [int(c)]} for w, c in zip(window_of, label_of)]  # window -> clusters
 
     def find(self, a: int) -> int:
         while self.parent[a] != a:
@@ -196,10 +218,15 @@ class _Chains:
 
     def join(self, a: int, b: int) -> None:
         ra, rb = self.find(a), self.find(b)
-        if ra == rb or self.windows[ra] & self.windows[rb]:
+        if ra == rb:
             return
+        ma, mb = self.members[ra], self.members[rb]
+        for w in ma.keys() & mb.keys():
+            if self.apart[w][np.ix_(ma[w], mb[w])].any():
+                return
         self.parent[rb] = ra
-        self.windows[ra] |= self.windows[rb]
+        for w, cs in mb.items():
+            ma.setdefault(w, []).extend(cs)
 
 
 def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
@@ -208,6 +235,7 @@ def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings
     # every window cluster a node: node = offset[w] + label
     offset = np.concatenate([[0], np.cumsum([int(r.labels.max(initial=-1)) + 1 for r in results])])
     window_of = np.repeat(np.arange(len(results)), np.diff(offset))
+    label_of = np.arange(len(window_of)) - offset[window_of]
     links = []
     for i, a in enumerate(results):
         for j in range(i + 1, len(results)):
@@ -222,7 +250,7 @@ def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings
                 for (u, v), c in zip(pairs.T, counts)
                 if c >= settings.tracklets.min_link_points
             ]
-    chains = _Chains(window_of)
+    chains = _Chains(window_of, label_of, [r.apart for r in results])
     for _, u, v in sorted(links, key=lambda x: (-x[0], x[1], x[2])):
         chains.join(u, v)
     root = np.array([chains.find(k) for k in range(len(window_of))], np.int64)
