@@ -3,6 +3,7 @@
     .venv/bin/python tools/bench_long.py                       # T = 750, 1500, 3000; N = 20,000 at 3000
     .venv/bin/python tools/bench_long.py --frames 3000 --mechanisms chain2r
     .venv/bin/python tools/bench_long.py --tracks-per-frame 300 --frames 750 1500   # smaller, faster
+    .venv/bin/python tools/bench_long.py --recordings 3r=/tmp/rec/3r900   # from pixels (see --help)
 
 Synthetic mechanisms in numpy (``sim.synthetic``): keypoints on every body under smooth joint
 motion with Gaussian noise per axis, each keypoint's life cut into tracklets of 20 to 200 frames
@@ -192,6 +193,47 @@ def _line(r: dict) -> str:
     )
 
 
+def score_recording(folder: str, scene_name: str) -> dict:
+    """Identify a recording's tracks (``FOLDER/tracks.npz`` of ``FOLDER/frames``, recorded with
+    ``--segmentation``) as obik-identify does, and score it against its ground truth."""
+    import pathlib
+    import time
+
+    from obik_vision.evaluate import evaluate_identification
+    from obik_vision.identify.pipeline import identify
+    from obik_vision.io.frames import FramesFolder
+    from obik_vision.io.groundtruth import read_groundtruth
+    from obik_vision.io.tracks import read_tracks
+    from obik_vision.sim.scene import load_scene
+    from obik_vision.tracking.evaluate import majority_body, track_bodies
+
+    root = pathlib.Path(folder)
+    tracks = read_tracks(root / "tracks.npz")
+    frames = FramesFolder(root / "frames")
+    seg = np.stack([frames.read_segmentation(k) for k in range(len(frames))])
+    gt, scene = read_groundtruth(root / "frames" / "groundtruth.npz"), load_scene(scene_name)
+    c0 = time.process_time()
+    ident = identify(tracks)
+    cpu = time.process_time() - c0
+    s = evaluate_identification(
+        ident, gt, scene, majority_body(track_bodies(tracks, seg)), tracks.visible.sum(axis=1) >= 2
+    )
+    return {
+        "recording": folder,
+        "frames": tracks.n_frames,
+        "tracks": tracks.n_points,
+        "cpu_s": cpu,
+        "bodies": s.n_bodies,
+        "bodies_true": s.n_bodies_true,
+        "ari": s.ari,
+        "structure_ok": s.structure_ok,
+        "kind": ident.structure.kind,
+        "joints": [j.type for j in ident.structure.joints],
+        "rmse": s.joint_rmse.tolist(),
+        "true_joints": [j.type for j in scene.joints],
+    }
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--frames", type=int, nargs="+", default=[750, 1500, 3000])
@@ -203,7 +245,29 @@ def main() -> None:
         help="tracklets live per frame (default 733: N = 20,000 tracklets at T = 3000)",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--recordings",
+        nargs="+",
+        metavar="SCENE=FOLDER",
+        default=[],
+        help="instead: score recordings from pixels (FOLDER/frames recorded with --segmentation, FOLDER/tracks.npz)",
+    )
     args = p.parse_args()
+    if args.recordings:
+        for item in args.recordings:
+            scene_name, folder = item.split("=", 1)
+            r = score_recording(folder, scene_name)
+            rm = ", ".join(
+                "-" if not np.isfinite(e) else (f"{np.degrees(e):.3f} deg" if t == "revolute" else f"{1000 * e:.3f} mm")
+                for e, t in zip(r["rmse"], r["true_joints"])
+            )
+            print(
+                f"{scene_name} {folder}: {r['tracks']} tracks over {r['frames']} frames, {r['cpu_s']:.1f} s CPU; "
+                f"bodies {r['bodies']}/{r['bodies_true']} (ARI {r['ari']:.3f}); structure "
+                f"{'right' if r['structure_ok'] else 'WRONG'}: {r['kind']} {r['joints']}; joint RMSE {rm}",
+                flush=True,
+            )
+        return
     rows = []
     for name in args.mechanisms:
         for n_frames in args.frames:
