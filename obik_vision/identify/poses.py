@@ -32,6 +32,10 @@ MIN_POSE_POINTS = DEFAULT_SETTINGS.poses.min_points  # the default, for modules 
 # Numbers in one block of hypotheses' residuals: a bound on memory, not a tuned threshold (every
 # block size gives the same poses), so it is no setting.
 _BLOCK_VALUES = 2**22
+# Frames posed at once in the sweep of :func:`swept_shape`: fewer than the shortest tracklet
+# that carries a pose lives (a tracklet seen first in a block is known from the next one), and
+# enough to fit them in one batch; a cost device, not a tuned threshold.
+_SWEEP_FRAMES = 8
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +179,40 @@ def _inliers(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s:
     return keep
 
 
+def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, sigma_m: float, s: PoseSettings) -> np.ndarray:
+    """(n, 3) start of a body's reference shape for tracklets: a sweep from the reference
+    frame forward, then back, in blocks of ``_SWEEP_FRAMES`` frames, each block posed on the
+    points known before it and every point seen there given the running mean of its
+    observations carried back through those poses.
+
+    Tracklets that never meet are related only through chains of others, and generalised
+    Procrustes from the reference frame's points spreads along such a chain one tracklet's life
+    per round and then straightens it slowly (a deformation over many lives changes each
+    round's fit little); the sweep reaches every point at once, with each carried through
+    poses fitted to many points seen many times.
+
+    P : (n, T, 3) metres, V : (n, T) bool.
+    """
+    n_frames = V.shape[1]
+    total = np.where(V[:, ref, None], P[:, ref], 0.0)
+    count = V[:, ref].astype(float)
+    after = range(ref + 1, n_frames, _SWEEP_FRAMES)
+    before = range(ref - 1, -1, -_SWEEP_FRAMES)
+    blocks = [np.arange(a, min(n_frames, a + _SWEEP_FRAMES)) for a in after]
+    blocks += [np.arange(a, max(-1, a - _SWEEP_FRAMES), -1) for a in before]
+    for frames in blocks:
+        known = count > 0
+        shape = np.where(known[:, None], total / np.maximum(count, 1.0)[:, None], 0.0)
+        W = V[:, frames] & known[:, None]
+        R, t, ok, _, _, _ = _fit_frames(shape, P[:, frames], W, sigma_m, s)
+        W = V[:, frames] & ok[None]
+        back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P[:, frames], 0.0) - t[None])  # R^T (p - t)
+        total += (back * W[..., None]).sum(axis=1)
+        count += W.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count[:, None] > 0, total / count[:, None], np.nan)
+
+
 def body_poses(
     positions: np.ndarray,
     visible: np.ndarray,
@@ -197,6 +235,8 @@ def body_poses(
     settings : IdentifySettings
         ``poses``: when a frame's pose is used, and the shape's refinement.
     """
+    from obik_vision.identify.tracklets import is_long  # (tracklets imports attach, which imports this)
+
     labels = clustering.labels
     n_bodies = clustering.n_bodies
     n_frames = visible.shape[1]
@@ -215,6 +255,8 @@ def body_poses(
         # start from the reference frame's points; generalised Procrustes rounds over all frames
         # fill in the points hidden there and average out the noise
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
+        if is_long(V, settings):  # a long recording's tracklets (see swept_shape)
+            shape = swept_shape(P, V, ref, sigma_m, s)
         for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)
             use = _inliers(shape, P, V & known[:, None], sigma_m, s)
