@@ -497,7 +497,7 @@ def test_the_track_budget_goes_where_the_image_moves():
     ``sparse_tracks`` within a few cells: more than twice what it gets without the motion
     budget (7.8 against 3.0 when written; at the usual spacing one row of tracks fits across
     the bar, and the budget is the background's)."""
-    budget = TrackerSettings(max_tracks=100)
+    budget = TrackerSettings(max_tracks=100, moving_spacing_px=4)
     plain = replace(budget, moving_spacing_px=0)
     with_budget, without = _thin_bar_over_a_busy_background(budget), _thin_bar_over_a_busy_background(plain)
     assert with_budget >= budget.sparse_tracks and with_budget >= 2 * without, (with_budget, without)
@@ -524,6 +524,7 @@ def test_a_plain_link_is_tracked_by_its_corners():
                 good, bad = good + int(on.sum()), bad + int((~on).sum())
         return good / 10, bad
 
-    corners, wrong = run(TrackerSettings())
+    corners, wrong = run(TrackerSettings(moving_spacing_px=4))
     assert corners >= 3 and wrong == 0, (corners, wrong)
-    assert run(TrackerSettings(depth=DepthSampling(near_surface=False)))[0] == 0
+    assert run(TrackerSettings(moving_spacing_px=4, depth=DepthSampling(near_surface=False)))[0] == 0
+    assert run(TrackerSettings())[0] == 0  # (the motion budget is off by default)

@@ -148,7 +148,7 @@ def bound(mech, values: np.ndarray, points: np.ndarray, sigma_m: float) -> np.nd
             jac[:, :, j] = (kin.points(theta + d, x, node) - kin.points(theta - d, x, node)) / (2 * h)
         info = np.einsum("nij,nik->jk", jac, jac) / sigma_m**2
         seen = np.isfinite(values[k])
-        if seen.any():
+        if seen.any() and np.isfinite(info).all():  # (no bound where the tracks' noise is unknown)
             sub = np.ix_(seen, seen)
             out[k, seen] = np.sqrt(np.maximum(np.diag(np.linalg.pinv(info[sub])), 0.0))
     return out

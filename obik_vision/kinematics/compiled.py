@@ -87,7 +87,8 @@ def chain_fit(theta, free, x, p, node, parent, child, revolute, axis, pivot, mov
     """Gauss-Newton of joints ``free`` (F,) from ``theta`` (J,): points ``x`` (n, 3) on nodes
     ``node`` (n,) to ``p`` (n, 3). Each step is the least-norm solution of the linearised
     problem (a joint that moves no point does not move); the fit stops after ``iterations``
-    steps or when no joint moves by more than ``stop``. Returns the joint values (J,)."""
+    steps or when no joint moves by more than ``stop``; points with a non-finite position are
+    left out. Returns the joint values (J,)."""
     theta = theta.copy()
     F, n = len(free), len(x)
     n_nodes = moves.shape[1]
@@ -100,6 +101,9 @@ def chain_fit(theta, free, x, p, node, parent, child, revolute, axis, pivot, mov
         b[:] = 0.0
         y = np.empty(3)
         for m in range(n):
+            # a point with no position (unseen, or a keypoint without a reference) says nothing
+            if not (np.isfinite(p[m]).all() and np.isfinite(x[m]).all()):
+                continue
             k = node[m]
             for i in range(3):
                 y[i] = R[k, i, 0] * x[m, 0] + R[k, i, 1] * x[m, 1] + R[k, i, 2] * x[m, 2] + t[k, i]
@@ -118,6 +122,8 @@ def chain_fit(theta, free, x, p, node, parent, child, revolute, axis, pivot, mov
                 for g in range(F):
                     N[f, g] += jac[f, 0] * jac[g, 0] + jac[f, 1] * jac[g, 1] + jac[f, 2] * jac[g, 2]
                 b[f] += jac[f, 0] * (p[m, 0] - y[0]) + jac[f, 1] * (p[m, 1] - y[1]) + jac[f, 2] * (p[m, 2] - y[2])
+        if not (np.isfinite(N).all() and np.isfinite(b).all()):
+            break  # the motion itself is undefined here (a joint value or an axis not finite)
         w, V = np.linalg.eigh(N)
         top = max(w[-1], 0.0)
         delta = np.zeros(F)

@@ -258,7 +258,9 @@ class Observer:
                 if kt.parent != jt.child or kt.child not in posed or np.isfinite(out[k]):
                     continue
                 use = np.concatenate([inliers[kt.child_body], np.flatnonzero(self._kp_node == jt.child)])
-                use = use[np.isfinite(points_cam[use]).all(axis=1)]
+                use = use[np.isfinite(points_cam[use]).all(axis=1) & np.isfinite(self._kp_ref[use]).all(axis=1)]
+                if len(use) < 3:  # two joints' values from fewer points: nothing to fit (singular)
+                    break
                 x, p, node = self._kp_ref[use], points_cam[use], self._kp_node[use]
                 starts = [self._starts(j), self._starts(k)]
                 grid = np.stack(np.meshgrid(*starts, indexing="ij"), axis=-1).reshape(-1, 2)

@@ -71,9 +71,13 @@ class TrackerSettings:
         by any of their views.
     view_min_bits : int
     moving_spacing_px : int
-        Least spacing between tracks where the image has moved lately (0: no such budget):
-        the mechanism's links, however small in the image, get tracks as dense as this, while
-        the static background keeps ``min_distance_px``.
+        Least spacing between tracks where the image has moved lately (0, the default: no such
+        budget; 4 turns it on): the mechanism's links, however small in the image, get tracks
+        as dense as this, while the static background keeps ``min_distance_px``. Off by
+        default: on data/'s mechanisms it gives the moving links more, shorter tracks, and a
+        model identified from them observes paper-2r at 1.85 / 1.43 times the bound against
+        1.29 / 1.29 without (bench_observe), while on small or plain links it gives 3-14 tracks
+        a frame against 0.2-2.5, not yet long-lived enough to identify them (bench_general).
     moving_fast_threshold : int
         FAST threshold where the image has moved lately: a plain or faintly textured link's
         few corners are weak.
@@ -128,7 +132,7 @@ class TrackerSettings:
     depth_jump_factor: float = 2.0
     view_every: int = 5
     view_min_bits: int = 24
-    moving_spacing_px: int = 4
+    moving_spacing_px: int = 0
     moving_fast_threshold: int = 10
     sparse_tracks: int = 6
     bare_tracks: int = 1
