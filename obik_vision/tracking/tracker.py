@@ -210,6 +210,7 @@ class KeypointTracker:
         self._fast_low = cv2.FastFeatureDetector_create(threshold=low, nonmaxSuppression=True)
         # frames since each pixel last moved (saturating at 255), and the last smoothed grey image
         self._still_for: np.ndarray | None = None
+        self._moving: np.ndarray | None = None  # this frame's moving_mask, from _still_for
         self._smooth_prev: np.ndarray | None = None
         self._seen_motion = False
         self._motion_reach = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * s.motion_reach_px + 1,) * 2)
@@ -539,6 +540,7 @@ class KeypointTracker:
             cv2.add(self._still_for, 1, dst=self._still_for)  # (saturates at 255)
             self._still_for[moved > 0] = 0
             self._seen_motion = self._seen_motion or cv2.countNonZero(moved) > 0
+        self._moving = self._still_for <= s.motion_memory
         self._opencv_s += time.perf_counter() - t0
 
     def _still_tracks(self) -> np.ndarray:
@@ -565,9 +567,7 @@ class KeypointTracker:
     def moving_mask(self) -> np.ndarray | None:
         """(H, W) bool, pixels that moved within the last ``motion_memory`` frames (None: no
         motion budget, or within a region)."""
-        if self._still_for is None or self._region is not None:
-            return None
-        return self._still_for <= self.settings.motion_memory
+        return None if self._region is not None else self._moving
 
     def _standing(self, pixels: np.ndarray, previous: np.ndarray) -> np.ndarray:
         """(K,) bool: tracks that did not move since the last frame, over unchanged depth."""
