@@ -24,10 +24,10 @@ import pathlib
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from functools import cache
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import open3d as o3d
 
 from obik_vision.camera import CameraIntrinsics, RGBDFrame
 from obik_vision.errors import InputError
@@ -43,7 +43,21 @@ from obik_vision.sources.common import (
     relative_times,
 )
 
+if TYPE_CHECKING:
+    import open3d as o3d
+
 log = logging.getLogger(__name__)
+
+
+@cache
+def _open3d():
+    """Open3D, loaded where a live camera is opened: only that needs it here, and it costs every
+    command seconds to load and to unload at exit (6 of obik-record's 11 s of imports on a
+    loaded machine; its exit took 4 s more, 60 s or more on a machine ten jobs deep)."""
+    import open3d
+
+    return open3d
+
 
 # RealSense bag topics (librealsense's rosbag format 3): /device_<d>/sensor_<s>/<Stream>_<n>/image/data
 _COLOUR_TOPIC = re.compile(r"^/device_\d+/sensor_\d+/Color_\d+/image/data$")
@@ -60,7 +74,8 @@ _O3D_PREFIX = re.compile(r"^\[Open3D (Error|WARNING)\] (\(.*?\) )?(\S+:\d+: )?")
 @contextlib.contextmanager
 def _quiet() -> Iterator[None]:
     """Open3D's console output off ("File opened", "EOF reached", its warnings): we raise our own errors."""
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+    utility = _open3d().utility
+    with utility.VerbosityContextManager(utility.VerbosityLevel.Error):
         yield
 
 
@@ -384,7 +399,7 @@ class RealSenseDevice:
 def connected_devices() -> list[RealSenseDevice]:
     """The RealSense cameras librealsense sees now (about 0.1 s; never blocks on a missing device)."""
     with _quiet():
-        found = o3d.t.io.RealSenseSensor.enumerate_devices()
+        found = _open3d().t.io.RealSenseSensor.enumerate_devices()
     return [RealSenseDevice(d.serial, d.name, {k: sorted(v) for k, v in d.valid_configs.items()}) for d in found]
 
 
@@ -410,7 +425,7 @@ def _sensor_config(device: RealSenseDevice, width: int, height: int, fps: int) -
     # Depth at the colour's resolution where the camera offers it, else librealsense's choice:
     # depth is aligned to colour either way.
     depth_resolution = resolution if resolution in device.valid_configs.get("depth_resolution", []) else "0,0"
-    return o3d.t.io.RealSenseSensorConfig(
+    return _open3d().t.io.RealSenseSensorConfig(
         {
             "serial": device.serial,
             "color_format": "RS2_FORMAT_RGB8",
@@ -461,7 +476,7 @@ class RealSenseSource:
         self.frame_count = frames
         self.dropped_frames: list[FrameGap] = []
         self.real_timestamps = True
-        self._sensor = o3d.t.io.RealSenseSensor()
+        self._sensor = _open3d().t.io.RealSenseSensor()
         self._init_sensor(_sensor_config(self.device, width, height, fps), f"{width}x{height} at {fps} fps")
         self.info = _stream_info(self._sensor.get_metadata(), self._what)
 
