@@ -524,7 +524,62 @@ def test_a_plain_link_is_tracked_by_its_corners():
                 good, bad = good + int(on.sum()), bad + int((~on).sum())
         return good / 10, bad
 
-    corners, wrong = run(TrackerSettings(moving_spacing_px=4))
+    grey = TrackerSettings(moving_spacing_px=4, relief_fraction=0.0)  # (corners in the grey image only)
+    corners, wrong = run(grey)
     assert corners >= 3 and wrong == 0, (corners, wrong)
-    assert run(TrackerSettings(moving_spacing_px=4, depth=DepthSampling(near_surface=False)))[0] == 0
+    assert run(replace(grey, depth=DepthSampling(near_surface=False)))[0] == 0
+    corners, wrong = run(TrackerSettings(moving_spacing_px=4))  # and in the relief image
+    assert corners >= 3 and wrong == 0, (corners, wrong)
     assert run(TrackerSettings())[0] == 0  # (the motion budget is off by default)
+
+
+def _plain_bar_over_a_busy_background(settings: TrackerSettings, n_frames: int = 30):
+    """A plain 14 px wide bar sliding (4 px a frame) and turning (2 degrees a frame) over a
+    textured background; returns (tracks on the bar per frame, their median age in frames),
+    over the last 10 frames."""
+    rng = np.random.default_rng(3)
+    background = _texture(rng)
+    tracker = KeypointTracker(INTR, settings)
+    on_bar, born, ages = [], {}, []
+    for k in range(n_frames):
+        img = background.copy()
+        depth = np.full((240, 320), 1.5, np.float32)
+        box = cv2.boxPoints(((100.0 + 4 * k, 120.0), (90.0, 14.0), 10.0 + 2 * k))
+        cv2.fillConvexPoly(img, np.rint(box * 16).astype(np.int32), (200, 180, 40), cv2.LINE_AA, 4)
+        cv2.fillConvexPoly(depth, np.rint(box).astype(np.int32), 1.0)
+        tf = tracker.step(RGBDFrame(k, k / 30.0, img, depth, INTR))
+        on = np.isclose(tf.points_cam[:, 2], 1.0, atol=0.01)
+        for i in tf.ids[on]:
+            born.setdefault(int(i), k)
+        if k >= n_frames - 10:
+            on_bar.append(int(on.sum()))
+            ages += [k - born[int(i)] for i in tf.ids[on]]
+    return float(np.mean(on_bar)), float(np.median(ages)) if ages else 0.0
+
+
+def test_a_plain_link_over_texture_is_followed_in_the_relief_image():
+    """A plain bar's only corners are its silhouette's, and in grey the KLT window there is
+    mostly the still background's texture: the tracks stay behind and end within a few frames.
+    In the relief image (what stands in front of its surroundings) the background is flat: the
+    bar's corners are followed (when written: 4.1 tracks a frame, median age 6 frames, against
+    2.6 tracks and 1 frame without it; none at all without the motion budget)."""
+    budget = TrackerSettings(moving_spacing_px=4)
+    n, age = _plain_bar_over_a_busy_background(budget)
+    n0, age0 = _plain_bar_over_a_busy_background(replace(budget, relief_fraction=0.0))
+    assert n >= 3 and age >= 5 and age >= 3 * age0, (n, age, n0, age0)
+
+
+def test_the_relief_image_shows_what_stands_in_front_and_not_a_slanted_floor():
+    """A floor seen at a slant (depth growing down the image, 1 to 3 m) is not in front of
+    itself anywhere; a 10 px bar 20 cm above it is, all of it; a hole in the depth is not."""
+    tracker = KeypointTracker(INTR, TrackerSettings(moving_spacing_px=4))
+    v = np.arange(240, dtype=np.float32)[:, None]
+    floor = 1.0 / (1.0 - 0.6 * v / 239)  # a plane: its disparity is affine in v
+    depth = np.repeat(floor, 320, axis=1).astype(np.float32)
+    depth[100:110, 50:250] -= 0.2
+    depth[200:205, 10:20] = np.nan
+    r = tracker.relief(depth)
+    assert (r[101:109, 60:240] == 255).all()  # (the 3 x 3 smoothing takes the rows at its edges)
+    others = np.ones_like(r, bool)
+    others[98:112, 48:252] = False
+    assert (r[others] == 0).all(), int(r[others].max())

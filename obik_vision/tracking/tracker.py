@@ -101,6 +101,15 @@ class TrackerSettings:
     motion_reach_px : int
         How far about a moving pixel the region reaches (a link's interior changes little
         while it moves; its edges do).
+    relief_fraction, relief_reach_px : float, int
+        With the budget on, a bare moving area's corners are also sought, and followed, in the
+        relief image (:meth:`KeypointTracker.relief`): the pixels that stand in front of the
+        mean disparity within ``relief_reach_px`` of them by this fraction (3 cm at 1 m; 0: no
+        relief image). A plain link's silhouette corners are corners there, as in the grey
+        image, but without what lies behind: in grey, a KLT window over a plain link's corner
+        is mostly the background's texture, which stands still, and the track stays behind
+        (or fails forward-backward) as the link moves; in the relief image the background is
+        flat and the link's silhouette is the only structure in the window.
     depth_noise_per_m : float
         The depth camera's RMS error coefficient c, in ``sigma_z = c z^2`` (1/m; 0 for an ideal
         camera): from a camera model (``calib/d435.json``) or measured by
@@ -140,6 +149,8 @@ class TrackerSettings:
     motion_grey: float = 10.0
     motion_memory: int = 30
     motion_reach_px: int = 12
+    relief_fraction: float = 0.03
+    relief_reach_px: int = 7
     depth_noise_per_m: float = 0.0
     depth_noise_sigmas: float = 4.0
     depth: DepthSampling = field(default_factory=DepthSampling)
@@ -226,6 +237,11 @@ class KeypointTracker:
         self._last_view = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         self._rate_z = np.zeros(0)  # each track's last change of depth, m a frame (NaN: none yet)
         self._edge = np.zeros(0, bool)  # born on a depth edge or crease (its depth: the nearer surface's)
+        self._relief = np.zeros(0, bool)  # followed in the depth relief image, not the grey one
+        self._relief_img: np.ndarray | None = None  # this frame's (with the budget on)
+        self._relief_prev: np.ndarray | None = None
+        self._relief_grow = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * s.relief_reach_px + 1,) * 2)
+        self._fast_relief = cv2.FastFeatureDetector_create(threshold=s.fast_threshold, nonmaxSuppression=True)
         self._moved_at = np.zeros(0, np.int64)  # the last frame each track moved in the image
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
         self._lost: dict[int, int] = {}  # id -> frame lost
@@ -273,6 +289,7 @@ class KeypointTracker:
             ("_last_view", 0),
             ("_rate_z", np.nan),
             ("_edge", False),
+            ("_relief", False),
             ("_moved_at", -(10**9)),
         )
         for name, fill in per_id:
@@ -323,6 +340,8 @@ class KeypointTracker:
         self._changed = self.depth_change_mask(frame.depth_m)
         if region is None and s.moving_spacing_px > 0:
             self._note_motion(gray)
+            if s.relief_fraction > 0:
+                self._relief_prev, self._relief_img = self._relief_img, self.relief(frame.depth_m)
         lost = self._track(gray, frame.depth_m)
         self._prev = gray
         # a track that stands still over depth that did not change has last frame's point
@@ -359,10 +378,11 @@ class KeypointTracker:
         urgent = len(self.ids) < 0.5 * s.max_tracks and seeds is None
         if len(self.ids) < s.redetect_fraction * s.max_tracks and (due or urgent):
             self._last_detect = self._frame
-            new_px, new_pts, new_desc, new_edge = self._detect(gray, frame.depth_m, seeds, seed_radius_px)
+            new_px, new_pts, new_desc, new_edge, new_relief = self._detect(gray, frame.depth_m, seeds, seed_radius_px)
             if len(new_px):
                 new_ids, came_back = self._assign(new_pts, new_desc)
                 self._edge[new_ids] = new_edge
+                self._relief[new_ids] = new_relief
                 moving = self.moving_mask()
                 if moving is not None:  # born where the image moves: on a moving part, until still
                     h, w = moving.shape
@@ -436,6 +456,30 @@ class KeypointTracker:
             criteria=crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
+        relief = np.flatnonzero(self._relief[self.ids])
+        if len(relief) and self._relief_prev is not None and off is None:
+            # the relief image's tracks, followed there (see ``relief_m``)
+            r1, st[relief], err[relief] = cv2.calcOpticalFlowPyrLK(
+                self._relief_prev,
+                self._relief_img,
+                p0[relief],
+                pred[relief].copy(),
+                winSize=self._win,
+                maxLevel=s.levels,
+                criteria=crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
+            rb, st_b[relief], _ = cv2.calcOpticalFlowPyrLK(
+                self._relief_img,
+                self._relief_prev,
+                r1,
+                p0[relief].copy(),
+                winSize=self._win,
+                maxLevel=s.levels,
+                criteria=crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
+            p1[relief], p0b[relief] = r1, rb
         self._opencv_s += time.perf_counter() - t0
         dfb = (p0b - p0).reshape(-1, 2)
         if off is not None:
@@ -525,6 +569,29 @@ class KeypointTracker:
             changed = out
         self._opencv_s += time.perf_counter() - t0
         return changed
+
+    def relief(self, depth_m: np.ndarray) -> np.ndarray:
+        """(H, W) uint8, the pixels that stand in front of their surroundings (255; 0 elsewhere,
+        and where depth is missing), smoothed over 3 x 3 for KLT's sub-pixel gradients.
+
+        A pixel stands in front when its disparity (1 / depth) exceeds the mean disparity
+        within ``relief_reach_px`` of it by ``relief_fraction``: a plane's disparity is affine
+        in the pixel coordinates, so a background plane, a floor seen at a slant too, is never in
+        front, while a link is, up to ``relief_reach_px`` inside its silhouette (all of it when
+        thin). A stereo camera's holes lie beside edges, on the far side: they count as not
+        seen, not as behind.
+        """
+        s = self.settings
+        t0 = time.perf_counter()
+        z = depth_m.astype(np.float32, copy=False)
+        seen = (z > 0).astype(np.float32)  # (False where NaN)
+        disp = np.divide(1.0, z, out=np.zeros_like(z), where=seen > 0)
+        k = (2 * s.relief_reach_px + 1,) * 2
+        mean = cv2.boxFilter(disp, -1, k) / np.maximum(cv2.boxFilter(seen, -1, k), 1e-6)
+        front = (disp > mean * (1.0 + s.relief_fraction)).astype(np.uint8) * 255
+        out = cv2.GaussianBlur(front, (3, 3), 0)
+        self._opencv_s += time.perf_counter() - t0
+        return out
 
     def _note_motion(self, gray: np.ndarray) -> None:
         """Update how long each pixel has been still: its smoothed grey level against the last
@@ -619,7 +686,8 @@ class KeypointTracker:
         where Shi-Tomasi over the whole image costs several.
         """
         s = self.settings
-        empty = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8), np.zeros(0, bool)
+        empty = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8), np.zeros(0, bool))
+        empty = (*empty, empty[-1])
         need = s.max_tracks - len(self.ids)
         x0, y0, x1, y1 = self._clip_region(gray.shape)
         near_seed = None
@@ -640,15 +708,19 @@ class KeypointTracker:
         fast = self._fast if moving is None else self._fast_low
         t0 = time.perf_counter()
         kps = fast.detect(gray[y0:y1, x0:x1], None) if x1 > x0 and y1 > y0 else ()
+        n_grey = len(kps)
+        if moving is not None and self._relief_img is not None:  # (the whole image: no region)
+            kps = (*kps, *self._fast_relief.detect(self._relief_img, None))
         px = cv2.KeyPoint_convert(kps) if kps else None
         self._opencv_s += time.perf_counter() - t0
         if not kps:
             return empty
         resp = np.fromiter(map(_RESPONSE, kps), np.float64, len(kps))
+        relief = np.arange(len(kps)) >= n_grey
         if near_seed is not None:
             q = px.astype(np.intp)
             near = near_seed[q[:, 1], q[:, 0]]
-            px, resp = px[near], resp[near]
+            px, resp, relief = px[near], resp[near], relief[near]
             if len(px) == 0:
                 return empty
         px = px.astype(np.float64)
@@ -658,21 +730,29 @@ class KeypointTracker:
         if moving is None:
             pick = self._spread(px, resp, self.pixels, s.min_distance_px, need, gray.shape)
         else:
-            pick, tight = self._budget(px, resp, moving, need, gray.shape)
+            pick, tight = self._budget(px, resp, moving, need, gray.shape, relief)
         got, desc = self._orb.compute(gray, px[pick], crop=self._region is not None)
         if len(got) == 0:
             return empty
-        px, tight = px[pick[got]], tight[pick[got]]
+        px, tight, relief = px[pick[got]], tight[pick[got]], relief[pick[got]]
         pts = self._points(depth_m, px, tight)  # (edges and creases only where bare)
         ok = np.isfinite(pts).all(axis=1)
-        return px[ok], pts[ok], desc[ok], tight[ok]
+        return px[ok], pts[ok], desc[ok], tight[ok], relief[ok]
 
     def _budget(
-        self, px: np.ndarray, resp: np.ndarray, moving: np.ndarray, need: int, shape: tuple[int, int]
+        self,
+        px: np.ndarray,
+        resp: np.ndarray,
+        moving: np.ndarray,
+        need: int,
+        shape: tuple[int, int],
+        relief: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Which corners ``px`` (K, 2) to take, given the pixels that moved lately: indices, and
         (K,) bool, the corners of bare moving areas (fewer live tracks than ``bare_tracks``
         about them: a plain link's), which may be born on its depth edges and creases.
+        ``relief`` (K,) bool marks the corners of the relief image: they are taken in bare
+        moving areas only (elsewhere the grey image's serve).
 
         Where the image moved and few tracks are live (fewer than ``sparse_tracks`` within
         about ``3 * min_distance_px``: a small, far or plain link), corners are taken first,
@@ -693,20 +773,22 @@ class KeypointTracker:
         grid = np.zeros((h // cell + 1, w // cell + 1), np.float32)
         np.add.at(grid, (live[live_on, 1] // cell, live[live_on, 0] // cell), 1.0)
         near = cv2.boxFilter(grid, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        sparse = on & (near[q[:, 1] // cell, q[:, 0] // cell] < s.sparse_tracks)
+        about = near[q[:, 1] // cell, q[:, 0] // cell]
+        sparse = on & (about < s.sparse_tracks)
         strong = resp >= s.fast_threshold
-        first = np.flatnonzero(sparse & (resp >= s.moving_fast_threshold))
+        grey = np.ones(len(px), bool) if relief is None else ~relief
+        first = np.flatnonzero(sparse & (resp >= s.moving_fast_threshold) & (grey | (about < s.bare_tracks)))
         # (at most a quarter of the budget at once: where a link moves faster than its tracks can
         # follow, they end within a frame or two, and births as fast as deaths only churn)
         room_t = min(need, max(1, s.max_tracks // 4))
         pick_t = first[self._spread(px[first], resp[first], self.pixels, s.moving_spacing_px, room_t, shape)]
         taken = np.concatenate([self.pixels, px[pick_t].astype(np.float32)])
-        rest = np.flatnonzero(on & ~sparse & strong)
+        rest = np.flatnonzero(on & ~sparse & strong & grey)
         pick_m = rest[self._spread(px[rest], resp[rest], taken, s.min_distance_px, need - len(pick_t), shape)]
         room = need - len(pick_t) - len(pick_m)
         if self._seen_motion:
             room = min(room, int(s.static_share * s.max_tracks) - int((~live_on).sum()))
-        still = np.flatnonzero(~on & strong)
+        still = np.flatnonzero(~on & strong & grey)
         pick_s = np.zeros(0, np.intp)
         if room > 0 and len(still):
             taken = np.concatenate([taken, px[pick_m].astype(np.float32)])
