@@ -203,6 +203,18 @@ def test_revolute_joint_values_are_scipys_quaternion_twist():
     np.testing.assert_allclose(one, want, rtol=0, atol=TOL["rounding"])
 
 
+def _moved_points(rng, n: int, wrong_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points and the same turned and moved, with 1 mm noise and a fifth of them off by
+    about ``wrong_m``."""
+    src = rng.normal(0, 0.1, (n, 3))
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R *= np.sign(np.linalg.det(R))
+    dst = src @ R.T + rng.normal(0, 0.5, 3) + rng.normal(0, 1e-3, (n, 3))
+    wrong = rng.random(n) < 0.2
+    dst[wrong] += rng.normal(0, wrong_m, (wrong.sum(), 3))
+    return src, dst
+
+
 def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
     """The compiled MSAC scoring picks the hypothesis the batched numpy Kabsch picks, on bodies
     with a fifth of their matches wrong."""
@@ -212,18 +224,46 @@ def test_ransac_hypotheses_are_scored_as_numpys_kabsch_scores_them():
     rng = np.random.default_rng(11)
     for _ in range(20):
         n = int(rng.integers(5, 40))
-        src = rng.normal(0, 0.1, (n, 3))
-        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-        R *= np.sign(np.linalg.det(R))
-        dst = src @ R.T + rng.normal(0, 0.5, 3) + rng.normal(0, 1e-3, (n, 3))
-        wrong = rng.random(n) < 0.2
-        dst[wrong] += rng.normal(0, 0.05, (wrong.sum(), 3))
+        src, dst = _moved_points(rng, n, 0.05)
         pick = np.argpartition(rng.random((32, n)), 3, axis=1)[:, :3]
         Rs, ts = kabsch(src[pick], dst[pick])
         r2 = ((src @ np.swapaxes(Rs, 1, 2) + ts[:, None] - dst) ** 2).sum(axis=2)
         tol2 = (4.6e-3) ** 2
         expected = r2[np.argmin(np.minimum(r2, tol2).sum(axis=1))] < tol2
         np.testing.assert_array_equal(msac_inliers(src, dst, pick, tol2), expected)
+
+
+def test_compiled_pose_fits_are_numpys_kabsch_and_its_refits():
+    """The compiled Kabsch on a subset of points is numpy's on those points; the refit keeps the
+    inliers of the fit to the last inliers (at most two refits), as written out in numpy."""
+    from obik_vision.identify.poses import kabsch
+    from obik_vision.observe.msac import kabsch_of, refit, rms_residual, within
+
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        n = int(rng.integers(4, 40))
+        src, dst = _moved_points(rng, n, 0.01)
+        use = rng.random(n) < 0.7
+        use[:3] = True
+        R, t = kabsch(src[use], dst[use])
+        Rc, tc = kabsch_of(src, dst, use)
+        np.testing.assert_allclose(Rc, R, atol=1e-12)
+        np.testing.assert_allclose(tc, t, atol=1e-12)
+        tol = 4e-3
+        best = use.copy()
+        for _ in range(2):
+            R, t = kabsch(src[best], dst[best])
+            inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
+            if (inl == best).all() or inl.sum() < 3:
+                break
+            best = inl
+        R, t = kabsch(src[best], dst[best])
+        Rc, tc, bc = refit(src, dst, use, tol, 3)
+        np.testing.assert_array_equal(bc, best)
+        np.testing.assert_allclose(Rc, R, atol=1e-12)
+        np.testing.assert_array_equal(within(src, dst, R, t, tol), np.linalg.norm(src @ R.T + t - dst, axis=1) < tol)
+        rms = np.sqrt(np.mean(np.sum((src[best] @ R.T + t - dst[best]) ** 2, axis=1)))
+        assert rms_residual(src, dst, R, t, best) == pytest.approx(rms, rel=1e-12)
 
 
 def test_joint_fit_answers_do_not_depend_on_what_was_asked_before(identified):

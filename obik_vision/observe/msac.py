@@ -1,6 +1,7 @@
-"""RANSAC's hypothesis scoring for one body's pose, compiled (numba): the observer scores some
-thirty three-point Kabsch hypotheses per body per frame, and in numpy each is a dozen calls on
-arrays of a few dozen numbers."""
+"""One body's pose from its points, compiled (numba): RANSAC's hypothesis scoring and the
+refits on the inliers. The observer scores some thirty three-point Kabsch hypotheses per body
+per frame and refits a few times; in numpy each is a dozen calls on arrays of a few dozen
+numbers (its pose fits were a fifth of obik-observe's time a frame)."""
 
 from __future__ import annotations
 
@@ -52,3 +53,74 @@ def msac_inliers(src, dst, pick, tol2):
             for m in range(n):
                 best[m] = r2[m] < tol2
     return best
+
+
+@njit(cache=True)
+def kabsch_of(src, dst, use):
+    """Rigid (R, t) minimising sum |R src_i + t - dst_i|^2 over the points ``use`` (n,) bool
+    (three or more), as :func:`obik_vision.identify.poses.kabsch`."""
+    cs = np.zeros(3)
+    cd = np.zeros(3)
+    m = 0
+    for k in range(len(src)):
+        if use[k]:
+            m += 1
+            for i in range(3):
+                cs[i] += src[k, i]
+                cd[i] += dst[k, i]
+    cs /= m
+    cd /= m
+    H = np.zeros((3, 3))
+    for k in range(len(src)):
+        if use[k]:
+            for i in range(3):
+                for j in range(3):
+                    H[i, j] += (src[k, i] - cs[i]) * (dst[k, j] - cd[j])
+    u, _, vt = np.linalg.svd(H)
+    v = vt.T.copy()
+    if np.linalg.det(v @ u.T) < 0:  # a reflection: flip the least axis
+        v[:, 2] = -v[:, 2]
+    R = v @ u.T
+    return R, cd - R @ cs
+
+
+@njit(cache=True)
+def within(src, dst, R, t, tol):
+    """(n,) bool: the points that (R, t) brings within ``tol`` of their observation."""
+    out = np.empty(len(src), np.bool_)
+    for k in range(len(src)):
+        e = 0.0
+        for i in range(3):
+            d = R[i, 0] * src[k, 0] + R[i, 1] * src[k, 1] + R[i, 2] * src[k, 2] + t[i] - dst[k, i]
+            e += d * d
+        out[k] = np.sqrt(e) < tol
+    return out
+
+
+@njit(cache=True)
+def refit(src, dst, best, tol, least):
+    """The pose refitted on the inliers ``best`` (n,) bool, and the inliers of the refit taken
+    in their place, twice at most (while they change and stay ``least`` or more); returns
+    (R, t) fitted to the final inliers, and those."""
+    R, t = kabsch_of(src, dst, best)  # (always the fit to the points in best)
+    for _ in range(2):
+        inl = within(src, dst, R, t, tol)
+        if (inl == best).all() or inl.sum() < least:
+            break
+        best = inl
+        R, t = kabsch_of(src, dst, best)
+    return R, t, best
+
+
+@njit(cache=True)
+def rms_residual(src, dst, R, t, use):
+    """RMS distance of ``R src + t`` from ``dst`` over the points ``use``."""
+    s = 0.0
+    m = 0
+    for k in range(len(src)):
+        if use[k]:
+            m += 1
+            for i in range(3):
+                d = R[i, 0] * src[k, 0] + R[i, 1] * src[k, 1] + R[i, 2] * src[k, 2] + t[i] - dst[k, i]
+                s += d * d
+    return np.sqrt(s / m)

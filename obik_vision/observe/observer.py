@@ -16,11 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from obik_vision.errors import InputError
-from obik_vision.identify.poses import kabsch
 from obik_vision.identify.values import AMBIGUOUS_CHI2, AMBIGUOUS_DEG
 from obik_vision.kinematics import KinematicModel, relative_joint_value
 from obik_vision.mechanism import Mechanism
-from obik_vision.observe.msac import msac_inliers
+from obik_vision.observe.msac import kabsch_of, msac_inliers, refit, rms_residual, within
 
 
 @dataclass(frozen=True)
@@ -202,35 +201,26 @@ class Observer:
         if n < least:
             return None, n, np.nan, none
         tol = self.tol_m
-        R, t = kabsch(src, dst)
-        best = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
+        src, dst = np.ascontiguousarray(src), np.ascontiguousarray(dst)
+        R, t = kabsch_of(src, dst, np.ones(n, bool))
+        best = within(src, dst, R, t, tol)
         if n >= 4 and not best.all():  # with four points one wrong match can already be outvoted
             # every round's minimal sample at once: 3 of the n points, without replacement
             pick = np.argpartition(self.rng.random((self.settings.ransac_rounds, n)), 3, axis=1)[:, :3]
             # MSAC: the sample whose truncated squared residuals sum least (a tie in inlier
             # counts between the true pose and one that fits a wrong match goes to the closer fit)
-            best = msac_inliers(np.ascontiguousarray(src), np.ascontiguousarray(dst), pick, tol**2)
+            best = msac_inliers(src, dst, pick, tol**2)
             if best.sum() < least:
                 return None, int(best.sum()), np.nan, none
-            fitted = False  # (R, t) is the fit to the points in best
-            for _ in range(2):  # refit on the inliers, take the inliers of the refit
-                R, t = kabsch(src[best], dst[best])
-                inl = np.linalg.norm(src @ R.T + t - dst, axis=1) < tol
-                fitted = bool((inl == best).all())
-                if fitted or inl.sum() < least:
-                    break
-                best = inl
-            if not fitted:
-                R, t = kabsch(src[best], dst[best])
+            R, t, best = refit(src, dst, best, tol, least)  # on the inliers, then the refit's
         elif not best.all():
             # three points that a rigid motion of the body's shape does not bring within the
             # tolerance: a wrong match among them, and nothing to outvote it; no pose rather
             # than a wrong one
             return None, n, np.nan, none
-        res = np.linalg.norm(src[best] @ R.T + t - dst[best], axis=1)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
-        return T, int(best.sum()), float(np.sqrt(np.mean(res**2))), idx[ok][best]
+        return T, int(best.sum()), float(rms_residual(src, dst, R, t, best)), idx[ok][best]
 
     def _where(self, theta: np.ndarray, x: np.ndarray, node: np.ndarray) -> np.ndarray:
         return self.kinematics.points(theta, x, node)
