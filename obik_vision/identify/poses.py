@@ -22,6 +22,7 @@ fewer points a frame has only the later tests (``attach.off_body_members``, the 
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,6 +33,12 @@ MIN_POSE_POINTS = DEFAULT_SETTINGS.poses.min_points  # the default, for modules 
 # Numbers in one block of hypotheses' residuals: a bound on memory, not a tuned threshold (every
 # block size gives the same poses), so it is no setting.
 _BLOCK_VALUES = 2**22
+# Frames fitted at once on a long recording's tracklets (:func:`frame_blocks`): each block's fits
+# use only the points seen in it, so that their cost follows the observations (points live a
+# frame, times frames), not all the body's tracklets times all frames, which grows as T^2 when
+# tracklets are short; a cost device, not a tuned threshold (every block size gives the same
+# least-squares poses; only the robust hypotheses' random draws differ).
+_BLOCK_FRAMES = 128
 # Frames posed at once in the sweep of :func:`swept_shape`: fewer than the shortest tracklet
 # that carries a pose lives (a tracklet seen first in a block is known from the next one), and
 # enough to fit them in one batch; a cost device, not a tuned threshold.
@@ -148,35 +155,115 @@ def _best_hypotheses(
     return best_r
 
 
-def _inliers(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s: PoseSettings) -> np.ndarray:
-    """(n, T) bool: the observations ``W`` that the robust fits keep (see the module)."""
+@dataclass(frozen=True)
+class _Block:
+    """Frames fitted at once, and the points seen in them (None: every point)."""
+
+    frames: slice
+    points: np.ndarray | None
+
+    def rows(self, a: np.ndarray) -> np.ndarray:
+        """The block's points of a per-point array (n, ...)."""
+        return a if self.points is None else a[self.points]
+
+    def take(self, a: np.ndarray) -> np.ndarray:
+        """The block's part of a per-point, per-frame array: (n, T, ...) -> (n_b, F, ...)."""
+        return a[:, self.frames] if self.points is None else a[self.points, self.frames]
+
+    def put(self, a: np.ndarray, value: np.ndarray) -> None:
+        """Write the block's part of ``a`` (n, T, ...)."""
+        if self.points is None:
+            a[:, self.frames] = value
+        else:
+            a[self.points, self.frames] = value
+
+
+def _lives(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) first and last frame each point of ``V`` (n, T) is seen in (T and -1 if never)."""
+    n_frames = V.shape[1]
+    seen = V.any(axis=1)
+    first = np.where(seen, np.argmax(V, axis=1), n_frames)
+    last = np.where(seen, n_frames - 1 - np.argmax(V[:, ::-1], axis=1), -1)
+    return first, last
+
+
+def frame_blocks(V: np.ndarray, blocked: bool) -> list[_Block]:
+    """Blocks of ``_BLOCK_FRAMES`` frames, each with the points seen in its frames (``blocked``:
+    a long recording's tracklets), or the whole recording as one block of every point."""
+    n_frames = V.shape[1]
+    if not blocked or n_frames <= _BLOCK_FRAMES:
+        return [_Block(slice(0, n_frames), None)]
+    first, last = _lives(V)
+    return [
+        _Block(slice(a, a + _BLOCK_FRAMES), np.flatnonzero((first < a + _BLOCK_FRAMES) & (last >= a)))
+        for a in range(0, n_frames, _BLOCK_FRAMES)
+    ]
+
+
+def _fit_blocks(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s: PoseSettings, blocks):
+    """:func:`_fit_frames` block by block, its (T, ...) outputs joined."""
+    parts = [_fit_frames(b.rows(shape), b.take(P), b.take(W), sigma_m, s) for b in blocks]
+    return tuple(np.concatenate(x) for x in zip(*parts))
+
+
+def _gated(W: np.ndarray, r: np.ndarray, judged: np.ndarray, typical: float, s: PoseSettings) -> np.ndarray:
+    """The observations ``W`` (n, F) whose residual ``r`` (n, F) is within ``s.robust_gate``
+    times ``typical`` in the ``judged`` frames (F,); a frame keeps its points where too few would
+    be left to fit (nothing to judge them by)."""
+    out = judged[None] & W & (r > s.robust_gate * typical)
+    enough = (W & ~out).sum(axis=0) >= s.robust_min_points
+    return W & ~(out & enough[None])
+
+
+def _inliers(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s: PoseSettings, blocks) -> np.ndarray:
+    """(n, T) bool: the observations ``W`` that the robust fits keep (see the module), each
+    frame's fits in its block of ``blocks`` (:func:`frame_blocks`), the typical residual over all."""
     judged = W.sum(axis=0) >= s.robust_min_points
     if not judged.any():
         return W
-    R, t, ok, _, _, _ = _fit_frames(shape, P, W, sigma_m, s)
+    parts = [(b.rows(shape), b.take(P), b.take(W)) for b in blocks]
+
+    def fits_and_residuals(use):  # least-squares poses on ``use``, residuals of every observation
+        fits = [_fit_frames(x, p, u, sigma_m, s) for (x, p, _), u in zip(parts, use)]
+        return np.concatenate([f[2] for f in fits]), [_residuals(x, p, w, f[0], f[1]) for (x, p, w), f in zip(parts, fits)]
+
+    def typical_of(rs):  # the median over judged frames of each frame's median residual
+        return max(floor, float(np.nanmedian(np.concatenate([_frame_medians(r) for r in rs])[judged])))
+
+    ok, r_ls = fits_and_residuals([w for _, _, w in parts])
     judged &= ok
-    r = _residuals(shape, P, W, R, t)
     floor = np.sqrt(3.0) * sigma_m
     # hypotheses only where the least-squares fit leaves a point beyond the gate: elsewhere it
     # keeps every point, as the best hypothesis would
-    typical = max(floor, float(np.nanmedian(_frame_medians(r)[judged])))
+    typical = typical_of(r_ls)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # frames with no point
-        suspect = judged & (np.nanmax(r, axis=0) > s.robust_gate * typical)
+        worst = [np.nanmax(r, axis=0) if len(r) else np.full(r.shape[1], np.nan) for r in r_ls]
+        suspect = judged & (np.concatenate(worst) > s.robust_gate * typical)
     if not suspect.any():
         return W
-    keep = W.copy()
-    for r_pick in (_best_hypotheses(shape, P, W, r, np.flatnonzero(suspect), s), None):
-        if r_pick is None:  # the least-squares pose of the inliers picks them again
-            R, t, ok2, _, _, _ = _fit_frames(shape, P, keep, sigma_m, s)
-            judged &= ok2
-            r_pick = _residuals(shape, P, W, R, t)
-        typical = max(floor, float(np.nanmedian(_frame_medians(np.where(keep, r_pick, np.nan))[judged])))
-        out = judged[None] & W & (r_pick > s.robust_gate * typical)
-        # a frame keeps its points where too few would be left to fit (nothing to judge them by)
-        enough = (W & ~out).sum(axis=0) >= s.robust_min_points
-        keep = W & ~(out & enough[None])
-    return keep
+    keep = [w for _, _, w in parts]
+    picks = [
+        _best_hypotheses(x, p, w, r, np.flatnonzero(suspect[b.frames]), s)
+        for b, (x, p, w), r in zip(blocks, parts, r_ls)
+    ]
+    for again in (False, True):
+        if again:  # the least-squares pose of the inliers picks them again
+            ok, picks = fits_and_residuals(keep)
+            judged &= ok
+        typical = typical_of([np.where(k, r, np.nan) for k, r in zip(keep, picks)])
+        keep = [_gated(w, r, judged[b.frames], typical, s) for b, (_, _, w), r in zip(blocks, parts, picks)]
+    out = np.zeros_like(W)
+    for b, k in zip(blocks, keep):
+        b.put(out, k)
+    return out
+
+
+def _carried_back(R: np.ndarray, t: np.ndarray, P: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sum over frames of each point's observations ``P`` (n, F, 3) carried back through poses
+    ``R`` (F, 3, 3), ``t`` (F, 3), R^T (p - t), where ``W`` (n, F): (n, 3) metres, and their count (n,)."""
+    back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P, 0.0) - t[None])
+    return (back * W[..., None]).sum(axis=1), W.sum(axis=1)
 
 
 def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, sigma_m: float, s: PoseSettings) -> np.ndarray:
@@ -196,19 +283,20 @@ def swept_shape(P: np.ndarray, V: np.ndarray, ref: int, sigma_m: float, s: PoseS
     n_frames = V.shape[1]
     total = np.where(V[:, ref, None], P[:, ref], 0.0)
     count = V[:, ref].astype(float)
+    first, last = _lives(V)
     after = range(ref + 1, n_frames, _SWEEP_FRAMES)
     before = range(ref - 1, -1, -_SWEEP_FRAMES)
     blocks = [np.arange(a, min(n_frames, a + _SWEEP_FRAMES)) for a in after]
     blocks += [np.arange(a, max(-1, a - _SWEEP_FRAMES), -1) for a in before]
     for frames in blocks:
-        known = count > 0
-        shape = np.where(known[:, None], total / np.maximum(count, 1.0)[:, None], 0.0)
-        W = V[:, frames] & known[:, None]
-        R, t, ok, _, _, _ = _fit_frames(shape, P[:, frames], W, sigma_m, s)
-        W = V[:, frames] & ok[None]
-        back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P[:, frames], 0.0) - t[None])  # R^T (p - t)
-        total += (back * W[..., None]).sum(axis=1)
-        count += W.sum(axis=1)
+        pts = np.flatnonzero((first <= frames.max()) & (last >= frames.min()))  # the points seen there
+        Pb, Vb = P[pts[:, None], frames], V[pts[:, None], frames]
+        known = count[pts] > 0
+        shape = np.where(known[:, None], total[pts] / np.maximum(count[pts], 1.0)[:, None], 0.0)
+        R, t, ok, _, _, _ = _fit_frames(shape, Pb, Vb & known[:, None], sigma_m, s)
+        add, cnt = _carried_back(R, t, Pb, Vb & ok[None])
+        total[pts] += add
+        count[pts] += cnt
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count[:, None] > 0, total / count[:, None], np.nan)
 
@@ -255,25 +343,34 @@ def body_poses(
         # start from the reference frame's points; generalised Procrustes rounds over all frames
         # fill in the points hidden there and average out the noise
         shape = np.where(V[:, ref, None], P[:, ref], np.nan)
-        if is_long(V, settings):  # a long recording's tracklets (see swept_shape)
+        long = is_long(V, settings)
+        if long:  # a long recording's tracklets (see swept_shape)
             shape = swept_shape(P, V, ref, sigma_m, s)
+        blocks = frame_blocks(V, long)
         for _ in range(s.gpa_rounds + 1):
             known = np.isfinite(shape).all(axis=1)
-            use = _inliers(shape, P, V & known[:, None], sigma_m, s)
-            R, t, ok, _, _, _ = _fit_frames(shape, P, use, sigma_m, s)
+            use = _inliers(shape, P, V & known[:, None], sigma_m, s, blocks)
+            R, t, ok, _, _, _ = _fit_blocks(shape, P, use, sigma_m, s, blocks)
             # the points the shape does not hold yet are placed by every frame's pose; the
             # next round judges them
             W = (use | (V & ~known[:, None])) & ok[None]
-            back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P, 0.0) - t[None])  # R^T (p - t)
-            cnt = W.sum(axis=1)
-            new = np.where(cnt[:, None] > 0, (back * W[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None], np.nan)
+            total, cnt = np.zeros((len(pts), 3)), np.zeros(len(pts))
+            for blk in blocks:
+                f = blk.frames
+                add, n_add = _carried_back(R[f], t[f], blk.take(P), blk.take(W))
+                if blk.points is None:
+                    total, cnt = add, n_add
+                else:
+                    total[blk.points] += add
+                    cnt[blk.points] += n_add
+            new = np.where(cnt[:, None] > 0, total / np.maximum(cnt, 1)[:, None], np.nan)
             if ok[ref]:  # keep the gauge: the reference frame's pose is the identity
                 new = new @ R[ref].T + t[ref]
             shape = new
         known = np.isfinite(shape).all(axis=1)
         shapes.append(shape)
-        use = _inliers(shape, P, V & known[:, None], sigma_m, s)
-        R, t, ok, n, r, rs = _fit_frames(shape, P, use, sigma_m, s)
+        use = _inliers(shape, P, V & known[:, None], sigma_m, s, blocks)
+        R, t, ok, n, r, rs = _fit_blocks(shape, P, use, sigma_m, s, blocks)
         T[ok, b] = np.eye(4)
         T[ok, b, :3, :3], T[ok, b, :3, 3] = R[ok], t[ok]
         valid[:, b] = ok
