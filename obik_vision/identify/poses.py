@@ -225,7 +225,9 @@ def _inliers(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s:
 
     def fits_and_residuals(use):  # least-squares poses on ``use``, residuals of every observation
         fits = [_fit_frames(x, p, u, sigma_m, s) for (x, p, _), u in zip(parts, use)]
-        return np.concatenate([f[2] for f in fits]), [_residuals(x, p, w, f[0], f[1]) for (x, p, w), f in zip(parts, fits)]
+        return np.concatenate([f[2] for f in fits]), [
+            _residuals(x, p, w, f[0], f[1]) for (x, p, w), f in zip(parts, fits)
+        ]
 
     def typical_of(rs):  # the median over judged frames of each frame's median residual
         return max(floor, float(np.nanmedian(np.concatenate([_frame_medians(r) for r in rs])[judged])))
