@@ -29,7 +29,7 @@ from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noi
 from obik_vision.identify.robust import wrong_observations
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.structure import build_structure, edge, is_tree, tree_edges, tree_words
-from obik_vision.identify.tracklets import expand, is_long, select_for_poses, tracklet_bodies
+from obik_vision.identify.tracklets import expand, is_long, select_for_poses, tracklet_bodies, vetted
 from obik_vision.identify.types import Clustering, Dissimilarity, Identification, JointTrajectory, PairStats
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
@@ -360,6 +360,13 @@ def _long_bodies(pos, vis, sigma_m, settings):
     )
     poses, noise, pairs = _motions(p, v, clustering, sigma_m, None, settings)
     notes = list(bodies.notes)
+    for _ in range(settings.tracklets.vet_rounds):
+        labels = vetted(clustering.labels, p, v, poses, noise, settings)
+        if (labels == clustering.labels).all():
+            break
+        notes.append(f"{int((labels != clustering.labels).sum())} tracklets moved or set aside by their motion")
+        clustering = relabel(clustering, labels)
+        poses, noise, pairs = _motions(p, v, clustering, sigma_m, None, settings)
     if settings.robust:
         clustering, poses, noise, pairs, merged, _ = _join_and_attach(
             p, v, clustering, poses, noise, pairs, sigma_m, None, settings

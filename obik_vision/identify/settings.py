@@ -483,6 +483,18 @@ class TrackletSettings:
         Tracklets per body and frame carried into the poses, joints and values, the longest
         first: a pose's noise falls as one over the square root of its points, so past a few
         dozen more points change little, while all of N tracklets over T frames cost N T.
+    min_chain_windows : int
+        Windows whose clusters a chain must hold to be a body. Windows overlap by half, so a
+        body seen through an overlap on tracklets that live across it is found in both and
+        chained; a cluster that a single window alone finds is a chance group as often, a few
+        points near a joint's axis whose two bodies barely moved apart in that window.
+    vet_rounds : int
+        Times the working set is judged by its motion and its poses fitted again
+        (``identify.tracklets.vetted``): each round's poses, freed of the tracklets that bent
+        them, tell the next ones apart better; two or three leave none to move.
+    vet_false_alarm : float
+        Chance that noise alone puts a tracklet of the working set beyond the bound that sets
+        it aside there (it is judged again with the rest, by ``attach``'s looser rule).
     """
 
     long_frames: int = 450
@@ -492,6 +504,9 @@ class TrackletSettings:
     window_points: int = 400
     min_link_points: int = 3
     pose_points: int = 64
+    min_chain_windows: int = 2
+    vet_rounds: int = 3
+    vet_false_alarm: float = 1e-6
 
 
 @dataclass(frozen=True)

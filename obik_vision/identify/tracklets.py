@@ -22,14 +22,18 @@ N^2 T cost does not fit. So:
    live across it.)
 3. **Votes.** Each tracklet goes to the chain holding it in most of its frames (over the
    windows it was clustered in), if that is more than half of them; bodies of fewer than
-   ``clustering.min_body_points`` tracklets are dropped.
+   ``clustering.min_body_points`` tracklets, or chained over fewer than
+   ``tracklets.min_chain_windows`` windows, are dropped (their tracklets are judged by their
+   motion in step 4).
 4. **A working set.** Poses, joints and values need only a few dozen points per body and
    frame: the longest tracklets of each body are taken until every frame it is seen in holds
    ``tracklets.pose_points`` of them (or all it has), and the rest of identification runs on
    those (:func:`select_for_poses`). Every other tracklet then joins the one body whose motion
    explains it, by the rule for points left out of a short recording's clustering
    (``attach.attach_by_motion``), at the mean of its observations carried back through that
-   body's poses (:func:`expand`).
+   body's poses (:func:`expand`). Before that, the working set itself is judged by its motion,
+   up to ``tracklets.vet_rounds`` times, and the poses fitted again on what is left
+   (:func:`vetted`).
 
 The pairwise statistics and dissimilarities reported are those of the window around the
 reference frame (a whole recording's are N x N and say nothing for pairs that never meet).
@@ -40,6 +44,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy import stats
 
 from obik_vision.errors import InputError
 from obik_vision.identify.attach import body_noise, motion_choice
@@ -47,7 +52,7 @@ from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
-from obik_vision.identify.types import Clustering, Dissimilarity, Identification, PairStats
+from obik_vision.identify.types import BodyPoses, Clustering, Dissimilarity, Identification, PairStats
 
 # Observations per block of the motion fits (:func:`attach_rest`): a bound on memory, not a
 # tuned threshold (every block size gives the same fits), so it is no setting.
@@ -275,9 +280,16 @@ def chain(results: list[WindowResult], n_points: int, settings: IdentifySettings
     winner[key[0][win]] = key[1][win]
     majority = best > 0.5 * total
     labels[majority] = winner[majority]
-    # chains as bodies, by decreasing size (ties: lowest tracklet first); small ones dropped
+    # chains as bodies, by decreasing size (ties: lowest tracklet first); small ones and those
+    # of too few windows dropped
+    n_windows = {int(c): len(np.unique(window_of[root == c])) for c in np.unique(root)}
     out = np.full(n_points, -1, np.int64)
-    kept = [c for c in np.unique(labels[labels >= 0]) if (labels == c).sum() >= settings.clustering.min_body_points]
+    kept = [
+        c
+        for c in np.unique(labels[labels >= 0])
+        if (labels == c).sum() >= settings.clustering.min_body_points
+        and n_windows[int(c)] >= settings.tracklets.min_chain_windows
+    ]
     order = sorted(kept, key=lambda c: (-(labels == c).sum(), int(np.argmax(labels == c))))
     for body, c in enumerate(order):
         out[labels == c] = body
@@ -370,6 +382,18 @@ def _motion_fits(positions, visible, points, T_cam_from_ref, valid, min_frames) 
     return x, msr
 
 
+def _all_motion_fits(poses, positions, visible, points, settings) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_motion_fits` of ``points`` under every body's poses: (B, n, 3) positions in each
+    body's reference, (n, B) mean squared residuals per axis."""
+    n_b = poses.valid.shape[1]
+    xs, msr = np.full((n_b, len(points), 3), np.nan), np.full((len(points), n_b), np.inf)
+    for b in range(n_b):
+        xs[b], msr[:, b] = _motion_fits(
+            positions, visible, points, poses.T_cam_from_ref[:, b], poses.valid[:, b], settings.attach.min_attach_frames
+        )
+    return xs, msr
+
+
 def attach_rest(
     ident: Identification,
     positions: np.ndarray,
@@ -381,17 +405,43 @@ def attach_rest(
     within ``attach.attach_noise_factor`` times the body's noise, every other body
     ``attach.attach_decisive`` times worse), -1 for none; and its reference position there,
     (len(rest), 3) metres."""
-    s = settings.attach
-    poses = ident.poses
-    n_b = ident.clustering.n_bodies
-    noise = body_noise(poses, ident.sigma_m, settings)
-    xs, msr = np.full((n_b, len(rest), 3), np.nan), np.full((len(rest), n_b), np.inf)
-    for b in range(n_b):
-        xs[b], msr[:, b] = _motion_fits(
-            positions, visible, rest, poses.T_cam_from_ref[:, b], poses.valid[:, b], s.min_attach_frames
-        )
-    best, join = motion_choice(msr, noise, settings)
+    xs, msr = _all_motion_fits(ident.poses, positions, visible, rest, settings)
+    best, join = motion_choice(msr, body_noise(ident.poses, ident.sigma_m, settings), settings)
     return np.where(join, best, -1), xs[best, np.arange(len(rest))]
+
+
+def vetted(
+    labels: np.ndarray,
+    positions: np.ndarray,
+    visible: np.ndarray,
+    poses: BodyPoses,
+    noise_m: np.ndarray,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> np.ndarray:
+    """(n,) int64 bodies of the working set judged again by their motion (step 4 of the module):
+    a tracklet whose mean squared residual under its body's poses is beyond what the body's
+    noise ``noise_m`` (B,) leaves over its life but once in 1 / ``tracklets.vet_false_alarm``
+    (chi-square on its 3 (n - 1) degrees of freedom) goes to the body that explains it by
+    ``attach``'s rule, or to none. (Not ``attach``'s bound of several times the noise: a
+    tracklet that lives long and is off by a little bends the poses by as much as one that is
+    off by much and lives short.)
+
+    A window where a joint barely moves clusters its two bodies as one, and the tracklets that
+    live only there follow the chain that cluster continued, half of them the wrong body. Each
+    such tracklet pulls its body's poses where it is seen, and every tracklet placed in the
+    shape through those poses carries the error on, so a few of them tilt a body's poses by a
+    degree or more, and its joints are lost. Over its whole life the other body's motion tells
+    it apart, where the window's pairwise test did not."""
+    members = np.flatnonzero(labels >= 0)
+    _, msr = _all_motion_fits(poses, positions, visible, members, settings)
+    own = labels[members]
+    dof = 3 * np.maximum((visible[members] & poses.valid[:, own].T).sum(axis=1) - 1, 1)
+    bound = stats.chi2.isf(settings.tracklets.vet_false_alarm, dof) / dof
+    explained = msr[np.arange(len(members)), own] <= bound * noise_m[own] ** 2
+    best, join = motion_choice(msr, noise_m, settings)
+    out = labels.copy()
+    out[members[~explained]] = np.where(join, best, -1)[~explained]
+    return out
 
 
 def expand(
