@@ -7,8 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from obik_vision.identify.attach import body_noise
 from obik_vision.identify.clustering import adjusted_rand_index
 from obik_vision.identify.pipeline import identify
+from obik_vision.identify.poses import _fit_blocks, body_poses, frame_blocks
 from obik_vision.identify.rigidity import pair_stats
 from obik_vision.identify.settings import DEFAULT_SETTINGS
 from obik_vision.identify.tracklets import (
@@ -17,8 +19,10 @@ from obik_vision.identify.tracklets import (
     is_long,
     select_for_poses,
     tracklet_bodies,
+    vetted,
     windows,
 )
+from obik_vision.identify.types import Clustering
 from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world, tracklets_of
 
 JOINTS = (
@@ -113,9 +117,51 @@ def test_chain_joins_two_halves_of_one_body_a_window_parted():
 def test_chain_needs_several_shared_tracklets():
     """One tracklet shared by clusters of two windows links nothing (it may sit on a joint's
     axis, on both bodies at once)."""
-    results = [_window(0, list(range(8)), [0] * 8), _window(50, [7, 8, 9, 10, 11], [0] * 5)]
+    a, b = list(range(8)), [7, 8, 9, 10, 11]
+    results = [_window(0, a, [0] * 8), _window(25, a, [0] * 8), _window(50, b, [0] * 5), _window(75, b, [0] * 5)]
     labels = chain(results, 12)
-    assert labels[0] != labels[8]
+    assert labels[0] >= 0 and labels[8] >= 0 and labels[0] != labels[8]
+
+
+def test_a_cluster_of_one_window_alone_is_no_body():
+    """A group only one window finds (points near a joint's axis that barely moved apart there)
+    is no body; the same group found again by the next window is one."""
+    a, b = list(range(10)), list(range(10, 16))
+    results = [_window(0, a + b, [0] * 10 + [1] * 6), _window(50, a, [0] * 10)]
+    labels = chain(results, 16)
+    assert (labels[:10] == 0).all() and (labels[10:] == -1).all()
+    results[1] = _window(50, a + b, [0] * 10 + [1] * 6)
+    labels = chain(results, 16)
+    assert (labels[10:] == 1).all()
+    loose = replace(DEFAULT_SETTINGS, tracklets=replace(DEFAULT_SETTINGS.tracklets, min_chain_windows=1))
+    assert (chain([results[0]], 16, loose)[10:] == 1).all()
+
+
+def test_vetted_takes_wrong_tracklets_out_of_the_working_set(chopped):
+    """Tracklets put on the wrong link bend its poses; judged by their motion over their lives
+    against those poses, they leave it, and the right ones stay."""
+    world, tracks, keypoint = chopped
+    sigma = 0.0005
+    truth = world.body[keypoint].astype(np.int64)
+    life = tracks.visible.sum(axis=1)
+    # three long tracklets of link 1 put on link 2
+    wrong = np.flatnonzero(truth == 1)[np.argsort(-life[truth == 1], kind="stable")[:3]]
+    labels = truth.copy()
+    labels[wrong] = 2
+    none = np.zeros(0, np.int64)
+    clustering = Clustering(labels, np.zeros((0, 4)), np.arange(len(labels)), 1.0, none, none)
+    poses = body_poses(tracks.positions, tracks.visible, clustering, sigma)
+    out = vetted(labels, tracks.positions, tracks.visible, poses, body_noise(poses, sigma), DEFAULT_SETTINGS)
+    assert out.shape == labels.shape and out.dtype == np.int64
+    assert np.isin(out[wrong], [1, -1]).all()
+    right = np.setdiff1d(np.arange(len(labels)), wrong)
+    # the bent poses set a few right ones aside too (never onto another body); the poses
+    # fitted without the wrong ones keep nearly all that are left
+    assert ((out == labels) | (out < 0))[right].all()
+    assert (out[right] == labels[right]).mean() > 0.95
+    poses = body_poses(tracks.positions, tracks.visible, replace(clustering, labels=out), sigma)
+    again = vetted(out, tracks.positions, tracks.visible, poses, body_noise(poses, sigma), DEFAULT_SETTINGS)
+    assert (again[out >= 0] != out[out >= 0]).mean() < 0.01
 
 
 def test_select_for_poses_covers_every_frame_up_to_the_bound(chopped):
@@ -155,3 +201,24 @@ def test_points_that_move_at_random_give_no_joint():
     assert is_long(tracks.visible)
     ident = identify(tracks, 0.0005)
     assert ident.structure.kind == "partial" and not ident.structure.joints
+
+
+def test_frame_blocks_fit_as_the_whole_recording(chopped):
+    """A long recording's pose fits in blocks of frames, each on the points seen there: every
+    frame in one block, every observation in its block, and the same least-squares poses as one
+    fit over every point and frame."""
+    world, tracks, keypoint = chopped
+    mine = np.flatnonzero(world.body[keypoint] == 1)
+    P, V = tracks.positions[mine], tracks.visible[mine]
+    blocks = frame_blocks(V, True)
+    assert len(blocks) > 1 and frame_blocks(V, False)[0].points is None
+    covered = np.zeros(V.shape, bool)
+    for b in blocks:
+        b.put(covered, b.take(V))
+    assert (covered == V).all()
+    assert sum(b.frames.stop - b.frames.start for b in blocks) >= V.shape[1] > blocks[-1].frames.start
+    shape = world.points_ref[keypoint[mine]]
+    R, t, ok, n, _, _ = _fit_blocks(shape, P, V, 0.0005, DEFAULT_SETTINGS.poses, blocks)
+    R1, t1, ok1, n1, _, _ = _fit_blocks(shape, P, V, 0.0005, DEFAULT_SETTINGS.poses, frame_blocks(V, False))
+    assert (ok == ok1).all() and (n == n1).all() and ok.mean() > 0.9
+    assert np.abs(R[ok] - R1[ok]).max() < 1e-9 and np.abs(t[ok] - t1[ok]).max() < 1e-9
