@@ -358,15 +358,19 @@ def _long_bodies(pos, vis, sigma_m, settings):
     clustering = Clustering(
         bodies.labels[selected], np.zeros((0, 4)), np.arange(len(selected)), settings.clustering.threshold, none, none
     )
-    poses, noise, pairs = _motions(p, v, clustering, sigma_m, None, settings)
     notes = list(bodies.notes)
-    for _ in range(settings.tracklets.vet_rounds):
+    moved = 0
+    for k in range(settings.tracklets.vet_rounds + 1):
+        poses = body_poses(p, v, clustering, sigma_m, settings=settings)
+        noise = body_noise(poses, sigma_m, settings)
         labels = vetted(clustering.labels, p, v, poses, noise, settings)
-        if (labels == clustering.labels).all():
+        if k == settings.tracklets.vet_rounds or (labels == clustering.labels).all():
             break
-        notes.append(f"{int((labels != clustering.labels).sum())} tracklets moved or set aside by their motion")
+        moved += int((labels != clustering.labels).sum())
         clustering = relabel(clustering, labels)
-        poses, noise, pairs = _motions(p, v, clustering, sigma_m, None, settings)
+    if moved:
+        notes.append(f"{moved} tracklets of the working set moved or set aside by their motion")
+    pairs = analyse_all_pairs(poses, sigma_m, noise, settings)
     if settings.robust:
         clustering, poses, noise, pairs, merged, _ = _join_and_attach(
             p, v, clustering, poses, noise, pairs, sigma_m, None, settings

@@ -84,9 +84,12 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     n = w.sum(axis=0)
     nz = np.maximum(n, 1.0)
     cs = (w.T @ x) / nz[:, None]  # (T, 3)
-    cd = np.einsum("nt,nti->ti", w, p) / nz[:, None]
-    sxx = np.einsum("nt,ni,nj->tij", w, x, x) / nz[:, None, None] - cs[:, :, None] * cs[:, None, :]
-    H = np.einsum("nt,ni,ntj->tij", w, x, p) - n[:, None, None] * cs[:, :, None] * cd[:, None, :]
+    # the weighted sums as matrix products (``p`` is zero where the weight is)
+    p_t = p.transpose(1, 0, 2)  # (T, n, 3)
+    cd = p_t.sum(axis=1) / nz[:, None]
+    xx = (w.T @ (x[:, :, None] * x[:, None, :]).reshape(len(x), 9)).reshape(-1, 3, 3)
+    sxx = xx / nz[:, None, None] - cs[:, :, None] * cs[:, None, :]
+    H = x.T @ p_t - n[:, None, None] * cs[:, :, None] * cd[:, None, :]
     ev = np.linalg.eigvalsh(sxx)  # ascending: second principal spread is ev[:, 1]
     u, _, vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.transpose(vt, (0, 2, 1)) @ np.transpose(u, (0, 2, 1))))
@@ -95,8 +98,8 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
     D[:, 2, 2] = d
     R = np.transpose(vt, (0, 2, 1)) @ D @ np.transpose(u, (0, 2, 1))
     t = cd - np.einsum("tij,tj->ti", R, cs)
-    res = np.einsum("tij,nj->nti", R, x) + t[None] - p
-    rms = np.sqrt((w * (res**2).sum(axis=2)).sum(axis=0) / nz)
+    res = x @ np.transpose(R, (0, 2, 1)) + t[:, None] - p_t  # (T, n, 3)
+    rms = np.sqrt((w.T * (res**2).sum(axis=2)).sum(axis=1) / nz)
     # rotation covariance of a Kabsch fit ~ sigma^2 inertia^-1: worst axis
     inertia = (np.trace(sxx, axis1=1, axis2=2)[:, None, None] * np.eye(3) - sxx) * n[:, None, None]
     lam = np.linalg.eigvalsh(inertia)[:, 0]
@@ -110,7 +113,7 @@ def _fit_frames(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float,
 def _residuals(shape: np.ndarray, P: np.ndarray, W: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(n, T) distance of each point ``P`` (n, T, 3) from ``R`` (T, 3, 3), ``t`` (T, 3) applied to
     ``shape`` (n, 3); NaN where ``W`` (n, T) is False."""
-    pred = np.einsum("tij,nj->nti", R, np.nan_to_num(shape)) + t[None]
+    pred = (np.nan_to_num(shape) @ np.transpose(R, (0, 2, 1)) + t[:, None]).transpose(1, 0, 2)
     return np.where(W, np.linalg.norm(np.where(W[..., None], P, 0.0) - pred, axis=2), np.nan)
 
 
@@ -264,7 +267,7 @@ def _inliers(shape: np.ndarray, P: np.ndarray, W: np.ndarray, sigma_m: float, s:
 def _carried_back(R: np.ndarray, t: np.ndarray, P: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sum over frames of each point's observations ``P`` (n, F, 3) carried back through poses
     ``R`` (F, 3, 3), ``t`` (F, 3), R^T (p - t), where ``W`` (n, F): (n, 3) metres, and their count (n,)."""
-    back = np.einsum("tji,ntj->nti", R, np.where(W[..., None], P, 0.0) - t[None])
+    back = ((np.where(W[..., None], P, 0.0) - t[None]).transpose(1, 0, 2) @ R).transpose(1, 0, 2)  # R^T (p - t)
     return (back * W[..., None]).sum(axis=1), W.sum(axis=1)
 
 

@@ -491,7 +491,7 @@ class TrackletSettings:
     vet_rounds : int
         Times the working set is judged by its motion and its poses fitted again
         (``identify.tracklets.vetted``): each round's poses, freed of the tracklets that bent
-        them, tell the next ones apart better; two or three leave none to move.
+        them, tell the next ones apart better; it stops where a round moves none.
     vet_false_alarm : float
         Chance that noise alone puts a tracklet of the working set beyond the bound that sets
         it aside there (it is judged again with the rest, by ``attach``'s looser rule).
@@ -505,8 +505,8 @@ class TrackletSettings:
     min_link_points: int = 3
     pose_points: int = 64
     min_chain_windows: int = 2
-    vet_rounds: int = 3
-    vet_false_alarm: float = 1e-6
+    vet_rounds: int = 6
+    vet_false_alarm: float = 1e-3
 
 
 @dataclass(frozen=True)
