@@ -276,6 +276,18 @@ def main() -> None:
             rows.append(r)
     ok = [r for r in rows if not r["error"] and r["bodies"] == r["bodies_true"] and r["structure_ok"]]
     print(f"\nright bodies and structure: {len(ok)} of {len(rows)}")
+    print(_growth(rows))
+
+
+def _growth(rows: list[dict]) -> str:
+    """How the CPU time per frame grows with T, per mechanism: each length's against the
+    shortest's (1 everywhere: linear in T at a fixed number of live tracklets)."""
+    out = ["CPU time per frame against the shortest recording's (linear in T: 1.0):"]
+    for name in dict.fromkeys(r["mechanism"] for r in rows):
+        mine = sorted((r for r in rows if r["mechanism"] == name), key=lambda r: r["frames"])
+        base = mine[0]["cpu_s"] / mine[0]["frames"]
+        out.append(f"  {name:8s} " + ", ".join(f"T={r['frames']}: {r['cpu_s'] / r['frames'] / base:.2f}" for r in mine))
+    return "\n".join(out)
 
 
 if __name__ == "__main__":
