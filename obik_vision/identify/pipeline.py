@@ -29,7 +29,7 @@ from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noi
 from obik_vision.identify.robust import wrong_observations
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.structure import build_structure, edge, is_tree, tree_edges, tree_words
-from obik_vision.identify.tracklets import expand, is_long, select_for_poses, tracklet_bodies
+from obik_vision.identify.tracklets import expand, is_long, select_for_poses, tracklet_bodies, vetted
 from obik_vision.identify.types import Clustering, Dissimilarity, Identification, JointTrajectory, PairStats
 from obik_vision.identify.values import closed_form_values, refine
 from obik_vision.tracks import Tracks
@@ -358,8 +358,19 @@ def _long_bodies(pos, vis, sigma_m, settings):
     clustering = Clustering(
         bodies.labels[selected], np.zeros((0, 4)), np.arange(len(selected)), settings.clustering.threshold, none, none
     )
-    poses, noise, pairs = _motions(p, v, clustering, sigma_m, None, settings)
     notes = list(bodies.notes)
+    moved = 0
+    for k in range(settings.tracklets.vet_rounds + 1):
+        poses = body_poses(p, v, clustering, sigma_m, settings=settings)
+        noise = body_noise(poses, sigma_m, settings)
+        labels = vetted(clustering.labels, p, v, poses, noise, settings)
+        if k == settings.tracklets.vet_rounds or (labels == clustering.labels).all():
+            break
+        moved += int((labels != clustering.labels).sum())
+        clustering = relabel(clustering, labels)
+    if moved:
+        notes.append(f"{moved} tracklets of the working set moved or set aside by their motion")
+    pairs = analyse_all_pairs(poses, sigma_m, noise, settings)
     if settings.robust:
         clustering, poses, noise, pairs, merged, _ = _join_and_attach(
             p, v, clustering, poses, noise, pairs, sigma_m, None, settings
