@@ -616,3 +616,68 @@ def _first_test_misses(pos, vis, clustering, poses, noise, point) -> bool:
     within the outlier bound of the noise it inflated)."""
     pts, _, _, typical = residuals_on_body(pos, vis, clustering, poses, 1)
     return bool(typical[pts == point][0] <= DEFAULT_SETTINGS.attach.outlier_factor * noise[1] * np.sqrt(3.0))
+
+
+def _slider_or_far_arc(kind: str, angle: float, seed: int, radius: float = 2.5) -> Tracks:
+    """A static base and one link, 20 points each, 60 frames at 0.5 mm noise: the link slides
+    along x by up to ``angle * radius`` (prismatic) or turns by up to ``angle`` about the y axis
+    through a pivot ``radius`` metres behind it (revolute): an arc that a line nearly fits."""
+    from obik_vision.kinematics import rotation_about
+    from obik_vision.sim.synthetic import DEFAULT_INTRINSICS
+    from obik_vision.tracks import DESCRIPTOR_BYTES
+
+    rng = np.random.default_rng(seed)
+    base = np.array([0.0, 0.0, 1.5]) + rng.uniform(-0.15, 0.15, (20, 3)) * [1, 1, 0.4]
+    centre = np.array([0.35, 0.0, 1.5])
+    link = centre + rng.uniform(-0.1, 0.1, (20, 3)) * [1, 1, 0.4]
+    t = np.linspace(0, 1, 60)
+    v = 0.5 * np.sin(3 * np.pi * t) + 0.5 * np.sin(6.6 * np.pi * t + 1) - 0.5 * np.sin(1)
+    pivot = centre + [0.0, 0.0, radius]
+    pos = np.empty((40, 60, 3))
+    pos[:20] = base[:, None]
+    for k in range(60):
+        R = rotation_about(np.array([0.0, 1.0, 0.0]), angle * v[k])
+        moved = (link - pivot) @ R.T + pivot if kind == "revolute" else link + [angle * radius * v[k], 0.0, 0.0]
+        pos[20:, k] = moved
+    pos += rng.normal(0, 0.0005, pos.shape)
+    desc = rng.integers(0, 256, (40, DESCRIPTOR_BYTES), dtype=np.uint8)
+    pixels = DEFAULT_INTRINSICS.project(pos).astype(np.float32)
+    return Tracks(pos, np.ones((40, 60), bool), pixels, t * 2.0, desc, DEFAULT_INTRINSICS, {"source": "synthetic"})
+
+
+def _link_relation(ident) -> PairMotion:
+    """The moving link's relation to the ground (the static base, rigid to the camera)."""
+    return next(p for p in ident.pairs if p.parent == 0 and p.kind != "rigid")
+
+
+def test_a_far_pivot_of_small_angle_is_told_from_a_line_by_evidence():
+    ranks = replace(DEFAULT_SETTINGS, joints=replace(DEFAULT_SETTINGS.joints, by_ranks=True))
+    # a 10 cm slide: an arc about a pivot metres away fits it too, but the line is chosen
+    line = identify(_slider_or_far_arc("prismatic", 0.04, 0), 0.0005)
+    assert [j.type for j in line.structure.joints] == ["prismatic"]
+    ev = _link_relation(line).evidence
+    assert ev.kept["revolute"] and ev.kind == "prismatic"
+    # the arc nearly fits, about a pivot over a metre from the link
+    assert ev.rms_m["revolute"] <= 1.05 * ev.rms_m["prismatic"]
+    assert np.linalg.norm(ev.pivots["revolute"] - [0.35, 0.0, 1.5]) > 1.0
+    # a turn of 0.6 degrees either way about a pivot 2.5 m behind the link: no rotation rank, so
+    # the ranks alone call it prismatic; its residuals show the arc
+    arc_tracks = _slider_or_far_arc("revolute", 0.01, 0)
+    assert [j.type for j in identify(arc_tracks, 0.0005, ranks).structure.joints] == ["prismatic"]
+    arc = identify(arc_tracks, 0.0005)
+    assert [j.type for j in arc.structure.joints] == ["revolute"]
+    joint = arc.structure.joints[0]
+    # the pivot: the axis (y) within a degree, and its line within 0.3 m of the true one, 2.5 m off
+    assert abs(abs(joint.axis[1]) - 1.0) < 1.5e-4
+    assert np.hypot(joint.pivot[0] - 0.35, joint.pivot[2] - 4.0) < 0.3
+    assert any("joint 0 (revolute) by evidence" in n for n in arc.notes)
+
+
+def test_an_arc_the_evidence_cannot_tell_from_a_line_is_left_undecided():
+    # a turn of 0.23 degrees about a pivot 2.5 m away: the arc's likelihood ratio over the line
+    # is significant, its BIC not decisive
+    ident = identify(_slider_or_far_arc("revolute", 0.004, 2), 0.0005)
+    ev = _link_relation(ident).evidence
+    assert ev.undecided and ev.kept["prismatic"] and ev.kept["revolute"]
+    assert ident.structure.unidentified == (1,) and not ident.structure.joints
+    assert any("the evidence does not decide" in n for n in ident.notes)

@@ -24,6 +24,23 @@ every model is fitted again on the same frames. A revolute joint whose pivot
 is far outside the body with a small angle is an arc that a line also fits: BIC charges its two
 extra parameters, and the two are told apart by their residuals alone. Where the best model's
 BIC beats the next by less than ``evidence.decisive_bic``, the evidence does not decide.
+
+Keypoint tracks know their noise (each frame's relative pose has a predicted standard deviation,
+see :mod:`~obik_vision.identify.joints`). There the rank tests stay the tests of rigid (a motion
+against none: the largest whitened singular value of the motion is a likelihood ratio's
+statistic) and of 2 or more DoF (their residuals' rank); between the single-DoF kinds, which the
+ranks cannot compare, :func:`noise_evidence` fits the models, whitens each frame's pose residual
+(the translation at the child's centroid and the rotation, by their predicted noise), and
+
+- keeps a single-DoF model where the ranks chose it, or where its whitened residuals hold no
+  motion beyond the noise: their largest singular value under the rank threshold (pure noise in
+  a K x 6 matrix stays near sqrt(K) + sqrt(6));
+- chooses among those kept by BIC on the whitened residuals with the noise's scale left free,
+  ``N log(chi^2 / N) + p log N``: frames weighed by their own predicted noise, and a sigma
+  misstated by a constant factor moves no choice. A far-pivot revolute of small angle and a
+  prismatic joint are both kept, and the arc's curvature and turn, in the residuals, decide:
+  the line, unless the arc's likelihood ratio over it is significant (``evidence.arc_chi2``);
+  the arc, where its BIC beats the line's by ``evidence.decisive_bic``; in between, neither.
 """
 
 from __future__ import annotations
@@ -54,6 +71,14 @@ class Evidence:
     pivots : dict of str to (3,) float64, the revolute fit's point of the axis nearest the child's
         centroid
     inliers : (K,) bool, the frames the fits were made on
+    misfit : dict of str to float
+        How far each fit is from exact, the scale the structure's spanning tree compares: the RMS
+        residual in metres (:func:`relation_evidence`), or the whitened residuals' largest singular
+        value over the rank threshold (:func:`noise_evidence`; at most 1 for a model kept).
+    kept : dict of str to bool
+        The models the noise allows (all of them where no noise is known).
+    whitened : bool
+        Whether the residuals were weighed by a known noise (:func:`noise_evidence`).
     """
 
     kind: str
@@ -62,10 +87,22 @@ class Evidence:
     axes: dict[str, np.ndarray]
     pivots: dict[str, np.ndarray]
     inliers: np.ndarray
+    misfit: dict[str, float]
+    kept: dict[str, bool]
+    whitened: bool = False
+
+    @property
+    def undecided(self) -> bool:
+        """The evidence does not choose among the models the data allow (as opposed to none of
+        them fitting: 2 or more DoF)."""
+        return self.kind == "more" and any(self.kept.values())
 
     def words(self) -> str:
         """The fits in words, for the notes."""
-        fits = ", ".join(f"{m} {1000 * self.rms_m[m]:.3g} mm (BIC {self.bic[m]:.0f})" for m in MODELS)
+        fits = ", ".join(
+            f"{m} {1000 * self.rms_m[m]:.3g} mm (BIC {self.bic[m]:.0f}{'' if self.kept[m] else ', beyond the noise'})"
+            for m in MODELS
+        )
         out = f"RMS residual {fits}"
         return out + (f"; {int((~self.inliers).sum())} frames set aside" if not self.inliers.all() else "")
 
@@ -124,13 +161,15 @@ def _revolute(R, u, X, c_m):
     q = np.linalg.lstsq(A, b, rcond=None)[0]
     q = q + a * ((c_m - q) @ a)
 
+    # R0 is refined too: started from the axis of noisy rotation vectors, it is off by that
+    # axis's error, and a pivot far away turns a milliradian there into millimetres.
     def residual(p):
-        return (_revolute_points(p[:3], p[3:], R0, x, y) - y).reshape(-1)
+        return (_revolute_points(p[:3], p[3:6], Rotation.from_rotvec(p[6:]).as_matrix() @ R0, x, y) - y).reshape(-1)
 
-    p = least_squares(residual, np.concatenate([a, q]), method="lm", max_nfev=200).x
+    p = least_squares(residual, np.concatenate([a, q, np.zeros(3)]), method="lm", max_nfev=400).x
     a = p[:3] / np.linalg.norm(p[:3])
-    q = p[3:] + a * ((c_m - p[3:]) @ a)  # the point of the axis nearest the centroid
-    return _revolute_points(a, q, R0, x, y) - c_m, a, q
+    q = p[3:6] + a * ((c_m - p[3:6]) @ a)  # the point of the axis nearest the centroid
+    return _revolute_points(a, q, Rotation.from_rotvec(p[6:]).as_matrix() @ R0, x, y) - c_m, a, q
 
 
 def _fit(model, R, u, X, c_m):
@@ -180,6 +219,79 @@ def relation_evidence(
         ms = max(float(((y - pred) ** 2).sum()) / n_coord, 1e-24)  # a floor: exact data, log 0
         bic[model] = n_obs * np.log(ms) + params[model] * np.log(n_obs)
         rms[model] = float(np.sqrt(ms))
-    order = sorted(MODELS, key=lambda m: bic[m])
-    kind = order[0] if bic[order[1]] - bic[order[0]] >= s.decisive_bic else "more"
-    return Evidence(kind, bic, rms, axes, pivots, inl)
+    kind = _choose(bic, dict.fromkeys(MODELS, True), s.decisive_bic)
+    return Evidence(kind, bic, rms, axes, pivots, inl, rms, dict.fromkeys(MODELS, True))
+
+
+def _choose(bic: dict[str, float], kept: dict[str, bool], decisive: float) -> str:
+    """The kept model of lowest BIC, if it beats the next kept one by ``decisive``; "more" where
+    none is kept or none wins by that much."""
+    order = sorted((m for m in MODELS if kept[m]), key=lambda m: bic[m])
+    if not order or (len(order) > 1 and bic[order[1]] - bic[order[0]] < decisive):
+        return "more"
+    return order[0]
+
+
+def _pose_residuals(r: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(K, 6) each frame's point residuals r (K, n, 3) as the pose error that best explains them:
+    the translation at the centroid and the small rotation w, r_i - t = w x X_i in least squares
+    (the normal equations' matrix is the points' inertia, sum |X|^2 I - X X^T)."""
+    t = r.mean(axis=1)
+    J = (X**2).sum() * np.eye(3) - X.T @ X
+    b = np.cross(X[None], r - t[:, None]).sum(axis=1)
+    w = np.linalg.lstsq(J, b.T, rcond=None)[0].T
+    return np.concatenate([t, w], axis=1)
+
+
+def noise_evidence(
+    R: np.ndarray,
+    u: np.ndarray,
+    c_m: np.ndarray,
+    points: np.ndarray,
+    sig_u: np.ndarray,
+    sig_rot: np.ndarray,
+    ranks_kind: str,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> Evidence:
+    """Fit rigid, prismatic and revolute to a relation whose noise is known (see the module).
+
+    Parameters
+    ----------
+    R, u, c_m, points : as :func:`relation_evidence`
+    sig_u : (K,) each frame's predicted noise of the centroid's displacement per axis, metres
+    sig_rot : (K,) the same of the relative rotation per axis, radians
+    ranks_kind : str
+        The rank tests' single-DoF verdict: the relation moved beyond the noise (rigid is out, as
+        the ranks' likelihood-ratio-like test of a motion against none found), and that kind is
+        kept whatever its fit's misfit (the ranks' own residual test passed it).
+    settings : IdentifySettings
+        ``joints.rank_factor`` (the threshold ``rank_factor (sqrt(K) + sqrt(6))`` of a model's
+        whitened K x 6 residuals), ``evidence``: the decisive BIC margin, the arc's significance,
+        the points fitted. No frame is set aside: the poses are robust fits already, and frames
+        a model misses are what shows a second DoF.
+    """
+    X = points - c_m
+    if len(X) > settings.evidence.max_points:  # a body's poses, not its points, carry the motion
+        X = X[np.linspace(0, len(X) - 1, settings.evidence.max_points).round().astype(int)]
+    scale = np.concatenate([np.repeat(sig_u[:, None], 3, axis=1), np.repeat(sig_rot[:, None], 3, axis=1)], axis=1)
+    y = u[:, None] + np.einsum("kij,nj->kni", R, X)
+    n_obs = 6 * len(R)
+    tau = settings.joints.rank_factor * (np.sqrt(len(R)) + np.sqrt(6.0))
+    params = {"rigid": 6, "prismatic": 8 + len(R), "revolute": 10 + len(R)}
+    bic, rms, axes, pivots, misfit, kept = {}, {}, {}, {}, {}, {}
+    for model in MODELS:
+        pred, axes[model], pivots[model] = _fit(model, R, u, X, c_m)
+        rms[model] = float(np.sqrt(((y - pred) ** 2).mean()))
+        E = _pose_residuals(y - pred, X) / np.maximum(scale, 1e-12)
+        chi2 = max(float((E**2).sum()), 1e-24)
+        bic[model] = n_obs * np.log(chi2 / n_obs) + params[model] * np.log(n_obs)
+        misfit[model] = float(np.linalg.svd(E - E.mean(axis=0), compute_uv=False)[0] / tau)
+        kept[model] = model != "rigid" and (misfit[model] <= 1.0 or model == ranks_kind)
+    kind = _choose(bic, kept, settings.evidence.decisive_bic)
+    if kind == "more" and kept["prismatic"] and kept["revolute"]:
+        # A line is an arc's limit (a pivot ever farther away): the likelihood ratio of the arc
+        # over the line, its 2 parameters' BIC charge added back, must be significant for the
+        # revolute joint to stay in doubt; if not, the line explains all that the arc does.
+        arc = bic["prismatic"] - bic["revolute"] + 2 * np.log(n_obs)
+        kind = "prismatic" if arc < settings.evidence.arc_chi2 else kind
+    return Evidence(kind, bic, rms, axes, pivots, np.ones(len(R), bool), misfit, kept, True)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from obik_vision.identify.evidence import relation_evidence
+from obik_vision.identify.evidence import noise_evidence, relation_evidence
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, PairMotion
 
@@ -129,7 +129,18 @@ def analyse_pair(
         axis, pivot = ev.axes.get(kind, nan3), ev.pivots.get(kind, nan3)
         axis = _canonical(axis) if dof == 1 else nan3
         return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K, ev)
-    return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K)
+    if revolute or settings.joints.by_ranks or dof != 1 or len(shape_m) < 3:
+        return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K)
+    # Rigid, and 2 or more DoF, are the ranks' tests with the noise known. Between the two
+    # single-DoF kinds the fits' residuals decide (a far-pivot revolute of small angle has no
+    # rotation rank, a line's best arc a pivot rank of 0: only the fits compare them), or say
+    # they cannot. Where both agree, the ranks' closed-form axis and pivot are kept.
+    ev = noise_evidence(R, u, c_m, shape_m, sig_u, sig_rot, kind, settings)
+    if ev.kind != kind:
+        kind, dof = ev.kind, {"rigid": 0, "prismatic": 1, "revolute": 1}.get(ev.kind, 2)
+        axis = _canonical(ev.axes[kind]) if dof == 1 else nan3
+        pivot = ev.pivots[kind] if kind == "revolute" else nan3
+    return PairMotion(l, m, kind, dof, sv_rot, sv_tr, sv_piv, float(tau), axis, pivot, K, ev)
 
 
 def _fit_pivot(R, u, c_m, axis, sig_u, sig_rot):

@@ -260,7 +260,7 @@ def _evidence_notes(structure, pairs) -> list[str]:
         if p is not None:
             out.append(f"joint {j} ({jt.type}) by evidence: {p.evidence.words()}")
     for b in structure.unidentified:
-        undecided = [p for e, p in by_edge.items() if b + 1 in e and p.kind == "more"]
+        undecided = [p for e, p in by_edge.items() if b + 1 in e and p.evidence.undecided]
         for p in undecided:
             out.append(
                 f"the evidence does not decide the relation of {tree_words(frozenset([edge(p.parent, p.child)]))}: "

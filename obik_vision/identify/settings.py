@@ -256,12 +256,16 @@ class JointSettings:
         Decide each relation's type by evidence (``identify.evidence``: rigid, prismatic and
         revolute fitted and compared by BIC) instead of by the ranks, which need the noise:
         for pose trajectories, whose points are exactly rigid and show no noise of their own.
+    by_ranks : bool
+        Where the noise is known (keypoint tracks), the type by the rank tests alone, the rule
+        before evidence (``evidence.noise_evidence``) decided it; for comparison.
     """
 
     rank_factor: float = 2.0
     near_factor: float = 2.0
     min_pair_frames: int = 5
     by_evidence: bool = False
+    by_ranks: bool = False
 
 
 @dataclass(frozen=True)
@@ -277,10 +281,21 @@ class EvidenceSettings:
         The best model's BIC must beat the next one's by this much, or the evidence does not
         decide: 10, "very strong" evidence on Kass and Raftery's scale (a likelihood ratio of
         about 150).
+    max_points : int
+        The fits of a keypoint relation (``evidence.noise_evidence``) use at most this many of
+        the child's points, evenly spread over its list: its pose, not its points, carries the
+        motion, and 24 span a body as well as 1000 at a fortieth of the cost.
+    arc_chi2 : float
+        Where the noise is known, a revolute fit that the BIC does not decisively prefer to a
+        prismatic one is in doubt only if its likelihood ratio over the line is beyond this
+        (chi-square of its 2 more parameters at 1%): otherwise the arc is the line's limit, a
+        pivot far away turning by what the noise hides, and the joint prismatic.
     """
 
     outlier_factor: float = 5.0
     decisive_bic: float = 10.0
+    max_points: int = 24
+    arc_chi2: float = 9.21
 
 
 @dataclass(frozen=True)

@@ -25,10 +25,13 @@ from obik_vision.identify.types import Joint, PairMotion, Structure
 
 def _fit_residual(p: PairMotion) -> float:
     """How far a 1-DoF relation is from exact (largest residual singular value / threshold; its
-    fit's RMS residual where evidence decided it)."""
-    if p.evidence is not None:
+    fit's RMS residual where evidence decided it from poses alone, and its fit's misfit where
+    evidence chose a kind the ranks did not test, see ``evidence.Evidence``)."""
+    if p.evidence is not None and not p.evidence.whitened:
         return float(p.evidence.rms_m[p.kind])
     sv = p.sv_pivot if p.kind == "revolute" else p.sv_translation[1:]
+    if p.evidence is not None and not np.isfinite(sv).all():
+        return float(p.evidence.misfit[p.kind])
     return float(np.nanmax(sv) / p.threshold)
 
 
