@@ -1,6 +1,7 @@
 """The simulated camera's depth noise model and the noise calibration that measures it."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from obik_vision.io.model import read_depth_noise
 from obik_vision.resources import CALIB_DIR
 from obik_vision.sim.depth_noise import DepthNoiseModel
 
-from .helpers import one_error_line, run_cli
+from .helpers import chain_world, one_error_line, run_cli
 
 D435 = CALIB_DIR / "d435.json"
 
@@ -90,3 +91,47 @@ def test_bad_noise_model_files(tmp_path):
     (tmp_path / "b.json").write_text(json.dumps({"schema": "obik.noise/1"}))
     with pytest.raises(InputError, match="expected 'obik.depthnoise/1'"):
         read_depth_noise(tmp_path / "b.json")
+
+
+def _static_cloud(rng, n=200, frames=40, a=0.001, c=0.001):
+    """Static points at depths 1-2.5 m whose noise per axis is sqrt(a^2 + (c z^2)^2)."""
+    ref = np.stack([rng.uniform(-0.5, 0.5, n), rng.uniform(-0.4, 0.4, n), rng.uniform(1.0, 2.5, n)], axis=1)
+    sigma = np.sqrt(a**2 + (c * ref[:, 2] ** 2) ** 2)
+    pos = ref[:, None] + rng.standard_normal((n, frames, 3)) * sigma[:, None, None]
+    return pos, np.ones((n, frames), bool)
+
+
+def test_the_noise_is_fitted_against_depth():
+    from obik_vision.identify.noise import depth_noise
+
+    pos, vis = _static_cloud(np.random.default_rng(0))
+    fit = depth_noise(pos, vis)
+    assert fit.floor_m == pytest.approx(0.001, rel=0.2)
+    assert fit.coefficient_per_m == pytest.approx(0.001, rel=0.1)
+    assert float(fit.sigma_m(2.5)) == pytest.approx(np.hypot(0.001, 0.001 * 2.5**2), rel=0.1)
+    # the same noise at every depth: no growth to report
+    flat, vis = _static_cloud(np.random.default_rng(1), c=0.0)
+    fit = depth_noise(flat, vis)
+    assert fit is None or float(fit.sigma_m(2.5)) < 1.3 * float(fit.sigma_m(1.0))
+
+
+def _jittered_world(jitter_m: float):
+    """A chain whose static base's points share one random offset a frame."""
+    w = chain_world(rng_seed=2, sigma_m=0.0003, missing=0.0, points=12)
+    rng = np.random.default_rng(5)
+    shift = rng.standard_normal((1, w.tracks.n_frames, 3)) * jitter_m * (w.body == 0)[:, None, None]
+    return replace(w.tracks, positions=w.tracks.positions + shift)
+
+
+def test_the_static_bodys_pose_jitter_is_measured_and_reported():
+    from obik_vision.identify.pipeline import identify
+
+    def ratio(ident):
+        (note,) = [n for n in ident.notes if "pose jitters" in n]
+        return float(note.split(" times what")[0].rsplit(" ", 1)[1])
+
+    # each point's own noise alone: the ground's pose scatters as its points predict
+    assert ratio(identify(_jittered_world(0.0), 0.0003)) < 1.5
+    # 0.15 mm shared by the base's points a frame, 1.7 times what 12 points of 0.3 mm give their
+    # centroid: a pose jitter the rigid distances cannot see
+    assert ratio(identify(_jittered_world(0.00015), 0.0003)) > 1.5

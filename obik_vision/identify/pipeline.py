@@ -22,7 +22,7 @@ from obik_vision.identify.attach import (
 )
 from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.joints import analyse_all_pairs, analyse_pair, near_revolute
-from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
+from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs, noise_notes
 from obik_vision.identify.numbering import number_bodies
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
@@ -488,6 +488,7 @@ def identify(
                 )
     _check_explained(poses, float(dis.sigma_m), settings, tuple(structure.static_bodies))
     notes.extend(found)
+    notes.extend(noise_notes(pos, vis, poses, tuple(structure.static_bodies), float(dis.sigma_m), settings))
     if settings.refine and structure.joints and not long:  # (over tracklets: the closed form)
 
         def fit(s):

@@ -81,6 +81,10 @@ class NoiseSettings:
         The rigid partner a point's own noise is read from: its k-th most rigid distance. A
         point of a body of ``clustering.min_body_points`` (4) has 3 partners whose distance
         varies by the two points' noise alone.
+    min_depth_ratio : float
+        The noise is fitted against depth (``noise.depth_noise``) only where the static points'
+        farthest is this many times their nearest: a depth camera's error, growing as z^2, then
+        grows by 1.44 times or more across them, which the variances of a few dozen points show.
     """
 
     min_static_points: int = 4
@@ -91,6 +95,7 @@ class NoiseSettings:
     pair_noise_quantile: float = 0.9
     misstated_ratio: float = 2.0
     partner_rank: int = 3
+    min_depth_ratio: float = 1.2
 
 
 @dataclass(frozen=True)
