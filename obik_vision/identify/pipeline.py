@@ -22,7 +22,7 @@ from obik_vision.identify.attach import (
 )
 from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.joints import analyse_all_pairs, analyse_pair, near_revolute
-from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
+from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs, noise_notes
 from obik_vision.identify.numbering import number_bodies
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
@@ -260,7 +260,7 @@ def _evidence_notes(structure, pairs) -> list[str]:
         if p is not None:
             out.append(f"joint {j} ({jt.type}) by evidence: {p.evidence.words()}")
     for b in structure.unidentified:
-        undecided = [p for e, p in by_edge.items() if b + 1 in e and p.kind == "more"]
+        undecided = [p for e, p in by_edge.items() if b + 1 in e and p.evidence.undecided]
         for p in undecided:
             out.append(
                 f"the evidence does not decide the relation of {tree_words(frozenset([edge(p.parent, p.child)]))}: "
@@ -499,6 +499,7 @@ def identify(
                 )
     _check_explained(poses, float(dis.sigma_m), settings, tuple(structure.static_bodies))
     notes.extend(found)
+    notes.extend(noise_notes(pos, vis, poses, tuple(structure.static_bodies), float(dis.sigma_m), settings))
     if settings.refine and structure.joints and not long:  # (over tracklets: the closed form)
 
         def fit(s):
