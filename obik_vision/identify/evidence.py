@@ -128,19 +128,28 @@ def _prismatic(R, u, X):
     return pred, d, np.full(3, np.nan)
 
 
-def _angles(a: np.ndarray, w: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """(K,) the angle about unit axis ``a`` that best turns the points w (n, 3) onto z (K, n, 3):
-    Rot(a, t) w = w_par + cos t w_perp + sin t (a x w_perp), so t = atan2(z . a x w, z . w_perp)."""
-    w_perp = w - np.outer(w @ a, a)
-    return np.arctan2(np.einsum("kni,ni->k", z, np.cross(a, w_perp)), np.einsum("kni,ni->k", z, w_perp))
-
-
 def _revolute_points(a, q, R0, x, y):
-    """Predicted points under rotation about (a, q) after R0, each frame's angle fitted to y."""
+    """Predicted points under rotation about (a, q) after R0, each frame's angle fitted to y.
+
+    Rot(a, t) w = w_par + cos t w_perp + sin t (a x w_perp), so the angle that best turns the
+    points w onto y - q is t = atan2((y - q) . a x w_perp, (y - q) . w_perp), summed over the
+    points: no rotation matrix is formed (the fit below evaluates this thousands of times)."""
     a = a / np.linalg.norm(a)
-    w = np.einsum("ij,nj->ni", R0, x - q)
-    theta = _angles(a, w, y - q)
-    return np.einsum("kij,nj->kni", Rotation.from_rotvec(theta[:, None] * a[None]).as_matrix(), w) + q
+    w = (x - q) @ R0.T
+    w_par = np.outer(w @ a, a)
+    w_perp = w - w_par
+    c = np.cross(a, w_perp)
+    z = (y - q).reshape(len(y), -1)
+    theta = np.arctan2(z @ c.ravel(), z @ w_perp.ravel())
+    return q + w_par + np.cos(theta)[:, None, None] * w_perp + np.sin(theta)[:, None, None] * c
+
+
+# Frames the revolute fit's axis, pivot and reference orientation are refined on: nine numbers,
+# which a few hundred frames spread over a recording pin as well as all of them, while the fit's
+# cost (a few thousand evaluations of every frame's angle) grew with a long recording's length
+# (the evidence took 36 s of identification's 46 on 5,400 tracklets over 750 frames; 12 s with
+# the angles in closed form, 2 s on 200 of the frames). A cost device, not a tuned threshold.
+_FIT_FRAMES = 200
 
 
 def _revolute(R, u, X, c_m):
@@ -162,9 +171,12 @@ def _revolute(R, u, X, c_m):
     q = q + a * ((c_m - q) @ a)
 
     # R0 is refined too: started from the axis of noisy rotation vectors, it is off by that
-    # axis's error, and a pivot far away turns a milliradian there into millimetres.
+    # axis's error, and a pivot far away turns a milliradian there into millimetres. (Its 9
+    # numbers are refined on at most _FIT_FRAMES frames spread over the recording.)
+    yf = y[np.unique(np.linspace(0, len(y) - 1, min(len(y), _FIT_FRAMES)).round().astype(int))]
+
     def residual(p):
-        return (_revolute_points(p[:3], p[3:6], Rotation.from_rotvec(p[6:]).as_matrix() @ R0, x, y) - y).reshape(-1)
+        return (_revolute_points(p[:3], p[3:6], Rotation.from_rotvec(p[6:]).as_matrix() @ R0, x, yf) - yf).reshape(-1)
 
     p = least_squares(residual, np.concatenate([a, q, np.zeros(3)]), method="lm", max_nfev=400).x
     a = p[:3] / np.linalg.norm(p[:3])
