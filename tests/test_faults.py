@@ -742,9 +742,21 @@ def test_bad_input(case: Case, template, tmp_path):
 # Signals: sent to real processes
 
 
+def _interruptible() -> None:
+    """In the child, before it runs: Ctrl-C at its default, as a terminal's foreground command has
+    it. A suite started in the background (``tools/test &``, nohup) hands its children SIGINT
+    ignored, and Python keeps an ignored SIGINT ignored: the command then records on to the end."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _spawn(prog: str, *args: str, cwd: pathlib.Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", MODULES[prog], *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", MODULES[prog], *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_interruptible,
     )
 
 
