@@ -237,10 +237,9 @@ class KeypointTracker:
         self._last_view = np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
         self._rate_z = np.zeros(0)  # each track's last change of depth, m a frame (NaN: none yet)
         self._edge = np.zeros(0, bool)  # born on a depth edge or crease (its depth: the nearer surface's)
-        self._relief = np.zeros(0, bool)  # followed in the depth relief image, not the grey one
+        self._relief = np.zeros(0, bool)  # followed in the relief image, not the grey one
         self._relief_img: np.ndarray | None = None  # this frame's (with the budget on)
         self._relief_prev: np.ndarray | None = None
-        self._relief_grow = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * s.relief_reach_px + 1,) * 2)
         self._fast_relief = cv2.FastFeatureDetector_create(threshold=s.fast_threshold, nonmaxSuppression=True)
         self._moved_at = np.zeros(0, np.int64)  # the last frame each track moved in the image
         self.views: list[tuple[int, np.ndarray]] = []  # (track id, descriptor) along the tracks' lives
@@ -458,7 +457,7 @@ class KeypointTracker:
         )
         relief = np.flatnonzero(self._relief[self.ids])
         if len(relief) and self._relief_prev is not None and off is None:
-            # the relief image's tracks, followed there (see ``relief_m``)
+            # the relief image's tracks, followed there (see ``relief_fraction``)
             r1, st[relief], err[relief] = cv2.calcOpticalFlowPyrLK(
                 self._relief_prev,
                 self._relief_img,
@@ -684,10 +683,13 @@ class KeypointTracker:
         FAST corners, strongest first, at most one per free cell of a grid of the minimum
         spacing (cells next to a live track are taken): a spread-out set in about a millisecond,
         where Shi-Tomasi over the whole image costs several.
+
+        Returns pixels (K, 2), points (K, 3), descriptors (K, 32) and (K,) bool each: born in a
+        bare moving area (:meth:`_budget`), and found in the relief image (``relief_fraction``).
         """
         s = self.settings
-        empty = (np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8), np.zeros(0, bool))
-        empty = (*empty, empty[-1])
+        none = np.zeros(0, bool)
+        empty = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, DESCRIPTOR_BYTES), np.uint8), none, none
         need = s.max_tracks - len(self.ids)
         x0, y0, x1, y1 = self._clip_region(gray.shape)
         near_seed = None
