@@ -445,16 +445,23 @@ class KeypointTracker:
             criteria=crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
-        p0b, st_b, _ = cv2.calcOpticalFlowPyrLK(
-            cur,
-            prev,
-            p1,
-            p0.copy(),
-            winSize=self._win,
-            maxLevel=s.levels,
-            criteria=crit,
-            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-        )
+        # The forward-backward check, for the tracks without a template only: a template's
+        # alignment judges its track more strictly (against the first sighting), and starts
+        # from the prediction where KLT failed; the backward pass, with its own pyramids, was
+        # as costly as the forward one.
+        p0b, st_b = p0.copy(), np.ones_like(st)
+        bare = np.flatnonzero(~self._templates.has(self.ids)) if self._templates is not None else slice(None)
+        if self._templates is None or len(bare):
+            p0b[bare], st_b[bare], _ = cv2.calcOpticalFlowPyrLK(
+                cur,
+                prev,
+                p1[bare],
+                p0[bare].copy(),
+                winSize=self._win,
+                maxLevel=s.levels,
+                criteria=crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
         relief = np.flatnonzero(self._relief[self.ids])
         if len(relief) and self._relief_prev is not None and off is None:
             # the relief image's tracks, followed there (see ``relief_fraction``)
