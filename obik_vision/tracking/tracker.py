@@ -27,6 +27,7 @@ from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
 # around the tracks, for KLT within a region: its 11 px window fits at pyramid levels 0 to 3 (48
 # px at 1/8); the coarsest sees OpenCV's reflected border there, the constant-rate prediction the start
 KLT_MARGIN_PX = 48
+_KLT_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 _RESPONSE = attrgetter("response")  # a keypoint's score (in C: a fifth faster than a generator)
 
 
@@ -414,6 +415,20 @@ class KeypointTracker:
         self._pred = self._templates.predict(self.ids, self.pixels) if self._templates is not None else self.pixels
         return TrackedFrame(frame.index, frame.time_s, self.ids.copy(), self.pixels.copy(), points, born, reid, lost)
 
+    def _klt(self, a: np.ndarray, b: np.ndarray, pts: np.ndarray, guess: np.ndarray):
+        """Pyramidal KLT of ``pts`` (K, 1, 2) from image ``a`` to ``b``, starting at ``guess``,
+        which OpenCV overwrites with its answer: (positions, status, error)."""
+        return cv2.calcOpticalFlowPyrLK(
+            a,
+            b,
+            pts,
+            guess,
+            winSize=self._win,
+            maxLevel=self.settings.levels,
+            criteria=_KLT_CRITERIA,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        )
+
     def _track(self, gray: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
         """KLT of the live tracks from the previous frame; returns the ids lost."""
         s = self.settings
@@ -421,7 +436,6 @@ class KeypointTracker:
             self._uv_prev, self._pts_prev = self.pixels.copy(), np.full((len(self.ids), 3), np.nan)
             return np.zeros(0, np.int64)
         p0 = self.pixels.reshape(-1, 1, 2)
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         pred = self._pred.reshape(-1, 1, 2).copy()
         # within a region, KLT on the images cut to the tracks (with room for the pyramid's
         # windows): its pyramids, most of KLT's cost with few tracks, are then theirs
@@ -435,16 +449,7 @@ class KeypointTracker:
             off = np.array([x0, y0], np.float32)
             p0, pred = p0 - off, pred - off
         t0 = time.perf_counter()
-        p1, st, err = cv2.calcOpticalFlowPyrLK(
-            prev,
-            cur,
-            p0,
-            pred,
-            winSize=self._win,
-            maxLevel=s.levels,
-            criteria=crit,
-            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-        )
+        p1, st, err = self._klt(prev, cur, p0, pred)
         # The forward-backward check, for the tracks without a template only: a template's
         # alignment judges its track more strictly (against the first sighting), and starts
         # from the prediction where KLT failed; the backward pass, with its own pyramids, was
@@ -452,40 +457,13 @@ class KeypointTracker:
         p0b, st_b = p0.copy(), np.ones_like(st)
         bare = np.flatnonzero(~self._templates.has(self.ids)) if self._templates is not None else slice(None)
         if self._templates is None or len(bare):
-            p0b[bare], st_b[bare], _ = cv2.calcOpticalFlowPyrLK(
-                cur,
-                prev,
-                p1[bare],
-                p0[bare].copy(),
-                winSize=self._win,
-                maxLevel=s.levels,
-                criteria=crit,
-                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-            )
+            p0b[bare], st_b[bare], _ = self._klt(cur, prev, p1[bare], p0[bare].copy())
         relief = np.flatnonzero(self._relief[self.ids])
         if len(relief) and self._relief_prev is not None and off is None:
             # the relief image's tracks, followed there (see ``relief_fraction``)
-            r1, st[relief], err[relief] = cv2.calcOpticalFlowPyrLK(
-                self._relief_prev,
-                self._relief_img,
-                p0[relief],
-                pred[relief].copy(),
-                winSize=self._win,
-                maxLevel=s.levels,
-                criteria=crit,
-                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-            )
-            rb, st_b[relief], _ = cv2.calcOpticalFlowPyrLK(
-                self._relief_img,
-                self._relief_prev,
-                r1,
-                p0[relief].copy(),
-                winSize=self._win,
-                maxLevel=s.levels,
-                criteria=crit,
-                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-            )
-            p1[relief], p0b[relief] = r1, rb
+            r1, st[relief], err[relief] = self._klt(self._relief_prev, self._relief_img, p0[relief], pred[relief])
+            p0b[relief], st_b[relief], _ = self._klt(self._relief_img, self._relief_prev, r1, p0[relief])
+            p1[relief] = r1
         self._opencv_s += time.perf_counter() - t0
         dfb = (p0b - p0).reshape(-1, 2)
         if off is not None:
