@@ -10,6 +10,16 @@ from numba import njit
 
 
 @njit(cache=True)
+def _r2(src, dst, R, t, k):
+    """Squared distance of point k of ``src`` moved by (R, t) from its observation in ``dst``."""
+    e = 0.0
+    for i in range(3):
+        d = R[i, 0] * src[k, 0] + R[i, 1] * src[k, 1] + R[i, 2] * src[k, 2] + t[i] - dst[k, i]
+        e += d * d
+    return e
+
+
+@njit(cache=True)
 def msac_inliers(src, dst, pick, tol2):
     """RANSAC's hypotheses for one body, scored by MSAC: a Kabsch fit of ``src`` to ``dst`` (n, 3)
     on each row of ``pick`` (rounds, 3) point indices; returns the inliers (n,) bool (squared
@@ -42,10 +52,7 @@ def msac_inliers(src, dst, pick, tol2):
         t = cd - R @ cs
         cost = 0.0
         for m in range(n):
-            e = 0.0
-            for i in range(3):
-                d = R[i, 0] * src[m, 0] + R[i, 1] * src[m, 1] + R[i, 2] * src[m, 2] + t[i] - dst[m, i]
-                e += d * d
+            e = _r2(src, dst, R, t, m)
             r2[m] = e
             cost += min(e, tol2)
         if cost < best_cost:
@@ -89,11 +96,7 @@ def within(src, dst, R, t, tol):
     """(n,) bool: the points that (R, t) brings within ``tol`` of their observation."""
     out = np.empty(len(src), np.bool_)
     for k in range(len(src)):
-        e = 0.0
-        for i in range(3):
-            d = R[i, 0] * src[k, 0] + R[i, 1] * src[k, 1] + R[i, 2] * src[k, 2] + t[i] - dst[k, i]
-            e += d * d
-        out[k] = np.sqrt(e) < tol
+        out[k] = np.sqrt(_r2(src, dst, R, t, k)) < tol
     return out
 
 
@@ -120,7 +123,5 @@ def rms_residual(src, dst, R, t, use):
     for k in range(len(src)):
         if use[k]:
             m += 1
-            for i in range(3):
-                d = R[i, 0] * src[k, 0] + R[i, 1] * src[k, 1] + R[i, 2] * src[k, 2] + t[i] - dst[k, i]
-                s += d * d
+            s += _r2(src, dst, R, t, k)
     return np.sqrt(s / m)
