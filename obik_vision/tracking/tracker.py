@@ -449,11 +449,14 @@ class KeypointTracker:
             off = np.array([x0, y0], np.float32)
             p0, pred = p0 - off, pred - off
         t0 = time.perf_counter()
+        # OpenCV writes its answer into the guess (``pred``, a copy). KLT's answer is kept where
+        # it failed too: it is nearer the truth than the prediction (starting the template's
+        # alignment and the relief image's KLT from the prediction there instead made the
+        # gantry's tool carry 8 tracks in 77% of the frames, not 90%)
         p1, st, err = self._klt(prev, cur, p0, pred)
         # The forward-backward check, for the tracks without a template only: a template's
-        # alignment judges its track more strictly (against the first sighting), and starts
-        # from the prediction where KLT failed; the backward pass, with its own pyramids, was
-        # as costly as the forward one.
+        # alignment judges its track more strictly (against the first sighting); the backward
+        # pass, with its own pyramids, was as costly as the forward one.
         p0b, st_b = p0.copy(), np.ones_like(st)
         bare = np.flatnonzero(~self._templates.has(self.ids)) if self._templates is not None else slice(None)
         if self._templates is None or len(bare):
@@ -461,23 +464,22 @@ class KeypointTracker:
         relief = np.flatnonzero(self._relief[self.ids])
         if len(relief) and self._relief_prev is not None and off is None:
             # the relief image's tracks, followed there (see ``relief_fraction``)
-            r1, st[relief], err[relief] = self._klt(self._relief_prev, self._relief_img, p0[relief], pred[relief])
+            r1, st[relief], err[relief] = self._klt(self._relief_prev, self._relief_img, p0[relief], p1[relief])
             p0b[relief], st_b[relief], _ = self._klt(self._relief_img, self._relief_prev, r1, p0[relief])
             p1[relief] = r1
         self._opencv_s += time.perf_counter() - t0
         dfb = (p0b - p0).reshape(-1, 2)
         if off is not None:
-            p1, pred = p1 + off, pred + off
+            p1 = p1 + off
         fb = np.sqrt((dfb * dfb).sum(axis=1))
         h, w = self.intrinsics.image_size
         q = p1.reshape(-1, 2)
         keep = (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < s.fb_max_px) & (err.ravel() < s.photometric_max)
         if self._templates is not None:
             # a track with a template is judged by its alignment (a stricter photometric check
-            # than KLT's, against the first sighting); where KLT failed, from the prediction
-            start = np.where(keep[:, None], q, pred.reshape(-1, 2))
+            # than KLT's, against the first sighting), from KLT's answer
             q, keep = self._templates.align(
-                self.ids, gray, start, self.pixels, keep, depth_m, self._standing(start, self.pixels)
+                self.ids, gray, q, self.pixels, keep, depth_m, self._standing(q, self.pixels)
             )
         inside = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] <= h - 1)
         keep &= inside
