@@ -1,17 +1,26 @@
 """Why a body could not be identified, said in words from the tracks alone (no ground truth).
 
-:func:`failure_notes` reads an identification and its tracks and names what limits it, each in
-one line for the CLI, model.json and the report:
+:func:`diagnose` reads an identification and its tracks and names what limits it, each in one
+line for the CLI, model.json and the report:
 
 - moving tracks left out of every body: "a region moving with N tracks only";
 - a moving body with few tracks a frame (a pose needs three points, an estimate many more);
 - a body narrow in the image: "body B is Z px wide in the image" (tracks cannot be spaced on it);
 - a joint that barely moved: "joint J moved X degrees: excite it more".
+
+A joint that barely moved, and a moving body no joint explains, also make the model incomplete
+(:attr:`~obik_vision.identify.types.Structure.incomplete`): a joint's type decided on motion
+within a few times the noise, or a part of the mechanism left out. A user then must not take it
+as the whole mechanism. The others weaken a body's estimate, not the structure; the moving
+region's note among them, for now: image tracks of data/'s five mechanisms, identified right,
+all leave 18-62 moving tracks out of every body (on paper-2r, 20 of a link's tracks that live
+in frames where its body has too few others for a pose), so it cannot yet tell a part missing.
 """
 
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,16 +38,31 @@ MIN_TURN_RAD = np.radians(10.0)
 MIN_TRAVEL_M = 0.01
 
 
-def failure_notes(ident: Identification, tracks: Tracks) -> tuple[str, ...]:
-    """One line per limit found (see the module docstring); empty when nothing stands out."""
+@dataclass(frozen=True)
+class Diagnosis:
+    """What limits an identification: every finding in words (``notes``), and those of them
+    that make the model incomplete (``incomplete``, a subset; see the module)."""
+
+    notes: tuple[str, ...]
+    incomplete: tuple[str, ...]
+
+
+def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
+    """The findings of the module docstring; none when nothing stands out."""
     labels = ident.clustering.labels
     st = ident.structure
-    notes = []
+    notes, incomplete = [], []
+
+    def finding(text: str, against_structure: bool = False) -> None:
+        notes.append(text)
+        if against_structure:
+            incomplete.append(text)
+
     moving_px = _pixel_span(tracks) > MOVING_PX
     left_out = (labels < 0) & moving_px
     if left_out.sum() >= 3:
         per_frame = tracks.visible[left_out].sum(axis=0)
-        notes.append(
+        finding(
             f"a region moving with {int(left_out.sum())} tracks only ({per_frame.mean():.1f} a frame, too few or "
             "too short-lived to form a body): a moving part may be missing; film it closer or longer"
         )
@@ -49,22 +73,22 @@ def failure_notes(ident: Identification, tracks: Tracks) -> tuple[str, ...]:
         per_frame = tracks.visible[mine].sum(axis=0)
         seen = per_frame[per_frame > 0]
         if len(seen) and np.median(seen) < MIN_TRACKS_PER_FRAME:
-            notes.append(f"body {b + 1} moves with {int(mine.sum())} tracks only ({np.median(seen):.0f} a frame)")
+            finding(f"body {b + 1} moves with {int(mine.sum())} tracks only ({np.median(seen):.0f} a frame)")
         width = _width_px(tracks, mine)
         if np.isfinite(width) and width < MIN_WIDTH_PX:
-            notes.append(f"body {b + 1} is {width:.0f} px wide in the image: film it closer or with a narrower lens")
+            finding(f"body {b + 1} is {width:.0f} px wide in the image: film it closer or with a narrower lens")
     for j, joint in enumerate(st.joints):
         values = ident.trajectory.values[:, j]
         if not np.isfinite(values).any():
             continue
         moved = float(np.nanmax(values) - np.nanmin(values))
         if joint.type == "revolute" and moved < MIN_TURN_RAD:
-            notes.append(f"joint {j + 1} (revolute) moved {np.degrees(moved):.1f} degrees: excite it more")
+            finding(f"joint {j + 1} (revolute) moved {np.degrees(moved):.1f} degrees: excite it more", True)
         elif joint.type == "prismatic" and moved < MIN_TRAVEL_M:
-            notes.append(f"joint {j + 1} (prismatic) moved {1000 * moved:.1f} mm: excite it more")
+            finding(f"joint {j + 1} (prismatic) moved {1000 * moved:.1f} mm: excite it more", True)
     for b in st.unidentified:
-        notes.append(f"body {b + 1} moves but no 1-DoF joint to another body explains its motion")
-    return tuple(notes)
+        finding(f"body {b + 1} moves but no 1-DoF joint to another body explains its motion", True)
+    return Diagnosis(tuple(notes), tuple(incomplete))
 
 
 def _pixel_span(tracks: Tracks) -> np.ndarray:

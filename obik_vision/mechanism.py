@@ -177,13 +177,20 @@ class Noise:
 @dataclass(frozen=True)
 class Structure:
     """How the bodies are joined: ``kind`` (``chain``, ``tree``, ``partial``, ``static``...), the
-    static bodies, the bodies no joint explains, and the child node of each joint in order."""
+    static bodies, the bodies no joint explains, the child node of each joint in order, and why
+    the model may not be the whole mechanism (``incomplete``, in words; empty: nothing says so)."""
 
     kind: str
     static_bodies: tuple[int, ...]
     unidentified_bodies: tuple[int, ...]
     chain_order: tuple[int, ...]
     root: str = "camera"
+    incomplete: tuple[str, ...] = ()
+
+    @property
+    def complete(self) -> bool:
+        """A whole chain or tree with nothing in the tracks against it."""
+        return self.kind in ("chain", "tree") and not self.incomplete
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,8 +1,10 @@
 """Failure notes from the tracks alone: a joint that barely moved, a body with few tracks."""
 
+import json
+
 import numpy as np
 
-from obik_vision.diagnosis import failure_notes
+from obik_vision.diagnosis import Diagnosis, diagnose
 from obik_vision.identify.pipeline import identify
 from obik_vision.sim.synthetic import SyntheticJoint, synthetic_world
 
@@ -16,19 +18,41 @@ def _world(amplitude, points):
 
 def test_a_well_excited_well_tracked_mechanism_has_no_failure_note():
     world = _world((1.0, 0.1), 40)
-    assert failure_notes(identify(world.tracks, 0.001), world.tracks) == ()
+    assert diagnose(identify(world.tracks, 0.001), world.tracks) == Diagnosis((), ())
 
 
 def test_a_joint_that_barely_moved_is_named_with_its_motion():
     world = _world((0.06, 0.1), 40)  # a few degrees
     ident = identify(world.tracks, 0.001)
     assert len(ident.structure.joints) == 1
-    notes = failure_notes(ident, world.tracks)
-    assert len(notes) == 1 and notes[0].startswith("joint 1 (revolute) moved ")
-    assert notes[0].endswith("degrees: excite it more")
+    found = diagnose(ident, world.tracks)
+    assert len(found.notes) == 1 and found.notes[0].startswith("joint 1 (revolute) moved ")
+    assert found.notes[0].endswith("degrees: excite it more")
+    # its type was decided on a motion near the noise: the model is not the whole mechanism
+    assert found.incomplete == found.notes
 
 
 def test_a_body_with_few_tracks_is_named():
     world = _world((1.0, 0.1), [40, 4])
-    notes = failure_notes(identify(world.tracks, 0.001), world.tracks)
-    assert any("tracks only" in n for n in notes), notes
+    found = diagnose(identify(world.tracks, 0.001), world.tracks)
+    assert any("tracks only" in n for n in found.notes), found.notes
+    assert found.incomplete == ()  # a body's estimate is weak, the structure is not in doubt
+
+
+def test_a_chain_with_a_joint_that_barely_moved_is_written_and_said_incomplete(tmp_path):
+    from obik_vision.io.model import read_model
+    from obik_vision.io.tracks import write_tracks
+
+    from .helpers import run_cli
+
+    world = _world((0.06, 0.1), 40)
+    write_tracks(tmp_path / "tracks.npz", world.tracks)
+    proc = run_cli("obik-identify", str(tmp_path / "tracks.npz"), "--out", str(tmp_path / "id"), "--noise-mm", "1")
+    assert proc.returncode == 0, proc.stderr
+    model = read_model(tmp_path / "id" / "model.json")
+    assert model.structure.kind == "chain" and not model.structure.complete
+    assert len(model.structure.incomplete) == 1 and "excite it more" in model.structure.incomplete[0]
+    doc = json.loads((tmp_path / "id" / "model.json").read_text())
+    assert doc["structure"]["complete"] is False
+    said = proc.stdout + proc.stderr
+    assert "incomplete chain with 1 joints" in said and "INCOMPLETE: joint 1 (revolute) moved" in said

@@ -318,6 +318,7 @@ def test_cli_end_to_end(tmp_path, small_recording):
     assert proc.returncode == 0, proc.stderr
     model = read_model(out / "model.json")
     assert model.structure.kind == "chain"
+    assert model.structure.complete and model.structure.incomplete == ()
     assert model.joint_types == ["revolute", "revolute"]
     assert (model.noise.sigma_m, model.noise.source) == (0.001, "given")
     joints = read_joints(out / "joints.npz")

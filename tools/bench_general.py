@@ -162,6 +162,8 @@ def run_case(seed: int, n_frames: int, scale: float = 1.0) -> dict:
                 bound=bound.tolist(),
                 sigma_mm=1000 * ident.sigma_m,
                 notes=list(ident.notes),
+                complete=ident.structure.complete,
+                incomplete=list(ident.structure.incomplete),
             )
     except Exception as exc:  # a stage that fails is a result here, not a crash of the benchmark
         out.update(error=f"{type(exc).__name__}: {exc}", bodies_ok=False, structure_ok=False)
@@ -186,6 +188,12 @@ def right(r: dict) -> bool:
     return bool(r.get("bodies_ok") and r.get("structure_ok"))
 
 
+def silently_wrong(r: dict) -> bool:
+    """Not right, yet given out as a whole chain or tree (``Structure.complete``): the worst
+    outcome, a model a user would take for the mechanism."""
+    return not right(r) and bool(r.get("complete"))
+
+
 def _ratio(r: dict) -> list[float]:
     return [a / b if b and b > 0 else float("nan") for a, b in zip(r.get("rmse", []), r.get("bound", []))]
 
@@ -204,6 +212,7 @@ def summary(rows: list[dict]) -> dict:
             "cases": len(sel),
             "excitation_ok": sum(bool(r.get("excitation_ok")) for r in sel),
             "right": len(ok),
+            "silently_wrong": sum(silently_wrong(r) for r in sel),
             "right_fraction": len(ok) / len(sel),
             "errors": sum("error" in r for r in sel),
             "median_tracks_per_moving_body": float(np.median(per_body)) if per_body else None,
@@ -227,7 +236,11 @@ def _line(r: dict) -> str:
     per_body = r.get("tracks_per_moving_body", {})
     tpb = min(per_body.values()) if per_body else float("nan")
     ratio = _ratio(r)
-    verdict = "right" if right(r) else ("ERROR " + r["error"][:60] if "error" in r else "wrong")
+    verdict = (
+        "right"
+        if right(r)
+        else ("ERROR " + r["error"][:60] if "error" in r else "WRONG, given as whole" if silently_wrong(r) else "wrong")
+    )
     bodies = f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}"
     return (
         f"{r['seed']:4d} | {r['kind']:5s} {types:4s} | {r['size'][0]}x{r['size'][1]} | {r['min_link_px']:5.1f} px | "

@@ -626,7 +626,7 @@ def general_summary(d: dict) -> list[str]:
     rows = []
     for name, a in d.items():
         if not a.get("cases"):
-            rows.append([name.replace("_", " "), "0", "", "", "", "", "", "", ""])
+            rows.append([name.replace("_", " "), "0", "", "", "", "", "", "", "", ""])
             continue
         rows.append(
             [
@@ -634,6 +634,7 @@ def general_summary(d: dict) -> list[str]:
                 str(a["cases"]),
                 str(a["excitation_ok"]),
                 f"{a['right']} ({100 * a['right_fraction']:.0f}%)",
+                str(a.get("silently_wrong", "-")),
                 str(a["errors"]),
                 _num(a.get("median_tracks_per_moving_body"), ".1f"),
                 _pct(a.get("median_purity")),
@@ -646,6 +647,7 @@ def general_summary(d: dict) -> list[str]:
         "cases",
         "excitation enough",
         "bodies, types, structure right",
+        "wrong, given as a whole chain or tree",
         "stage errors",
         "tracks per moving body a frame (median)",
         "purity",
@@ -663,7 +665,10 @@ def general_cases(rows: list) -> list[str]:
         ratio = [a / b for a, b in zip(r.get("rmse", []), r.get("bound", [])) if b]
         ok = r.get("bodies_ok") and r.get("structure_ok")
         verdict = "right" if ok else ("error: " + r["error"] if "error" in r else "wrong")
-        notes = r.get("notes") or []
+        if not ok and r.get("complete"):
+            verdict = "WRONG, given as whole"
+        # the finding against the structure first, else the last note
+        notes = (r.get("incomplete") or []) + (r.get("notes") or [])[-1:]
         cells.append(
             [
                 str(r["seed"]),
@@ -676,7 +681,7 @@ def general_cases(rows: list) -> list[str]:
                 _pct(r.get("purity")),
                 f"{r.get('n_bodies', '-')}/{r.get('n_bodies_true', '-')}",
                 _num(max(ratio) if ratio else None),
-                verdict if ok or not notes else f"{verdict}: {notes[-1]}",
+                verdict if ok or not notes else f"{verdict}: {notes[0]}",
             ]
         )
     header = [

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from obik_vision.cli.common import Viewer, add_common_args, open_viz, positive_float, print_result, progress_steps, run
-from obik_vision.diagnosis import failure_notes
+from obik_vision.diagnosis import diagnose
 from obik_vision.errors import InputError
 from obik_vision.identify.from_poses import identify_poses
 from obik_vision.identify.pipeline import IdentifySettings, identify
@@ -129,8 +129,12 @@ def identify_to_folder(
                 ident = identify(tracks, sigma, IdentifySettings(refine=o.refine))
         except InputError as exc:
             raise InputError(f"{source}: {exc}") from exc
-        failures = failure_notes(ident, tracks)  # what limits it, in words: into model.json and the log
-        ident = replace(ident, notes=ident.notes + failures)
+        # what limits it, in words: into model.json and the log; and whether the structure is whole
+        found = diagnose(ident, tracks)
+        failures = found.notes
+        ident = replace(
+            ident, notes=ident.notes + failures, structure=replace(ident.structure, incomplete=found.incomplete)
+        )
         names = joint_names(ident)
         with open_viz(viz, "obik-identify") as v, staged_dir(o.out, overwrite) as stage:
             step("model")
@@ -148,11 +152,11 @@ def identify_to_folder(
     st = ident.structure
     print_result(
         log,
-        "%s: %d bodies (%d static), %s with %d joints (%s); noise sigma %.3g mm (%s)",
+        "%s: %d bodies (%d static), %s with %d joints (%s); noise sigma %.3g mm (%s)%s",
         o.out,
         ident.clustering.n_bodies,
         len(st.static_bodies),
-        st.kind,
+        st.kind if st.complete or st.kind not in ("chain", "tree") else f"incomplete {st.kind}",
         len(st.joints),
         ", ".join(j.type for j in st.joints) or "none",
         1000 * ident.sigma_m,
@@ -162,6 +166,7 @@ def identify_to_folder(
             if ident.sigma_source == "given" and ident.sigma_data_m
             else ""
         ),
+        f"; INCOMPLETE: {st.incomplete[0]}" if st.incomplete else "",
     )
     for note in ident.notes:  # what the data could not decide is a warning; bookkeeping is not
         (log.warning if note in st.notes or note in failures else log.info)("%s", note)

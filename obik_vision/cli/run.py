@@ -247,7 +247,7 @@ class Run:
                 "noise_sigma_mm": round(1000 * ident.sigma_m, 4),
                 "noise_source": ident.sigma_source,
             }
-            undecided = list(st.notes)
+            undecided = list(st.notes) + [f"incomplete: {why}" for why in st.incomplete]
             if st.kind not in ("chain", "tree"):
                 undecided.insert(0, f"the structure is {st.kind}: no joint chain or tree to servo")
             if undecided:

@@ -214,6 +214,10 @@ class Structure:
         What the data could not decide, in words, for the model and the report.
     dof_matrix : (n + 1, n + 1) int64
         F: relative DoF between every pair of nodes (node 0 = camera), 2 meaning "2 or more".
+    incomplete : tuple of str
+        Why the model may leave out part of the mechanism or mistake a joint, from what the
+        tracks show (:func:`obik_vision.diagnosis.diagnose`): a moving region in no body, a
+        joint that barely moved. Empty when nothing says so.
     """
 
     static_bodies: tuple[int, ...]
@@ -222,6 +226,13 @@ class Structure:
     kind: str
     notes: tuple[str, ...]
     dof_matrix: np.ndarray
+    incomplete: tuple[str, ...] = ()
+
+    @property
+    def complete(self) -> bool:
+        """A whole chain or tree with nothing in the tracks against it: the only structure a
+        user may take as the mechanism (a servo, an observer of every joint)."""
+        return self.kind in ("chain", "tree") and not self.incomplete
 
 
 @dataclass(frozen=True)

@@ -118,6 +118,7 @@ def mechanism_from(ident: Identification, tracks: Tracks, tracks_path: str = "")
             kind=st.kind,
             static_bodies=tuple(int(b) for b in st.static_bodies),
             unidentified_bodies=tuple(int(b) for b in st.unidentified),
+            incomplete=tuple(st.incomplete),
             chain_order=tuple(int(j.child) for j in st.joints),
         ),
         dof_matrix=DofMatrix(tuple(node_name(n) for n in range(cl.n_bodies + 1)), np.asarray(st.dof_matrix)),
@@ -205,6 +206,8 @@ def model_dict(mechanism: Mechanism) -> dict[str, Any]:
             "root": m.structure.root,
             "static_bodies": list(m.structure.static_bodies),
             "unidentified_bodies": list(m.structure.unidentified_bodies),
+            "complete": m.structure.complete,
+            "incomplete_because": list(m.structure.incomplete),
             "chain_order": list(m.structure.chain_order),
         },
         "dof_matrix": {"nodes": list(m.dof_matrix.nodes), "F": m.dof_matrix.F.tolist()},
@@ -454,6 +457,10 @@ def parse_model(doc: Any, path: pathlib.Path | str = "model.json") -> Mechanism:
         kind=r.string(r.field(st, "kind", "structure"), "structure.kind"),
         static_bodies=body_list("static_bodies"),
         unidentified_bodies=body_list("unidentified_bodies"),
+        incomplete=tuple(
+            r.string(v, f"structure.incomplete_because[{i}]")
+            for i, v in enumerate(r.items(st.get("incomplete_because") or [], "structure.incomplete_because"))
+        ),
         chain_order=tuple(j.child for j in joints),
         root=r.string(st.get("root", "camera"), "structure.root"),
     )
