@@ -75,7 +75,12 @@ def distance_modes(
     """
     s = settings.outliers
     frames = _sample_frames(visible, s.max_frames)
-    p = np.where(visible[:, frames, None], positions[:, frames], np.nan)
+    n_all = len(visible)
+    # only points seen in min_frames of the sampled frames can be in a pair that is: the rest
+    # (image tracks that live a frame or two, thousands of them in a blurred recording) would
+    # cost N^2 T sorting for nothing
+    idx = np.flatnonzero(visible[:, frames].sum(axis=1) >= s.min_frames)
+    p = np.where(visible[idx][:, frames, None], positions[idx][:, frames], np.nan)
     n_pts, n_f = p.shape[:2]
     mode = np.full((n_pts, n_pts), np.nan)
     scale = np.full((n_pts, n_pts), np.nan)
@@ -109,9 +114,13 @@ def distance_modes(
         mode[rows] = np.where(ok, centre, np.nan)
         scale[rows] = np.where(ok, sd, np.nan)
         support[rows] = np.where(ok, (dev <= gate[..., None]).sum(axis=2) / np.maximum(n, 1), np.nan)
+    out = []
     for a in (mode, scale, support):
         np.fill_diagonal(a, np.nan)
-    return mode, scale, support
+        full = np.full((n_all, n_all), np.nan)
+        full[np.ix_(idx, idx)] = a
+        out.append(full)
+    return tuple(out)
 
 
 def wrong_observations(
