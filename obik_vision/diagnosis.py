@@ -3,7 +3,9 @@
 :func:`diagnose` reads an identification and its tracks and names what limits it, each in one
 line for the CLI, model.json and the report:
 
-- moving tracks left out of every body: "a region moving with N tracks only";
+- moving tracks left out of every body: "a region moving with N tracks only"; and those of
+  them that live where a moving body has no pose, most likely its own tracked anew: "body B has
+  no pose in N frames; ... likely its own";
 - a moving body with few tracks a frame (a pose needs three points, an estimate many more);
 - a body narrow in the image: "body B is Z px wide in the image" (tracks cannot be spaced on it);
 - a joint that barely moved: "joint J moved X degrees: excite it more".
@@ -14,7 +16,7 @@ within a few times the noise, or a part of the mechanism left out. A user then m
 as the whole mechanism. The others weaken a body's estimate, not the structure; the moving
 region's note among them, for now: image tracks of data/'s five mechanisms, identified right,
 all leave 18-62 moving tracks out of every body (on paper-2r, 20 of a link's tracks that live
-in frames where its body has too few others for a pose), so it cannot yet tell a part missing.
+in the frames where its body has no pose), so it cannot yet tell a part missing.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ MOVING_PX = 3.0
 MIN_TRACKS_PER_FRAME = 6.0
 # A body narrower than this in the image holds too few well-spaced corners (the issue's 12 px).
 MIN_WIDTH_PX = 12.0
+# Fewest tracks seen at once for a group to be taken as a body's (a pose needs three points).
+MIN_GROUP = 4
 # Least motion of a joint for its axis and values to stand out of the noise.
 MIN_TURN_RAD = np.radians(10.0)
 MIN_TRAVEL_M = 0.01
@@ -66,6 +70,8 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
             f"a region moving with {int(left_out.sum())} tracks only ({per_frame.mean():.1f} a frame, too few or "
             "too short-lived to form a body): a moving part may be missing; film it closer or longer"
         )
+        for text in _unposed_spans(ident, tracks, left_out):
+            finding(text)
     for b in range(ident.clustering.n_bodies):
         if b in st.static_bodies:
             continue
@@ -89,6 +95,35 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
     for b in st.unidentified:
         finding(f"body {b + 1} moves but no 1-DoF joint to another body explains its motion", True)
     return Diagnosis(tuple(notes), tuple(incomplete))
+
+
+def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) -> list[str]:
+    """For each moving body, the moving tracks in no body that live where it has no pose: most
+    of their frames there, ``MIN_GROUP`` of them seen at once. A link whose tracks all ended
+    (it turned its face away, blurred) and which was tracked anew is two groups of tracks that
+    never meet; no rigidity test joins them, and the later group is left out while the body
+    has no pose. Each left-out track is counted for one body."""
+    st, valid = ident.structure, ident.poses.valid
+    free = left_out.copy()
+    out = []
+    for b in range(ident.clustering.n_bodies):
+        if b in st.static_bodies or valid[:, b].all():
+            continue
+        gap = ~valid[:, b]
+        seen = tracks.visible[free]
+        mine = np.flatnonzero(free)[(seen & gap).sum(axis=1) > 0.5 * seen.sum(axis=1)]
+        at_once = tracks.visible[mine].sum(axis=0)
+        if len(mine) == 0 or at_once.max() < MIN_GROUP:
+            continue
+        free[mine] = False
+        frames = np.flatnonzero(gap & (at_once > 0))
+        out.append(
+            f"body {b + 1} has no pose in {int(gap.sum())} frames; in {len(frames)} of them (frames {frames[0]}-"
+            f"{frames[-1]}) {len(mine)} moving tracks in no body are seen, up to {int(at_once.max())} at once: "
+            "likely its own, tracks of it that never meet its others, which no rigidity test can join "
+            "(identification does not yet join one body's tracks across such a gap)"
+        )
+    return out
 
 
 def _pixel_span(tracks: Tracks) -> np.ndarray:

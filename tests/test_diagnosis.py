@@ -56,3 +56,25 @@ def test_a_chain_with_a_joint_that_barely_moved_is_written_and_said_incomplete(t
     assert doc["structure"]["complete"] is False
     said = proc.stdout + proc.stderr
     assert "incomplete chain with 1 joints" in said and "INCOMPLETE: joint 1 (revolute) moved" in said
+
+
+def test_a_link_tracked_anew_is_named_with_the_frames_its_body_has_no_pose():
+    # the link's first 20 tracks end at frame 40, its other 20 start there: two sets that never
+    # meet (image tracks of a link that turned its face away), which no rigidity test joins
+    from dataclasses import replace
+
+    world = _world((1.0, 0.1), [40, 40])
+    link = np.flatnonzero(world.body == 1)
+    visible = world.tracks.visible.copy()
+    visible[link[:20], 40:] = False
+    visible[link[20:], :40] = False
+    tracks = replace(
+        world.tracks, visible=visible, positions=np.where(visible[..., None], world.tracks.positions, np.nan)
+    )
+    ident = identify(tracks, 0.001)
+    posed = ident.poses.valid[:, 1]
+    # the later set is the body, the earlier one left out (the clustering keeps the larger group)
+    assert ident.clustering.n_bodies == 2 and posed[40:].all() and not posed[:40].any()
+    found = diagnose(ident, tracks)
+    said = [n for n in found.notes if n.startswith("body 2 has no pose in 40 frames")]
+    assert said and "(frames 0-39) 20 moving tracks in no body" in said[0], found.notes
