@@ -10,13 +10,19 @@ line for the CLI, model.json and the report:
 - a body narrow in the image: "body B is Z px wide in the image" (tracks cannot be spaced on it);
 - a joint that barely moved: "joint J moved X degrees: excite it more".
 
-A joint that barely moved, and a moving body no joint explains, also make the model incomplete
-(:attr:`~obik_vision.identify.types.Structure.incomplete`): a joint's type decided on motion
-within a few times the noise, or a part of the mechanism left out. A user then must not take it
-as the whole mechanism. The others weaken a body's estimate, not the structure; the moving
-region's note among them, for now: image tracks of data/'s five mechanisms, identified right,
-all leave 18-62 moving tracks out of every body (on paper-2r, 20 of a link's tracks that live
-in the frames where its body has no pose), so it cannot yet tell a part missing.
+Three findings make the model incomplete
+(:attr:`~obik_vision.identify.types.Structure.incomplete`), and a user then must not take it
+as the whole mechanism:
+
+- a joint that barely moved (its type decided on motion within a few times the noise);
+- a moving body no joint explains;
+- moving tracks in no body, beyond those a body's gap claims, that follow no body's motion:
+  "N moving tracks ... follow no body's motion: a moving part is missing from the model".
+
+The moving region's note alone is not one of them: image tracks of data/'s five mechanisms,
+identified right, all leave 18-62 moving tracks out of every body, most of them a body's own
+tracks in frames where it has no pose (on paper-2r, 20 of the first link's, checked against
+the simulator's body ids). The other findings weaken a body's estimate, not the structure.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from obik_vision.identify.attach import body_noise, motion_residuals
+from obik_vision.identify.settings import DEFAULT_SETTINGS
 from obik_vision.identify.types import Identification
 from obik_vision.tracks import Tracks
 
@@ -37,6 +45,12 @@ MIN_TRACKS_PER_FRAME = 6.0
 MIN_WIDTH_PX = 12.0
 # Fewest tracks seen at once for a group to be taken as a body's (a pose needs three points).
 MIN_GROUP = 4
+# A track no body's motion explains to within this many times the body's noise is on none of
+# them; this many such tracks (two bodies' worth) are a moving part the model lacks. Image
+# tracks of data/'s five mechanisms and of a random one, identified right, leave 0-3 such
+# tracks; random mechanisms missing a link, 9-275 (issue #15's notes).
+UNEXPLAINED_FACTOR = 10.0
+MISSING_TRACKS = 2 * DEFAULT_SETTINGS.clustering.min_body_points
 # Least motion of a joint for its axis and values to stand out of the noise.
 MIN_TURN_RAD = np.radians(10.0)
 MIN_TRAVEL_M = 0.01
@@ -70,8 +84,17 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
             f"a region moving with {int(left_out.sum())} tracks only ({per_frame.mean():.1f} a frame, too few or "
             "too short-lived to form a body): a moving part may be missing; film it closer or longer"
         )
-        for text in _unposed_spans(ident, tracks, left_out):
+        spans, rest = _unposed_spans(ident, tracks, left_out)
+        for text in spans:
             finding(text)
+        unexplained = _unexplained(ident, tracks, rest)
+        if len(unexplained) >= MISSING_TRACKS:
+            finding(
+                f"{len(unexplained)} moving tracks, each seen in {DEFAULT_SETTINGS.attach.min_attach_frames} frames "
+                f"or more, follow no body's motion (none within {UNEXPLAINED_FACTOR:g} times its noise): a moving "
+                "part is missing from the model; film it closer, slower or longer",
+                True,
+            )
     for b in range(ident.clustering.n_bodies):
         if b in st.static_bodies:
             continue
@@ -97,12 +120,13 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
     return Diagnosis(tuple(notes), tuple(incomplete))
 
 
-def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) -> list[str]:
+def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) -> tuple[list[str], np.ndarray]:
     """For each moving body, the moving tracks in no body that live where it has no pose: most
     of their frames there, ``MIN_GROUP`` of them seen at once. A link whose tracks all ended
     (it turned its face away, blurred) and which was tracked anew is two groups of tracks that
     never meet; no rigidity test joins them, and the later group is left out while the body
-    has no pose. Each left-out track is counted for one body."""
+    has no pose. Each left-out track is counted for one body. Returns the notes and the
+    left-out tracks no body claimed (N,) bool."""
     st, valid = ident.structure, ident.poses.valid
     free = left_out.copy()
     out = []
@@ -123,7 +147,21 @@ def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) 
             "likely its own, tracks of it that never meet its others, which no rigidity test can join "
             "(identification does not yet join one body's tracks across such a gap)"
         )
-    return out
+    return out, free
+
+
+def _unexplained(ident: Identification, tracks: Tracks, candidates: np.ndarray) -> np.ndarray:
+    """Indices of the ``candidates`` (N,) bool seen in ``attach.min_attach_frames`` frames or more
+    that no body's motion explains: their RMS residual under each body's poses (each at its best
+    place on that body, ``attach.motion_residuals``) beyond ``UNEXPLAINED_FACTOR`` times that
+    body's noise, or no frames shared with its poses."""
+    s = DEFAULT_SETTINGS
+    idx = np.flatnonzero(candidates & (tracks.visible.sum(axis=1) >= s.attach.min_attach_frames))
+    if len(idx) == 0 or ident.clustering.n_bodies == 0:
+        return idx
+    noise = body_noise(ident.poses, ident.sigma_m, s)
+    rms = np.sqrt(motion_residuals(tracks.positions, tracks.visible, idx, ident.poses, s))
+    return idx[(rms > UNEXPLAINED_FACTOR * noise[None]).all(axis=1)]
 
 
 def _pixel_span(tracks: Tracks) -> np.ndarray:

@@ -78,3 +78,27 @@ def test_a_link_tracked_anew_is_named_with_the_frames_its_body_has_no_pose():
     found = diagnose(ident, tracks)
     said = [n for n in found.notes if n.startswith("body 2 has no pose in 40 frames")]
     assert said and "(frames 0-39) 20 moving tracks in no body" in said[0], found.notes
+
+
+def test_a_link_whose_tracks_are_too_short_lived_to_cluster_makes_the_chain_incomplete():
+    # the second link's 30 tracks live 8 frames each: too short for the clustering's core, so
+    # the first link and the ground alone are found, a chain; the link's tracks follow neither
+    from dataclasses import replace
+
+    joints = (
+        SyntheticJoint(0, "revolute", Y, np.array([0.0, 0.0, 1.5])),
+        SyntheticJoint(1, "revolute", np.array([1.0, 0.0, 0.0]), np.array([0.2, 0.0, 1.5])),
+    )
+    world = synthetic_world(joints, [40, 40, 30], 60, np.random.default_rng(0), sigma_m=0.001, amplitude=(1.0, 0.1))
+    visible = world.tracks.visible.copy()
+    starts = np.random.default_rng(1).integers(0, 52, size=30)
+    for i, s in zip(np.flatnonzero(world.body == 2), starts):
+        visible[i, :s] = visible[i, s + 8 :] = False
+    tracks = replace(
+        world.tracks, visible=visible, positions=np.where(visible[..., None], world.tracks.positions, np.nan)
+    )
+    ident = identify(tracks, 0.001)
+    assert ident.clustering.n_bodies == 2 and ident.structure.kind == "chain"
+    found = diagnose(ident, tracks)
+    assert len(found.incomplete) == 1 and "follow no body's motion" in found.incomplete[0], found.notes
+    assert "a moving part is missing from the model" in found.incomplete[0]
