@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from obik_vision.identify.clustering import adjusted_rand_index
+from obik_vision.identify.noise import NoiseModel
 from obik_vision.identify.types import Identification
 from obik_vision.mechanism import Mechanism
 from obik_vision.sim.groundtruth import GroundTruth
@@ -233,19 +234,27 @@ def keypoint_jacobians(scene: Scene, gt: GroundTruth, k: int, points: np.ndarray
     return out
 
 
-def cramer_rao_std(scene: Scene, gt: GroundTruth, sigma_m: float) -> np.ndarray:
+def cramer_rao_std(scene: Scene, gt: GroundTruth, sigma_m: float | NoiseModel) -> np.ndarray:
     """(T, J) lower bound on the std of each joint value per frame (rad or m); NaN where unobservable.
 
     The bound for an estimator that knows the kinematic model and the keypoints' positions on
     their bodies: what any camera-only estimate of the joints from these keypoints, with
-    isotropic noise sigma per axis, cannot beat.
+    isotropic noise per axis, cannot beat: ``sigma_m`` for every keypoint, or a noise model's
+    at each keypoint's true depth in each frame (noise that grows with depth: each keypoint's
+    information is weighed by its own 1 / sigma^2).
     """
+    noise = NoiseModel.of(sigma_m)
     d = mujoco.MjData(scene.model)
     n_frames, n_j = gt.joint_values.shape
     out = np.full((n_frames, n_j), np.nan)
     for k in range(n_frames):
-        J = keypoint_jacobians(scene, gt, k, np.flatnonzero(gt.keypoints_visible[:, k]), d)
-        info = np.einsum("nij,nik->jk", J, J) / max(sigma_m, 1e-12) ** 2
+        seen = np.flatnonzero(gt.keypoints_visible[:, k])
+        J = keypoint_jacobians(scene, gt, k, seen, d)
+        if noise.depth is None:
+            info = np.einsum("nij,nik->jk", J, J) / max(noise.sigma_m, 1e-12) ** 2
+        else:
+            w = 1.0 / np.maximum(noise.at(gt.keypoints_cam[seen, k, 2]), 1e-12) ** 2
+            info = np.einsum("n,nij,nik->jk", w, J, J)
         observable = np.abs(info).sum(axis=1) > 0
         if observable.any():
             sub = np.ix_(observable, observable)

@@ -32,30 +32,98 @@ cluster has its poses:
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from obik_vision.identify.noise import NoiseModel
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, Clustering, PairMotion
 
 
-def body_noise(poses: BodyPoses, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
+def body_noise(
+    poses: BodyPoses, sigma_m: NoiseModel | float, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> np.ndarray:
     """(B,) noise per axis of each body's points, from its pose fits (``attach.body_noise_quantile``
-    of the per-frame variances); at least ``sigma_m``."""
+    of the per-frame variances); at least the model's noise at its points' depths (``sigma_m``
+    where the noise does not grow with depth)."""
     n = poses.n_visible.astype(float)
     dof = 3 * n - 6
     ok = poses.valid & (dof > 0) & np.isfinite(poses.rms_residual_m)
     with np.errstate(invalid="ignore", divide="ignore"):
         var = np.where(ok, poses.rms_residual_m**2 * n / np.maximum(dof, 1), np.nan)
-    out = np.full(var.shape[1], float(sigma_m))
+    out = NoiseModel.of(sigma_m).body_sigma_m(poses)
     for b in range(var.shape[1]):
         v = var[ok[:, b], b]
         if len(v):
-            out[b] = max(float(sigma_m), float(np.sqrt(np.quantile(v, settings.attach.body_noise_quantile))))
+            out[b] = max(float(out[b]), float(np.sqrt(np.quantile(v, settings.attach.body_noise_quantile))))
     return out
+
+
+@dataclass(frozen=True)
+class Jitter:
+    """How a body's pose scatters from frame to frame (see :func:`body_jitter`).
+
+    Attributes
+    ----------
+    rms_m, rms_rad : float
+        The scatter per coordinate of its centroid (metres) and of its rotation (radians), as
+        white jitter of that RMS would give.
+    ratio : float
+        The larger of the two over what its points' noise predicts.
+    extra_m, extra_rad : float
+        The part beyond that prediction (0 where none): the body's own jitter.
+    """
+
+    rms_m: float
+    rms_rad: float
+    ratio: float
+    extra_m: float
+    extra_rad: float
+
+
+def body_jitter(
+    poses: BodyPoses, b: int, body_sigma_m: float, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> Jitter | None:
+    """Body b's pose jitter, where it holds still relative to the camera (not ``_moved``) in
+    ``joints.min_pair_frames`` runs of three consecutive posed frames or more; None elsewhere.
+
+    All of a body's points share this error (a depth frame's offset, a blurred frame's shift),
+    which neither the rigid distances nor the pose fits' residuals can see. It is read from the
+    second differences of the pose over frames, whose variance is 6 times a white jitter's,
+    against what the points' noise ``body_sigma_m`` predicts for each pose (sigma / sqrt(n) at
+    the centroid, and the poses' rotation std, made from ``sigma_m``, scaled to it): a joint's
+    smooth motion, left in a body that barely moves, hardly shows in them.
+    """
+    valid = poses.valid[:, b]
+    k = np.flatnonzero(valid[1:-1] & valid[:-2] & valid[2:]) + 1
+    if len(k) < settings.joints.min_pair_frames or _moved(poses, b, valid, settings):
+        return None
+    T = poses.T_cam_from_ref[:, b]
+    shape = poses.reference[b]
+    c = shape[np.isfinite(shape).all(axis=1)].mean(axis=0)
+    u = np.einsum("tij,j->ti", np.nan_to_num(T[:, :3, :3]), c) + np.nan_to_num(T[:, :3, 3])
+    rv = np.zeros((len(valid), 3))
+    rv[valid] = Rotation.from_matrix(T[valid, :3, :3]).as_rotvec()
+    t_pred = body_sigma_m**2 / np.maximum(poses.n_visible[:, b], 1)
+    r_pred = (poses.rot_std_rad[:, b] * body_sigma_m / max(sigma_m, 1e-12)) ** 2
+
+    def second(x: np.ndarray) -> np.ndarray:
+        return x[k + 1] - 2 * x[k] + x[k - 1]
+
+    obs_t, obs_r = float((second(u) ** 2).mean()), float((second(rv) ** 2).mean())  # per coordinate
+    pred_t = float(np.mean(t_pred[k - 1] + 4 * t_pred[k] + t_pred[k + 1]))
+    pred_r = float(np.mean(r_pred[k - 1] + 4 * r_pred[k] + r_pred[k + 1]))
+    ratio = max(np.sqrt(obs_t / max(pred_t, 1e-30)), np.sqrt(obs_r / max(pred_r, 1e-30)))
+    return Jitter(
+        float(np.sqrt(obs_t / 6)),
+        float(np.sqrt(obs_r / 6)),
+        float(ratio),
+        float(np.sqrt(max(obs_t - pred_t, 0.0) / 6)),
+        float(np.sqrt(max(obs_r - pred_r, 0.0) / 6)),
+    )
 
 
 def moving_noise(poses: BodyPoses, noise: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> float:
@@ -227,7 +295,7 @@ def fragments(
     clustering: Clustering,
     poses: BodyPoses,
     new: np.ndarray,
-    sigma_m: float,
+    sigma_m: NoiseModel | float,
     settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> np.ndarray:
     """Which of the bodies ``new`` are fragments of another: most of their points follow an
@@ -353,7 +421,7 @@ def off_body_members(
     poses: BodyPoses,
     noise_m: np.ndarray,
     bodies,
-    sigma_m: float,
+    sigma_m: NoiseModel | float,
     settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> np.ndarray:
     """Members of ``bodies`` on no body's motion: a track sliding along an edge or at an
@@ -387,7 +455,9 @@ def off_body_members(
             labels = np.full(len(clustering.labels), -1, np.int64)
             labels[others] = 0
             alone = replace(clustering, labels=labels)
-            without = body_poses(positions, visible, alone, sigma_m, poses.reference_frame, settings)
+            without = body_poses(
+                positions, visible, alone, NoiseModel.of(sigma_m).sigma_m, poses.reference_frame, settings
+            )
             W, r = _free_point_residuals(positions, visible, np.array([worst]), without, 0)
             if W.sum() < s.min_attach_frames:
                 break

@@ -20,7 +20,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from obik_vision.identify.attach import body_jitter
 from obik_vision.identify.evidence import noise_evidence, relation_evidence
+from obik_vision.identify.noise import NoiseModel
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, PairMotion
 
@@ -56,9 +58,21 @@ def relative_motion(poses: BodyPoses, l: int, m: int):  # noqa: E741 - the paper
     return frames, M[:, :3, :3], u, rot_std[frames, l], rot_std[frames, m], c_m, c_l
 
 
+def _jitter(poses: BodyPoses, node: int, body_sigma_m: float, noise: NoiseModel, settings: IdentifySettings):
+    """(translation per axis m, rotation per axis rad) of node's own pose jitter that its
+    relations add to their noise (``attach.body_jitter``): zero for the camera, for a model
+    without jitter, and for a body whose jitter is under ``noise.jitter_ratio`` of its points'."""
+    if node == 0 or not noise.jitter:
+        return 0.0, 0.0
+    jit = body_jitter(poses, node - 1, body_sigma_m, noise.sigma_m, settings)
+    if jit is None or jit.ratio < settings.noise.jitter_ratio:
+        return 0.0, 0.0
+    return jit.extra_m, jit.extra_rad
+
+
 def analyse_pair(
     poses: BodyPoses,
-    sigma_m: float,
+    sigma_m: NoiseModel | float,
     l: int,  # noqa: E741 - the paper's names
     m: int,
     body_sigma_m: np.ndarray | None = None,
@@ -67,11 +81,18 @@ def analyse_pair(
 ) -> PairMotion:
     """Classify the relative motion of node m seen from node l.
 
-    ``body_sigma_m`` (B,) is each body's own noise (see ``attach.body_noise``); by default every
-    body's points have ``sigma_m``. ``revolute``: the best revolute joint whatever the ranks
-    (its singular values say how far from one it is), for a relation only near 1-DoF
+    ``sigma_m``: the noise (a model, or one sigma per axis, metres: what the poses' rotation std
+    was predicted from). ``body_sigma_m`` (B,) is each body's own noise (see
+    ``attach.body_noise``); by default every body's points have the model's noise at their
+    depths. Each body's own pose jitter, where the model measures it, adds to the relative
+    pose's predicted noise. ``revolute``: the best revolute joint whatever the ranks (its
+    singular values say how far from one it is), for a relation only near 1-DoF
     (``near_revolute``). ``settings.joints``: the rank threshold and the frames a test needs.
     """
+    noise = NoiseModel.of(sigma_m)
+    sigma_m = noise.sigma_m
+    if body_sigma_m is None and noise.depth is not None:
+        body_sigma_m = noise.body_sigma_m(poses)
     frames, R, u, rs_l, rs_m, c_m, c_l = relative_motion(poses, l, m)
     sig_l = sig_m = sigma_m
     if body_sigma_m is not None:
@@ -89,9 +110,19 @@ def analyse_pair(
     shape_m = poses.reference[m - 1]
     shape_m = shape_m[np.isfinite(shape_m).all(axis=1)]
     radius_m = np.sqrt(((shape_m - c_m) ** 2).sum(axis=1).mean()) if len(shape_m) else 0.0
-    sig_rot = np.sqrt(rs_l**2 + rs_m**2)
+    jt_l, jr_l = _jitter(poses, l, sig_l, noise, settings)
+    jt_m, jr_m = _jitter(poses, m, sig_m, noise, settings)
+    sig_rot = np.sqrt(rs_l**2 + rs_m**2 + jr_l**2 + jr_m**2)
     lever = np.linalg.norm(c_m - c_l) if l != 0 else 0.0
-    sig_u = np.sqrt(sig_m**2 / n_m + sig_l**2 / n_l + (lever * rs_l) ** 2 + (radius_m * rs_m) ** 2)
+    sig_u = np.sqrt(
+        sig_m**2 / n_m
+        + sig_l**2 / n_l
+        + (lever * rs_l) ** 2
+        + (radius_m * rs_m) ** 2
+        + jt_l**2
+        + jt_m**2
+        + (lever * jr_l) ** 2
+    )
     rotvec = Rotation.from_matrix(R).as_rotvec()
     tau = settings.joints.rank_factor * (np.sqrt(K) + np.sqrt(3))
     # Centred over frames: the reference shapes carry the reference frame's own pose error, a
@@ -169,7 +200,7 @@ def near_revolute(p: PairMotion, settings: IdentifySettings = DEFAULT_SETTINGS) 
 
 def analyse_all_pairs(
     poses: BodyPoses,
-    sigma_m: float,
+    sigma_m: NoiseModel | float,
     body_sigma_m: np.ndarray | None = None,
     settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> tuple[PairMotion, ...]:

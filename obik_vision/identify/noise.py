@@ -4,13 +4,16 @@ The paper suggests measuring the noise on a static scene; a recording usually ho
 static background. A static point's positions over time scatter by the noise alone, so its
 per-axis temporal variance estimates sigma^2; moving points scatter by orders of magnitude more.
 
-Two parts of the noise that one sigma does not show are measured too, and reported:
+Two parts of the noise that one sigma does not show are measured too, and every test of
+identification uses them where the data shows them (:class:`NoiseModel`):
 
 - noise that grows with depth (a depth camera's error is ``c z^2``): the static points' variances
-  fitted as ``a^2 + (c z^2)^2`` over their depths (:func:`depth_noise`);
+  fitted as ``a^2 + (c z^2)^2`` over their depths (:func:`depth_noise`); each point is then
+  tested on the noise at its own depth, each body on that at its points' depths;
 - body-level jitter, an error all of a body's points share (a depth frame's offset, a blurred
-  frame's shift): the static ground's pose over time, against what its points' own noise
-  predicts (:func:`pose_jitter`). Rigid distances cannot see it.
+  frame's shift): the pose of a body that holds still, frame to frame, against what its points'
+  noise predicts (``attach.body_jitter``); rigid distances and pose fits cannot see it, and it is
+  added to the predicted noise of every relative pose of that body (``joints``).
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import nnls
-from scipy.spatial.transform import Rotation
 
 from obik_vision.errors import InputError
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
@@ -94,12 +96,16 @@ class DepthNoise:
     coefficient_per_m : float, c
     depths_m : (2,) float, the static points' depth range it was fitted over
     n_points : int
+    quantile_factor : float
+        The ``noise.noise_quantile`` of the static points' standard deviations over the fit's at
+        their depths: what the tests take at a depth, as one sigma takes that quantile of all.
     """
 
     floor_m: float
     coefficient_per_m: float
     depths_m: tuple[float, float]
     n_points: int
+    quantile_factor: float = 1.0
 
     def sigma_m(self, z_m: np.ndarray | float) -> np.ndarray:
         """Noise per axis at depth z."""
@@ -112,7 +118,8 @@ class DepthNoise:
             f"the noise grows with depth: {1000 * float(self.sigma_m(lo)):.3g} mm a coordinate at {lo:.2f} m, "
             f"{1000 * float(self.sigma_m(hi)):.3g} mm at {hi:.2f} m (sqrt(a^2 + (c z^2)^2), a = "
             f"{1000 * self.floor_m:.3g} mm, c = {1000 * self.coefficient_per_m:.3g} mm/m^2, "
-            f"from {self.n_points} static points)"
+            f"from {self.n_points} static points); every point is tested on the noise at its depth "
+            f"({self.quantile_factor:.2g} times the fit: the static points' high quantile about it)"
         )
 
 
@@ -121,8 +128,9 @@ def depth_noise(
 ) -> DepthNoise | None:
     """The static points' noise against their depth (see :class:`DepthNoise`); None where they
     span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with it
-    (c = 0). Fitted by non-negative least squares on the variances, reweighted twice by the
-    fit's own variance at each point (a variance's spread is proportional to itself)."""
+    by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on the
+    variances, reweighted twice by the fit's own variance at each point (a variance's spread is
+    proportional to itself)."""
     try:
         static, var, z = _static_points(positions, visible, settings)
     except InputError:
@@ -133,32 +141,91 @@ def depth_noise(
     if len(v) < settings.noise.min_static_points or z.max() < settings.noise.min_depth_ratio * z.min():
         return None
     A = np.stack([np.ones_like(z), z**4], axis=1)
-    w = np.full(len(v), 1.0 / max(float(np.median(v)), 1e-24))
-    for _ in range(3):
-        coef = nnls(A * w[:, None], v * w)[0]
-        w = 1.0 / np.maximum(A @ coef, 1e-24)
-    if coef[1] <= 0:
+    # started weighed by each point's own variance, which the few barely-moving ones cannot pull up
+    w = 1.0 / np.maximum(v, 1e-24)
+    keep = np.ones(len(v), bool)
+    for _ in range(4):
+        coef = nnls(A[keep] * w[keep, None], v[keep] * w[keep])[0]
+        fit = np.maximum(A @ coef, 1e-24)
+        w = 1.0 / fit
+        # a point of a link that barely moved passes for static, its variance its motion's:
+        # beyond depth_fit_trim times the fit at its depth, it is left out of the next fit
+        trimmed = v <= settings.noise.depth_fit_trim * fit
+        if trimmed.sum() >= settings.noise.min_static_points:
+            keep = trimmed
+    v, z, fit = v[keep], z[keep], fit[keep]
+    # Points equally noisy at every depth fit a small c by chance (their variances scatter by
+    # texture and by chance): growth below min_depth_growth across the points is no model.
+    if coef[1] <= 0 or fit.max() < settings.noise.min_depth_growth**2 * fit.min():
         return None
-    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), (float(z.min()), float(z.max())), len(v))
+    factor = float(np.sqrt(np.quantile(v / fit, settings.noise.noise_quantile)))
+    lo_hi = (float(z.min()), float(z.max()))
+    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), lo_hi, len(v), factor)
 
 
-def pose_jitter(poses: BodyPoses, body: int, sigma_m: float) -> tuple[float, float, float]:
-    """How a body that does not move (the static ground) jitters over the frames: (RMS per axis
-    of its centroid's displacement, metres; of its rotation, radians; that over what its points'
-    noise ``sigma_m`` predicts for a pose of its points, sigma / sqrt(n) and the poses' rotation
-    std, the larger of the two ratios). All of a body's points share this error, which the rigid
-    distances cannot see; a ratio well above 1 is jitter of the body's own."""
-    valid = poses.valid[:, body]
-    T = poses.T_cam_from_ref[valid, body]
-    shape = poses.reference[body]
-    c = shape[np.isfinite(shape).all(axis=1)].mean(axis=0)
-    u = T[:, :3, :3] @ c + T[:, :3, 3]
-    rv = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
-    t_rms = float(np.sqrt(((u - u.mean(axis=0)) ** 2).mean()))
-    r_rms = float(np.sqrt(((rv - rv.mean(axis=0)) ** 2).mean()))
-    t_pred = float(np.sqrt(np.mean(sigma_m**2 / np.maximum(poses.n_visible[valid, body], 1))))
-    r_pred = float(np.sqrt(np.mean(poses.rot_std_rad[valid, body] ** 2)))
-    return t_rms, r_rms, max(t_rms / max(t_pred, 1e-12), r_rms / max(r_pred, 1e-12))
+@dataclass(frozen=True)
+class NoiseModel:
+    """The keypoint noise every statistical test of identification is stated in.
+
+    One figure where the data shows no more; where the static points show the noise growing with
+    depth (:func:`depth_noise`), the noise at each point's depth. Body-level jitter is measured
+    on the bodies' poses as they are found (``attach.body_jitter``, where ``jitter``), since the
+    bodies are not known when the model is made.
+
+    Attributes
+    ----------
+    sigma_m : float
+        Noise per axis, metres: given, or estimated (:func:`estimate_noise`,
+        :func:`estimate_noise_from_pairs`); the one figure of the poses' own predictions.
+    depth : DepthNoise, optional
+    jitter : bool
+        Whether relations add the measured pose jitter of their bodies to their predicted noise
+        (off for a bare sigma: the long recordings' windows, which hold no ground of their own).
+    """
+
+    sigma_m: float
+    depth: DepthNoise | None = None
+    jitter: bool = False
+
+    @staticmethod
+    def of(noise: NoiseModel | float) -> NoiseModel:
+        """``noise`` as a model: a bare sigma is that sigma at every depth, without jitter."""
+        return noise if isinstance(noise, NoiseModel) else NoiseModel(float(noise))
+
+    def at(self, z_m: np.ndarray | float) -> np.ndarray:
+        """Noise per axis at depth(s) z (``sigma_m`` where no depth model, or no depth)."""
+        z = np.asarray(z_m, float)
+        if self.depth is None:
+            return np.full(z.shape, self.sigma_m)
+        ok = np.isfinite(z) & (z > 0)
+        return np.where(ok, self.depth.quantile_factor * self.depth.sigma_m(np.where(ok, z, 1.0)), self.sigma_m)
+
+    def point_sigma_m(self, positions: np.ndarray, visible: np.ndarray) -> np.ndarray:
+        """(N,) each point's noise at its mean depth over the frames it is seen in."""
+        with np.errstate(invalid="ignore"):
+            n = visible.sum(axis=1)
+            z = np.where(visible, positions[..., 2], 0.0).sum(axis=1) / np.where(n > 0, n, np.nan)
+        return self.at(z)
+
+    def body_sigma_m(self, poses: BodyPoses) -> np.ndarray:
+        """(B,) each body's noise: the RMS over its points of their noise at their depth in the
+        reference frame (``sigma_m`` itself where no depth model)."""
+        out = np.full(len(poses.reference), self.sigma_m)
+        if self.depth is None:
+            return out
+        for b, shape in enumerate(poses.reference):
+            z = shape[np.isfinite(shape).all(axis=1), 2]
+            if len(z):
+                out[b] = float(np.sqrt(np.mean(self.at(z) ** 2)))
+        return out
+
+
+def noise_model(
+    positions: np.ndarray, visible: np.ndarray, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> NoiseModel:
+    """The model of identification's short recordings: ``sigma_m``, the static points' growth with
+    depth where they show it, and the bodies' jitter measured where they show it."""
+    return NoiseModel(float(sigma_m), depth_noise(positions, visible, settings), jitter=True)
 
 
 def estimate_noise_from_pairs(std_m: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> float:
@@ -190,20 +257,28 @@ def noise_notes(
     visible: np.ndarray,
     poses: BodyPoses,
     static_bodies: tuple[int, ...],
-    sigma_m: float,
+    noise: NoiseModel,
+    body_sigma_m: np.ndarray,
     settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> list[str]:
     """The parts of the noise one sigma leaves out, measured on the data, in words: its growth
-    with depth, and each static body's pose jitter against its points' noise ``sigma_m``."""
-    out = []
-    depth = depth_noise(positions, visible, settings)
-    if depth is not None:
-        out.append(depth.words())
+    with depth, and each static body's pose jitter against its points' noise ``body_sigma_m``
+    (B,), and whether the tests used them."""
+    from obik_vision.identify.attach import body_jitter
+
+    out = [] if noise.depth is None else [noise.depth.words()]
     for b in static_bodies:
-        if poses.valid[:, b].sum() >= settings.joints.min_pair_frames:
-            t, r, ratio = pose_jitter(poses, b, sigma_m)
-            out.append(
-                f"static body {b}'s pose jitters by {1000 * t:.3g} mm and {1000 * r:.3g} mrad RMS a coordinate "
-                f"over the frames, {ratio:.2g} times what its points' noise predicts"
+        jit = body_jitter(poses, b, float(body_sigma_m[b]), noise.sigma_m, settings)
+        if jit is None:
+            continue
+        used = noise.jitter and jit.ratio >= settings.noise.jitter_ratio
+        out.append(
+            f"static body {b}'s pose jitters by {1000 * jit.rms_m:.3g} mm and {1000 * jit.rms_rad:.3g} mrad RMS a "
+            f"coordinate from frame to frame, {jit.ratio:.2g} times what its points' noise predicts"
+            + (
+                f": {1000 * jit.extra_m:.3g} mm and {1000 * jit.extra_rad:.3g} mrad of its own, added to its relations' noise"
+                if used
+                else ""
             )
+        )
     return out

@@ -22,7 +22,13 @@ from obik_vision.identify.attach import (
 )
 from obik_vision.identify.clustering import cluster_points
 from obik_vision.identify.joints import analyse_all_pairs, analyse_pair, near_revolute
-from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs, noise_notes
+from obik_vision.identify.noise import (
+    NoiseModel,
+    estimate_noise,
+    estimate_noise_from_pairs,
+    noise_model,
+    noise_notes,
+)
 from obik_vision.identify.numbering import number_bodies
 from obik_vision.identify.poses import body_poses
 from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
@@ -81,17 +87,21 @@ def _checked_sigma(given: float, stats, scales: np.ndarray | None, settings: Ide
 
 
 def _motions(pos, vis, clustering, sigma_m, ref, settings):
-    """Poses of the bodies, each body's own noise, and every pair's relative motion."""
-    poses = body_poses(pos, vis, clustering, sigma_m, ref, settings)
+    """Poses of the bodies, each body's own noise, and every pair's relative motion (``sigma_m``:
+    the noise model, or one sigma)."""
+    poses = body_poses(pos, vis, clustering, NoiseModel.of(sigma_m).sigma_m, ref, settings)
     noise = body_noise(poses, sigma_m, settings)
     return poses, noise, analyse_all_pairs(poses, sigma_m, noise, settings)
 
 
-def _find_bodies(pos, vis, stats, sigma_m, settings):
+def _find_bodies(pos, vis, stats, model: NoiseModel, settings):
     """Cluster the used points, then (robust) join fragments and attach the points left out."""
     notes = []
     min_points = settings.clustering.min_body_points
-    dis = dissimilarities(stats, sigma_m, point_noise(stats, sigma_m, settings) if settings.robust else None, settings)
+    # each point tested on the noise at its depth where the noise grows with depth, else on one sigma
+    at_depth = model.sigma_m if model.depth is None else model.point_sigma_m(pos, vis)[stats.used]
+    own = point_noise(stats, at_depth, settings) if settings.robust else None if model.depth is None else at_depth
+    dis = dissimilarities(stats, model.sigma_m, own, settings)
     clustering = cluster_points(stats, dis, settings)
     if len(clustering.discarded):
         notes.append(
@@ -101,11 +111,12 @@ def _find_bodies(pos, vis, stats, sigma_m, settings):
     if clustering.n_bodies == 0:
         raise InputError(f"no rigid group of {min_points} or more points was found")
     poses = body_poses(pos, vis, clustering, dis.sigma_m, settings=settings)
-    noise = body_noise(poses, dis.sigma_m, settings) if settings.robust else None
-    pairs = analyse_all_pairs(poses, dis.sigma_m, noise, settings)
+    floored = replace(model, sigma_m=float(dis.sigma_m))
+    noise = body_noise(poses, floored, settings) if settings.robust else None
+    pairs = analyse_all_pairs(poses, floored, noise, settings)
     if settings.robust:
         clustering, poses, noise, pairs, merged, attached = _join_and_attach(
-            pos, vis, clustering, poses, noise, pairs, dis.sigma_m, None, settings
+            pos, vis, clustering, poses, noise, pairs, floored, None, settings
         )
         if merged:
             notes.append(f"{merged} clusters joined to others they move rigidly with (on their own noise)")
@@ -140,7 +151,8 @@ def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
         # keep, nor the noisiest body's, which can be a mixture loose enough to let two links'
         # leftovers join.
         try:
-            sig, own = _leftover_noise(stats, sub, left, max(sigma_m, moving_noise(poses, noise, settings)), settings)
+            floor = max(NoiseModel.of(sigma_m).sigma_m, moving_noise(poses, noise, settings))
+            sig, own = _leftover_noise(stats, sub, left, floor, settings)
         except InputError:
             break
         dis = dissimilarities(sub, sig, own, settings)
@@ -152,7 +164,7 @@ def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
         inb = cl.labels >= 0
         labels[left[inb]] = n0 + cl.labels[inb]
         trial = replace(clustering, labels=labels)
-        trial_poses = body_poses(pos, vis, trial, sigma_m, ref, settings)
+        trial_poses = body_poses(pos, vis, trial, NoiseModel.of(sigma_m).sigma_m, ref, settings)
         frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), sigma_m, settings)
         labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
         if (labels >= n0).sum() == 0:
@@ -211,7 +223,9 @@ def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, se
     return clustering, poses, noise, pairs, n_merged, int((clustering.labels >= 0).sum()) - n_in_bodies
 
 
-def _check_explained(poses, sigma_m: float, settings: IdentifySettings, static: tuple[int, ...] = ()) -> None:
+def _check_explained(
+    poses, sigma_m: NoiseModel | float, settings: IdentifySettings, static: tuple[int, ...] = ()
+) -> None:
     """InputError where a body's points do not move as one: its pose fits leave them, in the
     median frame, ``structure.max_rms_factor`` times their 3D noise (sqrt(3) sigma) or more, and
     as many times the moving bodies' own level (their lower median). Bodies that mix points of
@@ -224,15 +238,17 @@ def _check_explained(poses, sigma_m: float, settings: IdentifySettings, static: 
     with the noise alone... and with itself, so only a second moving body can show it mixed.)
     Or where its robust pose fits set aside ``structure.max_rejected_fraction`` of its points
     or more in the median frame: they fit the largest group that moves as one, and leave a
-    mixed body's other points out, with small residuals on the rest."""
+    mixed body's other points out, with small residuals on the rest. (Each body's noise is the
+    model's at its points' depths, ``sigma_m`` where the noise does not grow with depth.)"""
     typical = np.full(poses.valid.shape[1], np.nan)
     for b in range(poses.valid.shape[1]):
         r = poses.rms_residual_m[poses.valid[:, b], b]
         if len(r):
             typical[b] = float(np.median(r))
-    noise = np.sqrt(3.0) * sigma_m
+    sigma = NoiseModel.of(sigma_m).body_sigma_m(poses)
+    noise = np.sqrt(3.0) * sigma
     moving = np.array([b not in static for b in range(len(typical))]) & np.isfinite(typical)
-    level = max(noise, float(np.percentile(typical[moving], 50, method="lower"))) if moving.any() else noise
+    level = np.maximum(noise, float(np.percentile(typical[moving], 50, method="lower"))) if moving.any() else noise
     for b in range(len(typical)):
         valid = poses.valid[:, b]
         seen = poses.n_visible[valid, b] + poses.n_rejected[valid, b]
@@ -245,8 +261,8 @@ def _check_explained(poses, sigma_m: float, settings: IdentifySettings, static: 
     for b in np.flatnonzero(typical > settings.structure.max_rms_factor * level):
         raise InputError(
             f"cannot decide: body {b}'s pose fits leave its points {1000 * typical[b]:.3g} mm RMS in the median "
-            f"frame, {typical[b] / noise:.0f} times their noise ({1000 * sigma_m:.3g} mm a coordinate) and "
-            f"{typical[b] / level:.0f} times the moving bodies' level: it is not one body (too many wrong "
+            f"frame, {typical[b] / noise[b]:.0f} times their noise ({1000 * sigma[b]:.3g} mm a coordinate) and "
+            f"{typical[b] / level[b]:.0f} times the moving bodies' level: it is not one body (too many wrong "
             "observations, or a noise far too small)"
         )
 
@@ -430,6 +446,7 @@ def identify(
             pos, vis, sigma_m, settings
         )
         pos, vis, sigma_data = pos[selected], vis[selected], sigma_m
+        model = NoiseModel(float(sigma_m))
         empty = np.zeros((0, 0))
         stats = PairStats(np.ones(len(selected), bool), empty.astype(np.int64), empty, empty)
         dis = Dissimilarity(empty, empty, empty, sigma_m)
@@ -463,7 +480,8 @@ def identify(
                 f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
                 f"{min_shared} frames with another; identification needs at least {min_points}"
             )
-        clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
+        model = noise_model(pos, vis, sigma_m, settings)
+        clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, model, settings)
         if settings.robust:
             outliers = observation_outliers(pos, vis, clustering, poses, noise, settings)
             if outliers.any():
@@ -471,25 +489,26 @@ def identify(
                 vis = vis & ~outliers
                 pos = np.where(vis[..., None], pos, np.nan)
                 stats = pair_stats(pos, vis, settings)
-                clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, sigma_m, settings)
+                clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, model, settings)
                 found.insert(0, f"{int(outliers.sum())} observations set aside: far off their body's motion")
             clustering, poses, noise, pairs, peeled = _peel(
-                pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings
+                pos, vis, stats, clustering, poses, noise, pairs, model, settings
             )
             if peeled:
                 found.append(f"{peeled} bodies found among the points left over by the first clustering")
+    model = replace(model, sigma_m=float(dis.sigma_m))  # (floored: what the stages after clustering use)
     structure = build_structure(pairs, clustering.n_bodies)
     if settings.robust:
         # members on no body's motion set aside (a track that slid along an edge, one on another
         # body near the joint), and the relations tested again: taken unless a body is lost or
         # fewer are explained. One track sliding on the static ground is enough to make the
         # ground seem to turn, inflate its noise, and give it a joint of its own.
-        off = off_body_members(pos, vis, clustering, poses, noise, range(clustering.n_bodies), dis.sigma_m, settings)
+        off = off_body_members(pos, vis, clustering, poses, noise, range(clustering.n_bodies), model, settings)
         if len(off):
             labels = clustering.labels.copy()
             labels[off] = -1
             trial = relabel(clustering, labels)
-            t_poses, t_noise, t_pairs = _motions(pos, vis, trial, dis.sigma_m, None, settings)
+            t_poses, t_noise, t_pairs = _motions(pos, vis, trial, model, None, settings)
             t_structure = build_structure(t_pairs, trial.n_bodies)
             if trial.n_bodies == clustering.n_bodies and len(t_structure.unidentified) <= len(structure.unidentified):
                 clustering, poses, noise, pairs, structure = trial, t_poses, t_noise, t_pairs, t_structure
@@ -497,17 +516,18 @@ def identify(
                     f"{len(off)} points set aside from their bodies: their typical residual is beyond the outlier "
                     "bound of the body's noise"
                 )
-    _check_explained(poses, float(dis.sigma_m), settings, tuple(structure.static_bodies))
+    _check_explained(poses, model, settings, tuple(structure.static_bodies))
     notes.extend(found)
-    notes.extend(noise_notes(pos, vis, poses, tuple(structure.static_bodies), float(dis.sigma_m), settings))
+    own = model.body_sigma_m(poses) if noise is None else noise
+    notes.extend(noise_notes(pos, vis, poses, tuple(structure.static_bodies), model, own, settings))
     if settings.refine and structure.joints and not long:  # (over tracklets: the closed form)
 
         def fit(s):
             v0 = closed_form_values(poses, s)
-            return refine(s, clustering, poses, pos, vis, dis.sigma_m, v0, tracks.times, settings)
+            return refine(s, clustering, poses, pos, vis, model, v0, tracks.times, settings)
 
         def near_pair(l, m):  # noqa: E741
-            return analyse_pair(poses, dis.sigma_m, l, m, noise, revolute=True, settings=settings)
+            return analyse_pair(poses, model, l, m, noise, revolute=True, settings=settings)
 
         structure, trajectory, poses, decided = decide_parents(
             structure, pairs, clustering.n_bodies, fit, near_pair, settings

@@ -118,8 +118,11 @@ def pair_stats(
     return PairStats(used=used, counts=counts, mean_m=mean, std_m=std)
 
 
-def point_noise(ps: PairStats, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS) -> np.ndarray:
-    """(n,) noise per axis of every used point: the larger of ``sigma_m`` and its own.
+def point_noise(
+    ps: PairStats, sigma_m: float | np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> np.ndarray:
+    """(n,) noise per axis of every used point: the larger of ``sigma_m`` (one figure, or each
+    used point's own, (n,): the noise at its depth, see ``noise.NoiseModel``) and its own.
 
     Image tracks are not equally noisy: a corner on the static background holds still while one
     on a turning link jitters with the link's motion and its depth, and one global sigma, which
@@ -137,7 +140,7 @@ def point_noise(ps: PairStats, sigma_m: float, settings: IdentifySettings = DEFA
     s = np.where(np.isfinite(s), s, np.inf)
     kth = np.sort(s, axis=1)[:, k - 1] if s.shape[1] >= k else np.full(len(idx), np.inf)
     own = np.where(np.isfinite(kth), kth / np.sqrt(2.0), 0.0)
-    return np.maximum(own, max(float(sigma_m), floor))
+    return np.maximum(own, np.maximum(sigma_m, floor))
 
 
 def dissimilarities(

@@ -85,6 +85,22 @@ class NoiseSettings:
         The noise is fitted against depth (``noise.depth_noise``) only where the static points'
         farthest is this many times their nearest: a depth camera's error, growing as z^2, then
         grows by 1.44 times or more across them, which the variances of a few dozen points show.
+    min_depth_growth : float
+        The fit is taken (each point then tested on the noise at its depth) only where the noise
+        it gives grows by this factor or more across the static points: points equally noisy at
+        every depth fit a small growth by chance (their variances scatter by texture and by
+        their few frames), 1.1 times or so, which would only reshuffle the tests.
+    depth_fit_trim : float
+        Static points whose variance is beyond this many times the depth fit's at their depth are
+        left out of the next fit (three rounds): a link that barely moved passes for static, its
+        variance its motion's. A static point's variance over 20 frames or more is within 2 times
+        its noise's, and image tracks' points differ by a few times (texture): 4 keeps them.
+    jitter_ratio : float
+        A body that holds still jitters as a whole where its pose scatters from frame to frame
+        by this many times what its points' noise predicts (``attach.body_jitter``); the excess
+        is then added to the noise of its relative poses. Pure noise reads 1 within a few
+        percent over a few dozen frames; the rank tests' own margin (``joints.rank_factor``) is
+        2, so a jitter above 1.5 is where they begin to see it as motion.
     """
 
     min_static_points: int = 4
@@ -96,6 +112,9 @@ class NoiseSettings:
     misstated_ratio: float = 2.0
     partner_rank: int = 3
     min_depth_ratio: float = 1.2
+    min_depth_growth: float = 1.5
+    depth_fit_trim: float = 4.0
+    jitter_ratio: float = 1.5
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix, diags
 
 from obik_vision.identify.joints import node_poses
+from obik_vision.identify.noise import NoiseModel
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, Clustering, JointTrajectory, Structure
 from obik_vision.kinematics import KinematicModel, relative_joint_value
@@ -297,14 +298,15 @@ class _Model:
                 data.append(d.reshape(-1))
                 rows.append(rows3[sel].reshape(-1))
                 cols.append(np.full(3 * len(sel), c))
-        J = csr_matrix(
-            (np.concatenate(data) / sigma, (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n_obs, len(x))
-        )
+        rows = np.concatenate(rows)
+        scale = sigma if np.ndim(sigma) == 0 else np.repeat(sigma, 3)[rows]  # (each observation's own noise)
+        J = csr_matrix((np.concatenate(data) / scale, (rows, np.concatenate(cols))), shape=(3 * n_obs, len(x)))
         return J if self.weight.all() else diags(np.repeat(self.weight, 3)) @ J
 
 
-def _solve(model: _Model, x0: np.ndarray, sigma: float, settings: IdentifySettings):
-    """scipy's ``least_squares`` result for ``model`` from ``x0``, residuals over ``sigma``."""
+def _solve(model: _Model, x0: np.ndarray, sigma: float | np.ndarray, settings: IdentifySettings):
+    """scipy's ``least_squares`` result for ``model`` from ``x0``, residuals over ``sigma`` (one
+    figure, or each observation's (O,))."""
     # scipy's trust-region solver on the sparse Jacobian, unknowns scaled by its columns (axis
     # and pivot offsets, joint values in radians and points in metres differ in scale by orders
     # of magnitude). tools/bench_values.py measured it against the Levenberg-Marquardt with a
@@ -353,7 +355,7 @@ def refine(
     poses: BodyPoses,
     positions: np.ndarray,
     visible: np.ndarray,
-    sigma_m: float,
+    sigma_m: NoiseModel | float,
     values0: np.ndarray,
     times: np.ndarray,
     settings: IdentifySettings = DEFAULT_SETTINGS,
@@ -364,19 +366,24 @@ def refine(
     joint's subtree shows no point, and where a frame's points leave its values undecided: see
     ``_Model._seed_gaps``), and poses whose reference shapes hold the refined points.
     ``settings.values``: the iterations allowed, the points carried, the undecided frames' rule.
+    Each observation is weighed by the noise model's noise at its depth (maximum likelihood under
+    noise that grows with depth), by one sigma where the noise does not grow with depth.
     """
     if not structure.joints:
         return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
-    sigma = max(sigma_m, settings.rigidity.sigma_floor_m)
-    model = _Model(structure, clustering, poses, positions, visible, values0, settings, sigma_m)
-    fit = _solve(model, model.x0, sigma, settings)
+    noise = NoiseModel.of(sigma_m)
+    floor = settings.rigidity.sigma_floor_m
+    sigma = max(noise.sigma_m, floor)
+    model = _Model(structure, clustering, poses, positions, visible, values0, settings, noise.sigma_m)
+    weights = sigma if noise.depth is None else np.maximum(noise.at(model.obs[:, 2]), floor)
+    fit = _solve(model, model.x0, weights, settings)
     for _ in range(settings.values.robust_rounds):
         # the same again, from there, without the observations far off the fitted motion
         keep = ~_off_observations(model, fit.x, sigma, settings)
         if np.array_equal(keep, model.weight > 0):
             break
         model.weight = keep.astype(float)
-        fit = _solve(model, fit.x, sigma, settings)
+        fit = _solve(model, fit.x, weights, settings)
     axes, pivots, thetas, _ = model.unpack(fit.x)
     values = np.full_like(values0, np.nan)
     for j, f in enumerate(model.theta_frames):

@@ -1,0 +1,124 @@
+"""The noise model in identification's tests: noise that grows with depth, bodies' pose jitter.
+
+Each effect is shown on data where one sigma decides wrong, and checked to be what decides: the
+same data with the model turned off (its thresholds out of reach) decides wrong again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from obik_vision.identify.noise import NoiseModel, depth_noise
+from obik_vision.identify.pipeline import identify
+from obik_vision.identify.settings import DEFAULT_SETTINGS
+from obik_vision.sim.synthetic import DEFAULT_INTRINSICS, SyntheticJoint, synthetic_world
+
+from .test_noise import _jittered_world
+
+# A D435's depth error, c z^2 along the ray (calib/d435.json: c = 0.0025 / m), per axis, over a
+# lateral floor: 0.97 mm a coordinate at 0.8 m, 3.7 mm at 1.6 m.
+_C_PER_AXIS = 0.0025 / np.sqrt(3.0)
+_FLOOR_M = 0.0003
+_NO_MODEL = replace(DEFAULT_SETTINGS, noise=replace(DEFAULT_SETTINGS.noise, min_depth_growth=np.inf, jitter_ratio=np.inf))
+
+
+def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60):
+    """A two-revolute chain at 0.8 m (10 points a body) before 40 static points receding to
+    1.6 m, every point with the depth noise above: (tracks, each point's true body)."""
+    rng = np.random.default_rng(seed)
+    y = np.array([0.0, 1.0, 0.0])
+    joints = (
+        SyntheticJoint(0, "revolute", y, np.array([0.0, 0.0, 0.8])),
+        SyntheticJoint(1, "revolute", y, np.array([0.3, 0.0, 0.8])),
+    )
+    w = synthetic_world(joints, 10, frames, rng, amplitude=(amplitude_rad, 0.15), centre_m=(0.0, 0.0, 0.8), body_size_m=0.1)
+    z = rng.uniform(0.8, 1.6, 40)
+    wall = np.stack([rng.uniform(-0.6, 0.6, 40) * z, rng.uniform(-0.4, 0.4, 40) * z, z], axis=1)
+    P = np.concatenate([w.tracks.positions, np.repeat(wall[:, None], frames, axis=1)])
+    sigma = np.sqrt(_FLOOR_M**2 + (_C_PER_AXIS * P[..., 2] ** 2) ** 2)
+    P = P + rng.standard_normal(P.shape) * sigma[..., None]
+    tracks = replace(
+        w.tracks,
+        positions=P,
+        visible=np.ones(P.shape[:2], bool),
+        pixels=DEFAULT_INTRINSICS.project(P).astype(np.float32),
+        descriptors=np.zeros((len(P), 32), np.uint8),
+    )
+    return tracks, np.concatenate([w.body, np.zeros(40, np.int64)])
+
+
+def _chain_found(ident, body: np.ndarray) -> bool:
+    """Three bodies, each the points of one true body, joined base-link1-link2 by revolute joints."""
+    labels = ident.clustering.labels
+    if ident.clustering.n_bodies != 3:
+        return False
+    node = {0: 0}
+    for b in range(3):
+        vals, counts = np.unique(body[labels == b], return_counts=True)
+        node[b + 1] = int(vals[np.argmax(counts)])
+    found = {(node[j.parent] if j.parent else 0, node[j.child], j.type) for j in ident.structure.joints}
+    return found == {(0, 1, "revolute"), (1, 2, "revolute")}
+
+
+def test_the_noise_at_each_points_depth_finds_the_joints_one_sigma_merges():
+    tracks, body = _near_chain_far_wall(seed=0)
+    # one sigma, set by the far static points (2.6 mm a coordinate), passes link1-link2's motion
+    # as rigid; the model at 0.8 m (0.9 mm) does not
+    assert not _chain_found(identify(tracks, None, _NO_MODEL), body)
+    ident = identify(tracks)
+    assert _chain_found(ident, body)
+    assert any("the noise grows with depth" in n for n in ident.notes)
+
+
+def test_the_depth_fit_is_not_pulled_up_by_points_of_a_link_that_barely_moved():
+    tracks, _ = _near_chain_far_wall(seed=1)
+    fit = depth_noise(tracks.positions, tracks.visible)
+    true = np.hypot(_FLOOR_M, _C_PER_AXIS * np.array([0.8, 1.6]) ** 2)
+    assert fit.sigma_m(np.array([0.8, 1.6])) == pytest.approx(true, rel=0.25)
+
+
+def test_a_noise_that_does_not_grow_with_depth_is_one_sigma_everywhere():
+    rng = np.random.default_rng(3)
+    ref = np.stack([rng.uniform(-0.5, 0.5, 200), rng.uniform(-0.4, 0.4, 200), rng.uniform(1.0, 2.5, 200)], axis=1)
+    pos = ref[:, None] + rng.standard_normal((200, 40, 3)) * 0.001
+    assert depth_noise(pos, np.ones((200, 40), bool)) is None
+    model = NoiseModel.of(0.001)
+    assert (model.at(np.array([0.5, 3.0])) == 0.001).all()
+
+
+def test_a_static_bodys_pose_jitter_enters_its_relations_and_keeps_it_static():
+    tracks = _jittered_world(0.0005)  # 0.5 mm shared by the base's 12 points a frame, 5 times theirs
+    # without it the ground moves against the camera: no static body, a joint to the camera
+    assert identify(tracks, 0.0003, _NO_MODEL).structure.static_bodies == ()
+    ident = identify(tracks, 0.0003)
+    assert ident.structure.static_bodies == (0,)
+    assert [j.type for j in ident.structure.joints] == ["revolute", "revolute"]
+    assert any("added to its relations' noise" in n for n in ident.notes)
+
+
+def test_the_bound_weighs_each_keypoint_by_the_noise_at_its_depth():
+    from obik_vision.evaluate import cramer_rao_std
+    from obik_vision.identify.noise import DepthNoise
+    from obik_vision.sim.groundtruth import simulate_groundtruth
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.scene import load_scene
+    from obik_vision.sim.simulator import Simulator
+
+    scene = load_scene("paper-2r")
+    sim = Simulator(scene, 160, 120)
+    gt = simulate_groundtruth(sim, make_policy(scene.default_excitation, sim, 4, np.random.default_rng(0)), 4)
+    sim.close()
+    flat = cramer_rao_std(scene, gt, 0.001)
+    # a model that is 1 mm at every depth is the one sigma's bound
+    same = NoiseModel(0.001, DepthNoise(0.001, 0.0, (1.0, 2.0), 10))
+    assert cramer_rao_std(scene, gt, same) == pytest.approx(flat, rel=1e-9)
+    # 1 mm at 1 m growing as z^2: every keypoint beyond 1 m is noisier, so the bound is larger,
+    # by less than the farthest keypoint's noise over 1 mm
+    grows = NoiseModel(0.001, DepthNoise(0.0, 0.001, (1.0, 2.0), 10))
+    bound = cramer_rao_std(scene, gt, grows)
+    z = gt.keypoints_cam[..., 2][gt.keypoints_visible]
+    ok = np.isfinite(flat)
+    assert (bound[ok] > flat[ok]).all() and (bound[ok] < flat[ok] * z.max() ** 2).all()
