@@ -115,10 +115,10 @@ def test_the_noise_is_fitted_against_depth():
     assert fit is None or float(fit.sigma_m(2.5)) < 1.3 * float(fit.sigma_m(1.0))
 
 
-def _jittered_world(jitter_m: float):
+def _jittered_world(jitter_m: float, seed: int = 0):
     """A chain whose static base's points share one random offset a frame."""
-    w = chain_world(rng_seed=2, sigma_m=0.0003, missing=0.0, points=12)
-    rng = np.random.default_rng(5)
+    w = chain_world(rng_seed=2 + seed, sigma_m=0.0003, missing=0.0, points=12)
+    rng = np.random.default_rng(5 + seed)
     shift = rng.standard_normal((1, w.tracks.n_frames, 3)) * jitter_m * (w.body == 0)[:, None, None]
     return replace(w.tracks, positions=w.tracks.positions + shift)
 

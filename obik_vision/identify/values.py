@@ -78,7 +78,8 @@ class _Model:
     def __init__(self, structure, clustering, poses, positions, visible, values0, settings, sigma_m=0.0):
         self.joints = structure.joints
         self.settings = settings
-        self.sigma_m = float(sigma_m)
+        noise = NoiseModel.of(sigma_m)
+        self.sigma_m = noise.sigma_m
         max_points = settings.values.max_refine_points
         self.ambiguous: dict[int, list[int]] = {}  # frame -> joints whose value there is not decided
         self.n_frames = visible.shape[1]
@@ -106,6 +107,9 @@ class _Model:
         obs_mask = visible[self.pt_index]  # (P, T)
         self.obs_p, self.obs_k = np.nonzero(obs_mask)
         self.obs = positions[self.pt_index[self.obs_p], self.obs_k]
+        # each observation's noise at its depth (O,); None where the noise does not grow with depth
+        floor = settings.rigidity.sigma_floor_m
+        self.obs_sigma = None if noise.depth is None else np.maximum(noise.at(self.obs[:, 2]), floor)
         self.weight = np.ones(len(self.obs))  # 0: an observation set aside (see refine)
         self.obs_node = self.pt_node[self.obs_p]
         self.node_obs = {n: np.flatnonzero(self.obs_node == n) for n in self.order}
@@ -184,12 +188,14 @@ class _Model:
             for n in set(self.obs_node[sel].tolist()):
                 o = sel[self.obs_node[sel] == n]
                 pred = np.einsum("gij,oj->goi", R[:, n], pts0[self.obs_p[o]]) + t[:, None, n]
-                cost += ((pred - self.obs[o][None]) ** 2).sum(axis=(1, 2))
+                r2 = (pred - self.obs[o][None]) ** 2
+                cost += (r2 if self.obs_sigma is None else r2 / self.obs_sigma[o][None, :, None] ** 2).sum(axis=(1, 2))
             i_best = int(np.argmin(cost))
             best = cand[i_best]
             gap = np.abs((cand[:, todo] - best[todo] + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
             far = gap > s.values.ambiguous_rad
-            if far.any() and cost[far].min() < cost[i_best] + s.values.ambiguous_chi2 * self.sigma_m**2:
+            unit = self.sigma_m**2 if self.obs_sigma is None else 1.0  # (the cost is in units of the noise already)
+            if far.any() and cost[far].min() < cost[i_best] + s.values.ambiguous_chi2 * unit:
                 self.ambiguous[int(k)] = sorted(set(todo) | set(self.ambiguous.get(int(k), [])))
             if len(sel) < s.poses.min_points:  # too few points to start from: the interpolation stays
                 continue
@@ -371,11 +377,9 @@ def refine(
     """
     if not structure.joints:
         return structure, JointTrajectory(values0.copy(), values0.copy(), times, False, np.nan), poses
-    noise = NoiseModel.of(sigma_m)
-    floor = settings.rigidity.sigma_floor_m
-    sigma = max(noise.sigma_m, floor)
-    model = _Model(structure, clustering, poses, positions, visible, values0, settings, noise.sigma_m)
-    weights = sigma if noise.depth is None else np.maximum(noise.at(model.obs[:, 2]), floor)
+    model = _Model(structure, clustering, poses, positions, visible, values0, settings, sigma_m)
+    sigma = max(model.sigma_m, settings.rigidity.sigma_floor_m)
+    weights = sigma if model.obs_sigma is None else model.obs_sigma
     fit = _solve(model, model.x0, weights, settings)
     for _ in range(settings.values.robust_rounds):
         # the same again, from there, without the observations far off the fitted motion
