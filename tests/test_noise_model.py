@@ -122,3 +122,25 @@ def test_the_bound_weighs_each_keypoint_by_the_noise_at_its_depth():
     z = gt.keypoints_cam[..., 2][gt.keypoints_visible]
     ok = np.isfinite(flat)
     assert (bound[ok] > flat[ok]).all() and (bound[ok] < flat[ok] * z.max() ** 2).all()
+
+
+def test_where_the_static_points_lie_at_one_depth_the_rigid_partners_show_the_growth():
+    from obik_vision.identify.noise import partner_depth_noise
+    from obik_vision.identify.rigidity import pair_stats
+    from obik_vision.kinematics import rotation_about
+
+    rng = np.random.default_rng(4)
+    frames, groups = 50, []
+    for k, z in enumerate((1.0, 1.0, 1.4, 1.8, 2.2)):  # the first still: a background at one depth
+        x = rng.uniform(-0.1, 0.1, (10, 3)) + [0.3 * k - 0.6, 0.0, z]
+        angles = np.zeros(frames) if k == 0 else np.cumsum(rng.normal(0.0, 0.05, frames))
+        c = x.mean(axis=0)
+        groups.append(np.stack([(x - c) @ rotation_about(np.array([0.0, 1.0, 0.0]), a).T + c for a in angles], axis=1))
+    P = np.concatenate(groups)
+    P = P + rng.standard_normal(P.shape) * np.hypot(_FLOOR_M, _C_PER_AXIS * P[..., 2:3] ** 2)
+    V = np.ones(P.shape[:2], bool)
+    fit = partner_depth_noise(P, V, pair_stats(P, V))
+    assert fit.sigma_m(2.2) / fit.sigma_m(1.0) == pytest.approx(np.hypot(_FLOOR_M, _C_PER_AXIS * 2.2**2) / np.hypot(_FLOOR_M, _C_PER_AXIS), rel=0.3)
+    # the same points equally noisy at every depth: no growth
+    P = np.concatenate(groups) + rng.standard_normal(P.shape) * 0.001
+    assert partner_depth_noise(P, V, pair_stats(P, V)) is None

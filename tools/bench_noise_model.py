@@ -9,6 +9,11 @@
   (multisine amplitude), no noise given (estimated).
 - ``jitter``: tests/test_noise.py's chain, its static base's 12 points sharing a random offset a
   frame (0.25, 0.5, 1 mm per axis) over 0.3 mm of their own, the true 0.3 mm given.
+- ``bound``: ground-truth keypoints of 3r (as tools/bench_identify.py simulates it, 150 frames,
+  excitation seed 0; static points at 1.5-1.7 m, moving ones at 0.9-1.7 m) with the same depth
+  error per axis, no noise given: each joint's RMSE over the true bound (the Cramer-Rao bound of
+  the value relative to the reference frame, each keypoint weighed by its own noise), and the
+  bound one sigma gives (the sigma identification reports, every keypoint alike) over the true.
 
 Each case identified with the model off (``noise.min_depth_growth`` and ``noise.jitter_ratio``
 out of reach: one sigma, as before the model) and on (the defaults). Right: three bodies, each
@@ -26,6 +31,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 
 def _right(ident, body) -> bool:
@@ -48,6 +54,48 @@ def _count(cases, settings) -> tuple[int, int]:
     return right, undecided
 
 
+def _bound_rows(seeds: int, settings_by_label: dict) -> None:
+    """The ``bound`` section's rows (see the module)."""
+    from bench_identify import _simulate
+
+    from obik_vision.evaluate import cramer_rao_std, evaluate_identification
+    from obik_vision.identify.noise import DepthNoise, NoiseModel
+    from obik_vision.identify.pipeline import identify
+    from obik_vision.sim.groundtruth import groundtruth_tracks
+    from tests.test_noise_model import _C_PER_AXIS, _FLOOR_M
+
+    scene, gt, intr = _simulate("3r", 0, 150)
+    crb_true = cramer_rao_std(scene, gt, NoiseModel(_FLOOR_M, DepthNoise(_FLOOR_M, _C_PER_AXIS, (0.0, 0.0), 0)))
+    crb1 = cramer_rao_std(scene, gt, 1.0)
+    ratios = {label: [] for label in settings_by_label}
+    right = dict.fromkeys(settings_by_label, 0)
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        tracks = groundtruth_tracks(gt, intr, 0.0, rng)
+        p = tracks.positions
+        p = p + rng.standard_normal(p.shape) * np.hypot(_FLOOR_M, _C_PER_AXIS * p[..., 2:3] ** 2)
+        tracks = replace(tracks, positions=p, pixels=intr.project(p).astype(np.float32))
+        for label, settings in settings_by_label.items():
+            ident = identify(tracks, None, settings)
+            score = evaluate_identification(ident, gt, scene)
+            right[label] += score.bodies_ok and score.structure_ok and score.ari == 1.0
+            ref = ident.poses.reference_frame
+
+            def rel(c):
+                return np.sqrt(np.nanmean(c**2 + c[ref] ** 2, axis=0))
+
+            ratios[label].append((score.joint_rmse / rel(crb_true), rel(ident.sigma_m * crb1) / rel(crb_true)))
+    for label in settings_by_label:
+        rm = np.sqrt(np.nanmean(np.square([r[0] for r in ratios[label]]), axis=0))
+        one = np.mean([r[1] for r in ratios[label]], axis=0)
+        print(
+            f"bound, 3r, {label} | all right {right[label]}/{seeds} | RMSE over the true bound "
+            + " / ".join(f"{v:.2f}" for v in rm)
+            + " | one sigma's bound over the true "
+            + " / ".join(f"{v:.2f}" for v in one)
+        )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=10)
@@ -67,6 +115,7 @@ def main() -> None:
         cases = [(_jittered_world(mm / 1000, s), 0.0003, body) for s in range(args.seeds)]
         (r0, u0), (r1, u1) = _count(cases, off), _count(cases, DEFAULT_SETTINGS)
         print(f"jitter, {mm} mm | {r0} ({u0}) | {r1} ({u1})")
+    _bound_rows(args.seeds, {"one sigma": off, "model": DEFAULT_SETTINGS})
 
 
 if __name__ == "__main__":

@@ -24,8 +24,9 @@ import numpy as np
 from scipy.optimize import nnls
 
 from obik_vision.errors import InputError
+from obik_vision.identify.rigidity import point_noise
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
-from obik_vision.identify.types import BodyPoses
+from obik_vision.identify.types import BodyPoses, PairStats
 
 
 def estimate_noise(
@@ -97,8 +98,11 @@ class DepthNoise:
     depths_m : (2,) float, the static points' depth range it was fitted over
     n_points : int
     quantile_factor : float
-        The ``noise.noise_quantile`` of the static points' standard deviations over the fit's at
-        their depths: what the tests take at a depth, as one sigma takes that quantile of all.
+        The ``noise.noise_quantile`` of the points' standard deviations over the fit's at their
+        depths: what the tests take at a depth, as one sigma takes that quantile of all.
+    source : str
+        What the points were: "static points" (their temporal variance) or "points by their
+        rigid partners" (see :func:`partner_depth_noise`).
     """
 
     floor_m: float
@@ -106,6 +110,7 @@ class DepthNoise:
     depths_m: tuple[float, float]
     n_points: int
     quantile_factor: float = 1.0
+    source: str = "static points"
 
     def sigma_m(self, z_m: np.ndarray | float) -> np.ndarray:
         """Noise per axis at depth z."""
@@ -118,25 +123,60 @@ class DepthNoise:
             f"the noise grows with depth: {1000 * float(self.sigma_m(lo)):.3g} mm a coordinate at {lo:.2f} m, "
             f"{1000 * float(self.sigma_m(hi)):.3g} mm at {hi:.2f} m (sqrt(a^2 + (c z^2)^2), a = "
             f"{1000 * self.floor_m:.3g} mm, c = {1000 * self.coefficient_per_m:.3g} mm/m^2, "
-            f"from {self.n_points} static points); every point is tested on the noise at its depth "
-            f"({self.quantile_factor:.2g} times the fit: the static points' high quantile about it)"
+            f"from {self.n_points} {self.source}); every point is tested on the noise at its depth "
+            f"({self.quantile_factor:.2g} times the fit: the points' high quantile about it)"
         )
 
 
 def depth_noise(
     positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
 ) -> DepthNoise | None:
-    """The static points' noise against their depth (see :class:`DepthNoise`); None where they
-    span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with it
-    by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on the
-    variances, reweighted twice by the fit's own variance at each point (a variance's spread is
-    proportional to itself)."""
+    """The static points' noise against their depth (see :class:`DepthNoise`, :func:`fit_depth`);
+    None where there are too few, or they show no growth with depth."""
     try:
         static, var, z = _static_points(positions, visible, settings)
     except InputError:
         return None
-    v, z = var[static], z[static]
-    ok = np.isfinite(z) & (z > 0)
+    return fit_depth(var[static], z[static], "static points", settings)
+
+
+def static_depth_span(positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> bool:
+    """Whether the static points span enough depth (``noise.min_depth_ratio``) to tell how the
+    noise grows with it."""
+    try:
+        static, _, z = _static_points(positions, visible, settings)
+    except InputError:
+        return False
+    z = z[static]
+    z = z[np.isfinite(z) & (z > 0)]
+    return bool(len(z) >= settings.noise.min_static_points and z.max() >= settings.noise.min_depth_ratio * z.min())
+
+
+def partner_depth_noise(
+    positions: np.ndarray, visible: np.ndarray, stats: PairStats, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> DepthNoise | None:
+    """The noise against depth from every used point's own noise, read from its rigid partners
+    (``rigidity.point_noise``: half the variance of its ``noise.partner_rank``-th most rigid
+    distance), over its mean depth: where the static points span too little depth to tell
+    (a background at one distance), the moving links' points, nearer or farther, show it."""
+    floor = settings.rigidity.sigma_floor_m
+    own = point_noise(stats, 0.0, settings)
+    with np.errstate(invalid="ignore"):
+        n = visible.sum(axis=1)
+        z = np.where(visible, positions[..., 2], 0.0).sum(axis=1) / np.where(n > 0, n, np.nan)
+    z = z[stats.used]
+    known = own > floor  # (a point without rigid partners reads the floor)
+    return fit_depth(own[known] ** 2, z[known], "points by their rigid partners", settings)
+
+
+def fit_depth(v: np.ndarray, z: np.ndarray, source: str, settings: IdentifySettings = DEFAULT_SETTINGS):
+    """:class:`DepthNoise` of points with per-axis variances ``v`` at mean depths ``z``; None where
+    they span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with
+    it by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on
+    the variances, started weighed by each point's own and reweighted by the fit's (a variance's
+    spread is proportional to itself), leaving out points beyond ``noise.depth_fit_trim`` times
+    the fit at their depth."""
+    ok = np.isfinite(z) & (z > 0) & np.isfinite(v)
     v, z = v[ok], z[ok]
     if len(v) < settings.noise.min_static_points or z.max() < settings.noise.min_depth_ratio * z.min():
         return None
@@ -148,8 +188,9 @@ def depth_noise(
         coef = nnls(A[keep] * w[keep, None], v[keep] * w[keep])[0]
         fit = np.maximum(A @ coef, 1e-24)
         w = 1.0 / fit
-        # a point of a link that barely moved passes for static, its variance its motion's:
-        # beyond depth_fit_trim times the fit at its depth, it is left out of the next fit
+        # a point of a link that barely moved passes for static, its variance its motion's (and
+        # a point whose rigid partners are across a joint reads its motion): beyond
+        # depth_fit_trim times the fit at its depth, it is left out of the next fit
         trimmed = v <= settings.noise.depth_fit_trim * fit
         if trimmed.sum() >= settings.noise.min_static_points:
             keep = trimmed
@@ -160,7 +201,7 @@ def depth_noise(
         return None
     factor = float(np.sqrt(np.quantile(v / fit, settings.noise.noise_quantile)))
     lo_hi = (float(z.min()), float(z.max()))
-    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), lo_hi, len(v), factor)
+    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), lo_hi, len(v), factor, source)
 
 
 @dataclass(frozen=True)
@@ -221,11 +262,20 @@ class NoiseModel:
 
 
 def noise_model(
-    positions: np.ndarray, visible: np.ndarray, sigma_m: float, settings: IdentifySettings = DEFAULT_SETTINGS
+    positions: np.ndarray,
+    visible: np.ndarray,
+    sigma_m: float,
+    stats: PairStats,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> NoiseModel:
-    """The model of identification's short recordings: ``sigma_m``, the static points' growth with
-    depth where they show it, and the bodies' jitter measured where they show it."""
-    return NoiseModel(float(sigma_m), depth_noise(positions, visible, settings), jitter=True)
+    """The model of identification's short recordings: ``sigma_m``; the noise's growth with depth
+    where the static points show it, or, where they span too little depth to tell, where the
+    points' rigid partners show it (``stats``: their distances); the bodies' jitter measured where
+    they show it."""
+    depth = depth_noise(positions, visible, settings)
+    if depth is None and not static_depth_span(positions, visible, settings):
+        depth = partner_depth_noise(positions, visible, stats, settings)
+    return NoiseModel(float(sigma_m), depth, jitter=True)
 
 
 def estimate_noise_from_pairs(std_m: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> float:

@@ -480,7 +480,7 @@ def identify(
                 f"only {int(stats.used.sum())} points remain after excluding those that share fewer than "
                 f"{min_shared} frames with another; identification needs at least {min_points}"
             )
-        model = noise_model(pos, vis, sigma_m, settings)
+        model = noise_model(pos, vis, sigma_m, stats, settings)
         clustering, dis, poses, noise, pairs, found = _find_bodies(pos, vis, stats, model, settings)
         if settings.robust:
             outliers = observation_outliers(pos, vis, clustering, poses, noise, settings)
