@@ -22,7 +22,9 @@ from .test_noise import _jittered_world
 # lateral floor: 0.97 mm a coordinate at 0.8 m, 3.7 mm at 1.6 m.
 _C_PER_AXIS = 0.0025 / np.sqrt(3.0)
 _FLOOR_M = 0.0003
-_NO_MODEL = replace(DEFAULT_SETTINGS, noise=replace(DEFAULT_SETTINGS.noise, min_depth_growth=np.inf, jitter_ratio=np.inf))
+_NO_MODEL = replace(
+    DEFAULT_SETTINGS, noise=replace(DEFAULT_SETTINGS.noise, min_depth_growth=np.inf, jitter_ratio=np.inf)
+)
 
 
 def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60):
@@ -34,7 +36,9 @@ def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60
         SyntheticJoint(0, "revolute", y, np.array([0.0, 0.0, 0.8])),
         SyntheticJoint(1, "revolute", y, np.array([0.3, 0.0, 0.8])),
     )
-    w = synthetic_world(joints, 10, frames, rng, amplitude=(amplitude_rad, 0.15), centre_m=(0.0, 0.0, 0.8), body_size_m=0.1)
+    w = synthetic_world(
+        joints, 10, frames, rng, amplitude=(amplitude_rad, 0.15), centre_m=(0.0, 0.0, 0.8), body_size_m=0.1
+    )
     z = rng.uniform(0.8, 1.6, 40)
     wall = np.stack([rng.uniform(-0.6, 0.6, 40) * z, rng.uniform(-0.4, 0.4, 40) * z, z], axis=1)
     P = np.concatenate([w.tracks.positions, np.repeat(wall[:, None], frames, axis=1)])
@@ -102,8 +106,8 @@ def test_a_static_bodys_pose_jitter_enters_its_relations_and_keeps_it_static():
 def test_the_bound_weighs_each_keypoint_by_the_noise_at_its_depth():
     from obik_vision.evaluate import cramer_rao_std
     from obik_vision.identify.noise import DepthNoise
-    from obik_vision.sim.groundtruth import simulate_groundtruth
     from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.groundtruth import simulate_groundtruth
     from obik_vision.sim.scene import load_scene
     from obik_vision.sim.simulator import Simulator
 
@@ -140,7 +144,8 @@ def test_where_the_static_points_lie_at_one_depth_the_rigid_partners_show_the_gr
     P = P + rng.standard_normal(P.shape) * np.hypot(_FLOOR_M, _C_PER_AXIS * P[..., 2:3] ** 2)
     V = np.ones(P.shape[:2], bool)
     fit = partner_depth_noise(P, V, pair_stats(P, V))
-    assert fit.sigma_m(2.2) / fit.sigma_m(1.0) == pytest.approx(np.hypot(_FLOOR_M, _C_PER_AXIS * 2.2**2) / np.hypot(_FLOOR_M, _C_PER_AXIS), rel=0.3)
+    growth = np.hypot(_FLOOR_M, _C_PER_AXIS * 2.2**2) / np.hypot(_FLOOR_M, _C_PER_AXIS)
+    assert fit.sigma_m(2.2) / fit.sigma_m(1.0) == pytest.approx(growth, rel=0.3)
     # the same points equally noisy at every depth: no growth
     P = np.concatenate(groups) + rng.standard_normal(P.shape) * 0.001
     assert partner_depth_noise(P, V, pair_stats(P, V)) is None

@@ -54,6 +54,11 @@ def _count(cases, settings) -> tuple[int, int]:
     return right, undecided
 
 
+def _relative(crb: np.ndarray, ref: int) -> np.ndarray:
+    """(J,) the bound of values relative to frame ``ref``: RMS over frames of sqrt(CRB_k^2 + CRB_ref^2)."""
+    return np.sqrt(np.nanmean(crb**2 + crb[ref] ** 2, axis=0))
+
+
 def _bound_rows(seeds: int, settings_by_label: dict) -> None:
     """The ``bound`` section's rows (see the module)."""
     from bench_identify import _simulate
@@ -79,12 +84,9 @@ def _bound_rows(seeds: int, settings_by_label: dict) -> None:
             ident = identify(tracks, None, settings)
             score = evaluate_identification(ident, gt, scene)
             right[label] += score.bodies_ok and score.structure_ok and score.ari == 1.0
-            ref = ident.poses.reference_frame
-
-            def rel(c):
-                return np.sqrt(np.nanmean(c**2 + c[ref] ** 2, axis=0))
-
-            ratios[label].append((score.joint_rmse / rel(crb_true), rel(ident.sigma_m * crb1) / rel(crb_true)))
+            true = _relative(crb_true, ident.poses.reference_frame)
+            one = _relative(ident.sigma_m * crb1, ident.poses.reference_frame)
+            ratios[label].append((score.joint_rmse / true, one / true))
     for label in settings_by_label:
         rm = np.sqrt(np.nanmean(np.square([r[0] for r in ratios[label]]), axis=0))
         one = np.mean([r[1] for r in ratios[label]], axis=0)

@@ -140,7 +140,9 @@ def depth_noise(
     return fit_depth(var[static], z[static], "static points", settings)
 
 
-def static_depth_span(positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> bool:
+def static_depth_span(
+    positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> bool:
     """Whether the static points span enough depth (``noise.min_depth_ratio``) to tell how the
     noise grows with it."""
     try:
@@ -326,7 +328,8 @@ def noise_notes(
             f"static body {b}'s pose jitters by {1000 * jit.rms_m:.3g} mm and {1000 * jit.rms_rad:.3g} mrad RMS a "
             f"coordinate from frame to frame, {jit.ratio:.2g} times what its points' noise predicts"
             + (
-                f": {1000 * jit.extra_m:.3g} mm and {1000 * jit.extra_rad:.3g} mrad of its own, added to its relations' noise"
+                f": {1000 * jit.extra_m:.3g} mm and {1000 * jit.extra_rad:.3g} mrad of its own, added to its "
+                "relations' noise"
                 if used
                 else ""
             )
