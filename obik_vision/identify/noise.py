@@ -253,7 +253,7 @@ class NoiseModel:
     def body_sigma_m(self, poses: BodyPoses) -> np.ndarray:
         """(B,) each body's noise: the RMS over its points of their noise at their depth in the
         reference frame (``sigma_m`` itself where no depth model)."""
-        out = np.full(len(poses.reference), self.sigma_m)
+        out = np.full(poses.valid.shape[1], self.sigma_m)
         if self.depth is None:
             return out
         for b, shape in enumerate(poses.reference):
