@@ -12,8 +12,9 @@
 - ``bound``: ground-truth keypoints of 3r (as tools/bench_identify.py simulates it, 150 frames,
   excitation seed 0; static points at 1.5-1.7 m, moving ones at 0.9-1.7 m) with the same depth
   error per axis, no noise given: each joint's RMSE over the true bound (the Cramer-Rao bound of
-  the value relative to the reference frame, each keypoint weighed by its own noise), and the
-  bound one sigma gives (the sigma identification reports, every keypoint alike) over the true.
+  the value relative to the reference frame, each keypoint weighed by its own noise) over the
+  seeds whose bodies and structure are right, and the bound one sigma gives (the sigma
+  identification reports, every keypoint alike) over the true.
 
 Each case identified with the model off (``noise.min_depth_growth`` and ``noise.jitter_ratio``
 out of reach: one sigma, as before the model) and on (the defaults). Right: three bodies, each
@@ -74,6 +75,7 @@ def _bound_rows(seeds: int, settings_by_label: dict) -> None:
     crb1 = cramer_rao_std(scene, gt, 1.0)
     ratios = {label: [] for label in settings_by_label}
     right = dict.fromkeys(settings_by_label, 0)
+    exact = dict.fromkeys(settings_by_label, 0)
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
         tracks = groundtruth_tracks(gt, intr, 0.0, rng)
@@ -83,7 +85,10 @@ def _bound_rows(seeds: int, settings_by_label: dict) -> None:
         for label, settings in settings_by_label.items():
             ident = identify(tracks, None, settings)
             score = evaluate_identification(ident, gt, scene)
-            right[label] += score.bodies_ok and score.structure_ok and score.ari == 1.0
+            exact[label] += score.bodies_ok and score.structure_ok and score.ari == 1.0
+            if not (score.bodies_ok and score.structure_ok):
+                continue
+            right[label] += 1
             true = _relative(crb_true, ident.poses.reference_frame)
             one = _relative(ident.sigma_m * crb1, ident.poses.reference_frame)
             ratios[label].append((score.joint_rmse / true, one / true))
@@ -91,7 +96,8 @@ def _bound_rows(seeds: int, settings_by_label: dict) -> None:
         rm = np.sqrt(np.nanmean(np.square([r[0] for r in ratios[label]]), axis=0))
         one = np.mean([r[1] for r in ratios[label]], axis=0)
         print(
-            f"bound, 3r, {label} | all right {right[label]}/{seeds} | RMSE over the true bound "
+            f"bound, 3r, {label} | bodies and structure right {right[label]}/{seeds} (and ARI 1.0 "
+            f"{exact[label]}) | RMSE over the true bound (those right) "
             + " / ".join(f"{v:.2f}" for v in rm)
             + " | one sigma's bound over the true "
             + " / ".join(f"{v:.2f}" for v in one)
