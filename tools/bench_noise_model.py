@@ -13,8 +13,11 @@
   excitation seed 0; static points at 1.5-1.7 m, moving ones at 0.9-1.7 m) with the same depth
   error per axis, no noise given: each joint's RMSE over the true bound (the Cramer-Rao bound of
   the value relative to the reference frame, each keypoint weighed by its own noise) over the
-  seeds whose bodies and structure are right, and the bound one sigma gives (the sigma
-  identification reports, every keypoint alike) over the true.
+  seeds whose bodies and structure are right; the offset-free RMSE (each joint's constant offset
+  removed, as tools/bench_identify.py) over the true per-frame CRB, free of the reference frame's
+  own draw (the model's bodies can choose another reference frame, which alone moves the first
+  ratio by tens of percent); and the bound one sigma gives (the sigma identification reports,
+  every keypoint alike) over the true.
 
 Each case identified with the model off (``noise.min_depth_growth`` and ``noise.jitter_ratio``
 out of reach: one sigma, as before the model) and on (the defaults). Right: three bodies, each
@@ -62,7 +65,7 @@ def _relative(crb: np.ndarray, ref: int) -> np.ndarray:
 
 def _bound_rows(seeds: int, settings_by_label: dict) -> None:
     """The ``bound`` section's rows (see the module)."""
-    from bench_identify import _simulate
+    from bench_identify import _offset_free_rmse, _simulate
 
     from obik_vision.evaluate import cramer_rao_std, evaluate_identification
     from obik_vision.identify.noise import DepthNoise, NoiseModel
@@ -73,6 +76,7 @@ def _bound_rows(seeds: int, settings_by_label: dict) -> None:
     scene, gt, intr = _simulate("3r", 0, 150)
     crb_true = cramer_rao_std(scene, gt, NoiseModel(_FLOOR_M, DepthNoise(_FLOOR_M, _C_PER_AXIS, (0.0, 0.0), 0)))
     crb1 = cramer_rao_std(scene, gt, 1.0)
+    crb_k = np.sqrt(np.nanmean(crb_true**2, axis=0))
     ratios = {label: [] for label in settings_by_label}
     right = dict.fromkeys(settings_by_label, 0)
     exact = dict.fromkeys(settings_by_label, 0)
@@ -91,14 +95,18 @@ def _bound_rows(seeds: int, settings_by_label: dict) -> None:
             right[label] += 1
             true = _relative(crb_true, ident.poses.reference_frame)
             one = _relative(ident.sigma_m * crb1, ident.poses.reference_frame)
-            ratios[label].append((score.joint_rmse / true, one / true))
+            free = np.array([_offset_free_rmse(ident, gt, scene, t) for t in range(len(crb_k))]) / crb_k
+            ratios[label].append((score.joint_rmse / true, one / true, free))
     for label in settings_by_label:
         rm = np.sqrt(np.nanmean(np.square([r[0] for r in ratios[label]]), axis=0))
         one = np.mean([r[1] for r in ratios[label]], axis=0)
+        free = np.sqrt(np.nanmean(np.square([r[2] for r in ratios[label]]), axis=0))
         print(
             f"bound, 3r, {label} | bodies and structure right {right[label]}/{seeds} (and ARI 1.0 "
             f"{exact[label]}) | RMSE over the true bound (those right) "
             + " / ".join(f"{v:.2f}" for v in rm)
+            + " | offset-free over the true CRB "
+            + " / ".join(f"{v:.2f}" for v in free)
             + " | one sigma's bound over the true "
             + " / ".join(f"{v:.2f}" for v in one)
         )

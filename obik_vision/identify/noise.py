@@ -164,25 +164,34 @@ def partner_depth_noise(
     floor = settings.rigidity.sigma_floor_m
     own = point_noise(stats, 0.0, settings)
     with np.errstate(invalid="ignore"):
-        n = visible.sum(axis=1)
-        z = np.where(visible, positions[..., 2], 0.0).sum(axis=1) / np.where(n > 0, n, np.nan)
-    z = z[stats.used]
+        n = np.where(visible.sum(axis=1) > 0, visible.sum(axis=1), np.nan)
+        z = np.where(visible, positions[..., 2], 0.0)
+        z, z4 = (z.sum(axis=1) / n)[stats.used], ((z**4).sum(axis=1) / n)[stats.used]
     known = own > floor  # (a point without rigid partners reads the floor)
-    return fit_depth(own[known] ** 2, z[known], "points by their rigid partners", settings)
+    # a moving point's variance is the mean over its frames of a^2 + c^2 z^4: against mean z^4
+    return fit_depth(own[known] ** 2, z[known], "points by their rigid partners", settings, z4[known])
 
 
-def fit_depth(v: np.ndarray, z: np.ndarray, source: str, settings: IdentifySettings = DEFAULT_SETTINGS):
-    """:class:`DepthNoise` of points with per-axis variances ``v`` at mean depths ``z``; None where
+def fit_depth(
+    v: np.ndarray,
+    z: np.ndarray,
+    source: str,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+    z4: np.ndarray | None = None,
+) -> DepthNoise | None:
+    """:class:`DepthNoise` of points with per-axis variances ``v`` at mean depths ``z`` (and mean
+    fourth powers of depth ``z4`` over their frames, ``z^4`` by default); None where
     they span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with
     it by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on
     the variances, started weighed by each point's own and reweighted by the fit's (a variance's
     spread is proportional to itself), leaving out points beyond ``noise.depth_fit_trim`` times
     the fit at their depth."""
-    ok = np.isfinite(z) & (z > 0) & np.isfinite(v)
-    v, z = v[ok], z[ok]
+    z4 = z**4 if z4 is None else z4
+    ok = np.isfinite(z) & (z > 0) & np.isfinite(v) & np.isfinite(z4)
+    v, z, z4 = v[ok], z[ok], z4[ok]
     if len(v) < settings.noise.min_static_points or z.max() < settings.noise.min_depth_ratio * z.min():
         return None
-    A = np.stack([np.ones_like(z), z**4], axis=1)
+    A = np.stack([np.ones_like(z), z4], axis=1)
     # started weighed by each point's own variance, which the few barely-moving ones cannot pull up
     w = 1.0 / np.maximum(v, 1e-24)
     keep = np.ones(len(v), bool)
@@ -244,11 +253,12 @@ class NoiseModel:
         return np.where(ok, self.depth.quantile_factor * self.depth.sigma_m(np.where(ok, z, 1.0)), self.sigma_m)
 
     def point_sigma_m(self, positions: np.ndarray, visible: np.ndarray) -> np.ndarray:
-        """(N,) each point's noise at its mean depth over the frames it is seen in."""
-        with np.errstate(invalid="ignore"):
-            n = visible.sum(axis=1)
-            z = np.where(visible, positions[..., 2], 0.0).sum(axis=1) / np.where(n > 0, n, np.nan)
-        return self.at(z)
+        """(N,) each point's noise: the RMS of the noise at its depth over the frames it is seen in
+        (a point on a link that swings from 1 m to 1.6 m is 6 times noisier at the far end, and
+        its distances' variance, what the rigidity test weighs, is the mean over its frames)."""
+        s2 = np.where(visible, self.at(np.where(visible, positions[..., 2], np.nan)) ** 2, 0.0).sum(axis=1)
+        n = visible.sum(axis=1)
+        return np.where(n > 0, np.sqrt(s2 / np.maximum(n, 1)), self.sigma_m)
 
     def body_sigma_m(self, poses: BodyPoses) -> np.ndarray:
         """(B,) each body's noise: the RMS over its points of their noise at their depth in the
