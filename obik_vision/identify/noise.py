@@ -4,13 +4,16 @@ The paper suggests measuring the noise on a static scene; a recording usually ho
 static background. A static point's positions over time scatter by the noise alone, so its
 per-axis temporal variance estimates sigma^2; moving points scatter by orders of magnitude more.
 
-Two parts of the noise that one sigma does not show are measured too, and reported:
+Two parts of the noise that one sigma does not show are measured too, and every test of
+identification uses them where the data shows them (:class:`NoiseModel`):
 
 - noise that grows with depth (a depth camera's error is ``c z^2``): the static points' variances
-  fitted as ``a^2 + (c z^2)^2`` over their depths (:func:`depth_noise`);
+  fitted as ``a^2 + (c z^2)^2`` over their depths (:func:`depth_noise`); each point is then
+  tested on the noise at its own depth, each body on that at its points' depths;
 - body-level jitter, an error all of a body's points share (a depth frame's offset, a blurred
-  frame's shift): the static ground's pose over time, against what its points' own noise
-  predicts (:func:`pose_jitter`). Rigid distances cannot see it.
+  frame's shift): the pose of a body that holds still, frame to frame, against what its points'
+  noise predicts (``attach.body_jitter``); rigid distances and pose fits cannot see it, and it is
+  added to the predicted noise of every relative pose of that body (``joints``).
 """
 
 from __future__ import annotations
@@ -19,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import nnls
-from scipy.spatial.transform import Rotation
 
 from obik_vision.errors import InputError
+from obik_vision.identify.rigidity import point_noise
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
-from obik_vision.identify.types import BodyPoses
+from obik_vision.identify.types import BodyPoses, PairStats
 
 
 def estimate_noise(
@@ -94,12 +97,20 @@ class DepthNoise:
     coefficient_per_m : float, c
     depths_m : (2,) float, the static points' depth range it was fitted over
     n_points : int
+    quantile_factor : float
+        The ``noise.noise_quantile`` of the points' standard deviations over the fit's at their
+        depths: what the tests take at a depth, as one sigma takes that quantile of all.
+    source : str
+        What the points were: "static points" (their temporal variance) or "points by their
+        rigid partners" (see :func:`partner_depth_noise`).
     """
 
     floor_m: float
     coefficient_per_m: float
     depths_m: tuple[float, float]
     n_points: int
+    quantile_factor: float = 1.0
+    source: str = "static points"
 
     def sigma_m(self, z_m: np.ndarray | float) -> np.ndarray:
         """Noise per axis at depth z."""
@@ -112,53 +123,171 @@ class DepthNoise:
             f"the noise grows with depth: {1000 * float(self.sigma_m(lo)):.3g} mm a coordinate at {lo:.2f} m, "
             f"{1000 * float(self.sigma_m(hi)):.3g} mm at {hi:.2f} m (sqrt(a^2 + (c z^2)^2), a = "
             f"{1000 * self.floor_m:.3g} mm, c = {1000 * self.coefficient_per_m:.3g} mm/m^2, "
-            f"from {self.n_points} static points)"
+            f"from {self.n_points} {self.source}); every point is tested on the noise at its depth "
+            f"({self.quantile_factor:.2g} times the fit: the points' high quantile about it)"
         )
 
 
 def depth_noise(
     positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
 ) -> DepthNoise | None:
-    """The static points' noise against their depth (see :class:`DepthNoise`); None where they
-    span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with it
-    (c = 0). Fitted by non-negative least squares on the variances, reweighted twice by the
-    fit's own variance at each point (a variance's spread is proportional to itself)."""
+    """The static points' noise against their depth (see :class:`DepthNoise`, :func:`fit_depth`);
+    None where there are too few, or they show no growth with depth."""
     try:
         static, var, z = _static_points(positions, visible, settings)
     except InputError:
         return None
-    v, z = var[static], z[static]
-    ok = np.isfinite(z) & (z > 0)
-    v, z = v[ok], z[ok]
+    return fit_depth(var[static], z[static], "static points", settings)
+
+
+def static_depth_span(
+    positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> bool:
+    """Whether the static points span enough depth (``noise.min_depth_ratio``) to tell how the
+    noise grows with it."""
+    try:
+        static, _, z = _static_points(positions, visible, settings)
+    except InputError:
+        return False
+    z = z[static]
+    z = z[np.isfinite(z) & (z > 0)]
+    return bool(len(z) >= settings.noise.min_static_points and z.max() >= settings.noise.min_depth_ratio * z.min())
+
+
+def partner_depth_noise(
+    positions: np.ndarray, visible: np.ndarray, stats: PairStats, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> DepthNoise | None:
+    """The noise against depth from every used point's own noise, read from its rigid partners
+    (``rigidity.point_noise``: half the variance of its ``noise.partner_rank``-th most rigid
+    distance), over its mean depth: where the static points span too little depth to tell
+    (a background at one distance), the moving links' points, nearer or farther, show it."""
+    floor = settings.rigidity.sigma_floor_m
+    own = point_noise(stats, 0.0, settings)
+    with np.errstate(invalid="ignore"):
+        n = np.where(visible.sum(axis=1) > 0, visible.sum(axis=1), np.nan)
+        z = np.where(visible, positions[..., 2], 0.0)
+        z, z4 = (z.sum(axis=1) / n)[stats.used], ((z**4).sum(axis=1) / n)[stats.used]
+    known = own > floor  # (a point without rigid partners reads the floor)
+    # a moving point's variance is the mean over its frames of a^2 + c^2 z^4: against mean z^4
+    return fit_depth(own[known] ** 2, z[known], "points by their rigid partners", settings, z4[known])
+
+
+def fit_depth(
+    v: np.ndarray,
+    z: np.ndarray,
+    source: str,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+    z4: np.ndarray | None = None,
+) -> DepthNoise | None:
+    """:class:`DepthNoise` of points with per-axis variances ``v`` at mean depths ``z`` (and mean
+    fourth powers of depth ``z4`` over their frames, ``z^4`` by default); None where
+    they span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with
+    it by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on
+    the variances, started weighed by each point's own and reweighted by the fit's (a variance's
+    spread is proportional to itself), leaving out points beyond ``noise.depth_fit_trim`` times
+    the fit at their depth."""
+    z4 = z**4 if z4 is None else z4
+    ok = np.isfinite(z) & (z > 0) & np.isfinite(v) & np.isfinite(z4)
+    v, z, z4 = v[ok], z[ok], z4[ok]
     if len(v) < settings.noise.min_static_points or z.max() < settings.noise.min_depth_ratio * z.min():
         return None
-    A = np.stack([np.ones_like(z), z**4], axis=1)
-    w = np.full(len(v), 1.0 / max(float(np.median(v)), 1e-24))
-    for _ in range(3):
-        coef = nnls(A * w[:, None], v * w)[0]
-        w = 1.0 / np.maximum(A @ coef, 1e-24)
-    if coef[1] <= 0:
+    A = np.stack([np.ones_like(z), z4], axis=1)
+    # started weighed by each point's own variance, which the few barely-moving ones cannot pull up
+    w = 1.0 / np.maximum(v, 1e-24)
+    keep = np.ones(len(v), bool)
+    for _ in range(4):
+        coef = nnls(A[keep] * w[keep, None], v[keep] * w[keep])[0]
+        fit = np.maximum(A @ coef, 1e-24)
+        w = 1.0 / fit
+        # a point of a link that barely moved passes for static, its variance its motion's (and
+        # a point whose rigid partners are across a joint reads its motion): beyond
+        # depth_fit_trim times the fit at its depth, it is left out of the next fit
+        trimmed = v <= settings.noise.depth_fit_trim * fit
+        if trimmed.sum() >= settings.noise.min_static_points:
+            keep = trimmed
+    v, z, fit = v[keep], z[keep], fit[keep]
+    # Points equally noisy at every depth fit a small c by chance (their variances scatter by
+    # texture and by chance): growth below min_depth_growth across the points is no model.
+    if coef[1] <= 0 or fit.max() < settings.noise.min_depth_growth**2 * fit.min():
         return None
-    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), (float(z.min()), float(z.max())), len(v))
+    factor = float(np.sqrt(np.quantile(v / fit, settings.noise.noise_quantile)))
+    lo_hi = (float(z.min()), float(z.max()))
+    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), lo_hi, len(v), factor, source)
 
 
-def pose_jitter(poses: BodyPoses, body: int, sigma_m: float) -> tuple[float, float, float]:
-    """How a body that does not move (the static ground) jitters over the frames: (RMS per axis
-    of its centroid's displacement, metres; of its rotation, radians; that over what its points'
-    noise ``sigma_m`` predicts for a pose of its points, sigma / sqrt(n) and the poses' rotation
-    std, the larger of the two ratios). All of a body's points share this error, which the rigid
-    distances cannot see; a ratio well above 1 is jitter of the body's own."""
-    valid = poses.valid[:, body]
-    T = poses.T_cam_from_ref[valid, body]
-    shape = poses.reference[body]
-    c = shape[np.isfinite(shape).all(axis=1)].mean(axis=0)
-    u = T[:, :3, :3] @ c + T[:, :3, 3]
-    rv = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
-    t_rms = float(np.sqrt(((u - u.mean(axis=0)) ** 2).mean()))
-    r_rms = float(np.sqrt(((rv - rv.mean(axis=0)) ** 2).mean()))
-    t_pred = float(np.sqrt(np.mean(sigma_m**2 / np.maximum(poses.n_visible[valid, body], 1))))
-    r_pred = float(np.sqrt(np.mean(poses.rot_std_rad[valid, body] ** 2)))
-    return t_rms, r_rms, max(t_rms / max(t_pred, 1e-12), r_rms / max(r_pred, 1e-12))
+@dataclass(frozen=True)
+class NoiseModel:
+    """The keypoint noise every statistical test of identification is stated in.
+
+    One figure where the data shows no more; where the static points show the noise growing with
+    depth (:func:`depth_noise`), the noise at each point's depth. Body-level jitter is measured
+    on the bodies' poses as they are found (``attach.body_jitter``, where ``jitter``), since the
+    bodies are not known when the model is made.
+
+    Attributes
+    ----------
+    sigma_m : float
+        Noise per axis, metres: given, or estimated (:func:`estimate_noise`,
+        :func:`estimate_noise_from_pairs`); the one figure of the poses' own predictions.
+    depth : DepthNoise, optional
+    jitter : bool
+        Whether relations add the measured pose jitter of their bodies to their predicted noise
+        (off for a bare sigma: the long recordings' windows, which hold no ground of their own).
+    """
+
+    sigma_m: float
+    depth: DepthNoise | None = None
+    jitter: bool = False
+
+    @staticmethod
+    def of(noise: NoiseModel | float) -> NoiseModel:
+        """``noise`` as a model: a bare sigma is that sigma at every depth, without jitter."""
+        return noise if isinstance(noise, NoiseModel) else NoiseModel(float(noise))
+
+    def at(self, z_m: np.ndarray | float) -> np.ndarray:
+        """Noise per axis at depth(s) z (``sigma_m`` where no depth model, or no depth)."""
+        z = np.asarray(z_m, float)
+        if self.depth is None:
+            return np.full(z.shape, self.sigma_m)
+        ok = np.isfinite(z) & (z > 0)
+        return np.where(ok, self.depth.quantile_factor * self.depth.sigma_m(np.where(ok, z, 1.0)), self.sigma_m)
+
+    def point_sigma_m(self, positions: np.ndarray, visible: np.ndarray) -> np.ndarray:
+        """(N,) each point's noise: the RMS of the noise at its depth over the frames it is seen in
+        (a point on a link that swings from 1 m to 1.6 m is 6 times noisier at the far end, and
+        its distances' variance, what the rigidity test weighs, is the mean over its frames)."""
+        s2 = np.where(visible, self.at(np.where(visible, positions[..., 2], np.nan)) ** 2, 0.0).sum(axis=1)
+        n = visible.sum(axis=1)
+        return np.where(n > 0, np.sqrt(s2 / np.maximum(n, 1)), self.sigma_m)
+
+    def body_sigma_m(self, poses: BodyPoses) -> np.ndarray:
+        """(B,) each body's noise: the RMS over its points of their noise at their depth in the
+        reference frame (``sigma_m`` itself where no depth model)."""
+        out = np.full(poses.valid.shape[1], self.sigma_m)
+        if self.depth is None:
+            return out
+        for b, shape in enumerate(poses.reference):
+            z = shape[np.isfinite(shape).all(axis=1), 2]
+            if len(z):
+                out[b] = float(np.sqrt(np.mean(self.at(z) ** 2)))
+        return out
+
+
+def noise_model(
+    positions: np.ndarray,
+    visible: np.ndarray,
+    sigma_m: float,
+    stats: PairStats,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> NoiseModel:
+    """The model of identification's short recordings: ``sigma_m``; the noise's growth with depth
+    where the static points show it, or, where they span too little depth to tell, where the
+    points' rigid partners show it (``stats``: their distances); the bodies' jitter measured where
+    they show it."""
+    depth = depth_noise(positions, visible, settings)
+    if depth is None and not static_depth_span(positions, visible, settings):
+        depth = partner_depth_noise(positions, visible, stats, settings)
+    return NoiseModel(float(sigma_m), depth, jitter=True)
 
 
 def estimate_noise_from_pairs(std_m: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS) -> float:
@@ -190,20 +319,29 @@ def noise_notes(
     visible: np.ndarray,
     poses: BodyPoses,
     static_bodies: tuple[int, ...],
-    sigma_m: float,
+    noise: NoiseModel,
+    body_sigma_m: np.ndarray,
     settings: IdentifySettings = DEFAULT_SETTINGS,
 ) -> list[str]:
     """The parts of the noise one sigma leaves out, measured on the data, in words: its growth
-    with depth, and each static body's pose jitter against its points' noise ``sigma_m``."""
-    out = []
-    depth = depth_noise(positions, visible, settings)
-    if depth is not None:
-        out.append(depth.words())
+    with depth, and each static body's pose jitter against its points' noise ``body_sigma_m``
+    (B,), and whether the tests used them."""
+    from obik_vision.identify.attach import body_jitter
+
+    out = [] if noise.depth is None else [noise.depth.words()]
     for b in static_bodies:
-        if poses.valid[:, b].sum() >= settings.joints.min_pair_frames:
-            t, r, ratio = pose_jitter(poses, b, sigma_m)
-            out.append(
-                f"static body {b}'s pose jitters by {1000 * t:.3g} mm and {1000 * r:.3g} mrad RMS a coordinate "
-                f"over the frames, {ratio:.2g} times what its points' noise predicts"
+        jit = body_jitter(poses, b, float(body_sigma_m[b]), noise.sigma_m, settings)
+        if jit is None:
+            continue
+        used = noise.jitter and jit.ratio >= settings.noise.jitter_ratio
+        out.append(
+            f"static body {b}'s pose jitters by {1000 * jit.rms_m:.3g} mm and {1000 * jit.rms_rad:.3g} mrad RMS a "
+            f"coordinate from frame to frame, {jit.ratio:.2g} times what its points' noise predicts"
+            + (
+                f": {1000 * jit.extra_m:.3g} mm and {1000 * jit.extra_rad:.3g} mrad of its own, added to its "
+                "relations' noise"
+                if used
+                else ""
             )
+        )
     return out
