@@ -129,13 +129,16 @@ def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) 
     left-out tracks no body claimed (N,) bool."""
     st, valid = ident.structure, ident.poses.valid
     free = left_out.copy()
+    noise = body_noise(ident.poses, ident.sigma_m, DEFAULT_SETTINGS)
     out = []
     for b in range(ident.clustering.n_bodies):
-        if b in st.static_bodies or valid[:, b].all():
+        joint = next((j for j in st.joints if j.child == b + 1), None)
+        if b in st.static_bodies or valid[:, b].all() or joint is None:
             continue
         gap = ~valid[:, b]
         seen = tracks.visible[free]
         mine = np.flatnonzero(free)[(seen & gap).sum(axis=1) > 0.5 * seen.sum(axis=1)]
+        mine = mine[_follows_joint(ident, tracks, mine, joint, noise[b])]
         at_once = tracks.visible[mine].sum(axis=0)
         if len(mine) == 0 or at_once.max() < MIN_GROUP:
             continue
@@ -148,6 +151,39 @@ def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) 
             "(identification does not yet join one body's tracks across such a gap)"
         )
     return out, free
+
+
+def _follows_joint(ident: Identification, tracks: Tracks, idx: np.ndarray, joint, noise_m: float) -> np.ndarray:
+    """(len(idx),) bool: which tracks move as points of the joint's child would, seen from its
+    parent: about a revolute axis a point keeps its distance to the axis and its place along
+    it; along a prismatic one, its offset across it. Each within ``UNEXPLAINED_FACTOR`` times
+    the child's noise (RMS over the frames the parent has a pose), over
+    ``attach.min_attach_frames`` frames or more. A body's own tracks do; a missing part's move
+    about its own joint, not this one."""
+    out = np.zeros(len(idx), bool)
+    if joint.parent == 0:
+        T = np.broadcast_to(np.eye(4), (tracks.n_frames, 4, 4))
+        posed = np.ones(tracks.n_frames, bool)
+    else:
+        T, posed = ident.poses.T_cam_from_ref[:, joint.parent - 1], ident.poses.valid[:, joint.parent - 1]
+    axis = np.asarray(joint.axis, float)
+    for i, k in enumerate(idx):
+        frames = np.flatnonzero(tracks.visible[k] & posed)
+        if len(frames) < DEFAULT_SETTINGS.attach.min_attach_frames:
+            continue
+        Tk = T[frames]
+        p = tracks.positions[k, frames]
+        y = np.einsum("tji,tj->ti", Tk[:, :3, :3], p - Tk[:, :3, 3])  # in the parent's reference frame
+        if joint.type == "revolute":
+            r = y - np.asarray(joint.pivot, float)
+            along = r @ axis
+            across = np.linalg.norm(r - along[:, None] * axis, axis=1)
+            spread = np.sqrt(np.var(along) + np.var(across))
+        else:
+            across = y - (y @ axis)[:, None] * axis
+            spread = np.sqrt(np.var(across, axis=0).sum())
+        out[i] = spread <= UNEXPLAINED_FACTOR * noise_m
+    return out
 
 
 def _unexplained(ident: Identification, tracks: Tracks, candidates: np.ndarray) -> np.ndarray:
