@@ -48,7 +48,7 @@ MIN_GROUP = 4
 # A track no body's motion explains to within this many times the body's noise is on none of
 # them; this many such tracks (two bodies' worth) are a moving part the model lacks. Image
 # tracks of data/'s five mechanisms and of a random one, identified right, leave 0-3 such
-# tracks; random mechanisms missing a link, 9-275 (issue #15's notes).
+# tracks; four random mechanisms missing a link, 9-48 (the notes on issue #15).
 UNEXPLAINED_FACTOR = 10.0
 MISSING_TRACKS = 2 * DEFAULT_SETTINGS.clustering.min_body_points
 # Least motion of a joint for its axis and values to stand out of the noise.
