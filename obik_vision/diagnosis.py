@@ -84,10 +84,11 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
             f"a region moving with {int(left_out.sum())} tracks only ({per_frame.mean():.1f} a frame, too few or "
             "too short-lived to form a body): a moving part may be missing; film it closer or longer"
         )
-        spans, rest = _unposed_spans(ident, tracks, left_out)
+        noise = body_noise(ident.poses, ident.sigma_m, DEFAULT_SETTINGS)
+        spans, rest = _unposed_spans(ident, tracks, left_out, noise)
         for text in spans:
             finding(text)
-        unexplained = _unexplained(ident, tracks, rest)
+        unexplained = _unexplained(ident, tracks, rest, noise)
         if len(unexplained) >= MISSING_TRACKS:
             finding(
                 f"{len(unexplained)} moving tracks, each seen in {DEFAULT_SETTINGS.attach.min_attach_frames} frames "
@@ -120,16 +121,17 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
     return Diagnosis(tuple(notes), tuple(incomplete))
 
 
-def _unposed_spans(ident: Identification, tracks: Tracks, left_out: np.ndarray) -> tuple[list[str], np.ndarray]:
+def _unposed_spans(
+    ident: Identification, tracks: Tracks, left_out: np.ndarray, noise: np.ndarray
+) -> tuple[list[str], np.ndarray]:
     """For each moving body, the moving tracks in no body that live where it has no pose: most
     of their frames there, ``MIN_GROUP`` of them seen at once. A link whose tracks all ended
     (it turned its face away, blurred) and which was tracked anew is two groups of tracks that
     never meet; no rigidity test joins them, and the later group is left out while the body
-    has no pose. Each left-out track is counted for one body. Returns the notes and the
-    left-out tracks no body claimed (N,) bool."""
+    has no pose. Each left-out track is counted for one body; ``noise`` (B,) is each body's
+    (``attach.body_noise``). Returns the notes and the left-out tracks no body claimed (N,) bool."""
     st, valid = ident.structure, ident.poses.valid
     free = left_out.copy()
-    noise = body_noise(ident.poses, ident.sigma_m, DEFAULT_SETTINGS)
     out = []
     for b in range(ident.clustering.n_bodies):
         joint = next((j for j in st.joints if j.child == b + 1), None)
@@ -186,16 +188,15 @@ def _follows_joint(ident: Identification, tracks: Tracks, idx: np.ndarray, joint
     return out
 
 
-def _unexplained(ident: Identification, tracks: Tracks, candidates: np.ndarray) -> np.ndarray:
+def _unexplained(ident: Identification, tracks: Tracks, candidates: np.ndarray, noise: np.ndarray) -> np.ndarray:
     """Indices of the ``candidates`` (N,) bool seen in ``attach.min_attach_frames`` frames or more
     that no body's motion explains: their RMS residual under each body's poses (each at its best
     place on that body, ``attach.motion_residuals``) beyond ``UNEXPLAINED_FACTOR`` times that
-    body's noise, or no frames shared with its poses."""
+    body's noise ``noise`` (B,), or no frames shared with its poses."""
     s = DEFAULT_SETTINGS
     idx = np.flatnonzero(candidates & (tracks.visible.sum(axis=1) >= s.attach.min_attach_frames))
     if len(idx) == 0 or ident.clustering.n_bodies == 0:
         return idx
-    noise = body_noise(ident.poses, ident.sigma_m, s)
     rms = np.sqrt(motion_residuals(tracks.positions, tracks.visible, idx, ident.poses, s))
     return idx[(rms > UNEXPLAINED_FACTOR * noise[None]).all(axis=1)]
 
