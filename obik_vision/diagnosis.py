@@ -84,7 +84,9 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
             f"a region moving with {int(left_out.sum())} tracks only ({per_frame.mean():.1f} a frame, too few or "
             "too short-lived to form a body): a moving part may be missing; film it closer or longer"
         )
-        noise = body_noise(ident.poses, ident.sigma_m, DEFAULT_SETTINGS)
+        # each body's noise in the model identification's tests used (its points' noise at their
+        # depth, where it grows with depth), one sigma where it made none
+        noise = body_noise(ident.poses, ident.sigma_m if ident.noise is None else ident.noise, DEFAULT_SETTINGS)
         spans, rest = _unposed_spans(ident, tracks, left_out, noise)
         for text in spans:
             finding(text)

@@ -102,3 +102,48 @@ def test_a_link_whose_tracks_are_too_short_lived_to_cluster_makes_the_chain_inco
     found = diagnose(ident, tracks)
     assert len(found.incomplete) == 1 and "follow no body's motion" in found.incomplete[0], found.notes
     assert "a moving part is missing from the model" in found.incomplete[0]
+
+
+def test_a_missing_link_near_the_camera_is_judged_on_the_noise_at_its_depth():
+    # A chain at 0.8 m before a static wall receding to 1.6 m, a D435's depth error on every
+    # point (tests/test_noise_model.py), and a third link whose 30 tracks live 8 frames each,
+    # too short to cluster. The one sigma, set by the far wall (2.7 mm a coordinate), is 2.5
+    # times the near links' noise: ten times it passes the missing link's tracks as following
+    # link 2. Ten times each body's noise in the model identification used does not.
+    from dataclasses import replace
+
+    from obik_vision.sim.synthetic import DEFAULT_INTRINSICS
+
+    from .test_noise_model import _C_PER_AXIS, _FLOOR_M
+
+    rng = np.random.default_rng(0)
+    joints = (
+        SyntheticJoint(0, "revolute", Y, np.array([0.0, 0.0, 0.8])),
+        SyntheticJoint(1, "revolute", Y, np.array([0.3, 0.0, 0.8])),
+        SyntheticJoint(2, "revolute", np.array([1.0, 0.0, 0.0]), np.array([0.5, 0.0, 0.8])),
+    )
+    world = synthetic_world(
+        joints, [10, 10, 10, 30], 60, rng, amplitude=(0.5, 0.15), centre_m=(0.0, 0.0, 0.8), body_size_m=0.1
+    )
+    z = rng.uniform(0.8, 1.6, 40)
+    wall = np.stack([rng.uniform(-0.6, 0.6, 40) * z, rng.uniform(-0.4, 0.4, 40) * z, z], axis=1)
+    P = np.concatenate([world.tracks.positions, np.repeat(wall[:, None], 60, axis=1)])
+    P = P + rng.standard_normal(P.shape) * np.hypot(_FLOOR_M, _C_PER_AXIS * P[..., 2:3] ** 2)
+    body = np.concatenate([world.body, np.zeros(40, np.int64)])
+    visible = np.ones(P.shape[:2], bool)
+    for i, s in zip(np.flatnonzero(body == 3), rng.integers(0, 52, size=30)):
+        visible[i, :s] = visible[i, s + 8 :] = False
+    P[~visible] = np.nan
+    tracks = replace(
+        world.tracks,
+        positions=P,
+        visible=visible,
+        pixels=DEFAULT_INTRINSICS.project(P).astype(np.float32),
+        descriptors=np.zeros((len(P), 32), np.uint8),
+    )
+    ident = identify(tracks)
+    assert ident.clustering.n_bodies == 3 and ident.structure.kind == "chain" and ident.noise.depth is not None
+    found = diagnose(ident, tracks)
+    assert len(found.incomplete) == 1 and "a moving part is missing from the model" in found.incomplete[0], found.notes
+    # the same identification judged on its one sigma says nothing against the chain
+    assert diagnose(replace(ident, noise=None), tracks).incomplete == ()

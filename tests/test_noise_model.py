@@ -27,9 +27,9 @@ _NO_MODEL = replace(
 )
 
 
-def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60):
-    """A two-revolute chain at 0.8 m (10 points a body) before 40 static points receding to
-    1.6 m, every point with the depth noise above: (tracks, each point's true body)."""
+def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60, points: int = 10, wall: int = 40):
+    """A two-revolute chain at 0.8 m (``points`` a body) before ``wall`` static points receding
+    to 1.6 m, every point with the depth noise above: (tracks, each point's true body)."""
     rng = np.random.default_rng(seed)
     y = np.array([0.0, 1.0, 0.0])
     joints = (
@@ -37,11 +37,11 @@ def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60
         SyntheticJoint(1, "revolute", y, np.array([0.3, 0.0, 0.8])),
     )
     w = synthetic_world(
-        joints, 10, frames, rng, amplitude=(amplitude_rad, 0.15), centre_m=(0.0, 0.0, 0.8), body_size_m=0.1
+        joints, points, frames, rng, amplitude=(amplitude_rad, 0.15), centre_m=(0.0, 0.0, 0.8), body_size_m=0.1
     )
-    z = rng.uniform(0.8, 1.6, 40)
-    wall = np.stack([rng.uniform(-0.6, 0.6, 40) * z, rng.uniform(-0.4, 0.4, 40) * z, z], axis=1)
-    P = np.concatenate([w.tracks.positions, np.repeat(wall[:, None], frames, axis=1)])
+    z = rng.uniform(0.8, 1.6, wall)
+    still = np.stack([rng.uniform(-0.6, 0.6, wall) * z, rng.uniform(-0.4, 0.4, wall) * z, z], axis=1)
+    P = np.concatenate([w.tracks.positions, np.repeat(still[:, None], frames, axis=1)])
     sigma = np.sqrt(_FLOOR_M**2 + (_C_PER_AXIS * P[..., 2] ** 2) ** 2)
     P = P + rng.standard_normal(P.shape) * sigma[..., None]
     tracks = replace(
@@ -51,7 +51,7 @@ def _near_chain_far_wall(seed: int, amplitude_rad: float = 0.2, frames: int = 60
         pixels=DEFAULT_INTRINSICS.project(P).astype(np.float32),
         descriptors=np.zeros((len(P), 32), np.uint8),
     )
-    return tracks, np.concatenate([w.body, np.zeros(40, np.int64)])
+    return tracks, np.concatenate([w.body, np.zeros(wall, np.int64)])
 
 
 def _chain_found(ident, body: np.ndarray) -> bool:
@@ -149,3 +149,31 @@ def test_where_the_static_points_lie_at_one_depth_the_rigid_partners_show_the_gr
     # the same points equally noisy at every depth: no growth
     P = np.concatenate(groups) + rng.standard_normal(P.shape) * 0.001
     assert partner_depth_noise(P, V, pair_stats(P, V)) is None
+
+
+def test_each_points_noise_is_the_rms_of_the_model_over_its_frames():
+    from obik_vision.identify.noise import DepthNoise
+
+    rng = np.random.default_rng(6)
+    P = rng.uniform(0.5, 2.0, (30, 20, 3))
+    V = rng.random((30, 20)) < 0.7
+    V[0] = False  # never seen: the model's one sigma
+    P[~V] = np.nan
+    model = NoiseModel(0.002, DepthNoise(0.0003, _C_PER_AXIS, (0.5, 2.0), 30, 1.1))
+    want = [np.sqrt(np.mean(model.at(P[i, V[i], 2]) ** 2)) if V[i].any() else 0.002 for i in range(30)]
+    assert model.point_sigma_m(P, V) == pytest.approx(want, rel=1e-12)
+    assert (NoiseModel(0.002).point_sigma_m(P, V) == 0.002).all()
+
+
+def test_the_windows_depth_samples_pool_into_one_fit():
+    from obik_vision.identify.noise import fit_depth, pooled_samples, static_samples
+
+    from .test_noise import _static_cloud
+
+    pos, vis = _static_cloud(np.random.default_rng(0))
+    whole = static_samples(pos, vis)
+    halves = [static_samples(pos[:100], vis[:100]), None, static_samples(pos[100:], vis[100:])]
+    pooled = pooled_samples(halves)
+    assert pooled.source == "static points" and len(pooled.var_m2) == len(whole.var_m2)
+    assert fit_depth(pooled) == fit_depth(whole)
+    assert pooled_samples([None]) is None

@@ -222,3 +222,55 @@ def test_frame_blocks_fit_as_the_whole_recording(chopped):
     R1, t1, ok1, n1, _, _ = _fit_blocks(shape, P, V, 0.0005, DEFAULT_SETTINGS.poses, frame_blocks(V, False))
     assert (ok == ok1).all() and (n == n1).all() and ok.mean() > 0.9
     assert np.abs(R[ok] - R1[ok]).max() < 1e-9 and np.abs(t[ok] - t1[ok]).max() < 1e-9
+
+
+def _cut(tracks, body: np.ndarray, seed: int):
+    """``tracks`` (each point's true body ``body``) cut into tracklets of 60-200 frames: (tracklets,
+    each one's true body)."""
+    from obik_vision.sim.synthetic import SyntheticWorld
+
+    world = SyntheticWorld(tracks, body, (), np.zeros((tracks.n_frames, 0)), np.zeros((len(body), 3)))
+    cut, keypoint = tracklets_of(world, np.random.default_rng(seed), lengths=(60, 200))
+    return cut, body[keypoint]
+
+
+def test_a_long_recording_is_tested_on_the_noise_at_each_points_depth():
+    """The short recordings' depth case over 500 frames of tracklets: a chain at 0.8 m before a
+    static wall receding to 1.6 m, a D435's depth error on every point, no noise given. One
+    sigma, the far wall's, passes the links' motion as rigid in the windows: two bodies and one
+    joint, a wrong chain. The model, fitted to every window's static points, finds both joints."""
+    from .test_noise_model import _NO_MODEL, _chain_found, _near_chain_far_wall
+
+    tracks, body = _cut(*_near_chain_far_wall(0, 0.3, frames=500, points=25, wall=50), seed=0)
+    assert is_long(tracks.visible)
+    one = identify(tracks, None, _NO_MODEL)
+    assert one.clustering.n_bodies == 2 and not _chain_found(one, body)
+    ident = identify(tracks)
+    assert _chain_found(ident, body) and ident.structure.static_bodies == (0,)
+    labels = ident.clustering.labels
+    assert adjusted_rand_index(labels[labels >= 0], body[labels >= 0]) > 0.95
+    # the model identification used is the one it reports, and the one it carries
+    assert ident.noise.depth is not None and ident.noise.depth.source == "static points"
+    assert any("the noise grows with depth" in n for n in ident.notes)
+    assert ident.noise.sigma_m == ident.sigma_m
+
+
+def test_a_long_recordings_ground_jitter_enters_its_relations():
+    """Over 500 frames of tracklets, the base's points share a 0.5 mm offset a frame (5 times
+    what 20 points of 0.3 mm give their centroid; the rigid distances cannot see it). One sigma
+    makes the ground move against the camera: no static body, a third joint. The model measures
+    the jitter on the ground's poses and adds it to its relations' noise."""
+    from .helpers import chain_world
+    from .test_noise_model import _NO_MODEL
+
+    world = chain_world(rng_seed=2, sigma_m=0.0003, missing=0.0, points=20, n_frames=500)
+    shift = np.random.default_rng(5).standard_normal((1, 500, 3)) * 0.0005 * (world.body == 0)[:, None, None]
+    tracks, body = _cut(replace(world.tracks, positions=world.tracks.positions + shift), world.body, seed=5)
+    assert is_long(tracks.visible)
+    one = identify(tracks, 0.0003, _NO_MODEL)
+    assert one.structure.static_bodies == () and len(one.structure.joints) == 3
+    ident = identify(tracks, 0.0003)
+    assert ident.structure.static_bodies == (0,) and ident.structure.kind == "chain"
+    assert [j.type for j in ident.structure.joints] == ["revolute", "revolute"]
+    assert any("added to its relations' noise" in n for n in ident.notes)
+    assert ident.noise.jitter

@@ -4,6 +4,7 @@
     .venv/bin/python tools/bench_long.py --frames 3000 --mechanisms chain2r
     .venv/bin/python tools/bench_long.py --tracks-per-frame 300 --frames 750 1500   # smaller, faster
     .venv/bin/python tools/bench_long.py --recordings 3r=/tmp/rec/3r900   # from pixels (see --help)
+    .venv/bin/python tools/bench_long.py --noise d435 jitter --frames 750 --tracks-per-frame 300
 
 Synthetic mechanisms in numpy (``sim.synthetic``): keypoints on every body under smooth joint
 motion with Gaussian noise per axis, each keypoint's life cut into tracklets of 20 to 200 frames
@@ -21,6 +22,16 @@ seconds.
 Scored against the truth: bodies (their number, and the adjusted Rand index of the tracklets in
 bodies), joint types and structure (every true joint found between the bodies holding its
 parent's and child's tracklets, with its type, and no other), and the joint values' RMSE.
+
+The noise (``--noise``, one case per kind):
+
+- ``flat``: 1 mm per axis on every keypoint, given.
+- ``d435``: a RealSense D435's depth error per axis (``c z^2``, c = 0.0025 / m / sqrt(3), over
+  0.3 mm; tests/test_noise_model.py's), and a static background as large as one body, its
+  points receding from the mechanism's depth (1.5 m) to twice it: 3.2 mm a coordinate at the
+  mechanism, 13 mm at the far points; no noise given (estimated).
+- ``jitter``: 0.3 mm per axis of each keypoint's own (given), and the base's points sharing one
+  random offset a frame, 0.5 mm per axis (a depth frame's offset, a blurred frame's shift).
 """
 
 from __future__ import annotations
@@ -34,14 +45,18 @@ import sys
 import numpy as np
 
 MECHANISMS = ("chain2r", "chain3r", "rp", "tree", "random0", "random1")
+NOISES = ("flat", "d435", "jitter")
+# tests/test_noise_model.py's D435: c z^2 per axis over a lateral floor
+_C_PER_AXIS, _FLOOR_M = 0.0025 / np.sqrt(3.0), 0.0003
+_JITTER_M, _OWN_M = 0.0005, 0.0003
 
 _CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[1])
 from bench_long import make_case, score
-name, n_frames, per_frame, seed = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
-world, tracks, keypoint, sigma = make_case(name, n_frames, per_frame, seed)
+name, n_frames, per_frame, seed, noise = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+world, tracks, keypoint, sigma = make_case(name, n_frames, per_frame, seed, noise)
 held_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 c0 = time.process_time()
 P, V = tracks.positions, tracks.visible
@@ -57,7 +72,7 @@ except Exception as exc:
     ident, error = None, str(exc)
 dt, cpu = time.perf_counter() - t0, time.process_time() - c0
 peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-out = {"mechanism": name, "frames": n_frames, "tracklets": tracks.n_points,
+out = {"mechanism": name, "noise": noise, "frames": n_frames, "tracklets": tracks.n_points,
        "live_per_frame": float(V.sum(axis=0).mean()), "mean_life": float(V.sum(axis=1).mean()),
        "identify_s": dt, "cpu_s": cpu, "floor_s": floor, "held_mb": held_mb, "peak_mb": peak_mb, "error": error}
 if ident is not None:
@@ -100,9 +115,10 @@ def _joints(name: str, rng: np.random.Generator):
     return tuple(out)
 
 
-def make_case(name: str, n_frames: int, per_frame: int, seed: int):
-    """(world, tracklets, each tracklet's keypoint, sigma): ``per_frame`` tracklets live per frame
-    on average, over ``n_frames`` frames, 1 mm noise per axis."""
+def make_case(name: str, n_frames: int, per_frame: int, seed: int, noise: str = "flat"):
+    """(world, tracklets, each tracklet's keypoint, the sigma given or None): ``per_frame``
+    tracklets live per frame on average, over ``n_frames`` frames, the noise of the module's
+    ``--noise`` kind."""
     from obik_vision.sim.synthetic import synthetic_world, tracklets_of
 
     rng = np.random.default_rng(seed)
@@ -110,10 +126,51 @@ def make_case(name: str, n_frames: int, per_frame: int, seed: int):
     n_bodies = len(joints) + 1
     # a tracklet lives 110 frames on average and the next one of its keypoint starts 5 later
     keypoints = int(np.ceil(per_frame * 115 / 110))
-    sigma = 0.001
-    world = synthetic_world(joints, -(-keypoints // n_bodies), n_frames, rng, sigma_m=sigma)
+    per_body = -(-keypoints // n_bodies)
+    if noise == "flat":
+        world = synthetic_world(joints, per_body, n_frames, rng, sigma_m=0.001)
+        sigma = 0.001
+    elif noise == "d435":
+        world, sigma = _with_background(synthetic_world(joints, per_body, n_frames, rng), per_body, rng), None
+    else:
+        world, sigma = _with_jitter(synthetic_world(joints, per_body, n_frames, rng, sigma_m=_OWN_M), rng), _OWN_M
     tracks, keypoint = tracklets_of(world, rng)
     return world, tracks, keypoint, sigma
+
+
+def _with_background(world, n: int, rng: np.random.Generator):
+    """``world`` (noise-free) with ``n`` static points receding from the mechanism's depth to
+    twice it, on the base, and the D435's depth error per axis on every point."""
+    from dataclasses import replace
+
+    from obik_vision.sim.synthetic import DEFAULT_INTRINSICS
+
+    t = world.tracks
+    z0 = float(np.nanmedian(t.positions[..., 2]))
+    z = rng.uniform(z0, 2 * z0, n)
+    still = np.stack([rng.uniform(-0.4, 0.4, n) * z, rng.uniform(-0.3, 0.3, n) * z, z], axis=1)
+    P = np.concatenate([t.positions, np.repeat(still[:, None], t.n_frames, axis=1)])
+    P = P + rng.standard_normal(P.shape) * np.hypot(_FLOOR_M, _C_PER_AXIS * P[..., 2:3] ** 2)
+    visible = np.concatenate([t.visible, np.ones((n, t.n_frames), bool)])
+    P[~visible] = np.nan
+    desc = np.concatenate([t.descriptors, rng.integers(0, 256, (n, t.descriptors.shape[1]), dtype=np.uint8)])
+    tracks = replace(
+        t, positions=P, visible=visible, pixels=DEFAULT_INTRINSICS.project(P).astype(np.float32), descriptors=desc
+    )
+    body = np.concatenate([world.body, np.zeros(n, np.int64)])
+    return replace(world, tracks=tracks, body=body, points_ref=np.concatenate([world.points_ref, still]))
+
+
+def _with_jitter(world, rng: np.random.Generator):
+    """``world`` with its base's points sharing one random offset a frame, ``_JITTER_M`` per axis."""
+    from dataclasses import replace
+
+    from obik_vision.sim.synthetic import DEFAULT_INTRINSICS
+
+    t = world.tracks
+    shift = rng.standard_normal((1, t.n_frames, 3)) * _JITTER_M * (world.body == 0)[:, None, None]
+    P = t.positions + shift
+    return replace(world, tracks=replace(t, positions=P, pixels=DEFAULT_INTRINSICS.project(P).astype(np.float32)))
 
 
 def score(ident, world, keypoint) -> dict:
@@ -159,11 +216,11 @@ def score(ident, world, keypoint) -> dict:
     }
 
 
-def run_case(name: str, n_frames: int, per_frame: int, seed: int) -> dict:
+def run_case(name: str, n_frames: int, per_frame: int, seed: int, noise: str = "flat") -> dict:
     """One case in its own process (its own peak memory)."""
     here = os.path.dirname(os.path.abspath(__file__))
     proc = subprocess.run(
-        [sys.executable, "-c", _CHILD, here, name, str(n_frames), str(per_frame), str(seed)],
+        [sys.executable, "-c", _CHILD, here, name, str(n_frames), str(per_frame), str(seed), noise],
         capture_output=True,
         text=True,
     )
@@ -174,7 +231,8 @@ def run_case(name: str, n_frames: int, per_frame: int, seed: int) -> dict:
 
 def _line(r: dict) -> str:
     head = (
-        f"{r['mechanism']:8s} T={r['frames']:5d} N={r['tracklets']:6d} ({r['live_per_frame']:.0f} live/frame, "
+        f"{r['mechanism']:8s} {r['noise']:6s} T={r['frames']:5d} N={r['tracklets']:6d} "
+        f"({r['live_per_frame']:.0f} live/frame, "
         f"life {r['mean_life']:.0f}): {r['identify_s']:6.1f} s wall, {r['cpu_s']:6.1f} s CPU = "
         f"{r['cpu_s'] / r['floor_s']:5.0f} x floor ({r['floor_s']:.2f} s CPU), {1000 * r['cpu_s'] / r['frames']:5.1f} "
         f"ms CPU/frame, peak {r['peak_mb']:5.0f} MB "
@@ -245,6 +303,7 @@ def main() -> None:
         help="tracklets live per frame (default 733: N = 20,000 tracklets at T = 3000)",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", nargs="+", default=["flat"], choices=NOISES, help="the noise of the cases (see above)")
     p.add_argument(
         "--recordings",
         nargs="+",
@@ -269,11 +328,12 @@ def main() -> None:
             )
         return
     rows = []
-    for name in args.mechanisms:
-        for n_frames in args.frames:
-            r = run_case(name, n_frames, args.tracks_per_frame, args.seed)
-            print(_line(r), flush=True)
-            rows.append(r)
+    for noise in args.noise:
+        for name in args.mechanisms:
+            for n_frames in args.frames:
+                r = run_case(name, n_frames, args.tracks_per_frame, args.seed, noise)
+                print(_line(r), flush=True)
+                rows.append(r)
     ok = [r for r in rows if not r["error"] and r["bodies"] == r["bodies_true"] and r["structure_ok"]]
     print(f"\nright bodies and structure: {len(ok)} of {len(rows)}")
     print(_growth(rows))
@@ -283,10 +343,13 @@ def _growth(rows: list[dict]) -> str:
     """How the CPU time per frame grows with T, per mechanism: each length's against the
     shortest's (1 everywhere: linear in T at a fixed number of live tracklets)."""
     out = ["CPU time per frame against the shortest recording's (linear in T: 1.0):"]
-    for name in dict.fromkeys(r["mechanism"] for r in rows):
-        mine = sorted((r for r in rows if r["mechanism"] == name), key=lambda r: r["frames"])
+    for name, noise in dict.fromkeys((r["mechanism"], r["noise"]) for r in rows):
+        mine = sorted((r for r in rows if (r["mechanism"], r["noise"]) == (name, noise)), key=lambda r: r["frames"])
         base = mine[0]["cpu_s"] / mine[0]["frames"]
-        out.append(f"  {name:8s} " + ", ".join(f"T={r['frames']}: {r['cpu_s'] / r['frames'] / base:.2f}" for r in mine))
+        out.append(
+            f"  {name:8s} {noise:6s} "
+            + ", ".join(f"T={r['frames']}: {r['cpu_s'] / r['frames'] / base:.2f}" for r in mine)
+        )
     return "\n".join(out)
 
 

@@ -24,9 +24,9 @@ import numpy as np
 from scipy.optimize import nnls
 
 from obik_vision.errors import InputError
-from obik_vision.identify.rigidity import point_noise
+from obik_vision.identify.rigidity import dissimilarities, point_noise
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
-from obik_vision.identify.types import BodyPoses, PairStats
+from obik_vision.identify.types import BodyPoses, Dissimilarity, PairStats
 
 
 def estimate_noise(
@@ -128,65 +128,110 @@ class DepthNoise:
         )
 
 
-def depth_noise(
+@dataclass(frozen=True)
+class DepthSamples:
+    """Points' noise against their depth, what a :class:`DepthNoise` is fitted to
+    (:func:`fit_depth`).
+
+    Attributes
+    ----------
+    var_m2 : (n,) float64, each point's noise variance per axis, m^2
+    z_m : (n,) float64, its mean depth over its frames, metres
+    z4_m4 : (n,) float64, its mean fourth power of depth over its frames, m^4
+    source : str, what the points were (see :attr:`DepthNoise.source`)
+    """
+
+    var_m2: np.ndarray
+    z_m: np.ndarray
+    z4_m4: np.ndarray
+    source: str
+
+
+def static_samples(
     positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
-) -> DepthNoise | None:
-    """The static points' noise against their depth (see :class:`DepthNoise`, :func:`fit_depth`);
-    None where there are too few, or they show no growth with depth."""
+) -> DepthSamples | None:
+    """The static points' temporal variances at their depths; None where there are too few."""
     try:
         static, var, z = _static_points(positions, visible, settings)
     except InputError:
         return None
-    return fit_depth(var[static], z[static], "static points", settings)
+    return DepthSamples(var[static], z[static], z[static] ** 4, "static points")
 
 
-def static_depth_span(
-    positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
-) -> bool:
-    """Whether the static points span enough depth (``noise.min_depth_ratio``) to tell how the
-    noise grows with it."""
-    try:
-        static, _, z = _static_points(positions, visible, settings)
-    except InputError:
-        return False
-    z = z[static]
-    z = z[np.isfinite(z) & (z > 0)]
-    return bool(len(z) >= settings.noise.min_static_points and z.max() >= settings.noise.min_depth_ratio * z.min())
-
-
-def partner_depth_noise(
+def partner_samples(
     positions: np.ndarray, visible: np.ndarray, stats: PairStats, settings: IdentifySettings = DEFAULT_SETTINGS
-) -> DepthNoise | None:
-    """The noise against depth from every used point's own noise, read from its rigid partners
-    (``rigidity.point_noise``: half the variance of its ``noise.partner_rank``-th most rigid
-    distance), over its mean depth: where the static points span too little depth to tell
-    (a background at one distance), the moving links' points, nearer or farther, show it."""
+) -> DepthSamples:
+    """Every used point's own noise, read from its rigid partners (``rigidity.point_noise``:
+    half the variance of its ``noise.partner_rank``-th most rigid distance), at its mean depth:
+    where the static points span too little depth to tell (a background at one distance), the
+    moving links' points, nearer or farther, show it. Points without rigid partners (they read
+    the floor) are left out."""
     floor = settings.rigidity.sigma_floor_m
     own = point_noise(stats, 0.0, settings)
     with np.errstate(invalid="ignore"):
         n = np.where(visible.sum(axis=1) > 0, visible.sum(axis=1), np.nan)
         z = np.where(visible, positions[..., 2], 0.0)
         z, z4 = (z.sum(axis=1) / n)[stats.used], ((z**4).sum(axis=1) / n)[stats.used]
-    known = own > floor  # (a point without rigid partners reads the floor)
+    known = own > floor
     # a moving point's variance is the mean over its frames of a^2 + c^2 z^4: against mean z^4
-    return fit_depth(own[known] ** 2, z[known], "points by their rigid partners", settings, z4[known])
+    return DepthSamples(own[known] ** 2, z[known], z4[known], "points by their rigid partners")
 
 
-def fit_depth(
-    v: np.ndarray,
-    z: np.ndarray,
-    source: str,
-    settings: IdentifySettings = DEFAULT_SETTINGS,
-    z4: np.ndarray | None = None,
+def _spans_depth(samples: DepthSamples | None, settings: IdentifySettings) -> bool:
+    """Whether the points span enough depth (``noise.min_depth_ratio``) to tell how the noise
+    grows with it."""
+    if samples is None:
+        return False
+    z = samples.z_m[np.isfinite(samples.z_m) & (samples.z_m > 0)]
+    return bool(len(z) >= settings.noise.min_static_points and z.max() >= settings.noise.min_depth_ratio * z.min())
+
+
+def depth_samples(
+    positions: np.ndarray, visible: np.ndarray, stats: PairStats, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> DepthSamples | None:
+    """What the noise's growth with depth is fitted to: the static points where they span
+    enough depth to tell; else the points by their rigid partners (``stats``: their distances)."""
+    static = static_samples(positions, visible, settings)
+    return static if _spans_depth(static, settings) else partner_samples(positions, visible, stats, settings)
+
+
+def pooled_samples(samples: list[DepthSamples | None]) -> DepthSamples | None:
+    """Samples of several parts of a recording (a long one's windows) as one set; None if none."""
+    kept = [s for s in samples if s is not None and len(s.var_m2)]
+    if not kept:
+        return None
+    sources = sorted({s.source for s in kept})
+    return DepthSamples(
+        *(np.concatenate([getattr(s, k) for s in kept]) for k in ("var_m2", "z_m", "z4_m4")),
+        sources[0] if len(sources) == 1 else " and ".join(sources),
+    )
+
+
+def depth_noise(
+    positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings = DEFAULT_SETTINGS
 ) -> DepthNoise | None:
-    """:class:`DepthNoise` of points with per-axis variances ``v`` at mean depths ``z`` (and mean
-    fourth powers of depth ``z4`` over their frames, ``z^4`` by default); None where
-    they span too little depth to tell (``noise.min_depth_ratio``) or the noise does not grow with
-    it by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on
+    """The static points' noise against their depth (see :class:`DepthNoise`, :func:`fit_depth`);
+    None where there are too few, or they show no growth with depth."""
+    return fit_depth(static_samples(positions, visible, settings), settings)
+
+
+def partner_depth_noise(
+    positions: np.ndarray, visible: np.ndarray, stats: PairStats, settings: IdentifySettings = DEFAULT_SETTINGS
+) -> DepthNoise | None:
+    """The noise against depth from every used point's own noise (:func:`partner_samples`)."""
+    return fit_depth(partner_samples(positions, visible, stats, settings), settings)
+
+
+def fit_depth(samples: DepthSamples | None, settings: IdentifySettings = DEFAULT_SETTINGS) -> DepthNoise | None:
+    """:class:`DepthNoise` of points with per-axis variances at mean depths (``samples``); None
+    where there are none, they span too little depth to tell (``noise.min_depth_ratio``) or the
+    noise does not grow with it by ``noise.min_depth_growth`` over their depths. Fitted by non-negative least squares on
     the variances, started weighed by each point's own and reweighted by the fit's (a variance's
     spread is proportional to itself), leaving out points beyond ``noise.depth_fit_trim`` times
     the fit at their depth."""
-    z4 = z**4 if z4 is None else z4
+    if samples is None:
+        return None
+    v, z, z4 = samples.var_m2, samples.z_m, samples.z4_m4
     ok = np.isfinite(z) & (z > 0) & np.isfinite(v) & np.isfinite(z4)
     v, z, z4 = v[ok], z[ok], z4[ok]
     if len(v) < settings.noise.min_static_points or z.max() < settings.noise.min_depth_ratio * z.min():
@@ -212,7 +257,7 @@ def fit_depth(
         return None
     factor = float(np.sqrt(np.quantile(v / fit, settings.noise.noise_quantile)))
     lo_hi = (float(z.min()), float(z.max()))
-    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), lo_hi, len(v), factor, source)
+    return DepthNoise(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), lo_hi, len(v), factor, samples.source)
 
 
 @dataclass(frozen=True)
@@ -232,7 +277,7 @@ class NoiseModel:
     depth : DepthNoise, optional
     jitter : bool
         Whether relations add the measured pose jitter of their bodies to their predicted noise
-        (off for a bare sigma: the long recordings' windows, which hold no ground of their own).
+        (on in identification's models, short and long recordings alike; off for a bare sigma).
     """
 
     sigma_m: float
@@ -256,8 +301,12 @@ class NoiseModel:
         """(N,) each point's noise: the RMS of the noise at its depth over the frames it is seen in
         (a point on a link that swings from 1 m to 1.6 m is 6 times noisier at the far end, and
         its distances' variance, what the rigidity test weighs, is the mean over its frames)."""
-        s2 = np.where(visible, self.at(np.where(visible, positions[..., 2], np.nan)) ** 2, 0.0).sum(axis=1)
         n = visible.sum(axis=1)
+        if self.depth is None:
+            return np.full(len(n), self.sigma_m)
+        # over the observations alone: a long recording's (N, T) would not fit in memory
+        point, frame = np.nonzero(visible)
+        s2 = np.bincount(point, weights=self.at(positions[point, frame, 2]) ** 2, minlength=len(n))
         return np.where(n > 0, np.sqrt(s2 / np.maximum(n, 1)), self.sigma_m)
 
     def body_sigma_m(self, poses: BodyPoses) -> np.ndarray:
@@ -284,9 +333,7 @@ def noise_model(
     where the static points show it, or, where they span too little depth to tell, where the
     points' rigid partners show it (``stats``: their distances); the bodies' jitter measured where
     they show it."""
-    depth = depth_noise(positions, visible, settings)
-    if depth is None and not static_depth_span(positions, visible, settings):
-        depth = partner_depth_noise(positions, visible, stats, settings)
+    depth = fit_depth(depth_samples(positions, visible, stats, settings), settings)
     return NoiseModel(float(sigma_m), depth, jitter=True)
 
 
@@ -345,3 +392,19 @@ def noise_notes(
             )
         )
     return out
+
+
+def rigidity_test(
+    positions: np.ndarray,
+    visible: np.ndarray,
+    stats: PairStats,
+    model: NoiseModel,
+    settings: IdentifySettings = DEFAULT_SETTINGS,
+) -> Dissimilarity:
+    """The pairwise rigidity test of the used points (``rigidity.dissimilarities``) in the
+    model's noise: each point tested on the noise at its depth where the noise grows with depth,
+    else on one sigma; with ``settings.robust``, at least each point's own (read from its rigid
+    partners, ``rigidity.point_noise``)."""
+    at_depth = model.sigma_m if model.depth is None else model.point_sigma_m(positions, visible)[stats.used]
+    own = point_noise(stats, at_depth, settings) if settings.robust else None if model.depth is None else at_depth
+    return dissimilarities(stats, model.sigma_m, own, settings)

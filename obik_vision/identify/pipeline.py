@@ -28,6 +28,7 @@ from obik_vision.identify.noise import (
     estimate_noise_from_pairs,
     noise_model,
     noise_notes,
+    rigidity_test,
 )
 from obik_vision.identify.numbering import number_bodies
 from obik_vision.identify.poses import body_poses
@@ -98,10 +99,7 @@ def _find_bodies(pos, vis, stats, model: NoiseModel, settings):
     """Cluster the used points, then (robust) join fragments and attach the points left out."""
     notes = []
     min_points = settings.clustering.min_body_points
-    # each point tested on the noise at its depth where the noise grows with depth, else on one sigma
-    at_depth = model.sigma_m if model.depth is None else model.point_sigma_m(pos, vis)[stats.used]
-    own = point_noise(stats, at_depth, settings) if settings.robust else None if model.depth is None else at_depth
-    dis = dissimilarities(stats, model.sigma_m, own, settings)
+    dis = rigidity_test(pos, vis, stats, model, settings)
     clustering = cluster_points(stats, dis, settings)
     if len(clustering.discarded):
         notes.append(
@@ -125,9 +123,10 @@ def _find_bodies(pos, vis, stats, model: NoiseModel, settings):
     return clustering, dis, poses, noise, pairs, notes
 
 
-def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
+def _peel(pos, vis, stats, clustering, poses, noise, pairs, model: NoiseModel, settings):
     """Bodies among the points no body took: cluster them alone (their own exclusion rule), up
-    to ``attach.peel_rounds`` times.
+    to ``attach.peel_rounds`` times, in the noise model of the rest (``model``: each point's
+    noise at its depth, the bodies' jitter in their relations).
 
     The bodies found so far keep their reference frame: every body's shape starts from it, and
     a new group seen only where a link shows fewer points than a pose needs would otherwise
@@ -146,13 +145,14 @@ def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
         # their own noise: the points left over are mostly on moving links, noisier than the
         # static background that dominates the global estimate, so it is taken at least as
         # large as a typical moving body's found so far (the median over them, each from its
-        # poses over every frame). Neither a high quantile over the few dozen leftover points
-        # alone, which swings with any one point and can split a link into groups too small to
-        # keep, nor the noisiest body's, which can be a mixture loose enough to let two links'
-        # leftovers join.
+        # poses over every frame), and at least the model's at each point's depth. Neither a
+        # high quantile over the few dozen leftover points alone, which swings with any one
+        # point and can split a link into groups too small to keep, nor the noisiest body's,
+        # which can be a mixture loose enough to let two links' leftovers join.
+        at_depth = model.point_sigma_m(pos[left], vis[left])[sub.used]
         try:
-            floor = max(NoiseModel.of(sigma_m).sigma_m, moving_noise(poses, noise, settings))
-            sig, own = _leftover_noise(stats, sub, left, floor, settings)
+            floor = np.maximum(at_depth, moving_noise(poses, noise, settings))
+            sig, own = _leftover_noise(stats, sub, left, at_depth, floor, settings)
         except InputError:
             break
         dis = dissimilarities(sub, sig, own, settings)
@@ -164,15 +164,15 @@ def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
         inb = cl.labels >= 0
         labels[left[inb]] = n0 + cl.labels[inb]
         trial = replace(clustering, labels=labels)
-        trial_poses = body_poses(pos, vis, trial, NoiseModel.of(sigma_m).sigma_m, ref, settings)
-        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), sigma_m, settings)
+        trial_poses = body_poses(pos, vis, trial, model.sigma_m, ref, settings)
+        frag = fragments(pos, vis, trial, trial_poses, np.arange(n0, trial.n_bodies), model, settings)
         labels[np.isin(labels, n0 + np.flatnonzero(frag))] = -1
         if (labels >= n0).sum() == 0:
             break
         clustering = relabel(clustering, labels)
-        poses, noise, pairs = _motions(pos, vis, clustering, sigma_m, ref, settings)
+        poses, noise, pairs = _motions(pos, vis, clustering, model, ref, settings)
         clustering, poses, noise, pairs, _, _ = _join_and_attach(
-            pos, vis, clustering, poses, noise, pairs, sigma_m, ref, settings
+            pos, vis, clustering, poses, noise, pairs, model, ref, settings
         )
         if clustering.n_bodies <= n0:
             break
@@ -180,7 +180,7 @@ def _peel(pos, vis, stats, clustering, poses, noise, pairs, sigma_m, settings):
     return clustering, poses, noise, pairs, found
 
 
-def _leftover_noise(stats, sub, left: np.ndarray, floor: float, settings: IdentifySettings):
+def _leftover_noise(stats, sub, left: np.ndarray, at_depth: np.ndarray, floor: np.ndarray, settings: IdentifySettings):
     """The noise of the leftover points ``left`` (those ``sub.used``), and each one's own (see
     ``rigidity.point_noise``), read from each point's rigid partners among *all* points where it
     has them. Among the leftovers alone, a point of a body already found (kept out of it by a few
@@ -188,17 +188,25 @@ def _leftover_noise(stats, sub, left: np.ndarray, floor: float, settings: Identi
     joint's motion, centimetres, which would set the leftovers' noise and pass it, with that noise
     of its own, as rigid to all of them, a stray track in a new group whose poses it spoils.
 
+    ``at_depth`` (n,): the model's noise at each used leftover point's depths (one sigma where
+    the noise does not grow with depth); ``floor`` (n,): the least noise each is given. The
+    leftovers' high quantile is taken over their own noise relative to the model's at their
+    depth, and applied at each one's depth: a point near the camera is not tested on the noise
+    of one far away. Returns (their typical noise, the median of the levels applied; each one's).
+
     Raises InputError where no noise can be read (too few points with rigid partners)."""
+    at_depth = np.maximum(at_depth, settings.rigidity.sigma_floor_m)  # (a noise given as 0)
     own = np.full(len(stats.used), np.nan)
     own[stats.used] = point_noise(stats, 0.0, settings)
     mine = own[left[sub.used]]
     known = np.isfinite(mine)
     if known.sum() < settings.noise.min_static_points:
         used = np.flatnonzero(sub.used)
-        sig = max(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)], settings))
-        return sig, point_noise(sub, sig, settings)
-    sig = max(floor, float(np.sqrt(np.quantile(mine[known] ** 2, settings.noise.pair_noise_quantile))))
-    return sig, np.where(known, np.maximum(mine, sig), point_noise(sub, sig, settings))
+        level = np.maximum(floor, estimate_noise_from_pairs(sub.std_m[np.ix_(used, used)], settings))
+        return float(np.median(level)), point_noise(sub, level, settings)
+    ratio = float(np.sqrt(np.quantile((mine[known] / at_depth[known]) ** 2, settings.noise.pair_noise_quantile)))
+    level = np.maximum(floor, ratio * at_depth)
+    return float(np.median(level)), np.where(known, np.maximum(mine, level), point_noise(sub, level, settings))
 
 
 def _join_and_attach(pos, vis, clustering, poses, noise, pairs, sigma_m, ref, settings):
@@ -362,12 +370,14 @@ def decide_parents(structure, pairs, n_bodies, fit, near_pair=None, settings: Id
 
 def _long_bodies(pos, vis, sigma_m, settings):
     """Bodies of a long recording from windows (see identify.tracklets), on its working set:
-    (working set, bodies, its clustering, poses, noise, pairs, sigma, sigma's source, notes)."""
+    (working set, bodies, its clustering, poses, noise, pairs, the noise model, sigma's source,
+    notes). Every test after the windows in the recording's noise model (``bodies.noise``), as
+    a short recording's are in its own."""
     bodies = tracklet_bodies(pos, vis, sigma_m, settings)
     if (bodies.labels >= 0).sum() < settings.clustering.min_body_points:
         raise InputError(f"no rigid group of {settings.clustering.min_body_points} or more points was found")
     source = "given" if sigma_m is not None else f"estimated in each of {len(bodies.windows)} windows (their median)"
-    sigma_m = bodies.sigma_m if sigma_m is None else float(sigma_m)
+    model = bodies.noise
     selected = select_for_poses(bodies.labels, vis, settings)
     p, v = pos[selected], vis[selected]
     none = np.zeros(0, np.int64)
@@ -377,23 +387,23 @@ def _long_bodies(pos, vis, sigma_m, settings):
     notes = list(bodies.notes)
     moved = 0
     for k in range(settings.tracklets.vet_rounds + 1):
-        poses = body_poses(p, v, clustering, sigma_m, settings=settings)
-        noise = body_noise(poses, sigma_m, settings)
-        labels = vetted(clustering.labels, p, v, poses, noise, settings)
+        poses = body_poses(p, v, clustering, model.sigma_m, settings=settings)
+        noise = body_noise(poses, model, settings)
+        labels = vetted(clustering.labels, p, v, poses, noise, settings, model)
         if k == settings.tracklets.vet_rounds or (labels == clustering.labels).all():
             break
         moved += int((labels != clustering.labels).sum())
         clustering = relabel(clustering, labels)
     if moved:
         notes.append(f"{moved} tracklets of the working set moved or set aside by their motion")
-    pairs = analyse_all_pairs(poses, sigma_m, noise, settings)
+    pairs = analyse_all_pairs(poses, model, noise, settings)
     if settings.robust:
         clustering, poses, noise, pairs, merged, _ = _join_and_attach(
-            p, v, clustering, poses, noise, pairs, sigma_m, None, settings
+            p, v, clustering, poses, noise, pairs, model, None, settings
         )
         if merged:
             notes.append(f"{merged} chains joined to others they move rigidly with (on their own noise)")
-    return selected, bodies, clustering, poses, noise, pairs, sigma_m, source, notes
+    return selected, bodies, clustering, poses, noise, pairs, model, source, notes
 
 
 def identify(
@@ -442,14 +452,13 @@ def identify(
     long = is_long(vis, settings)
     if long:  # windows and chains, then the rest on a working set of the tracklets
         all_pos, all_vis = pos, vis
-        selected, bodies, clustering, poses, noise, pairs, sigma_m, source, found = _long_bodies(
+        selected, bodies, clustering, poses, noise, pairs, model, source, found = _long_bodies(
             pos, vis, sigma_m, settings
         )
-        pos, vis, sigma_data = pos[selected], vis[selected], sigma_m
-        model = NoiseModel(float(sigma_m))
+        pos, vis, sigma_data = pos[selected], vis[selected], model.sigma_m
         empty = np.zeros((0, 0))
         stats = PairStats(np.ones(len(selected), bool), empty.astype(np.int64), empty, empty)
-        dis = Dissimilarity(empty, empty, empty, sigma_m)
+        dis = Dissimilarity(empty, empty, empty, model.sigma_m)
     elif settings.robust:
         # wrong matches cost their own observation, not their track (see identify.robust)
         wrong, scales = wrong_observations(pos, vis, settings)
@@ -550,6 +559,7 @@ def identify(
         trajectory=trajectory,
         notes=tuple(notes),
         sigma_data_m=None if sigma_data is None else float(sigma_data),
+        noise=model,
     )
     if long:
         ident = expand(ident, bodies, selected, all_pos, all_vis, settings)

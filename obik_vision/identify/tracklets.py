@@ -8,7 +8,9 @@ N^2 T cost does not fit. So:
 1. **Windows.** The recording is cut into windows of ``tracklets.window_frames`` frames every
    ``tracklets.step_frames``. In each, the tracklets seen in ``tracklets.min_frames`` frames or
    more (the ``tracklets.window_points`` best-seen) are tested and clustered as a short
-   recording is (the pairwise test on each point's own noise, complete linkage). For a fixed
+   recording is (the pairwise test on each point's own noise, complete linkage, in the
+   window's noise model: each point's noise at its depth where the window's points show the
+   noise growing with depth, ``noise.NoiseModel``). For a fixed
    number of live tracks a window costs the same wherever it is, so the whole grows linearly
    in T. (A wrong observation makes its tracklet clash with its body in that window: it is
    left out there, and judged by its motion in step 4.)
@@ -35,6 +37,11 @@ N^2 T cost does not fit. So:
    up to ``tracklets.vet_rounds`` times, and the poses fitted again on what is left
    (:func:`vetted`).
 
+The recording's noise model, what poses, vetting, joints and attaching are tested in, is the
+short recordings' (``noise.noise_model``): the windows' median sigma (or the one given), the
+growth with depth fitted once to every window's points (their static points' scatter, or their
+rigid partners', pooled), and the bodies' pose jitter measured on their poses.
+
 The pairwise statistics and dissimilarities reported are those of the window around the
 reference frame (a whole recording's are N x N and say nothing for pairs that never meet).
 """
@@ -49,8 +56,17 @@ from scipy import stats
 from obik_vision.errors import InputError
 from obik_vision.identify.attach import body_noise, motion_choice
 from obik_vision.identify.clustering import cluster_points
-from obik_vision.identify.noise import estimate_noise, estimate_noise_from_pairs
-from obik_vision.identify.rigidity import dissimilarities, pair_stats, point_noise
+from obik_vision.identify.noise import (
+    DepthSamples,
+    NoiseModel,
+    depth_samples,
+    estimate_noise,
+    estimate_noise_from_pairs,
+    fit_depth,
+    pooled_samples,
+    rigidity_test,
+)
+from obik_vision.identify.rigidity import pair_stats
 from obik_vision.identify.settings import DEFAULT_SETTINGS, IdentifySettings
 from obik_vision.identify.types import BodyPoses, Clustering, Dissimilarity, Identification, PairStats
 
@@ -77,6 +93,9 @@ class WindowResult:
         The noise the window's test assumed, metres per axis.
     apart : (K, K) bool
         Clusters the window tells apart: most of the tested pairs between them are not rigid.
+    depth : DepthSamples, optional
+        What the window's points show of the noise against depth (``noise.depth_samples``),
+        pooled over the windows for the recording's model.
     """
 
     frames: slice
@@ -85,6 +104,7 @@ class WindowResult:
     seen: np.ndarray
     sigma_m: float
     apart: np.ndarray
+    depth: DepthSamples | None = None
 
 
 @dataclass(frozen=True)
@@ -97,15 +117,16 @@ class TrackletBodies:
         Body of every tracklet, -1 for none.
     clustered : (N,) bool
         Tracklets clustered in at least one window (the used points).
-    sigma_m : float
-        The median of the windows' noise, metres per axis.
+    noise : NoiseModel
+        The recording's: sigma the one given or the median of the windows', its growth with
+        depth fitted to every window's points, the bodies' jitter measured (see the module).
     windows : tuple of WindowResult
     notes : tuple of str
     """
 
     labels: np.ndarray
     clustered: np.ndarray
-    sigma_m: float
+    noise: NoiseModel
     windows: tuple[WindowResult, ...]
     notes: tuple[str, ...]
 
@@ -159,19 +180,21 @@ def window_arrays(
 
 def window_test(
     pos: np.ndarray, vis: np.ndarray, sigma_m: float | None, settings: IdentifySettings
-) -> tuple[PairStats, Dissimilarity, Clustering]:
-    """The pairwise test and the clustering of one window's tracklets (``sigma_m`` None: the
-    window's own noise)."""
+) -> tuple[PairStats, Dissimilarity, Clustering, DepthSamples | None]:
+    """The pairwise test and the clustering of one window's tracklets, in the window's noise
+    model as a short recording's (``sigma_m`` None: the window's own sigma; its growth with
+    depth where the window's points show it), and what they show of the noise against depth."""
     stats = pair_stats(pos, vis, settings, exclude=False)
     if stats.used.sum() < 2:
         raise InputError("fewer than two points share frames")
     sigma = _window_sigma(pos, vis, stats, settings) if sigma_m is None else sigma_m
-    dis = dissimilarities(stats, sigma, point_noise(stats, sigma, settings) if settings.robust else None, settings)
+    samples = depth_samples(pos, vis, stats, settings)
+    dis = rigidity_test(pos, vis, stats, NoiseModel(float(sigma), fit_depth(samples, settings)), settings)
     # the dendrogram over the tracklets seen in more than half the window (and one frame): any
     # two of them share two frames or more, so each pair of them is tested; two tracklets that
     # never meet are no evidence, and a group of such would cluster at distance 0, whatever
     # their bodies (the others join a body by their tested pairs with it)
-    return stats, dis, cluster_points(stats, dis, settings, core_frames=vis.shape[1] // 2 + 2)
+    return stats, dis, cluster_points(stats, dis, settings, core_frames=vis.shape[1] // 2 + 2), samples
 
 
 def cluster_window(
@@ -180,15 +203,15 @@ def cluster_window(
     """Cluster the tracklets live in one window (see :func:`window_arrays`, :func:`window_test`)."""
     points, pos, vis = window_arrays(positions, visible, frames, settings)
     labels = np.full(len(points), -1, np.int64)
-    sigma, apart = np.nan, np.zeros((0, 0), bool)
+    sigma, apart, samples = np.nan, np.zeros((0, 0), bool), None
     if len(points) >= settings.clustering.min_body_points:
         try:
-            _, dis, cl = window_test(pos, vis, sigma_m, settings)
+            _, dis, cl, samples = window_test(pos, vis, sigma_m, settings)
             labels, sigma = cl.labels, float(dis.sigma_m)
             apart = _apart(dis.surprise, labels[cl.used_points], settings.clustering.threshold)
         except InputError:  # a window with too few points, or none static or rigid: no evidence
             pass
-    return WindowResult(frames, points, labels, vis.sum(axis=1), sigma, apart)
+    return WindowResult(frames, points, labels, vis.sum(axis=1), sigma, apart, samples)
 
 
 def _apart(surprise: np.ndarray, labels: np.ndarray, threshold: float) -> np.ndarray:
@@ -332,7 +355,10 @@ def tracklet_bodies(
     left = int((clustered & (labels < 0)).sum())
     if left:
         notes.append(f"{left} tracklets clustered in some window but in no body: their windows disagree")
-    return TrackletBodies(labels, clustered, float(np.nanmedian(sigmas)), tuple(results), tuple(notes))
+    sigma = float(np.nanmedian(sigmas)) if sigma_m is None else float(sigma_m)
+    depth = fit_depth(pooled_samples([r.depth for r in results]), settings)
+    noise = NoiseModel(sigma, depth, jitter=True)
+    return TrackletBodies(labels, clustered, noise, tuple(results), tuple(notes))
 
 
 def select_for_poses(
@@ -406,7 +432,8 @@ def attach_rest(
     ``attach.attach_decisive`` times worse), -1 for none; and its reference position there,
     (len(rest), 3) metres."""
     xs, msr = _all_motion_fits(ident.poses, positions, visible, rest, settings)
-    best, join = motion_choice(msr, body_noise(ident.poses, ident.sigma_m, settings), settings)
+    noise = ident.sigma_m if ident.noise is None else ident.noise
+    best, join = motion_choice(msr, body_noise(ident.poses, noise, settings), settings)
     return np.where(join, best, -1), xs[best, np.arange(len(rest))]
 
 
@@ -417,12 +444,16 @@ def vetted(
     poses: BodyPoses,
     noise_m: np.ndarray,
     settings: IdentifySettings = DEFAULT_SETTINGS,
+    model: NoiseModel | None = None,
 ) -> np.ndarray:
     """(n,) int64 bodies of the working set judged again by their motion (step 4 of the module):
     a tracklet whose mean squared residual under its body's poses is beyond what the body's
     noise ``noise_m`` (B,) leaves over its life but once in 1 / ``tracklets.vet_false_alarm``
     (chi-square on its 3 (n - 1) degrees of freedom) goes to the body that explains it by
-    ``attach``'s rule, or to none. (Not ``attach``'s bound of several times the noise: a
+    ``attach``'s rule, or to none. Where the noise grows with depth (``model``), a tracklet's
+    noise is at least the model's at its own depths: a body's noise is its points' typical
+    one, and a static wall receding from 0.8 m to 1.6 m has points four times noisier at the far
+    end, whose motion its poses explain all the same. (Not ``attach``'s bound of several times the noise: a
     tracklet that lives long and is off by a little bends the poses by as much as one that is
     off by much and lives short.)
 
@@ -437,7 +468,10 @@ def vetted(
     own = labels[members]
     dof = 3 * np.maximum((visible[members] & poses.valid[:, own].T).sum(axis=1) - 1, 1)
     bound = stats.chi2.isf(settings.tracklets.vet_false_alarm, dof) / dof
-    explained = msr[np.arange(len(members)), own] <= bound * noise_m[own] ** 2
+    mine = noise_m[own]
+    if model is not None and model.depth is not None:
+        mine = np.maximum(mine, model.point_sigma_m(positions, visible)[members])
+    explained = msr[np.arange(len(members)), own] <= bound * mine**2
     best, join = motion_choice(msr, noise_m, settings)
     out = labels.copy()
     out[members[~explained]] = np.where(join, best, -1)[~explained]
@@ -492,7 +526,7 @@ def _reference_window(positions, visible, bodies: TrackletBodies, ref: int, sigm
     window's (n, n) matrices, Dissimilarity, Clustering of its points)."""
     r = min(bodies.windows, key=lambda w: abs((w.frames.start + w.frames.stop) / 2 - ref))
     points, pos, vis = window_arrays(positions, visible, r.frames, settings)
-    stats, dis, cl = window_test(pos, vis, sigma_m, settings)
+    stats, dis, cl, _ = window_test(pos, vis, sigma_m, settings)
     used = points[np.flatnonzero(stats.used)]
     window_cl = replace(cl, used_points=used, linkage_points=points[cl.linkage_points])
     return replace(stats, used=bodies.clustered.copy()), dis, window_cl

@@ -261,7 +261,13 @@ class JointTrajectory:
 
 @dataclass(frozen=True)
 class Identification:
-    """Everything identification decided, stage by stage."""
+    """Everything identification decided, stage by stage.
+
+    ``noise`` is the model every test after clustering was stated in
+    (:class:`~obik_vision.identify.noise.NoiseModel`: ``sigma_m``, its growth with depth, the
+    bodies' jitter), for whatever judges the result afterwards (``diagnosis.diagnose``); None
+    where identification did not make one (one sigma, ``sigma_m``, is then the whole model).
+    """
 
     sigma_m: float
     sigma_source: str
@@ -274,3 +280,4 @@ class Identification:
     trajectory: JointTrajectory
     notes: tuple[str, ...] = field(default_factory=tuple)
     sigma_data_m: float | None = None  # the noise the data show (also when one was given); None: not estimable
+    noise: Any = None  # identify.noise.NoiseModel (that module imports this one)
