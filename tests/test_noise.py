@@ -135,3 +135,28 @@ def test_the_static_bodys_pose_jitter_is_measured_and_reported():
     # 0.15 mm shared by the base's points a frame, 1.7 times what 12 points of 0.3 mm give their
     # centroid: a pose jitter the rigid distances cannot see
     assert ratio(identify(_jittered_world(0.00015), 0.0003)) > 1.5
+
+
+def test_with_no_noise_given_the_grounds_shared_jitter_is_not_taken_for_its_points_noise():
+    from obik_vision.identify.pipeline import identify
+
+    still, shaken = identify(_jittered_world(0.0)), identify(_jittered_world(0.001))
+    # 1 mm a frame shared by the base's 12 points of 0.3 mm each: their temporal scatter is
+    # 1.04 mm, their own noise 0.3 mm, and the offset they share is removed before it is read
+    assert still.sigma_m == pytest.approx(0.0003, rel=0.15)
+    assert shaken.sigma_m == pytest.approx(still.sigma_m, rel=1e-6)
+    assert shaken.structure.static_bodies == (0,) and [j.type for j in shaken.structure.joints] == ["revolute"] * 2
+    assert any("added to its relations' noise" in n for n in shaken.notes)
+
+
+def test_the_offset_static_points_share_a_frame_is_removed_where_some_are_not_seen():
+    from obik_vision.identify.noise import estimate_noise
+
+    rng = np.random.default_rng(2)
+    pos, vis = _static_cloud(rng, c=0.0)  # 1 mm a coordinate at every depth
+    vis = rng.random(vis.shape) < 0.7
+    pos = np.where(vis[..., None], pos, np.nan)
+    shaken = pos + rng.standard_normal((1, pos.shape[1], 3)) * 0.003
+    sigma, n = estimate_noise(pos, vis)
+    assert n == len(pos) and sigma == pytest.approx(0.001, rel=0.1)
+    assert estimate_noise(shaken, vis)[0] == pytest.approx(sigma, rel=0.05)

@@ -174,6 +174,8 @@ def test_the_windows_depth_samples_pool_into_one_fit():
     whole = static_samples(pos, vis)
     halves = [static_samples(pos[:100], vis[:100]), None, static_samples(pos[100:], vis[100:])]
     pooled = pooled_samples(halves)
-    assert pooled.source == "static points" and len(pooled.var_m2) == len(whole.var_m2)
-    assert fit_depth(pooled) == fit_depth(whole)
+    assert pooled.source == "static points" and len(pooled.var_m2) == len(halves[0].var_m2) + len(halves[2].var_m2)
+    # each half's points less the offset the half shares a frame, the whole's less the whole's
+    z = np.array([1.0, 2.5])
+    assert fit_depth(pooled).sigma_m(z) == pytest.approx(fit_depth(whole).sigma_m(z), rel=0.05)
     assert pooled_samples([None]) is None

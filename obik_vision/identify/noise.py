@@ -56,7 +56,9 @@ def estimate_noise(
 
 def _static_points(positions: np.ndarray, visible: np.ndarray, settings: IdentifySettings):
     """(indices of the static points, every point's per-axis temporal variance (N,), its mean
-    depth (N,)); InputError where fewer than ``noise.min_static_points`` are static."""
+    depth (N,)); InputError where fewer than ``noise.min_static_points`` are static. The static
+    points' variances are their own, without the offset they share a frame
+    (:func:`_own_variance`)."""
     s = settings.noise
     n_obs = visible.sum(axis=1)
     ok = n_obs >= s.min_static_frames
@@ -82,7 +84,31 @@ def _static_points(positions: np.ndarray, visible: np.ndarray, settings: Identif
             f"cannot estimate the noise: only {len(static)} static points (need {s.min_static_points}); "
             "give --noise-mm or --noise calib/FILE.json"
         )
+    var = var.copy()
+    var[static] = _own_variance(p[static] - mean[static, None], visible[static])
     return static, var, mean[:, 2]
+
+
+def _own_variance(d: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """(S,) per-axis variance of static points about their means, ``d`` (S, T, 3) their
+    deviations (only where ``visible`` is read), less the offset they share a frame (their mean deviation
+    there, over the points seen in it).
+
+    A ground's pose jitter (a depth frame's offset, a blurred frame's shift) moves all of its
+    points alike; their temporal scatter holds it, the rigid distances do not, and a sigma
+    estimated from it is the jitter's as much as the points'. The jitter is measured on the
+    ground's pose (``attach.body_jitter``) against the points' own noise, which this is. The
+    offset removed takes 1 / m of each point's own variance in a frame where m are seen: each
+    residual squared is divided by 1 - 1 / m, and frames with one point seen are left out."""
+    d = np.where(visible[..., None], d, 0.0)
+    m = visible.sum(axis=0)
+    offset = d.sum(axis=0) / np.maximum(m, 1)[:, None]  # (T, 3)
+    ok = visible & (m >= 2)[None]
+    w = np.where(m >= 2, 1.0 / (1.0 - 1.0 / np.maximum(m, 2)), 0.0)
+    ss = (np.where(ok[..., None], d - offset[None], 0.0) ** 2 * w[None, :, None]).sum(axis=1).mean(axis=1)
+    n = ok.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n >= 2, ss / (n - 1), np.nan)
 
 
 @dataclass(frozen=True)
