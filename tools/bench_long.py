@@ -21,7 +21,8 @@ seconds.
 
 Scored against the truth: bodies (their number, and the adjusted Rand index of the tracklets in
 bodies), joint types and structure (every true joint found between the bodies holding its
-parent's and child's tracklets, with its type, and no other), and the joint values' RMSE.
+parent's and child's tracklets, with its type, and no other, and no body unidentified), and the
+joint values' RMSE.
 
 The noise (``--noise``, one case per kind):
 
@@ -208,7 +209,10 @@ def score(ident, world, keypoint) -> dict:
         "bodies_true": n_true,
         "ari": float(adjusted_rand_index(labels[kept], truth[kept])) if kept.any() else 0.0,
         "in_bodies": float(kept.mean()),
-        "structure_ok": found == wanted and len(ident.structure.joints) == len(world.joints),
+        # and no body left unidentified (a ground whose jitter reads as motion has no joint)
+        "structure_ok": found == wanted
+        and len(ident.structure.joints) == len(world.joints)
+        and not ident.structure.unidentified,
         "kind": ident.structure.kind,
         "joints": [jt.type for jt in ident.structure.joints],
         "true_joints": [jt.type for jt in world.joints],
