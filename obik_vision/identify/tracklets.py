@@ -149,14 +149,19 @@ def windows(n_frames: int, settings: IdentifySettings = DEFAULT_SETTINGS) -> lis
     return [slice(a, a + s.window_frames) for a in sorted(set(starts))]
 
 
+def _long_pairs(stats: PairStats, settings: IdentifySettings) -> PairStats:
+    """``stats`` with only the pairs seen together in ``tracklets.min_frames`` frames or more
+    (the others' spread NaN): what the window's noise is read from. A distance over a few frames
+    varies by chance far less than its noise, and a point's k-th most rigid partner would be one
+    of those."""
+    return replace(stats, std_m=np.where(stats.counts >= settings.tracklets.min_frames, stats.std_m, np.nan))
+
+
 def _window_sigma(pos: np.ndarray, vis: np.ndarray, stats: PairStats, settings: IdentifySettings) -> float:
     """The window's noise: the larger of its static points' scatter and its rigid distances'
-    (the whole recording's rule, on the window's own points)."""
+    (the whole recording's rule, on the window's own points; ``stats``: its long pairs)."""
     used = np.flatnonzero(stats.used)
-    # only the pairs seen together long enough: a distance over a few frames varies by chance
-    # far less than its noise, and the k-th most rigid partner would be one of those
-    long_enough = stats.counts[np.ix_(used, used)] >= settings.tracklets.min_frames
-    from_pairs = estimate_noise_from_pairs(np.where(long_enough, stats.std_m[np.ix_(used, used)], np.nan), settings)
+    from_pairs = estimate_noise_from_pairs(stats.std_m[np.ix_(used, used)], settings)
     try:
         from_static, _ = estimate_noise(pos, vis, settings)
     except InputError:
@@ -187,8 +192,9 @@ def window_test(
     stats = pair_stats(pos, vis, settings, exclude=False)
     if stats.used.sum() < 2:
         raise InputError("fewer than two points share frames")
-    sigma = _window_sigma(pos, vis, stats, settings) if sigma_m is None else sigma_m
-    samples = depth_samples(pos, vis, stats, settings)
+    long_pairs = _long_pairs(stats, settings)
+    sigma = _window_sigma(pos, vis, long_pairs, settings) if sigma_m is None else sigma_m
+    samples = depth_samples(pos, vis, long_pairs, settings)
     dis = rigidity_test(pos, vis, stats, NoiseModel(float(sigma), fit_depth(samples, settings)), settings)
     # the dendrogram over the tracklets seen in more than half the window (and one frame): any
     # two of them share two frames or more, so each pair of them is tested; two tracklets that
