@@ -10,14 +10,17 @@ line for the CLI, model.json and the report:
 - a body narrow in the image: "body B is Z px wide in the image" (tracks cannot be spaced on it);
 - a joint that barely moved: "joint J moved X degrees: excite it more".
 
-Three findings make the model incomplete
+Four findings make the model incomplete
 (:attr:`~obik_vision.identify.types.Structure.incomplete`), and a user then must not take it
 as the whole mechanism:
 
 - a joint that barely moved (its type decided on motion within a few times the noise);
 - a moving body no joint explains;
 - moving tracks in no body, beyond those a body's gap claims, that follow no body's motion:
-  "N moving tracks ... follow no body's motion: a moving part is missing from the model".
+  "N moving tracks ... follow no body's motion: a moving part is missing from the model";
+- depth that moved where no body's motion carries it (the tracks' coarse depth images,
+  :mod:`obik_vision.tracking.depth_cells`): a part with no corners to track, which leaves no
+  track at all to be left out.
 
 The moving region's note alone is not one of them: image tracks of data/'s five mechanisms,
 identified right, all leave 18-62 moving tracks out of every body, most of them a body's own
@@ -30,6 +33,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from obik_vision.identify.attach import body_noise, motion_residuals
@@ -51,6 +55,24 @@ MIN_GROUP = 4
 # tracks; four random mechanisms missing a link, 9-48 (the notes on issue #15).
 UNEXPLAINED_FACTOR = 10.0
 MISSING_TRACKS = 2 * DEFAULT_SETTINGS.clustering.min_body_points
+# Depth cells are compared this many frames apart: over one frame a link moves relative to its
+# parent by millimetres, within a cell's tolerance, and a missing link is carried by its parent's
+# motion as well as by its own.
+DEPTH_LAG_FRAMES = 10
+# A cell's depth matches a body's motion within this, plus this many times the noise of a
+# difference of two of the camera's depths.
+DEPTH_TOL_M = 0.02
+DEPTH_NOISE_SIGMAS = 5.0
+# ... and this many times the uncertainty of the two poses' rotation, times the distance to the
+# body's points seen
+DEPTH_POSE_SIGMAS = 3.0
+# A part is missing where a blob of this many cells moved unexplained, in at least this many of
+# the frames judged and this share of them. Random mechanisms that lack a link the tracker left
+# bare: 18 of 34, 40 of 88 and 28 of 90 frames; data/'s five mechanisms and a random one,
+# identified from pixels: 0 (the notes on issue #15).
+DEPTH_BLOB_CELLS = 4
+DEPTH_MIN_FRAMES = 5
+DEPTH_MIN_SHARE = 0.1
 # Least motion of a joint for its axis and values to stand out of the noise.
 MIN_TURN_RAD = np.radians(10.0)
 MIN_TRAVEL_M = 0.01
@@ -98,6 +120,9 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
                 "part is missing from the model; film it closer, slower or longer",
                 True,
             )
+    depth = _unexplained_depth(ident, tracks)
+    if depth is not None:
+        finding(depth, True)
     for b in range(ident.clustering.n_bodies):
         if b in st.static_bodies:
             continue
@@ -121,6 +146,80 @@ def diagnose(ident: Identification, tracks: Tracks) -> Diagnosis:
     for b in st.unidentified:
         finding(f"body {b + 1} moves but no 1-DoF joint to another body explains its motion", True)
     return Diagnosis(tuple(notes), tuple(incomplete))
+
+
+def _unexplained_depth(ident: Identification, tracks: Tracks) -> str | None:
+    """The finding that depth moved where no body's motion carries it, or None (and where the
+    tracks hold no depth cells).
+
+    For frames k - ``DEPTH_LAG_FRAMES`` and k where every moving body has a pose: a cell whose
+    depth changed is explained when some moving body's motion between the two frames takes its
+    point of the first frame onto the depth seen in the second, or its point of the second back
+    onto the first's (the background a link uncovers, and the link that covers it, are each the
+    link's point in one of the two frames). The largest unexplained blob of each frame counts.
+    """
+    cells, c = tracks.depth_cells, tracks.depth_cell_px
+    if cells is None or len(cells) <= DEPTH_LAG_FRAMES:
+        return None
+    st, poses, labels = ident.structure, ident.poses, ident.clustering.labels
+    moving = [b for b in range(ident.clustering.n_bodies) if b not in st.static_bodies]
+    noise = float(tracks.meta.get("tracker", {}).get("depth_noise_per_m", 0.0))
+    K = tracks.intrinsics
+    gh, gw = cells.shape[1:]
+    v, u = np.mgrid[0:gh, 0:gw]
+    ray = np.stack([((u + 0.5) * c - K.cx) / K.fx, ((v + 0.5) * c - K.cy) / K.fy, np.ones((gh, gw))], axis=-1)
+
+    def lands(z_from: np.ndarray, M: np.ndarray, z_to: np.ndarray, tol: np.ndarray, turn: float, at) -> np.ndarray:
+        X = ray * z_from[..., None]
+        Y = X @ M[:3, :3].T + M[:3, 3]
+        # a pose's rotation is uncertain by ``turn`` (rad): a point this far from the body's points
+        # lands that much times as far off (a link seen by a few points at one end)
+        tol = tol + turn * np.linalg.norm(X - at, axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            gu = np.floor((K.fx * Y[..., 0] / Y[..., 2] + K.cx) / c)
+            gv = np.floor((K.fy * Y[..., 1] / Y[..., 2] + K.cy) / c)
+        inside = (gu >= 0) & (gu < gw) & (gv >= 0) & (gv < gh)
+        seen = np.full((gh, gw), np.nan)
+        seen[inside] = z_to[gv[inside].astype(int), gu[inside].astype(int)]
+        # it lands on the depth seen there, or where nothing is known (out of view, an edge cell:
+        # no evidence either way). Not behind what is seen: that let a link missing from the
+        # model pass as hidden (3 random mechanisms missing one: 28-40 frames of 34-90 flagged
+        # without that allowance, 0-5 with it)
+        with np.errstate(invalid="ignore"):
+            return (np.abs(seen - Y[..., 2]) <= tol) | ~np.isfinite(seen)
+
+    judged, hits = 0, []
+    for k in range(DEPTH_LAG_FRAMES, len(cells)):
+        j = k - DEPTH_LAG_FRAMES
+        if not all(poses.valid[j, b] and poses.valid[k, b] for b in moving):
+            continue
+        judged += 1
+        a, z = cells[j].astype(np.float64), cells[k].astype(np.float64)
+        tol = DEPTH_TOL_M + DEPTH_NOISE_SIGMAS * np.sqrt(2.0) * noise * np.square(np.nan_to_num(z))
+        with np.errstate(invalid="ignore"):
+            changed = np.abs(z - a) > tol
+        if not changed.any():
+            continue
+        explained = np.zeros_like(changed)
+        for b in moving:
+            M = poses.T_cam_from_ref[k, b] @ np.linalg.inv(poses.T_cam_from_ref[j, b])
+            turn = DEPTH_POSE_SIGMAS * float(np.hypot(poses.rot_std_rad[j, b], poses.rot_std_rad[k, b]))
+            mine = labels == b
+            at_j, at_k = (np.nanmean(tracks.positions[mine & tracks.visible[:, f], f], axis=0) for f in (j, k))
+            explained |= lands(a, M, z, tol, turn, at_j) | lands(z, np.linalg.inv(M), a, tol, turn, at_k)
+        n, _, stats, centres = cv2.connectedComponentsWithStats((changed & ~explained).astype(np.uint8), connectivity=8)
+        if n > 1:
+            i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+            if stats[i, cv2.CC_STAT_AREA] >= DEPTH_BLOB_CELLS:
+                hits.append((k, int(stats[i, cv2.CC_STAT_AREA]), (centres[i] + 0.5) * c))
+    if len(hits) < max(DEPTH_MIN_FRAMES, DEPTH_MIN_SHARE * judged):
+        return None
+    k, size, (pu, pv) = max(hits, key=lambda h: h[1])
+    return (
+        f"the depth image moves where no body's motion carries it, in {len(hits)} of the {judged} frames judged "
+        f"(at most {size} cells of {c} px, about pixel ({pu:.0f}, {pv:.0f}) in frame {k}): a moving part is missing "
+        "from the model, likely too plain or too small to track; give it texture or film it closer"
+    )
 
 
 def _unposed_spans(

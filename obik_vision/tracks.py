@@ -39,6 +39,12 @@ class Tracks:
         different after the link turned); empty when there are none.
     view_track : (V,) int64
         The track of each view.
+    depth_cells : (T, H // c, W // c) float32, optional
+        The depth image of every frame on a coarse grid of ``depth_cell_px`` px cells, metres,
+        NaN where a cell holds an edge or a hole (:mod:`obik_vision.tracking.depth_cells`): what
+        moved, tracked or not. None where the tracks came without depth images.
+    depth_cell_px : int
+        The cells' side, pixels (0 without ``depth_cells``).
     """
 
     positions: np.ndarray
@@ -50,6 +56,8 @@ class Tracks:
     meta: dict[str, Any] = field(default_factory=dict)
     view_descriptors: np.ndarray = field(default_factory=lambda: np.zeros((0, DESCRIPTOR_BYTES), np.uint8))
     view_track: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    depth_cells: np.ndarray | None = None
+    depth_cell_px: int = 0
 
     def __post_init__(self) -> None:
         pos = check_array("tracks: positions", self.positions, (None, None, 3))
@@ -68,6 +76,14 @@ class Tracks:
             raise InputError(f"tracks: view_descriptors must be uint8, got {self.view_descriptors.dtype}")
         if len(self.view_track) and (self.view_track.min() < 0 or self.view_track.max() >= n):
             raise InputError("tracks: view_track must index tracks")
+        if self.depth_cells is not None:
+            c = int(self.depth_cell_px)
+            h, w = self.intrinsics.image_size
+            if c <= 0:
+                raise InputError(f"tracks: depth_cell_px must be a positive number of pixels, got {self.depth_cell_px}")
+            check_array("tracks: depth_cells", self.depth_cells, (t, h // c, w // c))
+            if self.depth_cells.dtype.kind != "f":
+                raise InputError(f"tracks: depth_cells must hold real numbers, got {self.depth_cells.dtype}")
         finite = np.isfinite(pos).all(axis=2)
         if not np.array_equal(finite, self.visible):
             bad = int((finite != self.visible).sum())

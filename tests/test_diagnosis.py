@@ -1,6 +1,7 @@
 """Failure notes from the tracks alone: a joint that barely moved, a body with few tracks."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 
@@ -147,3 +148,61 @@ def test_a_missing_link_near_the_camera_is_judged_on_the_noise_at_its_depth():
     assert len(found.incomplete) == 1 and "a moving part is missing from the model" in found.incomplete[0], found.notes
     # the same identification judged on its one sigma says nothing against the chain
     assert diagnose(replace(ident, noise=None), tracks).incomplete == ()
+
+
+def _paper_2r_keypoints_and_depth(n_frames: int = 40):
+    """paper-2r's ground-truth keypoint tracks (0.2 mm noise) at 640x480, with the coarse depth
+    of the same frames as obik-track keeps it; and the keypoints' bodies."""
+    from obik_vision.sim.excitation import make_policy
+    from obik_vision.sim.groundtruth import GroundTruth, groundtruth_tracks
+    from obik_vision.sim.scene import load_scene
+    from obik_vision.sim.simulator import Simulator
+    from obik_vision.tracking.depth_cells import cell_px, depth_cells
+
+    scene = load_scene("paper-2r")
+    sim = Simulator(scene, 640, 480)
+    try:
+        policy = make_policy("multisine", sim, n_frames, np.random.default_rng(1))
+        cell = cell_px(640)
+        samples, times, cells = [], [], []
+        for k in range(n_frames):
+            depth = sim.render_depth()
+            samples.append(sim.truth(depth))
+            cells.append(depth_cells(depth, cell))
+            times.append(k / sim.fps)
+            sim.step_frame(np.asarray(policy(k, k / sim.fps), float))
+        gt = GroundTruth.from_samples(samples, times, sim.scene, sim.T_world_from_cam())
+        tracks = groundtruth_tracks(gt, sim.intrinsics, 0.0002, np.random.default_rng(0))
+    finally:
+        sim.close()
+    return replace(tracks, depth_cells=np.stack(cells), depth_cell_px=cell), gt.body_names, gt.keypoint_body
+
+
+def _without_link2(tracks, names, body):
+    keep = body != names.index("link2")
+    return replace(
+        tracks,
+        positions=tracks.positions[keep],
+        visible=tracks.visible[keep],
+        pixels=tracks.pixels[keep],
+        descriptors=tracks.descriptors[keep],
+    )
+
+
+def test_a_link_with_no_tracks_at_all_is_seen_moving_in_the_depth_image():
+    """A link the tracker left bare (a plain or sparsely speckled one) leaves no track to be left
+    out: the model of the rest is a whole chain by its tracks. Its depth still moves where no
+    identified body's motion carries it, and that makes the model incomplete; with the link's
+    tracks kept, the same depth is explained and nothing is said."""
+    tracks, names, body = _paper_2r_keypoints_and_depth()
+    whole = diagnose(identify(tracks), tracks)
+    assert not any(n.startswith("the depth image moves") for n in whole.notes)
+    bare = _without_link2(tracks, names, body)
+    ident = identify(bare)
+    assert ident.structure.kind == "chain" and len(ident.structure.joints) == 1
+    found = diagnose(ident, bare)
+    depth = [n for n in found.incomplete if n.startswith("the depth image moves")]
+    assert len(depth) == 1 and "a moving part is missing" in depth[0]
+    # tracks from keypoints or poses carry no depth images: they are judged on their tracks alone
+    blind = replace(bare, depth_cells=None, depth_cell_px=0)
+    assert not any(n.startswith("the depth image moves") for n in diagnose(identify(blind), blind).notes)

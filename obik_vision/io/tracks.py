@@ -37,6 +37,14 @@ def write_tracks(path: pathlib.Path | str, tracks: Tracks) -> None:
         meta=np.array(json.dumps(meta)),
         view_descriptors=tracks.view_descriptors,
         view_track=tracks.view_track.astype(np.int64),
+        **(
+            {}
+            if tracks.depth_cells is None
+            else {
+                "depth_cells": tracks.depth_cells.astype(np.float32),
+                "depth_cell_px": np.array(int(tracks.depth_cell_px), np.int64),
+            }
+        ),
     )
 
 
@@ -80,12 +88,18 @@ def read_tracks(path: pathlib.Path | str) -> Tracks:
         times = _real(data, "times", np.float64)
         if times.ndim == 1:
             check_times("times", times)
-        views = {}
+        optional = {}  # (files written before these arrays existed lack them)
         if "view_descriptors" in data and "view_track" in data:
-            views = {
+            optional = {
                 "view_descriptors": data["view_descriptors"],
                 "view_track": _real(data, "view_track", np.int64, "iu"),
             }
+        if "depth_cells" in data and "depth_cell_px" in data:
+            cell = data["depth_cell_px"]
+            if cell.shape != () or cell.dtype.kind not in "iu":
+                raise InputError(f"depth_cell_px must be one integer, got {cell.dtype} {cell.shape}")
+            optional["depth_cells"] = _real(data, "depth_cells", np.float32)
+            optional["depth_cell_px"] = int(cell)
         pixels = _real(data, "pixels", np.float32)
         if pixels.shape == (*visible.shape, 2) and not np.isfinite(pixels[visible]).all():
             raise InputError("pixels must be finite where visible")
@@ -97,7 +111,7 @@ def read_tracks(path: pathlib.Path | str) -> Tracks:
             descriptors=data["descriptors"],
             intrinsics=intrinsics,
             meta={k: v for k, v in meta.items() if k != "schema"},
-            **views,
+            **optional,
         )
     except (InputError, ValueError, TypeError) as exc:
         raise InputError(f"{path}: {exc}") from exc

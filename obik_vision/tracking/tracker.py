@@ -21,6 +21,7 @@ import numpy as np
 from obik_vision.camera import CameraIntrinsics, FrameSource, RGBDFrame
 from obik_vision.features import OrbAtPixels, hamming_rows, ratio_match
 from obik_vision.tracking.backproject import DepthSampling, sample_depth
+from obik_vision.tracking.depth_cells import cell_px, depth_cells
 from obik_vision.tracking.refine import AffineTemplates, RefineSettings
 from obik_vision.tracks import DESCRIPTOR_BYTES, Tracks
 
@@ -869,10 +870,13 @@ def track_source(
     tracker = KeypointTracker(intrinsics, settings)
     frames: list[TrackedFrame] = []
     times = []
+    cell = cell_px(intrinsics.image_size[1])
+    cells = []  # each frame's coarse depth (see obik_vision.tracking.depth_cells)
     for frame in source:
         tf = tracker.step(frame)
         frames.append(tf)
         times.append(frame.time_s)
+        cells.append(depth_cells(frame.depth_m, cell, tracker.settings.depth_noise_per_m))
         if on_frame is not None:
             on_frame(frame, tf)
     n, t = tracker._next_id, len(frames)
@@ -888,4 +892,7 @@ def track_source(
     meta = {"source": "klt", "tracker": tracker.settings.as_dict()}
     views = np.stack([d for _, d in tracker.views]) if tracker.views else np.zeros((0, DESCRIPTOR_BYTES), np.uint8)
     view_track = np.array([i for i, _ in tracker.views], np.int64)
-    return Tracks(positions, visible, pixels, np.asarray(times, float), desc, intrinsics, meta, views, view_track)
+    grid = np.stack(cells) if cells else None
+    return Tracks(
+        positions, visible, pixels, np.asarray(times, float), desc, intrinsics, meta, views, view_track, grid, cell
+    )
