@@ -167,18 +167,18 @@ def _unexplained_depth(ident: Identification, tracks: Tracks) -> str | None:
     K = tracks.intrinsics
     gh, gw = cells.shape[1:]
     v, u = np.mgrid[0:gh, 0:gw]
-    ray = np.stack([((u + 0.5) * c - K.cx) / K.fx, ((v + 0.5) * c - K.cy) / K.fy, np.ones((gh, gw))], axis=-1)
+    middle = (np.stack([u, v], axis=-1) + 0.5) * c  # each cell's centre, pixels
 
     def lands(z_from: np.ndarray, M: np.ndarray, z_to: np.ndarray, tol: np.ndarray, turn: float, at) -> np.ndarray:
-        X = ray * z_from[..., None]
+        X = K.backproject(middle, z_from)
         Y = X @ M[:3, :3].T + M[:3, 3]
         # a pose's rotation is uncertain by ``turn`` (rad): a point this far from the body's points
         # lands that much times as far off (a link seen by a few points at one end)
         tol = tol + turn * np.linalg.norm(X - at, axis=-1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            gu = np.floor((K.fx * Y[..., 0] / Y[..., 2] + K.cx) / c)
-            gv = np.floor((K.fy * Y[..., 1] / Y[..., 2] + K.cy) / c)
-        inside = (gu >= 0) & (gu < gw) & (gv >= 0) & (gv < gh)
+        g = np.floor(K.project(Y) / c)  # (NaN where no point or behind the camera: not inside)
+        gu, gv = g[..., 0], g[..., 1]
+        with np.errstate(invalid="ignore"):
+            inside = (gu >= 0) & (gu < gw) & (gv >= 0) & (gv < gh)
         seen = np.full((gh, gw), np.nan)
         seen[inside] = z_to[gv[inside].astype(int), gu[inside].astype(int)]
         # it lands on the depth seen there, or where nothing is known (out of view, an edge cell:
